@@ -1,0 +1,5 @@
+"""``python -m ffopt`` entry point."""
+
+from ffopt.cli import main
+
+main()

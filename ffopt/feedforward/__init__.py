@@ -1,0 +1,20 @@
+"""Feedforward parameterisation (paper Definition 2): input shaper C_r = B and C_ff = Psi^T theta."""
+
+from ffopt.feedforward.basis import BasisFunction, DifferenceBasis, PolynomialBasis, basis_matrix
+from ffopt.feedforward.parameterization import (
+    FeedforwardDesign,
+    TrueParameter,
+    normalized_plant,
+    true_parameter,
+)
+
+__all__ = [
+    "BasisFunction",
+    "DifferenceBasis",
+    "FeedforwardDesign",
+    "PolynomialBasis",
+    "TrueParameter",
+    "basis_matrix",
+    "normalized_plant",
+    "true_parameter",
+]

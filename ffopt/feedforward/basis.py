@@ -1,0 +1,57 @@
+"""Basis functions psi_i(q^-1) of the feedforward controller (paper eqs. 2, 6, 29, 40)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from math import comb
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+#: Named derivative bases: order of the backward difference that approximates d^n/dt^n.
+DERIVATIVE_ORDERS = {"position": 0, "velocity": 1, "acceleration": 2, "jerk": 3, "snap": 4}
+
+
+@runtime_checkable
+class BasisFunction(Protocol):
+    """One basis function: an FIR filter in q^-1 and a readable name."""
+
+    name: str
+
+    def coefficients(self, sample_time: float) -> np.ndarray:
+        """Coefficients ``a_n^j`` of eq. (29): ``psi_n = sum_j a_n^j q^-j``."""
+        ...
+
+
+@dataclass(frozen=True)
+class DifferenceBasis:
+    """``(1 - q^-1)^order / Ts^order``; order 2 is the paper's acceleration basis (eq. 40)."""
+
+    name: str
+    order: int
+
+    def coefficients(self, sample_time: float) -> np.ndarray:
+        n = self.order
+        c = np.array([(-1.0) ** j * comb(n, j) for j in range(n + 1)])
+        return c / sample_time**n
+
+
+@dataclass(frozen=True)
+class PolynomialBasis:
+    """An explicit coefficient list in q^-1, used as given."""
+
+    name: str
+    values: tuple[float, ...]
+
+    def coefficients(self, sample_time: float) -> np.ndarray:
+        return np.asarray(self.values, dtype=float)
+
+
+def basis_matrix(basis: tuple[BasisFunction, ...], sample_time: float) -> np.ndarray:
+    """Stack the basis coefficients into ``(n_a, L)``, zero-padded: row n is ``Gamma_a[:, n]^T``.
+
+    This is the transpose of the paper's Gamma_a (eq. 31): ``phi(k) = G @ [y(k) .. y(k-L+1)]``.
+    """
+    rows = [np.asarray(b.coefficients(sample_time), dtype=float) for b in basis]
+    length = max(r.size for r in rows)
+    return np.array([np.pad(r, (0, length - r.size)) for r in rows])

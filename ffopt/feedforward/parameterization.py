@@ -1,0 +1,61 @@
+"""Normalised plant ``P = B/A`` with ``B(1) = 1``, and the true parameter theta0 (paper eq. 5).
+
+With ``C_r = B`` and ``C_ff = A(theta)`` the reference-induced error (eq. 8) vanishes at
+``A(theta) = A``; ``theta0`` solves ``sum_i psi_i theta0_i = A`` when ``A`` lies in the span of
+the basis, and is otherwise its least-squares projection (flagged ``exact = False``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ffopt.lti import DiscreteTF
+
+
+def normalized_plant(plant: DiscreteTF) -> tuple[np.ndarray, np.ndarray]:
+    """``(B, A)`` with ``P = B/A`` and ``B(1) = sum(B) = 1`` (unit DC gain of the shaper)."""
+    dc = float(np.sum(plant.num))
+    if abs(dc) <= 1e-14 * float(np.sum(np.abs(plant.num))):
+        raise ValueError(
+            "the plant numerator has a zero at z = 1 (B(1) = 0), so it cannot be normalised "
+            "to B(1) = 1; give the shaper coefficients explicitly"
+        )
+    return plant.num / dc, plant.den / dc
+
+
+@dataclass(frozen=True)
+class TrueParameter:
+    """theta0 and how well the basis spans the plant denominator."""
+
+    theta: np.ndarray
+    relative_residual: float
+
+    @property
+    def exact(self) -> bool:
+        return self.relative_residual < 1e-9
+
+
+def true_parameter(denominator: np.ndarray, basis: np.ndarray) -> TrueParameter:
+    """Least-squares ``theta0`` with ``basis.T @ theta0 ~= denominator`` (both zero-padded)."""
+    length = max(denominator.size, basis.shape[1])
+    a = np.pad(denominator, (0, length - denominator.size))
+    g = np.pad(basis, ((0, 0), (0, length - basis.shape[1])))
+    # Column scaling keeps the solve accurate when basis rows differ by orders of magnitude.
+    scale = np.linalg.norm(g, axis=1)
+    theta_scaled, *_ = np.linalg.lstsq((g / scale[:, None]).T, a, rcond=None)
+    theta = theta_scaled / scale
+    residual = np.linalg.norm(g.T @ theta - a) / max(np.linalg.norm(a), 1e-300)
+    return TrueParameter(theta=theta, relative_residual=float(residual))
+
+
+@dataclass(frozen=True)
+class FeedforwardDesign:
+    """Everything the loop needs of the feedforward: shaper, basis matrix, start value."""
+
+    shaper: np.ndarray  # C_r = B in q^-1, eq. (39)
+    basis: np.ndarray  # (n_a, L) rows psi_i, eq. (40)
+    basis_names: tuple[str, ...]
+    theta_init: np.ndarray  # (n_a,)
+    theta_true: TrueParameter | None  # None when the shaper is not the plant numerator

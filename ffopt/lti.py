@@ -1,0 +1,189 @@
+"""Discrete SISO transfer functions in the backward shift operator, and loop analysis.
+
+Convention: ``num[i]`` and ``den[i]`` multiply ``q^-i``; ``den[0] != 0``.  All functions are
+plain and side-effect free.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import optimize, signal
+
+
+def _as_poly(c) -> np.ndarray:
+    arr = np.atleast_1d(np.asarray(c, dtype=float))
+    if arr.ndim != 1 or arr.size == 0:
+        raise ValueError("a polynomial must be a non-empty 1-D coefficient list")
+    return arr
+
+
+def poly_mul(a, b) -> np.ndarray:
+    """Product of two polynomials in q^-1."""
+    return np.convolve(_as_poly(a), _as_poly(b))
+
+
+def poly_add(a, b) -> np.ndarray:
+    """Sum of two polynomials in q^-1 (padded to the longer one)."""
+    a, b = _as_poly(a), _as_poly(b)
+    n = max(a.size, b.size)
+    return np.pad(a, (0, n - a.size)) + np.pad(b, (0, n - b.size))
+
+
+@dataclass(frozen=True)
+class DiscreteTF:
+    """``num(q^-1) / den(q^-1)`` with ``den[0] == 1`` after normalisation."""
+
+    num: np.ndarray
+    den: np.ndarray
+    sample_time: float
+
+    def __post_init__(self) -> None:
+        num, den = _as_poly(self.num), _as_poly(self.den)
+        if den[0] == 0.0:
+            raise ValueError("den[0] must be non-zero (the system must be causal)")
+        object.__setattr__(self, "num", num / den[0])
+        object.__setattr__(self, "den", den / den[0])
+
+    @property
+    def strictly_proper(self) -> bool:
+        """True when ``num[0] == 0``: the output at k depends on inputs up to k-1 only."""
+        return bool(self.num[0] == 0.0)
+
+    def frequency_response(self, omega) -> np.ndarray:
+        """Complex response at angular frequencies ``omega`` [rad/s], ``z = exp(j omega Ts)``."""
+        zinv = np.exp(-1j * np.asarray(omega, dtype=float) * self.sample_time)
+        return np.polyval(self.num[::-1], zinv) / np.polyval(self.den[::-1], zinv)
+
+    def poles(self) -> np.ndarray:
+        """Roots in z of ``den`` (``den(q^-1) z^n`` is an ordinary polynomial in z)."""
+        return np.roots(np.trim_zeros(self.den, "b")) if self.den.size > 1 else np.array([])
+
+
+def continuous_to_discrete(num, den, sample_time: float, method: str) -> DiscreteTF:
+    """Discretise a continuous ``num(s)/den(s)`` (descending powers of s).
+
+    ``method`` is ``"zoh"`` (exact for piecewise-constant inputs) or ``"tustin"`` (bilinear,
+    no pre-warping).  The z-domain coefficients returned by scipy are in descending powers of z
+    with ``len(num) == len(den)``, which read as coefficients of ``q^-i`` after dividing by
+    ``z^n``.
+    """
+    num, den = _as_poly(num), _as_poly(den)
+    num = np.trim_zeros(num, "f") if np.any(num) else np.array([0.0])
+    den = np.trim_zeros(den, "f")
+    if den.size == 0:
+        raise ValueError("den must have a non-zero coefficient")
+    if num.size > den.size:
+        raise ValueError("the transfer function must be proper (deg num <= deg den)")
+    scipy_method = {"zoh": "zoh", "tustin": "bilinear"}[method]
+    numd, dend, _ = signal.cont2discrete((num, den), sample_time, method=scipy_method)
+    numd = np.atleast_1d(np.squeeze(numd))
+    numd = np.pad(numd, (dend.size - numd.size, 0))
+    # ZOH leaves round-off of ~1e-17 where the exact coefficient is zero (strict properness).
+    scale = max(np.max(np.abs(numd)), 1e-300)
+    numd = np.where(np.abs(numd) < 1e-13 * scale, 0.0, numd)
+    return DiscreteTF(numd, dend, sample_time)
+
+
+def closed_loop_characteristic(plant: DiscreteTF, controller: DiscreteTF) -> np.ndarray:
+    """``A_p D_c + B_p N_c``: the denominator of S = 1 / (1 + P C_fb)."""
+    return poly_add(poly_mul(plant.den, controller.den), poly_mul(plant.num, controller.num))
+
+
+def closed_loop_poles(plant: DiscreteTF, controller: DiscreteTF) -> np.ndarray:
+    """Closed-loop poles in z from the discrete polynomials."""
+    char = np.trim_zeros(closed_loop_characteristic(plant, controller), "b")
+    return np.roots(char) if char.size > 1 else np.array([])
+
+
+@dataclass(frozen=True)
+class LoopMargins:
+    """Classical margins of the loop gain ``L = P C_fb`` (discrete, up to Nyquist).
+
+    ``crossover_hz`` is the lowest frequency where ``|L| = 1``; ``phase_margin_deg`` is
+    ``180 + arg L`` there; ``gain_margin`` is ``1/|L|`` at the lowest phase crossover above the
+    gain crossover (``inf`` when the phase never reaches -180 degrees).
+    """
+
+    crossover_hz: float
+    phase_margin_deg: float
+    gain_margin: float
+    phase_crossover_hz: float
+    closed_loop_stable: bool
+    max_pole_magnitude: float
+
+    @property
+    def gain_margin_db(self) -> float:
+        return 20.0 * math.log10(self.gain_margin) if self.gain_margin > 0 else -math.inf
+
+
+def loop_margins(plant: DiscreteTF, controller: DiscreteTF, points: int = 20000) -> LoopMargins:
+    """Crossover frequency, phase and gain margin, and closed-loop stability.
+
+    The frequency grid is log-spaced from ``1e-4`` of Nyquist to just below Nyquist; each
+    crossing found on the grid is refined with Brent's method.
+    """
+    ts = plant.sample_time
+    nyquist = math.pi / ts
+    omega = np.geomspace(1e-5 * nyquist, nyquist * (1 - 1e-9), points)
+
+    def loop(w):
+        return plant.frequency_response(w) * controller.frequency_response(w)
+
+    response = loop(omega)
+    magnitude = np.abs(response)
+    phase = np.unwrap(np.angle(response))
+
+    def refine(values, level):
+        idx = np.nonzero(np.diff(np.sign(values - level)) != 0)[0]
+        return idx
+
+    crossover = math.nan
+    phase_margin = math.nan
+    gain_idx = refine(np.log(np.maximum(magnitude, 1e-300)), 0.0)
+    if gain_idx.size:
+        i = gain_idx[0]
+        crossover = optimize.brentq(lambda w: np.log(abs(loop(w))), omega[i], omega[i + 1])
+        ph = np.interp(crossover, omega, phase)
+        # exact phase at the refined point, on the same branch as the unwrapped grid
+        exact = np.angle(loop(crossover))
+        ph = exact + 2 * math.pi * round((ph - exact) / (2 * math.pi))
+        phase_margin = math.degrees(ph) + 180.0
+
+    gain_margin = math.inf
+    phase_crossover = math.nan
+    # phase crossings of -180 deg (mod 360) above the gain crossover
+    shifted = (phase + math.pi) / (2 * math.pi)
+    crossing = np.nonzero(np.diff(np.floor(shifted)) != 0)[0]
+    if not math.isnan(crossover):
+        crossing = crossing[omega[crossing + 1] > crossover]
+    if crossing.size:
+        i = crossing[0]
+        level = math.floor(shifted[i + 1]) if shifted[i + 1] > shifted[i] else math.floor(shifted[i])
+
+        def phase_at(w):
+            exact = np.angle(loop(w))
+            ref = np.interp(w, omega, phase)
+            return exact + 2 * math.pi * round((ref - exact) / (2 * math.pi))
+
+        target = 2 * math.pi * level - math.pi
+        try:
+            phase_crossover = optimize.brentq(
+                lambda w: phase_at(w) - target, omega[i], omega[i + 1]
+            )
+        except ValueError:
+            phase_crossover = 0.5 * (omega[i] + omega[i + 1])
+        gain_margin = 1.0 / abs(loop(phase_crossover))
+
+    poles = closed_loop_poles(plant, controller)
+    max_pole = float(np.max(np.abs(poles))) if poles.size else 0.0
+    return LoopMargins(
+        crossover_hz=crossover / (2 * math.pi),
+        phase_margin_deg=phase_margin,
+        gain_margin=gain_margin,
+        phase_crossover_hz=phase_crossover / (2 * math.pi),
+        closed_loop_stable=max_pole < 1.0,
+        max_pole_magnitude=max_pole,
+    )

@@ -1,0 +1,53 @@
+"""A sequence of fourth-order point-to-point tasks: move, then dwell (settle), task after task."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ffopt.reference.base import ReferenceSignal
+from ffopt.reference.profile import Limits, fourth_order_profile
+
+
+@dataclass(frozen=True)
+class Move:
+    """One task: a move of ``distance`` [m] within ``limits``, then ``dwell`` [s] at rest."""
+
+    distance: float
+    limits: Limits
+    dwell: float
+
+
+@dataclass(frozen=True)
+class PointToPointSequence:
+    """``tasks`` moves taken cyclically from ``moves``; with ``alternate`` every other move is
+    reversed so that the stage goes back and forth (the paper's Fig. 5)."""
+
+    moves: tuple[Move, ...]
+    tasks: int
+    alternate: bool = True
+    start: float = 0.0
+
+    def task_moves(self) -> list[tuple[float, Move]]:
+        """(signed distance, move) of each task."""
+        out = []
+        for j in range(self.tasks):
+            move = self.moves[j % len(self.moves)]
+            sign = -1.0 if (self.alternate and j % 2 == 1) else 1.0
+            out.append((sign * move.distance, move))
+        return out
+
+    def sample(self, sample_time: float) -> ReferenceSignal:
+        pieces = []
+        starts = [0]
+        position = self.start
+        for distance, move in self.task_moves():
+            profile = fourth_order_profile(distance, move.limits, sample_time)
+            n = round(profile.duration / sample_time) + round(move.dwell / sample_time)
+            n = max(n, 1)
+            t = np.arange(n) * sample_time
+            pieces.append(position + profile.evaluate(t)[0])
+            position += distance
+            starts.append(starts[-1] + n)
+        return ReferenceSignal(np.concatenate(pieces), np.asarray(starts, dtype=np.int64))

@@ -1,0 +1,148 @@
+"""Time-optimal fourth-order (snap-limited) point-to-point profiles.
+
+Reimplemented from the closed form of Lambrechts, Boerlage & Steinbuch (2005), ref. [1] of the
+paper: a symmetric profile of piecewise-constant snap with phase durations ``t1`` (constant
+snap), ``t2`` (constant jerk), ``t3`` (constant acceleration) and ``t4`` (constant velocity),
+total duration ``8 t1 + 4 t2 + 2 t3 + t4``.  With the peak values
+
+    j = s t1,   a = j (t1 + t2),   v = a (2 t1 + t2 + t3),   x = v (4 t1 + 2 t2 + t3 + t4)
+
+each duration is the largest one that respects every bound, found in the order t1, t2, t3, t4.
+For discrete time every duration is rounded up to a whole number of samples and the snap is
+recomputed from ``x`` so that the distance is reached exactly; because every factor above grows
+with rounding, the recomputed jerk, acceleration and velocity stay within their bounds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import optimize
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Bounds on |velocity| [m/s], |acceleration| [m/s^2], |jerk| [m/s^3], |snap| [m/s^4]."""
+
+    velocity: float
+    acceleration: float
+    jerk: float
+    snap: float
+
+
+@dataclass(frozen=True)
+class FourthOrderProfile:
+    """A rest-to-rest move over ``distance`` (sign gives direction), described by its phases."""
+
+    distance: float
+    t1: float
+    t2: float
+    t3: float
+    t4: float
+    snap: float  # peak |snap| actually used (after discrete rounding)
+
+    @property
+    def duration(self) -> float:
+        return 8 * self.t1 + 4 * self.t2 + 2 * self.t3 + self.t4
+
+    @property
+    def peaks(self) -> dict[str, float]:
+        """Peak |jerk|, |acceleration|, |velocity| reached."""
+        j = self.snap * self.t1
+        a = j * (self.t1 + self.t2)
+        v = a * (2 * self.t1 + self.t2 + self.t3)
+        return {"snap": self.snap, "jerk": j, "acceleration": a, "velocity": v}
+
+    def _segments(self) -> tuple[np.ndarray, np.ndarray]:
+        """Durations and snap values of the 15 constant-snap segments."""
+        t1, t2, t3, t4 = self.t1, self.t2, self.t3, self.t4
+        half_d = [t1, t2, t1, t3, t1, t2, t1]
+        half_s = [1, 0, -1, 0, -1, 0, 1]
+        durations = np.array([*half_d, t4, *half_d])
+        snaps = np.array([*half_s, 0, *(-s for s in half_s)], dtype=float)
+        return durations, snaps * self.snap * math.copysign(1.0, self.distance)
+
+    def evaluate(self, t: np.ndarray) -> np.ndarray:
+        """``[position, velocity, acceleration, jerk]`` at times ``t`` (shape (4, len(t))).
+
+        Exact piecewise-polynomial integration of the snap; before 0 the move is at rest at
+        0, after ``duration`` at rest at ``distance``.
+        """
+        t = np.asarray(t, dtype=float)
+        durations, snaps = self._segments()
+        starts = np.concatenate([[0.0], np.cumsum(durations)])
+        # state [x, v, a, j] at the start of each segment
+        state = np.zeros((starts.size, 4))
+        for i, (d, s) in enumerate(zip(durations, snaps, strict=True)):
+            x, v, a, j = state[i]
+            state[i + 1] = [
+                x + v * d + a * d**2 / 2 + j * d**3 / 6 + s * d**4 / 24,
+                v + a * d + j * d**2 / 2 + s * d**3 / 6,
+                a + j * d + s * d**2 / 2,
+                j + s * d,
+            ]
+        seg = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, durations.size - 1)
+        tau = np.clip(t - starts[seg], 0.0, durations[seg])
+        x0, v0, a0, j0 = state[seg].T
+        s = snaps[seg]
+        out = np.array(
+            [
+                x0 + v0 * tau + a0 * tau**2 / 2 + j0 * tau**3 / 6 + s * tau**4 / 24,
+                v0 + a0 * tau + j0 * tau**2 / 2 + s * tau**3 / 6,
+                a0 + j0 * tau + s * tau**2 / 2,
+                j0 + s * tau,
+            ]
+        )
+        out[:, t <= 0.0] = np.array([0.0, 0.0, 0.0, 0.0])[:, None]
+        out[:, t >= self.duration] = np.array([self.distance, 0.0, 0.0, 0.0])[:, None]
+        return out
+
+
+def _continuous_timing(x: float, lim: Limits) -> tuple[float, float, float, float]:
+    s, jm, am, vm = lim.snap, lim.jerk, lim.acceleration, lim.velocity
+    # t1: constant-snap phase, limited by jerk, acceleration, velocity and distance (t2=t3=t4=0)
+    t1 = min(jm / s, math.sqrt(am / s), (vm / (2 * s)) ** (1 / 3), (x / (8 * s)) ** 0.25)
+    j = s * t1
+    # t2: constant jerk; acceleration bound, velocity bound (t3 = 0), distance bound (t3 = t4 = 0)
+    t2_acc = am / j - t1
+    t2_vel = (-3 * t1 + math.sqrt(t1**2 + 4 * vm / j)) / 2
+    # x = 2 j (t1 + t2) (2 t1 + t2)^2 is increasing in t2 and <= x at t2 = 0 by the t1 choice
+    def dist2(t2):
+        return 2 * j * (t1 + t2) * (2 * t1 + t2) ** 2 - x
+
+    hi = max(t2_acc, t2_vel, 1e-12)
+    t2_dist = optimize.brentq(dist2, 0.0, hi) if dist2(0.0) < 0 < dist2(hi) else hi
+    t2 = max(0.0, min(t2_acc, t2_vel, t2_dist))
+    a = j * (t1 + t2)
+    # t3: constant acceleration; velocity bound, distance bound (t4 = 0)
+    c1 = 2 * t1 + t2
+    t3_vel = vm / a - c1
+    t3_dist = (-3 * c1 + math.sqrt(c1**2 + 4 * x / a)) / 2
+    t3 = max(0.0, min(t3_vel, t3_dist))
+    v = a * (c1 + t3)
+    # t4: constant velocity covers the rest of the distance
+    t4 = max(0.0, x / v - (4 * t1 + 2 * t2 + t3))
+    return t1, t2, t3, t4
+
+
+def fourth_order_profile(
+    distance: float, limits: Limits, sample_time: float | None = None
+) -> FourthOrderProfile:
+    """The time-optimal profile for ``distance`` within ``limits``.
+
+    With ``sample_time`` every phase lasts a whole number of samples (rounded up) and the snap
+    is lowered so that ``distance`` is met exactly (Lambrechts et al., discrete-time rounding).
+    """
+    x = abs(float(distance))
+    if x == 0.0:
+        return FourthOrderProfile(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    t1, t2, t3, t4 = _continuous_timing(x, limits)
+    snap = limits.snap
+    if sample_time is not None:
+        # round up; 1e-9 guards values that are whole numbers of samples up to round-off
+        t1, t2, t3, t4 = (math.ceil(ti / sample_time - 1e-9) * sample_time for ti in (t1, t2, t3, t4))
+        t1 = max(t1, sample_time)
+        snap = x / (t1 * (t1 + t2) * (2 * t1 + t2 + t3) * (4 * t1 + 2 * t2 + t3 + t4))
+    return FourthOrderProfile(float(distance), t1, t2, t3, t4, snap)

@@ -1,0 +1,15 @@
+"""The closed loop of Figs. 1-2: preparation, the compiled per-sample kernel, results."""
+
+from ffopt.simulation.experiment import Experiment, PreparedLoop, prepare
+from ffopt.simulation.results import RunResult, TaskSummary
+from ffopt.simulation.run import noise_signal, simulate
+
+__all__ = [
+    "Experiment",
+    "PreparedLoop",
+    "RunResult",
+    "TaskSummary",
+    "noise_signal",
+    "prepare",
+    "simulate",
+]

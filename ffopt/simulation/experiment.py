@@ -1,0 +1,147 @@
+"""An experiment (what the user asked for) and its prepared loop (what gets simulated)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import signal
+
+from ffopt.errors import InputError, RunFailure
+from ffopt.estimators.base import Estimator, EstimatorCode
+from ffopt.feedforward import (
+    BasisFunction,
+    FeedforwardDesign,
+    basis_matrix,
+    normalized_plant,
+    true_parameter,
+)
+from ffopt.lti import DiscreteTF, LoopMargins, loop_margins
+from ffopt.reference.base import Reference, ReferenceSignal
+from ffopt.systems.base import LinearSystem
+from ffopt.systems.zero import NoFeedback
+
+#: ``shaper`` value meaning C_r = B, the normalised plant numerator (Definition 2).
+PLANT_NUMERATOR = "plant_numerator"
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """A fully specified run; built from the resolved config, nothing else."""
+
+    name: str
+    seed: int
+    sample_time: float
+    plant: LinearSystem
+    feedback: LinearSystem
+    basis: tuple[BasisFunction, ...]
+    shaper: str | tuple[float, ...]
+    theta_init: tuple[float, ...]
+    reference: Reference
+    noise_variance: float
+    estimator: Estimator
+
+
+@dataclass(frozen=True)
+class PreparedLoop:
+    """Discrete models, feedforward, sampled reference and loop analysis of an experiment."""
+
+    experiment: Experiment
+    plant: DiscreteTF
+    feedback: DiscreteTF
+    feedforward: FeedforwardDesign
+    reference: ReferenceSignal
+    r_shaped: np.ndarray  # C_r r
+    r_basis: np.ndarray  # (N, n_a): Psi(q) r
+    margins: LoopMargins | None  # None in open loop
+    open_loop: bool
+
+    @property
+    def n_samples(self) -> int:
+        return self.reference.r.size
+
+    @property
+    def n_params(self) -> int:
+        return self.feedforward.basis.shape[0]
+
+
+def _shaper(experiment: Experiment, plant: DiscreteTF) -> tuple[np.ndarray, np.ndarray | None]:
+    """Shaper coefficients and the plant denominator matching it (None if no theta0 exists)."""
+    try:
+        b_norm, a_norm = normalized_plant(plant)
+    except ValueError as exc:
+        if experiment.shaper == PLANT_NUMERATOR:
+            raise InputError(f"feedforward.shaper: {exc}") from None
+        b_norm = a_norm = None
+    if experiment.shaper == PLANT_NUMERATOR:
+        return b_norm, a_norm
+    shaper = np.asarray(experiment.shaper, dtype=float)
+    if b_norm is None:
+        return shaper, None
+    # C_ff C_r^-1 = P^-1 has a polynomial solution iff C_r = c B; then C_ff = c A.
+    n = max(shaper.size, b_norm.size)
+    s, b = np.pad(shaper, (0, n - shaper.size)), np.pad(b_norm, (0, n - b_norm.size))
+    c = float(s @ b / (b @ b))
+    if np.allclose(s, c * b, rtol=1e-10, atol=1e-14 * np.max(np.abs(s))):
+        return shaper, c * a_norm
+    return shaper, None
+
+
+def prepare(experiment: Experiment) -> PreparedLoop:
+    """Discretise, build the feedforward, sample the reference and check the loop.
+
+    Raises :class:`InputError` for inconsistent models and :class:`RunFailure` for an unstable
+    closed loop.
+    """
+    ts = experiment.sample_time
+    plant = experiment.plant.discretize(ts)
+    if not plant.strictly_proper:
+        raise InputError(
+            "plant: the discrete plant must be strictly proper (num[0] == 0): the loop computes "
+            "y(k) before u(k)"
+        )
+    feedback = experiment.feedback.discretize(ts)
+    open_loop = isinstance(experiment.feedback, NoFeedback)
+    shaper, denominator = _shaper(experiment, plant)
+    basis = basis_matrix(experiment.basis, ts)
+    theta_init = np.asarray(experiment.theta_init, dtype=float)
+    if theta_init.size != basis.shape[0]:
+        raise InputError(
+            f"feedforward.theta_init: {theta_init.size} values for {basis.shape[0]} basis functions"
+        )
+    if experiment.estimator.code != EstimatorCode.NONE and shaper[0] != 0.0:
+        raise InputError(
+            "feedforward.shaper: the first coefficient must be 0 when estimating, since "
+            "ubar(k) = B(q) u(k) may use past inputs only"
+        )
+    theta_true = None if denominator is None else true_parameter(denominator, basis)
+    design = FeedforwardDesign(
+        shaper=shaper,
+        basis=basis,
+        basis_names=tuple(b.name for b in experiment.basis),
+        theta_init=theta_init,
+        theta_true=theta_true,
+    )
+    reference = experiment.reference.sample(ts)
+    r = reference.r
+    r_shaped = signal.lfilter(shaper, [1.0], r)
+    r_basis = np.stack([signal.lfilter(row, [1.0], r) for row in basis], axis=1)
+    margins = None
+    if not open_loop:
+        margins = loop_margins(plant, feedback)
+        if not margins.closed_loop_stable:
+            raise RunFailure(
+                "the closed loop is unstable: largest closed-loop pole magnitude "
+                f"{margins.max_pole_magnitude:.6g} >= 1 (check plant and feedback)"
+            )
+    return PreparedLoop(
+        experiment=experiment,
+        plant=plant,
+        feedback=feedback,
+        feedforward=design,
+        reference=reference,
+        r_shaped=np.ascontiguousarray(r_shaped),
+        r_basis=np.ascontiguousarray(r_basis),
+        margins=margins,
+        open_loop=open_loop,
+    )

@@ -1,0 +1,55 @@
+"""Results of one run as small objects with named fields."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ffopt.simulation.experiment import PreparedLoop
+
+
+@dataclass(frozen=True)
+class TaskSummary:
+    """Per-task results, arrays over tasks.
+
+    ``theta`` (n_tasks, n_a): online, theta at the task's last sample; batch, the least-squares
+    estimate from that task's data (used during the next task).  ``flags``: bit 1, batch
+    ``Phi^T Phi`` singular (previous estimate kept); bit 2, online initial window still open.
+    """
+
+    theta: np.ndarray
+    rms_error: np.ndarray
+    max_error: np.ndarray
+    flags: np.ndarray
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """Every signal of a run (NOTES section 1 names), with its prepared loop.
+
+    ``failed_at`` is the sample index of the first non-finite value, or None.
+    """
+
+    loop: PreparedLoop
+    t: np.ndarray
+    r: np.ndarray
+    r_shaped: np.ndarray
+    u: np.ndarray
+    u_ff: np.ndarray
+    u_fb: np.ndarray
+    y0: np.ndarray
+    y_m: np.ndarray
+    v: np.ndarray
+    theta: np.ndarray  # (N, n_a), parameter in use at each sample
+    covariance_diagonal: np.ndarray  # (N, n_a), online mode
+    phi: np.ndarray  # (N, n_a)
+    ubar: np.ndarray  # (N,)
+    task: np.ndarray  # (N,) task index per sample
+    tasks: TaskSummary
+    failed_at: int | None
+
+    @property
+    def error(self) -> np.ndarray:
+        """Positioning error ``r_s - y0`` (paper eq. 3, Fig. 5)."""
+        return self.r_shaped - self.y0

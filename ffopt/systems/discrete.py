@@ -1,0 +1,18 @@
+"""A transfer function given directly in powers of ``q^-1``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ffopt.lti import DiscreteTF
+
+
+@dataclass(frozen=True)
+class DiscreteTransferFunction:
+    """``num[i]``, ``den[i]`` multiply ``q^-i``; used as given at any sample time."""
+
+    num: tuple[float, ...]
+    den: tuple[float, ...]
+
+    def discretize(self, sample_time: float) -> DiscreteTF:
+        return DiscreteTF(self.num, self.den, sample_time)

@@ -1,0 +1,19 @@
+"""Rigid-body mass ``P(s) = 1 / (m s^2)``, the paper's case-study plant (Section IV.A)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ffopt.lti import DiscreteTF
+
+
+@dataclass(frozen=True)
+class RigidBodyMass:
+    """A free mass ``m`` [kg]; force in, position out."""
+
+    mass: float
+
+    def discretize(self, sample_time: float) -> DiscreteTF:
+        """ZOH-exact sampling, paper eq. (37): ``Ts^2/2 (q^-1 + q^-2) / (m (1 - 2q^-1 + q^-2))``."""
+        gain = sample_time**2 / (2.0 * self.mass)
+        return DiscreteTF([0.0, gain, gain], [1.0, -2.0, 1.0], sample_time)
