@@ -1,0 +1,149 @@
+"""HDF5 result files: the only module that touches h5py.
+
+Every file is written atomically (NOTES section 5): into a temporary file in the same folder,
+closed, fsync'ed and renamed over the target with :func:`os.replace`.  A killed process leaves
+either the old file or the new one, never a broken one, and an existing file is replaced only
+with ``force``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from ffopt import __version__
+from ffopt.errors import InputError
+from ffopt.simulation.results import RunResult
+
+
+def check_writable(path: Path, force: bool) -> None:
+    """Refuse to replace an existing result unless ``force`` (exit status 2)."""
+    if path.exists() and not force:
+        raise InputError(f"{path}: already exists; pass --force to overwrite it")
+    if path.exists() and path.is_dir():
+        raise InputError(f"{path}: is a directory")
+
+
+@contextlib.contextmanager
+def atomic_h5(path: Path, force: bool = False) -> Iterator[h5py.File]:
+    """Yield an open HDF5 file that appears at ``path`` only when the block succeeds."""
+    path = Path(path)
+    check_writable(path, force)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        with h5py.File(tmp, "w") as f:
+            yield f
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+        dir_fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def _write_model(group: h5py.Group, result: RunResult) -> None:
+    loop = result.loop
+    ff = loop.feedforward
+    group["plant_num"] = loop.plant.num
+    group["plant_den"] = loop.plant.den
+    group["feedback_num"] = loop.feedback.num
+    group["feedback_den"] = loop.feedback.den
+    group["shaper"] = ff.shaper
+    group["basis"] = ff.basis
+    group.attrs["basis_names"] = list(ff.basis_names)
+    group.attrs["sample_time"] = loop.experiment.sample_time
+    group.attrs["open_loop"] = loop.open_loop
+    if ff.theta_true is not None:
+        group["theta_true"] = ff.theta_true.theta
+        group.attrs["theta_true_exact"] = ff.theta_true.exact
+        group.attrs["theta_true_relative_residual"] = ff.theta_true.relative_residual
+    if loop.margins is not None:
+        m = loop.margins
+        for name in (
+            "crossover_hz",
+            "phase_margin_deg",
+            "gain_margin",
+            "phase_crossover_hz",
+            "max_pole_magnitude",
+        ):
+            group.attrs[name] = getattr(m, name)
+
+
+def write_run(path: Path, result: RunResult, config_yaml: str, force: bool = False) -> None:
+    """Write every signal of a run (layout in the README)."""
+    with atomic_h5(path, force) as f:
+        f.attrs["kind"] = "run"
+        f.attrs["config"] = config_yaml
+        f.attrs["ffopt_version"] = __version__
+        f.attrs["numpy_version"] = np.__version__
+        f.attrs["name"] = result.loop.experiment.name
+        f.attrs["estimator"] = result.loop.experiment.estimator.label
+        f.attrs["status"] = "ok" if result.failed_at is None else "diverged"
+        f.attrs["failed_at"] = -1 if result.failed_at is None else result.failed_at
+        sig = f.create_group("signals")
+        for name in ("t", "r", "r_shaped", "u", "u_ff", "u_fb", "y0", "y_m", "v", "error"):
+            sig[name] = getattr(result, name)
+        sig["theta"] = result.theta
+        sig["task"] = result.task
+        if result.loop.experiment.estimator.code != 0:
+            sig["phi"] = result.phi
+            sig["ubar"] = result.ubar
+        if result.loop.experiment.estimator.code == 2:
+            sig["covariance_diagonal"] = result.covariance_diagonal
+        _write_model(f.create_group("model"), result)
+        tasks = f.create_group("tasks")
+        tasks["theta"] = result.tasks.theta
+        tasks["rms_error"] = result.tasks.rms_error
+        tasks["max_error"] = result.tasks.max_error
+        tasks["flags"] = result.tasks.flags
+        tasks["start"] = result.loop.reference.task_starts[:-1]
+
+
+def file_kind(path: Path) -> str:
+    """The ``kind`` attribute of a result file; :class:`InputError` if it is not one."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: file not found")
+    try:
+        with h5py.File(path, "r") as f:
+            kind = f.attrs.get("kind")
+    except OSError:
+        raise InputError(f"{path}: not an HDF5 file") from None
+    if kind is None:
+        raise InputError(f"{path}: not an ffopt result file (no 'kind' attribute)")
+    return str(kind)
+
+
+def read_groups(path: Path) -> dict:
+    """Everything in a result file as nested dicts of numpy arrays and attributes."""
+
+    def load(group):
+        out = {"attrs": {k: _plain(v) for k, v in group.attrs.items()}}
+        for key, item in group.items():
+            out[key] = load(item) if isinstance(item, h5py.Group) else item[()]
+        return out
+
+    with h5py.File(path, "r") as f:
+        return load(f)
+
+
+def _plain(value):
+    if isinstance(value, bytes):
+        return value.decode()
+    if isinstance(value, np.ndarray) and value.dtype.kind in "OS":
+        return [v.decode() if isinstance(v, bytes) else v for v in value]
+    return value
