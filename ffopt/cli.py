@@ -94,18 +94,18 @@ def print_loop_summary(loop) -> None:
 def print_task_table(result) -> None:
     tt = result.loop.feedforward.theta_true
     table = Table(title="per task", title_justify="left")
-    for col in ("task", "theta", "theta0", "relative bias", "RMS error [m]", "max error [m]", ""):
-        table.add_column(col, justify="right" if col not in ("", "task") else "left")
+    for col in ("task", "theta", "theta0", "relative bias", "RMS error [m]", "max error [m]"):
+        table.add_column(col, justify="left" if col == "task" else "right")
+    notes = []
     for j in range(result.tasks.theta.shape[0]):
         theta = result.tasks.theta[j]
         theta0 = _fmt(tt.theta) if tt is not None else "-"
         bias = _fmt((theta - tt.theta) / tt.theta) if tt is not None else "-"
         flags = result.tasks.flags[j]
-        note = []
         if flags & 1:
-            note.append("Phi'Phi singular: previous estimate kept")
+            notes.append(f"task {j + 1}: Phi'Phi singular (no excitation): previous estimate kept")
         if flags & 2:
-            note.append("initial window still open")
+            notes.append(f"task {j + 1}: the initial window is still open (no excitation yet)")
         table.add_row(
             str(j + 1),
             _fmt(theta),
@@ -113,9 +113,10 @@ def print_task_table(result) -> None:
             bias,
             f"{result.tasks.rms_error[j]:.3e}",
             f"{result.tasks.max_error[j]:.3e}",
-            "; ".join(note),
         )
     console.print(table)
+    for note in notes:
+        console.print(f"[yellow]note[/yellow]: {note}")
 
 
 @app.command()

@@ -161,7 +161,9 @@ def loop_margins(plant: DiscreteTF, controller: DiscreteTF, points: int = 20000)
         crossing = crossing[omega[crossing + 1] > crossover]
     if crossing.size:
         i = crossing[0]
-        level = math.floor(shifted[i + 1]) if shifted[i + 1] > shifted[i] else math.floor(shifted[i])
+        level = (
+            math.floor(shifted[i + 1]) if shifted[i + 1] > shifted[i] else math.floor(shifted[i])
+        )
 
         def phase_at(w):
             exact = np.angle(loop(w))

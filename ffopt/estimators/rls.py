@@ -121,7 +121,11 @@ class RLSFilter:
 
     def update(self, phi: np.ndarray, ubar: float) -> np.ndarray:
         self.theta, self.P = rls_update(
-            self.theta, self.P, np.asarray(phi, float), ubar, self.forgetting,
+            self.theta,
+            self.P,
+            np.asarray(phi, float),
+            ubar,
+            self.forgetting,
             self.covariance_limit,
         )
         return self.theta

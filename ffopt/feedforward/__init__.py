@@ -1,4 +1,4 @@
-"""Feedforward parameterisation (paper Definition 2): input shaper C_r = B and C_ff = Psi^T theta."""
+"""Feedforward parameterisation (Definition 2): input shaper C_r = B, C_ff = Psi^T theta."""
 
 from ffopt.feedforward.basis import BasisFunction, DifferenceBasis, PolynomialBasis, basis_matrix
 from ffopt.feedforward.parameterization import (

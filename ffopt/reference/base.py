@@ -10,7 +10,10 @@ import numpy as np
 
 @dataclass(frozen=True)
 class ReferenceSignal:
-    """``r`` (N,) and ``task_starts`` (n_tasks + 1,): task j is ``r[task_starts[j]:task_starts[j+1]]``."""
+    """``r`` (N,) and ``task_starts`` (n_tasks + 1,).
+
+    Task j is ``r[task_starts[j]:task_starts[j + 1]]``.
+    """
 
     r: np.ndarray
     task_starts: np.ndarray

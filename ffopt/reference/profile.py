@@ -108,12 +108,18 @@ def _continuous_timing(x: float, lim: Limits) -> tuple[float, float, float, floa
     # t2: constant jerk; acceleration bound, velocity bound (t3 = 0), distance bound (t3 = t4 = 0)
     t2_acc = am / j - t1
     t2_vel = (-3 * t1 + math.sqrt(t1**2 + 4 * vm / j)) / 2
+
     # x = 2 j (t1 + t2) (2 t1 + t2)^2 is increasing in t2 and <= x at t2 = 0 by the t1 choice
     def dist2(t2):
         return 2 * j * (t1 + t2) * (2 * t1 + t2) ** 2 - x
 
-    hi = max(t2_acc, t2_vel, 1e-12)
-    t2_dist = optimize.brentq(dist2, 0.0, hi) if dist2(0.0) < 0 < dist2(hi) else hi
+    hi = max(t2_acc, t2_vel, 0.0)
+    if dist2(0.0) >= 0.0:  # t1 was already distance-limited
+        t2_dist = 0.0
+    elif dist2(hi) <= 0.0:  # the distance bound is not active before the others
+        t2_dist = hi
+    else:
+        t2_dist = optimize.brentq(dist2, 0.0, hi, xtol=1e-15, rtol=1e-15)
     t2 = max(0.0, min(t2_acc, t2_vel, t2_dist))
     a = j * (t1 + t2)
     # t3: constant acceleration; velocity bound, distance bound (t4 = 0)
@@ -142,7 +148,9 @@ def fourth_order_profile(
     snap = limits.snap
     if sample_time is not None:
         # round up; 1e-9 guards values that are whole numbers of samples up to round-off
-        t1, t2, t3, t4 = (math.ceil(ti / sample_time - 1e-9) * sample_time for ti in (t1, t2, t3, t4))
+        t1, t2, t3, t4 = (
+            math.ceil(ti / sample_time - 1e-9) * sample_time for ti in (t1, t2, t3, t4)
+        )
         t1 = max(t1, sample_time)
         snap = x / (t1 * (t1 + t2) * (2 * t1 + t2 + t3) * (4 * t1 + 2 * t2 + t3 + t4))
     return FourthOrderProfile(float(distance), t1, t2, t3, t4, snap)

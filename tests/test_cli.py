@@ -1,0 +1,205 @@
+"""The command line through typer's CliRunner: outputs, overwrites, and every bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from ffopt.cli import app
+from tests.conftest import PAPER
+
+runner = CliRunner()
+
+
+def invoke(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def write_config(tmp_path: Path, text: str, name="c.yaml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def paper_text(**replace) -> str:
+    text = PAPER.read_text()
+    for old, new in replace.items():
+        assert old in text
+        text = text.replace(old, new)
+    return text
+
+
+def test_run_writes_the_contract_layout(tmp_path):
+    out = tmp_path / "paper.h5"
+    res = invoke("run", PAPER, "--out", out)
+    assert res.exit_code == 0, res.output
+    assert "crossover 5.199 Hz" in res.output and "per task" in res.output
+    with h5py.File(out) as f:
+        assert f.attrs["kind"] == "run"
+        assert yaml.safe_load(f.attrs["config"])["name"] == "paper"
+        assert "ffopt_version" in f.attrs
+        sig = f["signals"]
+        n = sig["t"].shape[0]
+        for name in ("t", "r", "r_shaped", "u", "u_ff", "u_fb", "y0", "y_m", "v", "error",
+                     "task", "covariance_diagonal"):  # fmt: skip
+            assert sig[name].shape[0] == n
+        assert sig["theta"].shape == (n, 1)
+        np.testing.assert_allclose(sig["error"][()], sig["r_shaped"][()] - sig["y0"][()])
+        np.testing.assert_allclose(sig["u"][()], sig["u_ff"][()] + sig["u_fb"][()])
+        model = f["model"]
+        for name in ("plant_num", "plant_den", "feedback_num", "feedback_den", "shaper"):
+            assert model[name].ndim == 1
+        assert model["basis"].shape == (1, 3)
+        np.testing.assert_allclose(model["theta_true"][()], [2.0])
+        np.testing.assert_allclose(model["shaper"][()], [0, 0.5, 0.5])
+        tasks = f["tasks"]
+        assert tasks["theta"].shape == (8, 1)
+        assert tasks["rms_error"].shape == tasks["max_error"].shape == (8,)
+        assert abs(tasks["theta"][0, 0] - 2.0) < 2e-6
+
+
+def test_resolved_config_reproduces_the_run(tmp_path):
+    a, b = tmp_path / "a.h5", tmp_path / "b.h5"
+    assert invoke("run", PAPER, "-o", a, "--set", "noise.variance=1e-13", "-q").exit_code == 0
+    with h5py.File(a) as f:
+        resolved = write_config(tmp_path, f.attrs["config"], "resolved.yaml")
+        y_a = f["signals/y_m"][()]
+    assert invoke("run", resolved, "-o", b, "-q").exit_code == 0
+    with h5py.File(b) as f:
+        np.testing.assert_array_equal(f["signals/y_m"][()], y_a)
+
+
+def test_existing_output_is_not_overwritten_without_force(tmp_path):
+    out = tmp_path / "x.h5"
+    out.write_bytes(b"precious")
+    res = invoke("run", PAPER, "-o", out, "-q")
+    assert res.exit_code == 2
+    assert "already exists" in res.output and "--force" in res.output
+    assert out.read_bytes() == b"precious"
+    assert invoke("run", PAPER, "-o", out, "-q", "--force").exit_code == 0
+    with h5py.File(out) as f:
+        assert f.attrs["kind"] == "run"
+    assert not list(tmp_path.glob(".*tmp"))  # no temporary file left behind
+
+
+def test_set_overrides_any_key(tmp_path):
+    out = tmp_path / "b.h5"
+    overrides = ["noise.variance=0", "estimator.mode=batch", "feedforward.theta_init=[2.0]"]
+    res = invoke("run", PAPER, "-o", out, "-q", *(x for o in overrides for x in ("--set", o)))
+    assert res.exit_code == 0, res.output
+    with h5py.File(out) as f:
+        cfg = yaml.safe_load(f.attrs["config"])
+        assert cfg["estimator"]["mode"] == "batch"
+        assert f["signals/theta"][0, 0] == 2.0
+        assert np.max(np.abs(f["signals/error"][()])) < 1e-12  # exact feedforward from the start
+
+
+def test_default_output_goes_under_runs(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    res = invoke("run", PAPER, "-q")
+    assert res.exit_code == 0
+    files = list((tmp_path / "runs").glob("paper-*.h5"))
+    assert len(files) == 1
+    assert invoke("run", PAPER, "-q").exit_code == 0  # a second run never overwrites the first
+    assert len(list((tmp_path / "runs").glob("paper-*.h5"))) == 2
+
+
+BAD = {
+    "unknown key": (dict(replace={"  mass: 2.0": "  mass: 2.0\n  colour: red"}),
+                    r"c.yaml:12: plant.colour: Extra inputs are not permitted"),
+    "wrong type": (dict(replace={"tasks: 8": "tasks: eight"}),
+                   "c.yaml:8: tasks: Input should be a valid integer"),
+    "negative variance": (dict(replace={"variance: 0.0": "variance: -1.0e-13"}),
+                          "noise.variance: Input should be greater than or equal to 0"),
+    "forgetting above one": (dict(replace={"forgetting: 1.0": "forgetting: 1.5"}),
+                             "estimator.forgetting: Input should be less than or equal to 1"),
+    "basis and theta_init lengths": (dict(replace={"theta_init: [0.0]": "theta_init: [0.0, 1.0]"}),
+                                     "feedforward.theta_init: has 2 values but"),
+    # PyYAML notices the unclosed flow sequence on the next line
+    "yaml syntax": (dict(replace={"tasks: 8": "tasks: [8"}), "c.yaml:9: (yaml)"),
+    "bad estimator mode": (dict(replace={"mode: online": "mode: sometimes"}),
+                           "estimator.mode: Input should be 'none', 'batch' or 'online'"),
+    "bad plant kind": (dict(replace={"kind: mass": "kind: spring"}), "plant: Input tag 'spring'"),
+    "improper plant": (dict(replace={"kind: mass\n  mass: 2.0":
+                                     "kind: discrete\n  num: [1.0, 1.0]\n  den: [1.0, -1.0]"}),
+                       "plant.num: the discrete plant must be strictly proper"),
+    "bad basis name": (dict(replace={"basis: [acceleration]": "basis: [accel]"}),
+                       "feedforward.basis.0: must be one of position"),
+    # a missing key is reported at the mapping that lacks it (the document starts on line 5)
+    "missing key": (dict(replace={"seed: 20190701\n": ""}), "c.yaml:5: seed: Field required"),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_bad_config_exits_2_with_file_line_path_message(tmp_path, case):
+    spec, expected = BAD[case]
+    path = write_config(tmp_path, paper_text(**spec["replace"]))
+    for command in ("run", "validate"):
+        res = (
+            invoke(command, path, "-o", tmp_path / "o.h5")
+            if command == "run"
+            else invoke(command, path)
+        )
+        assert res.exit_code == 2, res.output
+        assert expected in res.output, res.output
+        assert "Traceback" not in res.output
+    assert not (tmp_path / "o.h5").exists()
+
+
+def test_every_problem_gets_its_own_line(tmp_path):
+    text = paper_text(**{"variance: 0.0": "variance: -1.0", "forgetting: 1.0": "forgetting: 2"})
+    res = invoke("validate", write_config(tmp_path, text))
+    assert res.exit_code == 2
+    lines = [ln for ln in res.output.splitlines() if ln.startswith("error:")]
+    assert len(lines) == 2
+    assert lines[0].startswith("error: ") and "c.yaml:31: noise.variance" in lines[0]
+
+
+def test_missing_file_and_bad_override_exit_2(tmp_path):
+    res = invoke("run", tmp_path / "nope.yaml")
+    assert res.exit_code == 2 and "nope.yaml: file not found" in res.output
+    res = invoke("validate", PAPER, "--set", "estimator.forgetting=0")
+    assert res.exit_code == 2
+    assert "--set estimator.forgetting: Input should be greater than 0" in res.output
+    res = invoke("validate", PAPER, "--set", "novalue")
+    assert res.exit_code == 2 and "expected dotted.key=value" in res.output
+
+
+def test_unstable_loop_exits_1(tmp_path):
+    text = paper_text(**{"num: [1.9e8, 2.9849e9]": "num: [-1.9e8, -2.9849e9]"})
+    res = invoke("run", write_config(tmp_path, text), "-o", tmp_path / "u.h5")
+    assert res.exit_code == 1
+    assert "closed loop is unstable" in res.output and "Traceback" not in res.output
+    assert not (tmp_path / "u.h5").exists()
+
+
+def test_diverging_run_exits_1_and_keeps_the_signals(tmp_path):
+    out = tmp_path / "d.h5"
+    res = invoke("run", PAPER, "-o", out, "-q", "--set", "feedforward.theta_init=[1.0e308]",
+                 "--set", "estimator.mode=none")  # fmt: skip
+    assert res.exit_code == 1
+    assert "diverged" in res.output and "at sample" in res.output
+    with h5py.File(out) as f:
+        assert f.attrs["status"] == "diverged" and f.attrs["failed_at"] > 0
+
+
+def test_singular_batch_says_so(tmp_path):
+    res = invoke("run", PAPER, "-o", tmp_path / "s.h5", "--set", "estimator.mode=batch",
+                 "--set", "reference.distance=0")  # fmt: skip
+    assert res.exit_code == 0
+    assert "singular" in res.output and "previous estimate kept" in res.output
+
+
+def test_schema_and_validate():
+    res = invoke("schema")
+    assert res.exit_code == 0
+    schema = json.loads(res.output)
+    assert "plant" in schema["properties"] and schema["additionalProperties"] is False
+    res = invoke("validate", PAPER)
+    assert res.exit_code == 0 and "valid" in res.output

@@ -1,0 +1,224 @@
+"""The closed loop against python-control (NOTES section 4) and the paper's claims."""
+
+from __future__ import annotations
+
+import control as ct
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from ffopt.estimators import BatchLeastSquares, NoEstimator, RecursiveLeastSquares, least_squares
+from ffopt.feedforward import DifferenceBasis, PolynomialBasis
+from ffopt.reference import Limits, Move, PointToPointSequence
+from ffopt.simulation import Experiment, noise_signal, prepare, simulate
+from ffopt.systems import (
+    ContinuousTransferFunction,
+    DiscreteTransferFunction,
+    NoFeedback,
+    RigidBodyMass,
+)
+from tests.conftest import paper_experiment
+
+TS = 1e-3
+C38 = ContinuousTransferFunction((1.9e8, 1.9e8 * 15.71), (1.0, 1.3e4, 3.2e6), "tustin")
+LIMITS = Limits(0.5, 10.0, 500.0, 5e4)
+
+
+def experiment(plant, feedback, basis, theta, estimator=None, variance=0.0, tasks=3, shaper=None):
+    return Experiment(
+        name="t",
+        seed=7,
+        sample_time=TS,
+        plant=plant,
+        feedback=feedback,
+        basis=tuple(basis),
+        shaper=shaper or "plant_numerator",
+        theta_init=tuple(theta),
+        reference=PointToPointSequence((Move(0.1, LIMITS, 0.2),), tasks),
+        noise_variance=variance,
+        estimator=estimator or NoEstimator(),
+    )
+
+
+def python_control_loop(loop, noise, u_ff):
+    """Independent simulation: ct.interconnect + ct.forced_response (NOTES section 4)."""
+    p, c = loop.plant, loop.feedback
+    n = max(p.num.size, p.den.size)
+    plant = ct.tf(np.pad(p.num, (0, n - p.num.size)), np.pad(p.den, (0, n - p.den.size)), TS,
+                  inputs="u", outputs="y0")  # fmt: skip
+    m = max(c.num.size, c.den.size)
+    ctrl = ct.tf(np.pad(c.num, (0, m - c.num.size)), np.pad(c.den, (0, m - c.den.size)), TS,
+                 inputs="e", outputs="ufb")  # fmt: skip
+    sum_e = ct.summing_junction(inputs=["rs", "-y0", "-v"], output="e")
+    sum_u = ct.summing_junction(inputs=["ufb", "uff"], output="u")
+    cl = ct.interconnect(
+        [ct.tf2ss(plant), ct.tf2ss(ctrl), sum_e, sum_u],
+        inplist=["rs", "v", "uff"],
+        outlist=["y0", "u"],
+    )
+    t = np.arange(loop.n_samples) * TS
+    resp = ct.forced_response(cl, T=t, U=np.vstack([loop.r_shaped, noise, u_ff]))
+    return resp.outputs[0], resp.outputs[1]
+
+
+CASES = {
+    "paper loop": (RigidBodyMass(2.0), C38, [DifferenceBasis("acceleration", 2)], [1.7]),
+    "mass-damper, zoh": (
+        ContinuousTransferFunction((1.0,), (1.5, 20.0, 0.0), "zoh"),
+        C38,
+        [DifferenceBasis("acceleration", 2), DifferenceBasis("velocity", 1)],
+        [1.2, 15.0],
+    ),
+    "discrete plant, lead-lag controller": (
+        DiscreteTransferFunction((0.0, 2e-7, 1.8e-7), (1.0, -1.9, 0.9)),
+        DiscreteTransferFunction((3000.0, -2900.0), (1.0, -0.6)),
+        [DifferenceBasis("acceleration", 2), PolynomialBasis("custom", (0.0, 1.0, -1.0))],
+        [0.5, 3.0],
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_closed_loop_agrees_with_python_control(case):
+    plant, feedback, basis, theta = CASES[case]
+    loop = prepare(experiment(plant, feedback, basis, theta))
+    noise = noise_signal(1e-12, loop.n_samples, 3)
+    ours = simulate(loop, noise=noise)
+    y0, u = python_control_loop(loop, noise, ours.u_ff)
+    np.testing.assert_allclose(ours.u_ff, loop.r_basis @ np.asarray(theta), rtol=1e-14)
+    scale_y, scale_u = np.max(np.abs(y0)), np.max(np.abs(u))
+    np.testing.assert_allclose(ours.y0, y0, rtol=0, atol=1e-10 * scale_y)
+    np.testing.assert_allclose(ours.u, u, rtol=0, atol=1e-10 * scale_u)
+
+
+def test_open_loop_is_the_plant_driven_by_feedforward():
+    loop = prepare(experiment(RigidBodyMass(2.0), NoFeedback(), [DifferenceBasis("a", 2)], [2.0]))
+    res = simulate(loop)
+    assert loop.margins is None
+    np.testing.assert_array_equal(res.u_fb, 0.0)
+    # exact feedforward in open loop: y0 follows the shaped reference (eq. 4)
+    np.testing.assert_allclose(res.y0, res.r_shaped, atol=1e-13)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    mass=st.floats(0.2, 20.0),
+    damping=st.floats(0.0, 50.0),
+    gain=st.floats(0.3, 3.0),
+    theta_scale=st.floats(0.0, 2.0),
+)
+def test_loop_agrees_with_python_control_over_random_plants(mass, damping, gain, theta_scale):
+    plant = ContinuousTransferFunction((1.0,), (mass, damping, 0.0), "zoh")
+    num = (gain * mass * 1e8, gain * mass * 1e8 * 15.71)
+    fb = ContinuousTransferFunction(num, (1.0, 1.3e4, 3.2e6), "tustin")
+    basis = [DifferenceBasis("acceleration", 2), DifferenceBasis("velocity", 1)]
+    try:
+        loop = prepare(experiment(plant, fb, basis, [theta_scale * mass, damping], tasks=1))
+    except Exception as exc:  # an unstable random loop is rejected before simulation
+        assert "unstable" in str(exc)
+        return
+    noise = noise_signal(1e-12, loop.n_samples, 5)
+    ours = simulate(loop, noise=noise)
+    y0, _ = python_control_loop(loop, noise, ours.u_ff)
+    np.testing.assert_allclose(ours.y0, y0, rtol=0, atol=1e-9 * np.max(np.abs(y0)))
+
+
+# ------------------------------------------------------------------ paper claims (Section IV)
+def test_noise_free_online_reaches_theta0_within_first_task_and_error_vanishes():
+    loop = prepare(paper_experiment())
+    res = simulate(loop)
+    theta0 = loop.feedforward.theta_true.theta
+    assert loop.feedforward.theta_true.exact
+    np.testing.assert_allclose(theta0, [2.0], rtol=1e-14)  # m0 = 2 (eq. 37)
+    first = res.task == 0
+    rel = np.abs(res.theta[first, 0] - 2.0) / 2.0
+    k = int(np.argmax(rel < 1e-6))
+    assert rel[k] < 1e-6 and k < first.sum() // 2  # within a fraction of the first task
+    assert np.all(rel[k:] < 1e-6)  # and stays there
+    # Corollary 1 / eq. (4): the positioning error vanishes once theta = theta0
+    peak_first = np.max(np.abs(res.error[first]))
+    later = np.max(np.abs(res.error[res.task >= 1]))
+    # what is left is proportional to theta - theta0 (~1e-8 relative with the ridge prior of
+    # p0 = 1e3): 1e-9 m against the 7.6e-5 m of the first task
+    assert later < 2e-5 * peak_first
+    assert np.all(np.diff(res.tasks.rms_error) < 0)  # keeps shrinking
+
+
+def test_noise_free_batch_is_exact_after_the_first_task():
+    loop = prepare(paper_experiment("estimator.mode=batch"))
+    res = simulate(loop)
+    np.testing.assert_allclose(res.tasks.theta[:, 0], 2.0, rtol=1e-10)
+    # during task 1 the feedforward is theta_init = 0; from task 2 on it is exact
+    assert np.all(res.theta[res.task == 0, 0] == 0.0)
+    assert res.tasks.rms_error[0] > 1e-3
+    assert np.all(res.tasks.rms_error[2:] < 1e-12)
+    # the kernel's normal equations agree with an lstsq oracle on the stored phi, ubar
+    first = res.task == 0
+    np.testing.assert_allclose(
+        least_squares(res.phi[first], res.ubar[first]), res.tasks.theta[0], rtol=1e-9
+    )
+
+
+def test_noise_biases_the_estimate_towards_zero():
+    # paper Section IV.C: with sigma_v^2 = 1e-13 the estimate does not converge to theta0
+    res = simulate(prepare(paper_experiment("noise.variance=1e-13")))
+    final = res.tasks.theta[-1, 0]
+    assert final < 2.0 * (1 - 0.02)
+    assert np.all(res.tasks.theta[:, 0] < 2.0)
+
+
+def test_online_initial_window_starts_from_the_window_least_squares():
+    loop = prepare(paper_experiment("estimator.initial_window=50"))
+    res = simulate(loop)
+    # phi is zero until the reference starts to bend the output: the window closes once
+    # Phi^T Phi is non-singular, and from there on theta is the least-squares estimate
+    moving = np.nonzero(res.theta[:, 0] != 0.0)[0][0]
+    assert moving >= 49
+    np.testing.assert_allclose(res.theta[moving:, 0], 2.0, rtol=1e-9)
+    assert res.covariance_diagonal[moving, 0] == pytest.approx(
+        1 / np.sum(res.phi[: moving + 1, 0] ** 2), rel=1e-9
+    )
+
+
+def test_online_rls_in_loop_equals_recursive_oracle_on_the_recorded_data():
+    res = simulate(prepare(paper_experiment("noise.variance=1e-13")))
+    # replay the recorded phi, ubar through the plain function: same theta to 1e-12
+    from ffopt.estimators import rls_update
+
+    theta, P = np.zeros(1), 1e3 * np.eye(1)
+    for k in range(0, res.phi.shape[0]):
+        theta, P = rls_update(theta, P, res.phi[k], res.ubar[k])
+    np.testing.assert_allclose(theta, res.theta[-1], rtol=1e-12)
+
+
+def test_batch_singular_task_keeps_previous_estimate():
+    exp = experiment(RigidBodyMass(2.0), C38, [DifferenceBasis("a", 2)], [1.0],
+                     estimator=BatchLeastSquares())  # fmt: skip
+    exp = Experiment(**{**exp.__dict__, "reference": PointToPointSequence(
+        (Move(0.0, LIMITS, 0.2),), 2)})  # fmt: skip
+    res = simulate(prepare(exp))
+    np.testing.assert_array_equal(res.tasks.theta[:, 0], [1.0, 1.0])
+    assert np.all(res.tasks.flags & 1)
+
+
+def test_forgetting_converges_and_bounds_the_covariance():
+    # beyond the paper: with lambda < 1 the estimate still converges and trace(P) <= trace(P0)
+    exp = paper_experiment("estimator.forgetting=0.995")
+    res = simulate(prepare(exp))
+    np.testing.assert_allclose(res.tasks.theta[:, 0], 2.0, rtol=1e-6)
+    assert np.all(res.covariance_diagonal <= 1e3 * (1 + 1e-12))
+
+
+def test_divergence_is_reported_with_sample_index():
+    exp = experiment(RigidBodyMass(2.0), C38, [DifferenceBasis("a", 2)], [1e308])
+    res = simulate(prepare(exp))
+    assert res.failed_at is not None and 0 < res.failed_at < res.t.size
+
+
+def test_rls_estimator_defaults():
+    est = RecursiveLeastSquares()
+    p0, lam, limit, window = est.kernel_arguments(2)
+    np.testing.assert_array_equal(p0, 1e3 * np.eye(2))
+    assert (lam, limit, window) == (1.0, np.inf, 0)
+    assert RecursiveLeastSquares(forgetting=0.99).kernel_arguments(2)[2] == 2e3

@@ -1,0 +1,74 @@
+"""Discretisation and loop analysis against NOTES section 3 and python-control."""
+
+from __future__ import annotations
+
+import control as ct
+import numpy as np
+import pytest
+
+from ffopt.lti import DiscreteTF, closed_loop_poles, continuous_to_discrete, loop_margins
+from ffopt.systems import ContinuousTransferFunction, RigidBodyMass
+
+TS = 1e-3
+# paper eq. (38)
+C38_NUM = (1.9e8, 1.9e8 * 15.71)
+C38_DEN = (1.0, 1.3e4, 3.2e6)
+
+
+def test_tustin_of_eq38_matches_notes():
+    # reference values: NOTES section 3 ("Tustin of (38)")
+    c = ContinuousTransferFunction(C38_NUM, C38_DEN, "tustin").discretize(TS)
+    np.testing.assert_allclose(c.num, [11535.69, 179.81, -11355.88], rtol=0, atol=0.006)
+    np.testing.assert_allclose(c.den, [1, -0.048193, -0.566265], rtol=0, atol=6e-7)
+
+
+def test_mass_is_eq37_and_matches_zoh_of_continuous_mass():
+    # reference: paper eq. (37), Ts^2/2 (q^-1 + q^-2) / (m (1 - 2 q^-1 + q^-2)) with m = 2
+    p = RigidBodyMass(2.0).discretize(TS)
+    np.testing.assert_allclose(p.num, [0, TS**2 / 4, TS**2 / 4], rtol=1e-15)
+    np.testing.assert_allclose(p.den, [1, -2, 1], rtol=1e-15)
+    z = continuous_to_discrete([1.0], [2.0, 0.0, 0.0], TS, "zoh")
+    # scipy samples via expm of an augmented matrix: accurate to ~1e-9 relative here, which is
+    # why the mass plant has its own closed form.
+    np.testing.assert_allclose(z.num, p.num, rtol=1e-8, atol=1e-20)
+    np.testing.assert_allclose(z.den, p.den, rtol=1e-12)
+    assert z.num[0] == 0.0
+
+
+def test_paper_loop_margins_match_notes_and_python_control():
+    # NOTES section 3: about 5.2 Hz crossover and 56 degrees phase margin (not the paper's 10 Hz)
+    p = RigidBodyMass(2.0).discretize(TS)
+    c = ContinuousTransferFunction(C38_NUM, C38_DEN, "tustin").discretize(TS)
+    m = loop_margins(p, c)
+    assert m.crossover_hz == pytest.approx(5.2, abs=0.05)
+    assert m.phase_margin_deg == pytest.approx(56, abs=0.5)
+    assert m.closed_loop_stable
+    # independent: python-control's stability_margins on the same discrete loop
+    loop = ct.tf(p.num, p.den, TS) * ct.tf(c.num, c.den, TS)
+    gm, pm, _, wpc, wgc, _ = ct.stability_margins(loop)
+    assert m.crossover_hz == pytest.approx(wgc / (2 * np.pi), rel=1e-6)
+    assert m.phase_margin_deg == pytest.approx(pm, rel=1e-6)
+    assert m.gain_margin == pytest.approx(gm, rel=1e-5)
+    assert m.phase_crossover_hz == pytest.approx(wpc / (2 * np.pi), rel=1e-5)
+
+
+def test_mass_with_unit_mass_crosses_near_9_5_hz():
+    # NOTES section 3: "with m = 1 it would be about 9.5 Hz"
+    p = RigidBodyMass(1.0).discretize(TS)
+    c = ContinuousTransferFunction(C38_NUM, C38_DEN, "tustin").discretize(TS)
+    assert loop_margins(p, c).crossover_hz == pytest.approx(9.5, abs=0.15)
+
+
+def test_closed_loop_poles_agree_with_python_control():
+    p = continuous_to_discrete([1.0], [1.0, 2.0, 0.0], TS, "zoh")
+    c = DiscreteTF([2000.0, -1900.0], [1.0, -0.5], TS)
+    ours = np.sort_complex(closed_loop_poles(p, c))
+    cl = ct.feedback(ct.tf(p.num, p.den, TS) * ct.tf(c.num, c.den, TS), 1)
+    theirs = np.sort_complex(ct.poles(cl))
+    np.testing.assert_allclose(ours, theirs, rtol=1e-9, atol=1e-12)
+
+
+def test_unstable_loop_detected():
+    p = RigidBodyMass(2.0).discretize(TS)
+    c = ContinuousTransferFunction(tuple(-x for x in C38_NUM), C38_DEN, "tustin").discretize(TS)
+    assert not loop_margins(p, c).closed_loop_stable
