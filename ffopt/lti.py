@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from math import comb
 
 import numpy as np
-from scipy import optimize, signal
+
+from ffopt.rootfind import bisect
 
 
 def _as_poly(c) -> np.ndarray:
@@ -62,13 +64,70 @@ class DiscreteTF:
         return np.roots(np.trim_zeros(self.den, "b")) if self.den.size > 1 else np.array([])
 
 
+def _binomial_power(sign: float, power: int) -> np.ndarray:
+    """Coefficients of ``(1 + sign q^-1)^power``."""
+    return np.array([comb(power, j) * sign**j for j in range(power + 1)])
+
+
+def _tustin(num: np.ndarray, den: np.ndarray, sample_time: float) -> tuple[np.ndarray, ...]:
+    """Substitute ``s = (2/Ts) (1 - q^-1)/(1 + q^-1)`` and clear ``(1 + q^-1)^n``, exactly."""
+    n = den.size - 1
+    c = 2.0 / sample_time
+
+    def substitute(p):
+        p = np.pad(p, (n + 1 - p.size, 0))  # descending powers of s, degree n
+        out = np.zeros(n + 1)
+        for i, coef in enumerate(p):
+            power = n - i  # coef * s^power
+            out += coef * c**power * np.convolve(_binomial_power(-1.0, power),
+                                                 _binomial_power(1.0, n - power))  # fmt: skip
+        return out
+
+    return substitute(num), substitute(den)
+
+
+def _zoh(num: np.ndarray, den: np.ndarray, sample_time: float) -> tuple[np.ndarray, ...]:
+    """Exact sampling behind a zero-order hold, via the controllable canonical state space."""
+    from scipy.linalg import expm  # only here: keeps scipy off the start-up path
+
+    lead = den[0]
+    den = den / lead
+    num = np.pad(num / lead, (den.size - num.size, 0))
+    n = den.size - 1
+    if n == 0:
+        return num.copy(), den.copy()
+    d = num[0]
+    c = (num[1:] - d * den[1:])[::-1]  # C for the companion form below
+    a = np.zeros((n, n))
+    a[-1, :] = -den[1:][::-1]
+    a[:-1, 1:] = np.eye(n - 1)
+    b = np.zeros(n)
+    b[-1] = 1.0
+    aug = np.zeros((n + 1, n + 1))
+    aug[:n, :n] = a * sample_time
+    aug[:n, n] = b * sample_time
+    phi = expm(aug)
+    ad, bd = phi[:n, :n], phi[:n, n]
+    # den = det(zI - Ad); num from the Markov parameters h[0] = D, h[k] = C Ad^(k-1) Bd as
+    # num[k] = sum_j den[j] h[k-j].  Unlike poly(A - B C) + (D - 1) poly(A) this does not
+    # cancel O(1) terms to get coefficients of O(Ts^2).
+    den_z = np.real(np.poly(ad))
+    h = np.empty(n + 1)
+    h[0] = d
+    x = bd.copy()
+    for k in range(1, n + 1):
+        h[k] = c @ x
+        x = ad @ x
+    num_z = np.array([den_z[: k + 1] @ h[k::-1] for k in range(n + 1)])
+    return num_z, den_z
+
+
 def continuous_to_discrete(num, den, sample_time: float, method: str) -> DiscreteTF:
     """Discretise a continuous ``num(s)/den(s)`` (descending powers of s).
 
     ``method`` is ``"zoh"`` (exact for piecewise-constant inputs) or ``"tustin"`` (bilinear,
-    no pre-warping).  The z-domain coefficients returned by scipy are in descending powers of z
-    with ``len(num) == len(den)``, which read as coefficients of ``q^-i`` after dividing by
-    ``z^n``.
+    no pre-warping).  Both give ``len(num) == len(den)`` coefficients in descending powers of
+    z, which read as coefficients of ``q^-i`` after dividing by ``z^n``.
     """
     num, den = _as_poly(num), _as_poly(den)
     num = np.trim_zeros(num, "f") if np.any(num) else np.array([0.0])
@@ -77,11 +136,13 @@ def continuous_to_discrete(num, den, sample_time: float, method: str) -> Discret
         raise ValueError("den must have a non-zero coefficient")
     if num.size > den.size:
         raise ValueError("the transfer function must be proper (deg num <= deg den)")
-    scipy_method = {"zoh": "zoh", "tustin": "bilinear"}[method]
-    numd, dend, _ = signal.cont2discrete((num, den), sample_time, method=scipy_method)
-    numd = np.atleast_1d(np.squeeze(numd))
-    numd = np.pad(numd, (dend.size - numd.size, 0))
-    # ZOH leaves round-off of ~1e-17 where the exact coefficient is zero (strict properness).
+    if method == "tustin":
+        numd, dend = _tustin(num, den, sample_time)
+    elif method == "zoh":
+        numd, dend = _zoh(num, den, sample_time)
+    else:
+        raise ValueError(f"unknown discretization {method!r}")
+    # round-off of ~1e-17 where the exact coefficient is zero (ZOH's strict properness)
     scale = max(np.max(np.abs(numd)), 1e-300)
     numd = np.where(np.abs(numd) < 1e-13 * scale, 0.0, numd)
     return DiscreteTF(numd, dend, sample_time)
@@ -145,7 +206,7 @@ def loop_margins(plant: DiscreteTF, controller: DiscreteTF, points: int = 20000)
     gain_idx = refine(np.log(np.maximum(magnitude, 1e-300)), 0.0)
     if gain_idx.size:
         i = gain_idx[0]
-        crossover = optimize.brentq(lambda w: np.log(abs(loop(w))), omega[i], omega[i + 1])
+        crossover = bisect(lambda w: np.log(abs(loop(w))), omega[i], omega[i + 1])
         ph = np.interp(crossover, omega, phase)
         # exact phase at the refined point, on the same branch as the unwrapped grid
         exact = np.angle(loop(crossover))
@@ -171,12 +232,7 @@ def loop_margins(plant: DiscreteTF, controller: DiscreteTF, points: int = 20000)
             return exact + 2 * math.pi * round((ref - exact) / (2 * math.pi))
 
         target = 2 * math.pi * level - math.pi
-        try:
-            phase_crossover = optimize.brentq(
-                lambda w: phase_at(w) - target, omega[i], omega[i + 1]
-            )
-        except ValueError:
-            phase_crossover = 0.5 * (omega[i] + omega[i + 1])
+        phase_crossover = bisect(lambda w: phase_at(w) - target, omega[i], omega[i + 1])
         gain_margin = 1.0 / abs(loop(phase_crossover))
 
     poles = closed_loop_poles(plant, controller)

@@ -5,6 +5,9 @@ from __future__ import annotations
 import control as ct
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy import signal
 
 from ffopt.lti import DiscreteTF, closed_loop_poles, continuous_to_discrete, loop_margins
 from ffopt.systems import ContinuousTransferFunction, RigidBodyMass
@@ -28,9 +31,7 @@ def test_mass_is_eq37_and_matches_zoh_of_continuous_mass():
     np.testing.assert_allclose(p.num, [0, TS**2 / 4, TS**2 / 4], rtol=1e-15)
     np.testing.assert_allclose(p.den, [1, -2, 1], rtol=1e-15)
     z = continuous_to_discrete([1.0], [2.0, 0.0, 0.0], TS, "zoh")
-    # scipy samples via expm of an augmented matrix: accurate to ~1e-9 relative here, which is
-    # why the mass plant has its own closed form.
-    np.testing.assert_allclose(z.num, p.num, rtol=1e-8, atol=1e-20)
+    np.testing.assert_allclose(z.num, p.num, rtol=1e-12, atol=1e-20)
     np.testing.assert_allclose(z.den, p.den, rtol=1e-12)
     assert z.num[0] == 0.0
 
@@ -72,3 +73,34 @@ def test_unstable_loop_detected():
     p = RigidBodyMass(2.0).discretize(TS)
     c = ContinuousTransferFunction(tuple(-x for x in C38_NUM), C38_DEN, "tustin").discretize(TS)
     assert not loop_margins(p, c).closed_loop_stable
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    coeffs=st.lists(st.floats(0.1, 100.0), min_size=2, max_size=5),
+    extra=st.lists(st.floats(-50.0, 50.0), min_size=1, max_size=5),
+    method=st.sampled_from(["zoh", "tustin"]),
+    ts=st.sampled_from([1e-3, 1e-2]),
+)
+def test_discretisation_matches_scipy_cont2discrete(coeffs, extra, method, ts):
+    # independent reference: scipy.signal.cont2discrete (bilinear = Tustin without pre-warp)
+    den = np.poly(-np.asarray(coeffs))  # stable poles at -coeffs
+    num = np.asarray(extra[: den.size])
+    ours = continuous_to_discrete(num, den, ts, method)
+    numd, dend, _ = signal.cont2discrete((num, den), ts, method="bilinear" if method == "tustin"
+                                         else "zoh")  # fmt: skip
+    numd = np.atleast_1d(np.squeeze(numd))
+    numd = np.pad(numd, (dend.size - numd.size, 0)) / dend[0]
+    np.testing.assert_allclose(ours.den, dend / dend[0], rtol=1e-9, atol=1e-12)
+    # scipy's ss2tf forms num as poly(A - BC) - poly(A): O(1) terms cancel to O(Ts^k) ones, so
+    # the reference itself is only good to ~eps * sum|den| absolute; we compare at that level.
+    np.testing.assert_allclose(ours.num, numd, rtol=1e-7, atol=1e-13 * np.sum(np.abs(dend)))
+
+
+@pytest.mark.parametrize("a", [0.5, 20.0, 3000.0])
+def test_zoh_of_first_order_lag_is_exact(a):
+    # textbook closed form: ZOH of 1/(s + a) is (1 - e^{-a Ts})/a q^-1 / (1 - e^{-a Ts} q^-1)
+    z = continuous_to_discrete([1.0], [1.0, a], TS, "zoh")
+    pole = np.exp(-a * TS)
+    np.testing.assert_allclose(z.num, [0.0, (1 - pole) / a], rtol=1e-12)
+    np.testing.assert_allclose(z.den, [1.0, -pole], rtol=1e-14)

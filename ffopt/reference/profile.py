@@ -19,7 +19,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import optimize
+
+from ffopt.rootfind import bisect
 
 
 @dataclass(frozen=True)
@@ -119,7 +120,7 @@ def _continuous_timing(x: float, lim: Limits) -> tuple[float, float, float, floa
     elif dist2(hi) <= 0.0:  # the distance bound is not active before the others
         t2_dist = hi
     else:
-        t2_dist = optimize.brentq(dist2, 0.0, hi, xtol=1e-15, rtol=1e-15)
+        t2_dist = bisect(dist2, 0.0, hi)
     t2 = max(0.0, min(t2_acc, t2_vel, t2_dist))
     a = j * (t1 + t2)
     # t3: constant acceleration; velocity bound, distance bound (t4 = 0)

@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
 
 from ffopt.errors import InputError, RunFailure
 from ffopt.estimators.base import Estimator, EstimatorCode
@@ -124,8 +123,8 @@ def prepare(experiment: Experiment) -> PreparedLoop:
     )
     reference = experiment.reference.sample(ts)
     r = reference.r
-    r_shaped = signal.lfilter(shaper, [1.0], r)
-    r_basis = np.stack([signal.lfilter(row, [1.0], r) for row in basis], axis=1)
+    r_shaped = np.convolve(r, shaper)[: r.size]  # C_r r, FIR with zero initial conditions
+    r_basis = np.stack([np.convolve(r, row)[: r.size] for row in basis], axis=1)  # Psi(q) r
     margins = None
     if not open_loop:
         margins = loop_margins(plant, feedback)

@@ -23,7 +23,7 @@ import numba as nb
 import numpy as np
 
 from ffopt.estimators.base import EstimatorCode
-from ffopt.estimators.batch_ls import solve_normal_equations
+from ffopt.estimators.batch_ls import inverse_normal_matrix, solve_normal_equations
 from ffopt.estimators.rls import rls_update_inplace
 
 NONE = int(EstimatorCode.NONE)
@@ -114,7 +114,7 @@ def simulate_kernel(
                         normal[i, j] += phi[i] * phi[j]
                 if window_open and k + 1 >= initial_window:
                     if solve_normal_equations(normal, rhs, theta):
-                        P = np.linalg.inv(normal)  # P(t0) = (Phi(t0)^T Phi(t0))^-1
+                        inverse_normal_matrix(normal, P)  # P(t0) = (Phi(t0)^T Phi(t0))^-1
                         window_open = False
             row = k * record
             for j in range(n_params):
