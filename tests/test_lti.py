@@ -103,4 +103,4 @@ def test_zoh_of_first_order_lag_is_exact(a):
     z = continuous_to_discrete([1.0], [1.0, a], TS, "zoh")
     pole = np.exp(-a * TS)
     np.testing.assert_allclose(z.num, [0.0, (1 - pole) / a], rtol=1e-12)
-    np.testing.assert_allclose(z.den, [1.0, -pole], rtol=1e-14)
+    np.testing.assert_allclose(z.den, [1.0, -pole], rtol=1e-12)  # expm (Pade) is ~5e-14 here
