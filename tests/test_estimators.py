@@ -9,7 +9,6 @@ from hypothesis import strategies as st
 
 from ffopt.estimators import RLSFilter, least_squares, rls_update
 from ffopt.estimators.batch_ls import solve_normal_equations
-from ffopt.estimators.rls import rls_update_inplace
 
 
 def _data(seed, n, n_a, noise=0.1):
@@ -86,19 +85,15 @@ def test_covariance_stays_symmetric_positive_definite(seed, n, n_a, lam):
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 100), n_a=st.integers(1, 4),
        lam=st.sampled_from([1.0, 0.98]))  # fmt: skip
-def test_inplace_kernel_update_and_filter_class_agree_with_plain_function(seed, n, n_a, lam):
+def test_filter_class_agrees_with_plain_function(seed, n, n_a, lam):
     phi, ubar, _ = _data(seed, n, n_a)
     theta_a, P_a = np.zeros(n_a), 50.0 * np.eye(n_a)
-    theta_b, P_b = theta_a.copy(), P_a.copy()
     filt = RLSFilter(theta_a, P_a, lam, 1e3)
-    scratch = np.zeros(n_a)
     for k in range(n):
         theta_a, P_a = rls_update(theta_a, P_a, phi[k], ubar[k], lam, 1e3)
-        rls_update_inplace(theta_b, P_b, phi[k], ubar[k], lam, 1e3, scratch)
         filt.update(phi[k], ubar[k])
-    np.testing.assert_allclose(theta_b, theta_a, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(P_b, P_a, rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(filt.theta, theta_a)
+    np.testing.assert_array_equal(filt.P, P_a)
 
 
 def test_noise_free_rls_recovers_the_true_parameter():

@@ -44,7 +44,7 @@ def least_squares(phi: np.ndarray, ubar: np.ndarray) -> np.ndarray | None:
     return theta_scaled / scale
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def cholesky_scaled(normal: np.ndarray, d: np.ndarray, factor: np.ndarray) -> bool:
     """Cholesky factor of ``D normal D`` with ``D = diag(normal)^-1/2``, into ``d`` and ``factor``.
 
@@ -71,7 +71,7 @@ def cholesky_scaled(normal: np.ndarray, d: np.ndarray, factor: np.ndarray) -> bo
     return True
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _cholesky_solve(factor: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
     n = b.size
     for i in range(n):  # L z = b
@@ -86,7 +86,7 @@ def _cholesky_solve(factor: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
         out[i] = acc / factor[i, i]
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def solve_normal_equations(normal: np.ndarray, rhs: np.ndarray, theta_out: np.ndarray) -> bool:
     """Solve ``normal theta = rhs`` (eq. 20 from ``Phi^T Phi``, ``Phi^T Ubar``) into ``theta_out``.
 
@@ -108,7 +108,7 @@ def solve_normal_equations(normal: np.ndarray, rhs: np.ndarray, theta_out: np.nd
     return True
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def inverse_normal_matrix(normal: np.ndarray, out: np.ndarray) -> bool:
     """``out = normal^-1`` via the scaled Cholesky factor; False when singular."""
     n = normal.shape[0]

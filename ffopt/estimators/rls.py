@@ -11,6 +11,10 @@ With ``lambda = 1`` and ``P0 = p0 I`` the estimate after N samples equals ridge 
 weighted least squares.  ``P`` is re-symmetrised every step; to bound covariance wind-up under
 poor excitation the division by lambda is skipped whenever it would push ``trace(P)`` above
 ``covariance_limit`` (default: ``trace(P0)``).
+
+The compiled loop carries the same step written out in :mod:`ffopt.simulation.kernel` (a call
+with array arguments costs ~60 ns of reference counting per sample there, more than the step
+itself); a test replays the kernel's phi and ubar through :func:`rls_update` and agrees to 1e-12.
 """
 
 from __future__ import annotations
@@ -18,7 +22,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
-import numba as nb
 import numpy as np
 
 from ffopt.estimators.base import EstimatorCode
@@ -66,42 +69,6 @@ def rls_update(
     if np.trace(P_next) / forgetting <= covariance_limit:
         P_next = P_next / forgetting  # eq. (23) with forgetting
     return theta, 0.5 * (P_next + P_next.T)
-
-
-@nb.njit(cache=True)
-def rls_update_inplace(
-    theta: np.ndarray,
-    P: np.ndarray,
-    phi: np.ndarray,
-    ubar: float,
-    forgetting: float,
-    covariance_limit: float,
-    p_phi: np.ndarray,
-) -> None:
-    """The same step as :func:`rls_update`, in place and allocation-free (``p_phi`` is scratch)."""
-    n = theta.size
-    denom = forgetting
-    residual = ubar
-    for i in range(n):
-        acc = 0.0
-        for j in range(n):
-            acc += P[i, j] * phi[j]
-        p_phi[i] = acc
-        denom += phi[i] * acc
-        residual -= phi[i] * theta[i]
-    for i in range(n):
-        theta[i] += p_phi[i] / denom * residual  # eq. (21), K = P phi / denom
-    trace = 0.0
-    for i in range(n):
-        for j in range(n):
-            P[i, j] -= p_phi[i] * p_phi[j] / denom  # P - K phi' P
-        trace += P[i, i]
-    scale = 1.0 / forgetting if trace / forgetting <= covariance_limit else 1.0
-    for i in range(n):
-        for j in range(i, n):
-            value = 0.5 * (P[i, j] + P[j, i]) * scale  # eq. (23), symmetrised
-            P[i, j] = value
-            P[j, i] = value
 
 
 class RLSFilter:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ffopt.simulation.experiment import PreparedLoop
@@ -23,6 +25,23 @@ def noise_signal(
     return np.sqrt(variance) * rng.standard_normal(n_samples)
 
 
+@dataclass(frozen=True)
+class KernelInputs:
+    """The loop's coefficients as tuples (one compiled specialisation per set of orders)."""
+
+    coefficients: tuple
+    history: int
+
+
+def kernel_inputs(loop: PreparedLoop) -> KernelInputs:
+    ff = loop.feedforward
+    polys = (loop.plant.num, loop.plant.den, loop.feedback.num, loop.feedback.den, ff.shaper)
+    basis = tuple(tuple(float(c) for c in row) for row in ff.basis)
+    coefficients = (*(tuple(float(c) for c in p) for p in polys), basis)
+    history = max(max(p.size for p in polys), ff.basis.shape[1])
+    return KernelInputs(coefficients, history)
+
+
 def simulate(loop: PreparedLoop, noise: np.ndarray | None = None, record: bool = True) -> RunResult:
     """Simulate the closed loop over all tasks.
 
@@ -35,8 +54,11 @@ def simulate(loop: PreparedLoop, noise: np.ndarray | None = None, record: bool =
     if noise is None:
         noise = noise_signal(exp.noise_variance, n, exp.seed)
     P0, forgetting, cov_limit, window = exp.estimator.kernel_arguments(n_a)
+    args = kernel_inputs(loop)
+    history = args.history
     rows = n if record else 1
-    u, u_ff, u_fb, y0, y_m = (np.zeros(n) for _ in range(5))
+    u, u_fb, e_fb, y0, y_m = (np.zeros(history + n) for _ in range(5))
+    u_ff = np.zeros(n)
     theta = np.zeros((rows, n_a))
     cov = np.zeros((rows, n_a))
     phi = np.zeros((rows, n_a))
@@ -45,16 +67,15 @@ def simulate(loop: PreparedLoop, noise: np.ndarray | None = None, record: bool =
     task_sse = np.full(n_tasks, np.nan)
     task_max = np.full(n_tasks, np.nan)
     task_flags = np.zeros(n_tasks, dtype=np.int64)
-    fb = loop.feedback
     status, index = simulate_kernel(
-        loop.plant.num, loop.plant.den, fb.num, fb.den,
-        loop.feedforward.shaper, loop.feedforward.basis,
-        loop.r_shaped, loop.r_basis, noise, loop.reference.task_starts,
+        *args.coefficients,
+        loop.r_shaped, loop.r_basis, noise, 1.0, loop.reference.task_starts,
         int(exp.estimator.code), forgetting, cov_limit, window,
         loop.feedforward.theta_init.astype(float), P0,
-        u, u_ff, u_fb, y0, y_m, theta, cov, phi, ubar,
+        history, u, u_ff, u_fb, e_fb, y0, y_m, theta, cov, phi, ubar,
         task_theta, task_sse, task_max, task_flags,
     )  # fmt: skip
+    u, u_fb, y0, y_m = u[history:], u_fb[history:], y0[history:], y_m[history:]
     lengths = np.diff(loop.reference.task_starts)
     tasks = TaskSummary(
         theta=task_theta,
