@@ -33,9 +33,6 @@ NONE = int(EstimatorCode.NONE)
 BATCH_LS = int(EstimatorCode.BATCH_LS)
 ONLINE_RLS = int(EstimatorCode.ONLINE_RLS)
 
-#: Kernel status codes.
-STATUS_OK = 0
-STATUS_NONFINITE = 1
 #: Per-task flags.
 FLAG_SINGULAR = 1  # batch: Phi^T Phi singular, previous estimate kept
 FLAG_WINDOW_OPEN = 2  # online: the initial window has not closed yet at the task's end
@@ -43,137 +40,163 @@ FLAG_WINDOW_OPEN = 2  # online: the initial window has not closed yet at the tas
 
 @nb.njit(cache=True, error_model="numpy")
 def simulate_kernel(
-    plant_num, plant_den, fb_num, fb_den, shaper, basis,
+    plant_num, plant_den, fb_num, fb_den, shaper, basis, theta_init,
     r_shaped, r_basis, noise, noise_scale, task_starts,
-    mode, forgetting, covariance_limit, initial_window, theta_init, P0,
-    history, u, u_ff, u_fb, e_fb, y0, y_m,
+    mode, forgetting, covariance_limit, initial_window, P0,
+    history, mask, u, u_ff, u_fb, e_fb, y0, y_m,
     theta_trace, cov_trace, phi_trace, ubar_trace,
-    task_theta, task_sse, task_max, task_flags,
+    task_theta, task_sse, task_max, task_flags, failed_at,
 ):  # fmt: skip
-    """Run the loop over all samples; returns ``(status, sample_index)``.
+    """Run R independent realizations of the loop in lockstep; returns how many diverged.
 
-    Coefficient arguments are tuples (``basis`` a tuple of equal-length tuples), with
-    ``den[0] == 1`` and ``plant_num[0] == 0``.  ``u, u_fb, e_fb, y0, y_m`` have
-    ``history + N`` entries, the first ``history`` zero (at least the longest filter order);
-    sample k is at index ``history + k``.  ``y_m = y0 + noise_scale * noise``.  Outputs are
-    written in place.  On a non-finite ``y0`` or ``u`` the loop stops with ``STATUS_NONFINITE``.
+    Coefficient arguments are tuples (``basis`` a tuple of equal-length tuples, ``theta_init``
+    a tuple), with ``den[0] == 1`` and ``plant_num[0] == 0``.  Realizations (lanes) share the
+    reference and differ in ``noise`` (N, R): ``y_m = y0 + noise_scale * noise``.  Running
+    lanes side by side overlaps their dependency chains, which a single loop cannot.
+
+    Signals ``u, u_ff, u_fb, e_fb, y0, y_m`` are (L, R); sample k of lane r is at
+    ``[(history + k) & mask, r]``: full records with ``L = history + N`` and ``mask = -1``, or
+    ring buffers with ``L`` a power of two above ``history`` and ``mask = L - 1`` (sweeps).
+    The first ``history`` rows are zero (initial rest).  Traces (theta, diag(P), phi: (T, R,
+    n_a); ubar: (T, R)) are recorded when ``T = N``; with ``T = 1`` they are overwritten.
+    ``failed_at[r]`` gets the first sample with a non-finite ``u`` or ``y0`` (else -1); the run
+    stops when every lane has failed.
     """
     n_samples = r_shaped.size
-    n_params = theta_init.size
+    n_lanes = noise.shape[1]
+    n_params = len(theta_init)
     record = 1 if theta_trace.shape[0] == n_samples else 0
-    theta = theta_init.copy()
-    P = P0.copy()
-    phi = np.zeros(n_params)
+    theta = np.empty((n_lanes, n_params))
+    P = np.empty((n_lanes, n_params, n_params))
+    for r in range(n_lanes):
+        for i in range(n_params):
+            theta[r, i] = theta_init[i]
+            for j in range(n_params):
+                P[r, i, j] = P0[i, j]
+    phi = np.zeros((n_lanes, n_params))
     p_phi = np.zeros(n_params)
-    normal = np.zeros((n_params, n_params))  # Phi^T Phi of the current window / task
-    rhs = np.zeros(n_params)  # Phi^T Ubar
-    window_open = mode == ONLINE_RLS and initial_window > 0
+    ubar = np.zeros(n_lanes)
+    normal = np.zeros((n_lanes, n_params, n_params))  # Phi^T Phi of the current window / task
+    rhs = np.zeros((n_lanes, n_params))  # Phi^T Ubar
+    window_open = np.full(n_lanes, mode == ONLINE_RLS and initial_window > 0)
+    sse = np.zeros(n_lanes)
+    emax = np.zeros(n_lanes)
+    failed_at[:] = -1
+    n_failed = 0
     inv_forgetting = 1.0 / forgetting
     task = 0
     task_end = task_starts[1]
-    sse = 0.0
-    emax = 0.0
-    h = history
     for k in range(n_samples):
-        m = h + k
+        m = history + k
+        now = m & mask
         # 1. plant output (strictly proper: u(k) is not used)
-        acc = 0.0
-        for i in range(1, len(plant_num)):
-            acc += plant_num[i] * u[m - i]
-        for i in range(1, len(plant_den)):
-            acc -= plant_den[i] * y0[m - i]
-        y0[m] = acc
-        # 2. measurement, eq. (25)
-        ym = acc + noise_scale * noise[k]
-        y_m[m] = ym
-        # 3. feedback on e_fb = r_s - y_m
-        e_fb[m] = r_shaped[k] - ym
-        acc = 0.0
-        for i in range(len(fb_num)):
-            acc += fb_num[i] * e_fb[m - i]
-        for i in range(1, len(fb_den)):
-            acc -= fb_den[i] * u_fb[m - i]
-        ufb = acc
-        u_fb[m] = ufb
+        for r in range(n_lanes):
+            acc = 0.0
+            for i in range(1, len(plant_num)):
+                acc += plant_num[i] * u[(m - i) & mask, r]
+            for i in range(1, len(plant_den)):
+                acc -= plant_den[i] * y0[(m - i) & mask, r]
+            y0[now, r] = acc
+            # 2. measurement, eq. (25); 3. feedback error e_fb = r_s - y_m
+            ym = acc + noise_scale * noise[k, r]
+            y_m[now, r] = ym
+            e_fb[now, r] = r_shaped[k] - ym
+        # 3. feedback u_fb = C_fb(q) e_fb
+        for r in range(n_lanes):
+            acc = 0.0
+            for i in range(len(fb_num)):
+                acc += fb_num[i] * e_fb[(m - i) & mask, r]
+            for i in range(1, len(fb_den)):
+                acc -= fb_den[i] * u_fb[(m - i) & mask, r]
+            u_fb[now, r] = acc
         # 4. estimator
         if mode != NONE:
-            for j in range(n_params):
-                row = basis[j]
-                acc = 0.0
-                for i in range(len(row)):
-                    acc += row[i] * y_m[m - i]
-                phi[j] = acc  # eq. (27)
-            ubar = 0.0
-            for i in range(1, len(shaper)):
-                ubar += shaper[i] * u[m - i]  # eq. (13), B[0] == 0
-            if mode == ONLINE_RLS and not window_open:
-                # RLS step of ffopt.estimators.rls.rls_update, written out (see its docstring)
-                denom = forgetting
-                residual = ubar
-                for i in range(n_params):
+            for r in range(n_lanes):
+                for j in range(n_params):
+                    row = basis[j]
                     acc = 0.0
-                    for j in range(n_params):
-                        acc += P[i, j] * phi[j]
-                    p_phi[i] = acc  # P phi
-                    denom += phi[i] * acc  # lambda + phi' P phi
-                    residual -= phi[i] * theta[i]  # ubar - phi' theta
-                inv_denom = 1.0 / denom
-                for i in range(n_params):
-                    theta[i] += p_phi[i] * inv_denom * residual  # eq. (21), K = P phi / denom
-                trace = 0.0
-                for i in range(n_params):
-                    for j in range(n_params):
-                        P[i, j] -= p_phi[i] * p_phi[j] * inv_denom  # P - K phi' P
-                    trace += P[i, i]
-                scale = inv_forgetting if trace * inv_forgetting <= covariance_limit else 1.0
-                for i in range(n_params):
-                    for j in range(i, n_params):
-                        value = 0.5 * (P[i, j] + P[j, i]) * scale  # eq. (23), symmetrised
-                        P[i, j] = value
-                        P[j, i] = value
-            else:
-                for i in range(n_params):
-                    rhs[i] += phi[i] * ubar
-                    for j in range(n_params):
-                        normal[i, j] += phi[i] * phi[j]
-                if window_open and k + 1 >= initial_window:
-                    if solve_normal_equations(normal, rhs, theta):
-                        inverse_normal_matrix(normal, P)  # P(t0) = (Phi(t0)^T Phi(t0))^-1
-                        window_open = False
+                    for i in range(len(row)):
+                        acc += row[i] * y_m[(m - i) & mask, r]
+                    phi[r, j] = acc  # eq. (27)
+                acc = 0.0
+                for i in range(1, len(shaper)):
+                    acc += shaper[i] * u[(m - i) & mask, r]  # eq. (13), B[0] == 0
+                ubar[r] = acc
+            for r in range(n_lanes):
+                if mode == ONLINE_RLS and not window_open[r]:
+                    # RLS step of ffopt.estimators.rls.rls_update, written out (its docstring)
+                    denom = forgetting
+                    residual = ubar[r]
+                    for i in range(n_params):
+                        acc = 0.0
+                        for j in range(n_params):
+                            acc += P[r, i, j] * phi[r, j]
+                        p_phi[i] = acc  # P phi
+                        denom += phi[r, i] * acc  # lambda + phi' P phi
+                        residual -= phi[r, i] * theta[r, i]  # ubar - phi' theta
+                    inv_denom = 1.0 / denom
+                    for i in range(n_params):
+                        theta[r, i] += p_phi[i] * inv_denom * residual  # eq. (21)
+                    trace = 0.0
+                    for i in range(n_params):
+                        for j in range(n_params):
+                            P[r, i, j] -= p_phi[i] * p_phi[j] * inv_denom  # P - K phi' P
+                        trace += P[r, i, i]
+                    scale = inv_forgetting if trace * inv_forgetting <= covariance_limit else 1.0
+                    for i in range(n_params):
+                        for j in range(i, n_params):
+                            value = 0.5 * (P[r, i, j] + P[r, j, i]) * scale  # eq. (23)
+                            P[r, i, j] = value
+                            P[r, j, i] = value
+                else:
+                    for i in range(n_params):
+                        rhs[r, i] += phi[r, i] * ubar[r]
+                        for j in range(n_params):
+                            normal[r, i, j] += phi[r, i] * phi[r, j]
+                    if window_open[r] and k + 1 >= initial_window:
+                        if solve_normal_equations(normal[r], rhs[r], theta[r]):
+                            inverse_normal_matrix(normal[r], P[r])  # P(t0) = (Phi^T Phi)^-1
+                            window_open[r] = False
             row_index = k * record
+            for r in range(n_lanes):
+                for j in range(n_params):
+                    phi_trace[row_index, r, j] = phi[r, j]
+                    cov_trace[row_index, r, j] = P[r, j, j]
+                ubar_trace[row_index, r] = ubar[r]
+        # 5. feedforward with the parameter in use at k, and the positioning error
+        for r in range(n_lanes):
+            acc = 0.0
             for j in range(n_params):
-                phi_trace[row_index, j] = phi[j]
-                cov_trace[row_index, j] = P[j, j]
-            ubar_trace[row_index] = ubar
-        # 5. feedforward with the parameter in use at k
-        acc = 0.0
-        for j in range(n_params):
-            acc += theta[j] * r_basis[k, j]
-            theta_trace[k * record, j] = theta[j]
-        u_ff[k] = acc
-        uk = ufb + acc
-        u[m] = uk
-        if not (math.isfinite(uk) and math.isfinite(y0[m])):
-            return STATUS_NONFINITE, k
-        err = r_shaped[k] - y0[m]
-        sse += err * err
-        emax = max(emax, abs(err))
+                acc += theta[r, j] * r_basis[k, j]
+                theta_trace[k * record, r, j] = theta[r, j]
+            u_ff[now, r] = acc
+            uk = u_fb[now, r] + acc
+            u[now, r] = uk
+            err = r_shaped[k] - y0[now, r]
+            sse[r] += err * err
+            emax[r] = max(emax[r], abs(err))
+            if not (math.isfinite(uk) and math.isfinite(y0[now, r])) and failed_at[r] < 0:
+                failed_at[r] = k
+                n_failed += 1
+        if n_failed == n_lanes:
+            return n_failed
         # end of a task: summaries, and the batch update of Procedure 1
         if k + 1 == task_end:
-            task_sse[task] = sse
-            task_max[task] = emax
-            if mode == BATCH_LS:
-                if not solve_normal_equations(normal, rhs, theta):
-                    task_flags[task] |= FLAG_SINGULAR
-                normal[:, :] = 0.0
-                rhs[:] = 0.0
-            if window_open:
-                task_flags[task] |= FLAG_WINDOW_OPEN
-            for j in range(n_params):
-                task_theta[task, j] = theta[j]
-            sse = 0.0
-            emax = 0.0
+            for r in range(n_lanes):
+                task_sse[r, task] = sse[r]
+                task_max[r, task] = emax[r]
+                if mode == BATCH_LS:
+                    if not solve_normal_equations(normal[r], rhs[r], theta[r]):
+                        task_flags[r, task] |= FLAG_SINGULAR
+                    normal[r, :, :] = 0.0
+                    rhs[r, :] = 0.0
+                if window_open[r]:
+                    task_flags[r, task] |= FLAG_WINDOW_OPEN
+                for j in range(n_params):
+                    task_theta[r, task, j] = theta[r, j]
+                sse[r] = 0.0
+                emax[r] = 0.0
             task += 1
             if task < task_starts.size - 1:
                 task_end = task_starts[task + 1]
-    return STATUS_OK, n_samples
+    return n_failed

@@ -7,22 +7,22 @@ from dataclasses import dataclass
 import numpy as np
 
 from ffopt.simulation.experiment import PreparedLoop
-from ffopt.simulation.kernel import STATUS_OK, simulate_kernel
+from ffopt.simulation.kernel import simulate_kernel
 from ffopt.simulation.results import RunResult, TaskSummary
+
+
+def noise_generator(seed: int, key: tuple[int, ...] = ()) -> np.random.Generator:
+    """``PCG64(SeedSequence(seed, spawn_key=key))``: streams keyed, not counted (NOTES 5)."""
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=key)))
 
 
 def noise_signal(
     variance: float, n_samples: int, seed: int, key: tuple[int, ...] = ()
 ) -> np.ndarray:
-    """White Gaussian measurement noise ``v`` with ``variance`` (eq. 25, Assumption 3).
-
-    The stream is ``PCG64(SeedSequence(seed, spawn_key=key))``: keyed, not counted, so that a
-    realization is the same whatever else runs.
-    """
+    """White Gaussian measurement noise ``v`` with ``variance`` (eq. 25, Assumption 3)."""
     if variance == 0.0:
         return np.zeros(n_samples)
-    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=key)))
-    return np.sqrt(variance) * rng.standard_normal(n_samples)
+    return np.sqrt(variance) * noise_generator(seed, key).standard_normal(n_samples)
 
 
 @dataclass(frozen=True)
@@ -37,68 +37,114 @@ def kernel_inputs(loop: PreparedLoop) -> KernelInputs:
     ff = loop.feedforward
     polys = (loop.plant.num, loop.plant.den, loop.feedback.num, loop.feedback.den, ff.shaper)
     basis = tuple(tuple(float(c) for c in row) for row in ff.basis)
-    coefficients = (*(tuple(float(c) for c in p) for p in polys), basis)
+    theta = tuple(float(t) for t in ff.theta_init)
+    coefficients = (*(tuple(float(c) for c in p) for p in polys), basis, theta)
     history = max(max(p.size for p in polys), ff.basis.shape[1])
     return KernelInputs(coefficients, history)
 
 
-def simulate(loop: PreparedLoop, noise: np.ndarray | None = None, record: bool = True) -> RunResult:
-    """Simulate the closed loop over all tasks.
+@dataclass(frozen=True)
+class LaneOutput:
+    """Raw kernel output for R lanes; signal arrays are (L, R) (full records or rings)."""
 
-    ``noise`` defaults to the experiment's own stream (root seed, empty key).  With
-    ``record=False`` the per-sample traces of theta, P, phi and ubar hold only the last sample.
+    signals: dict[str, np.ndarray]
+    traces: dict[str, np.ndarray]
+    task_theta: np.ndarray  # (R, n_tasks, n_a)
+    task_sse: np.ndarray  # (R, n_tasks)
+    task_max: np.ndarray  # (R, n_tasks)
+    task_flags: np.ndarray  # (R, n_tasks)
+    failed_at: np.ndarray  # (R,), -1 where the lane stayed finite
+    history: int
+
+
+def run_lanes(
+    loop: PreparedLoop,
+    noise: np.ndarray,
+    noise_scale: float = 1.0,
+    record: bool = False,
+    inputs: KernelInputs | None = None,
+) -> LaneOutput:
+    """Simulate R realizations side by side; ``noise`` is (N, R), scaled by ``noise_scale``.
+
+    With ``record`` every signal and trace is kept in full; otherwise signals live in ring
+    buffers of a few samples and traces keep only the last sample, so memory does not grow
+    with the record length.
     """
     exp = loop.experiment
     n, n_a = loop.n_samples, loop.n_params
+    n_lanes = noise.shape[1]
     n_tasks = loop.reference.n_tasks
+    inputs = inputs or kernel_inputs(loop)
+    history = inputs.history
+    if record:
+        length, mask = history + n, -1
+    else:
+        length = 1 << int(np.ceil(np.log2(history + 1)))
+        mask = length - 1
+    P0, forgetting, cov_limit, window = exp.estimator.kernel_arguments(n_a)
+    names = ("u", "u_ff", "u_fb", "e_fb", "y0", "y_m")
+    signals = {name: np.zeros((length, n_lanes)) for name in names}
+    rows = n if record else 1
+    traces = {
+        "theta": np.zeros((rows, n_lanes, n_a)),
+        "covariance_diagonal": np.zeros((rows, n_lanes, n_a)),
+        "phi": np.zeros((rows, n_lanes, n_a)),
+        "ubar": np.zeros((rows, n_lanes)),
+    }
+    task_theta = np.full((n_lanes, n_tasks, n_a), np.nan)
+    task_sse = np.full((n_lanes, n_tasks), np.nan)
+    task_max = np.full((n_lanes, n_tasks), np.nan)
+    task_flags = np.zeros((n_lanes, n_tasks), dtype=np.int64)
+    failed_at = np.full(n_lanes, -1, dtype=np.int64)
+    simulate_kernel(
+        *inputs.coefficients,
+        loop.r_shaped, loop.r_basis, np.ascontiguousarray(noise), float(noise_scale),
+        loop.reference.task_starts,
+        int(exp.estimator.code), forgetting, cov_limit, window, P0,
+        history, mask, *(signals[name] for name in names),
+        *traces.values(),
+        task_theta, task_sse, task_max, task_flags, failed_at,
+    )  # fmt: skip
+    return LaneOutput(signals, traces, task_theta, task_sse, task_max, task_flags, failed_at,
+                      history)  # fmt: skip
+
+
+def simulate(loop: PreparedLoop, noise: np.ndarray | None = None) -> RunResult:
+    """Simulate the closed loop over all tasks, one realization, every signal kept.
+
+    ``noise`` defaults to the experiment's own stream (root seed, empty key).
+    """
+    exp = loop.experiment
+    n = loop.n_samples
     if noise is None:
         noise = noise_signal(exp.noise_variance, n, exp.seed)
-    P0, forgetting, cov_limit, window = exp.estimator.kernel_arguments(n_a)
-    args = kernel_inputs(loop)
-    history = args.history
-    rows = n if record else 1
-    u, u_fb, e_fb, y0, y_m = (np.zeros(history + n) for _ in range(5))
-    u_ff = np.zeros(n)
-    theta = np.zeros((rows, n_a))
-    cov = np.zeros((rows, n_a))
-    phi = np.zeros((rows, n_a))
-    ubar = np.zeros(rows)
-    task_theta = np.full((n_tasks, n_a), np.nan)
-    task_sse = np.full(n_tasks, np.nan)
-    task_max = np.full(n_tasks, np.nan)
-    task_flags = np.zeros(n_tasks, dtype=np.int64)
-    status, index = simulate_kernel(
-        *args.coefficients,
-        loop.r_shaped, loop.r_basis, noise, 1.0, loop.reference.task_starts,
-        int(exp.estimator.code), forgetting, cov_limit, window,
-        loop.feedforward.theta_init.astype(float), P0,
-        history, u, u_ff, u_fb, e_fb, y0, y_m, theta, cov, phi, ubar,
-        task_theta, task_sse, task_max, task_flags,
-    )  # fmt: skip
-    u, u_fb, y0, y_m = u[history:], u_fb[history:], y0[history:], y_m[history:]
+    out = run_lanes(loop, noise[:, None], 1.0, record=True)
+    h = out.history
+    sig = {name: a[h:, 0] for name, a in out.signals.items()}
     lengths = np.diff(loop.reference.task_starts)
     tasks = TaskSummary(
-        theta=task_theta,
-        rms_error=np.sqrt(task_sse / lengths),
-        max_error=task_max,
-        flags=task_flags,
+        theta=out.task_theta[0],
+        rms_error=np.sqrt(out.task_sse[0] / lengths),
+        max_error=out.task_max[0],
+        flags=out.task_flags[0],
     )
+    failed = int(out.failed_at[0])
     return RunResult(
         loop=loop,
         t=np.arange(n) * exp.sample_time,
         r=loop.reference.r,
         r_shaped=loop.r_shaped,
-        u=u,
-        u_ff=u_ff,
-        u_fb=u_fb,
-        y0=y0,
-        y_m=y_m,
+        u=sig["u"],
+        u_ff=sig["u_ff"],
+        u_fb=sig["u_fb"],
+        y0=sig["y0"],
+        y_m=sig["y_m"],
         v=noise,
-        theta=theta,
-        covariance_diagonal=cov,
-        phi=phi,
-        ubar=ubar,
+        theta=out.traces["theta"][:, 0],
+        covariance_diagonal=out.traces["covariance_diagonal"][:, 0],
+        phi=out.traces["phi"][:, 0],
+        ubar=out.traces["ubar"][:, 0],
         task=loop.reference.task_index(),
         tasks=tasks,
-        failed_at=None if status == STATUS_OK else int(index),
+        failed_at=None if failed < 0 else failed,
     )
