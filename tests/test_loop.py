@@ -222,3 +222,64 @@ def test_rls_estimator_defaults():
     np.testing.assert_array_equal(p0, 1e3 * np.eye(2))
     assert (lam, limit, window) == (1.0, np.inf, 0)
     assert RecursiveLeastSquares(forgetting=0.99).kernel_arguments(2)[2] == 2e3
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        ("noise.variance=1e-13",),
+        ("noise.variance=1e-13", "feedforward.basis=[acceleration, jerk]",
+         "feedforward.theta_init=[1.0, 0.0]", "estimator.forgetting=0.999"),
+    ],
+)  # fmt: skip
+def test_kernel_rls_equals_plain_function_replayed_on_its_data(overrides):
+    # the kernel's written-out RLS step against ffopt.estimators.rls.rls_update (to 1e-12)
+    from ffopt.estimators import rls_update
+
+    loop = prepare(paper_experiment(*overrides))
+    res = simulate(loop)
+    p0, lam, limit, _ = loop.experiment.estimator.kernel_arguments(loop.n_params)
+    theta, P = loop.feedforward.theta_init.copy(), p0
+    replay = np.empty_like(res.theta)
+    for k in range(res.phi.shape[0]):
+        theta, P = rls_update(theta, P, res.phi[k], res.ubar[k], lam, limit)
+        replay[k] = theta
+    # per component, relative to that component's scale over the run (the jerk parameter
+    # converges to theta0 = 0, where a pointwise relative error means nothing).  The first
+    # update of the two-parameter case is a near-singular downdate (cancellation ~1e6), so the
+    # agreement rests on both doing the same arithmetic in the same order.
+    scale = np.max(np.abs(replay), axis=0)
+    assert np.max(np.abs(replay - res.theta) / scale) < 1e-12
+    np.testing.assert_allclose(np.diag(P), res.covariance_diagonal[-1], rtol=1e-12)
+
+
+@pytest.mark.parametrize("mode", ["online", "batch", "none"])
+def test_lanes_are_independent_realizations_bit_for_bit(mode):
+    from ffopt.simulation.run import run_lanes
+
+    loop = prepare(paper_experiment(f"estimator.mode={mode}", "tasks=3"))
+    n = loop.n_samples
+    z = np.random.default_rng(11).standard_normal((n, 5))
+    sigma = np.sqrt(1e-13)
+    lanes = run_lanes(loop, z, sigma, record=False)  # ring buffers, no traces
+    for r in range(5):
+        single = simulate(loop, noise=sigma * z[:, r])
+        np.testing.assert_array_equal(lanes.task_theta[r], single.tasks.theta)
+        np.testing.assert_array_equal(lanes.task_max[r], single.tasks.max_error)
+        np.testing.assert_allclose(
+            np.sqrt(lanes.task_sse[r] / np.diff(loop.reference.task_starts)),
+            single.tasks.rms_error,
+            rtol=0,
+        )
+    assert np.all(lanes.failed_at == -1)
+
+
+def test_a_diverging_lane_does_not_stop_the_others():
+    from ffopt.simulation.run import run_lanes
+
+    loop = prepare(paper_experiment("tasks=2"))
+    z = np.zeros((loop.n_samples, 3))
+    z[100, 1] = np.inf  # lane 1 gets a non-finite measurement at sample 100
+    out = run_lanes(loop, z, 1.0)
+    assert list(out.failed_at) == [-1, 100, -1]
+    assert np.all(np.isfinite(out.task_theta[[0, 2]]))

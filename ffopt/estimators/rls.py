@@ -63,11 +63,12 @@ def rls_update(
 ) -> tuple[np.ndarray, np.ndarray]:
     """One RLS step, state in and state out (new arrays; inputs untouched)."""
     p_phi = P @ phi
-    gain = p_phi / (forgetting + phi @ p_phi)  # K, eqs. (22), (24)
+    inv_denom = 1.0 / (forgetting + phi @ p_phi)
+    gain = p_phi * inv_denom  # K, eqs. (22), (24)
     theta = theta + gain * (ubar - phi @ theta)  # eq. (21)
-    P_next = P - np.outer(gain, p_phi)  # P - K phi' P  (P symmetric)
+    P_next = P - np.outer(p_phi, p_phi) * inv_denom  # P - K phi' P  (P symmetric)
     if np.trace(P_next) / forgetting <= covariance_limit:
-        P_next = P_next / forgetting  # eq. (23) with forgetting
+        P_next = P_next * (1.0 / forgetting)  # eq. (23) with forgetting
     return theta, 0.5 * (P_next + P_next.T)
 
 

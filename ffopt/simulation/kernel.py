@@ -125,16 +125,17 @@ def simulate_kernel(
             for r in range(n_lanes):
                 if mode == ONLINE_RLS and not window_open[r]:
                     # RLS step of ffopt.estimators.rls.rls_update, written out (its docstring)
-                    denom = forgetting
-                    residual = ubar[r]
+                    quad = 0.0
+                    pred = 0.0
                     for i in range(n_params):
                         acc = 0.0
                         for j in range(n_params):
                             acc += P[r, i, j] * phi[r, j]
                         p_phi[i] = acc  # P phi
-                        denom += phi[r, i] * acc  # lambda + phi' P phi
-                        residual -= phi[r, i] * theta[r, i]  # ubar - phi' theta
-                    inv_denom = 1.0 / denom
+                        quad += phi[r, i] * acc  # phi' P phi
+                        pred += phi[r, i] * theta[r, i]  # phi' theta
+                    residual = ubar[r] - pred
+                    inv_denom = 1.0 / (forgetting + quad)
                     for i in range(n_params):
                         theta[r, i] += p_phi[i] * inv_denom * residual  # eq. (21)
                     trace = 0.0
