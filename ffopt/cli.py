@@ -170,6 +170,136 @@ def validate(config: ConfigArg, set_: SetOpt = None) -> None:
     typer.echo(f"# {config}: valid", err=True)
 
 
+sweep_app = typer.Typer(no_args_is_help=True, help="Monte Carlo sweeps.")
+app.add_typer(sweep_app, name="sweep")
+
+
+def print_sweep_tables(outcome) -> None:
+    """Per level: MC mean +- half-width of its 99.7 % interval, theory, biases, RMS error."""
+    stats, plan = outcome.statistics, outcome.plan
+    tt = outcome.loop.feedforward.theta_true
+    names = outcome.loop.feedforward.basis_names
+    many = len(names) > 1
+
+    def rel(value, p):
+        return f"{value / tt.theta[p] - 1:+.3e}" if tt is not None and np.isfinite(value) else "n/a"
+
+    for i, level in enumerate(plan.levels):
+        table = Table(
+            title=f"noise variance {level:.3g}: {int(stats.count[i])} realizations",
+            title_justify="left",
+        )
+        columns = ["task", *(["parameter"] if many else []), "MC mean ± 99.7 %", "theory",
+                   "MC bias", "theory bias", "RMS error [m]"]  # fmt: skip
+        for col in columns:
+            table.add_column(col, justify="left" if col in ("task", "parameter") else "right")
+        for j in range(stats.mean.shape[1]):
+            for p, name in enumerate(names):
+                mean = stats.mean[i, j, p]
+                half = (stats.mean_interval[i, j, p, 1] - stats.mean_interval[i, j, p, 0]) / 2
+                theory = outcome.theory[i, j, p]
+                row = [str(j + 1) if p == 0 else "", *([name] if many else [])]
+                row += [
+                    f"{mean:.6f} ± {half:.1e}",
+                    f"{theory:.6f}" if np.isfinite(theory) else "n/a",
+                    rel(mean, p),
+                    rel(theory, p),
+                    f"{stats.rms_error_mean[i, j]:.3e}" if p == 0 else "",
+                ]
+                table.add_row(*row)
+        console.print(table)
+
+
+@sweep_app.command("noise")
+@handles_errors
+def sweep_noise(
+    config: ConfigArg,
+    levels: Annotated[
+        str,
+        typer.Option(help="noise variances: 1e-15,1e-14,1e-13 or start:stop:count (log-spaced)"),
+    ],
+    realizations: Annotated[int, typer.Option(help="noise realizations per level (>= 2)")],
+    jobs: Annotated[int | None, typer.Option(help="worker processes (default: all cores)")] = None,
+    set_: SetOpt = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="output HDF5 (default runs/NAME-sweep.h5)")
+    ] = None,
+    force: Annotated[bool, typer.Option(help="overwrite the output, discard old shards")] = False,
+    executor: Annotated[str, typer.Option(help="local or dask")] = "local",
+    scheduler: Annotated[
+        str | None, typer.Option(help="dask scheduler address (with --executor dask)")
+    ] = None,
+    shard_size: Annotated[
+        int | None, typer.Option(help="realizations per committed shard (default: automatic)")
+    ] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar or tables")] = False,
+) -> None:
+    """Monte Carlo bias sweep over noise levels, against the bias theory (NOTES section 2).
+
+    Each realization is the full configured experiment with its own noise stream, keyed by
+    (level, realization) from the config's seed.  Interrupted sweeps resume when the same
+    command is run again.
+    """
+    import os
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    from ffopt.config import build_experiment, dump_config, load_config
+    from ffopt.errors import InputError
+    from ffopt.simulation import prepare
+    from ffopt.sweep import make_plan, parse_levels, run_sweep
+
+    level_values = parse_levels(levels)
+    if realizations < 2:
+        raise InputError("--realizations: at least 2 are needed for a standard deviation")
+    if jobs is not None and jobs < 1:
+        raise InputError("--jobs: must be at least 1")
+    if shard_size is not None and shard_size < 1:
+        raise InputError("--shard-size: must be at least 1")
+    if executor not in ("local", "dask"):
+        raise InputError(f"--executor: {executor!r} is not one of local, dask")
+    cfg = load_config(config, set_ or [])
+    experiment = build_experiment(cfg)
+    loop = prepare(experiment)
+    path = out if out is not None else Path("runs") / f"{cfg.name}-sweep.h5"
+    plan = make_plan(experiment, dump_config(cfg), level_values, realizations, loop.n_samples,
+                     shard_size)  # fmt: skip
+    n_jobs = jobs or os.cpu_count() or 1
+    if not quiet:
+        print_loop_summary(loop)
+    progress = Progress(
+        "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
+        TimeRemainingColumn(), console=console, disable=quiet,
+    )  # fmt: skip
+    state = {}
+
+    def on_start(done: int, total: int) -> None:
+        if done and not quiet:
+            console.print(f"resuming: {done} of {total} shards already computed in "
+                          f"{path}.parts")  # fmt: skip
+        state["task"] = progress.add_task("sweep", total=total, completed=done)
+
+    def on_progress(done: int) -> None:
+        progress.update(state["task"], completed=done)
+
+    start = time.perf_counter()
+    with progress:
+        outcome = run_sweep(plan, path, jobs=n_jobs, executor=executor, scheduler=scheduler,
+                            force=force, on_start=on_start, on_progress=on_progress)  # fmt: skip
+    elapsed = time.perf_counter() - start
+    if not quiet:
+        print_sweep_tables(outcome)
+        console.print(
+            f"{plan.levels.size} levels x {realizations} realizations x {loop.n_samples} samples "
+            f"in {elapsed:.2f} s; wrote {path}"
+        )
+    diverged = outcome.diverged
+    if diverged:
+        lines = [f"{len(diverged)} realization(s) diverged (excluded from the statistics):"]
+        lines += [f"  level {lv:.3g}, realization {r}, sample {k}" for lv, r, k in diverged]
+        raise RunFailure(lines[0], lines=lines)
+
+
 @app.command()
 def schema() -> None:
     """Print the JSON Schema of the config (for editors)."""

@@ -9,7 +9,9 @@ with ``force``.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
+import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -55,8 +57,8 @@ def atomic_h5(path: Path, force: bool = False) -> Iterator[h5py.File]:
         raise
 
 
-def _write_model(group: h5py.Group, result: RunResult) -> None:
-    loop = result.loop
+def _write_model(group: h5py.Group, loop) -> None:
+    """The discrete coefficients actually simulated, and the loop analysis."""
     ff = loop.feedforward
     group["plant_num"] = loop.plant.num
     group["plant_den"] = loop.plant.den
@@ -104,7 +106,7 @@ def write_run(path: Path, result: RunResult, config_yaml: str, force: bool = Fal
             sig["ubar"] = result.ubar
         if result.loop.experiment.estimator.code == 2:
             sig["covariance_diagonal"] = result.covariance_diagonal
-        _write_model(f.create_group("model"), result)
+        _write_model(f.create_group("model"), result.loop)
         tasks = f.create_group("tasks")
         tasks["theta"] = result.tasks.theta
         tasks["rms_error"] = result.tasks.rms_error
@@ -147,3 +149,78 @@ def _plain(value):
     if isinstance(value, np.ndarray) and value.dtype.kind in "OS":
         return [v.decode() if isinstance(v, bytes) else v for v in value]
     return value
+
+
+# ---------------------------------------------------------------- sweeps
+def _atomic_bytes(path: Path, write) -> None:
+    """Write through ``write(file)`` into a temporary file, fsync, rename over ``path``."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def shard_dir(output: Path) -> Path:
+    """The folder of committed shards beside a sweep's output file."""
+    return output.with_name(output.name + ".parts")
+
+
+def write_manifest(folder: Path, key: str, description: dict) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    body = json.dumps({"key": key, **description}, indent=2).encode()
+    _atomic_bytes(folder / "manifest.json", lambda fh: fh.write(body))
+
+
+def read_manifest(folder: Path) -> dict | None:
+    path = folder / "manifest.json"
+    if not path.exists():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise InputError(
+            f"{path}: unreadable sweep manifest; pass --force to start afresh"
+        ) from None
+
+
+def write_shard(folder: Path, name: str, key: str, arrays: dict[str, np.ndarray]) -> None:
+    """Commit one shard atomically (``.npz``); its key guards against mixing sweeps."""
+    _atomic_bytes(folder / f"{name}.npz", lambda fh: np.savez(fh, key=np.array(key), **arrays))
+
+
+def read_shard(folder: Path, name: str, key: str) -> dict[str, np.ndarray] | None:
+    """A committed shard with this key, or None when absent."""
+    path = folder / f"{name}.npz"
+    if not path.exists():
+        return None
+    with np.load(path) as data:
+        if str(data["key"]) != key:
+            raise InputError(f"{path}: belongs to a different sweep; pass --force to start afresh")
+        return {k: data[k] for k in data.files if k != "key"}
+
+
+def remove_shards(folder: Path) -> None:
+    if folder.exists():
+        shutil.rmtree(folder)
+
+
+def write_sweep(path: Path, attrs: dict, datasets: dict[str, np.ndarray], loop,
+                force: bool = False) -> None:  # fmt: skip
+    """Write a sweep result (layout in the README) atomically."""
+    with atomic_h5(path, force) as f:
+        f.attrs["kind"] = "sweep"
+        f.attrs["ffopt_version"] = __version__
+        f.attrs["numpy_version"] = np.__version__
+        for name, value in attrs.items():
+            f.attrs[name] = value
+        group = f.create_group("sweep")
+        for name, value in datasets.items():
+            group[name] = value
+        _write_model(f.create_group("model"), loop)

@@ -1,0 +1,102 @@
+"""Where shards run: local processes (crash-tolerant) or a dask.distributed cluster.
+
+Both call ``on_result(result)`` in the calling process as shards finish, in any order; the
+caller commits each result atomically, so a killed sweep loses only the work in flight.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+
+from ffopt.errors import RunFailure
+
+#: Times a shard is resubmitted after its worker died before the sweep gives up.
+MAX_RETRIES = 3
+
+
+def run_local(
+    fn: Callable,
+    experiment,
+    specs: Sequence,
+    jobs: int,
+    on_result: Callable,
+    on_retry: Callable[[object, int], None] | None = None,
+) -> None:
+    """Run ``fn(experiment, spec)`` for every spec on ``jobs`` processes.
+
+    A worker that dies (segfault, OOM kill, SIGKILL) breaks a ProcessPoolExecutor; the pool is
+    then rebuilt and every unfinished shard resubmitted, up to :data:`MAX_RETRIES` times each.
+    ``multiprocessing.Pool`` would hang instead (NOTES section 5).  ``jobs == 1`` runs in this
+    process.
+    """
+    if jobs == 1:
+        for spec in specs:
+            on_result(fn(experiment, spec))
+        return
+    pending = list(specs)
+    attempts = {spec: 0 for spec in specs}
+    context = multiprocessing.get_context("fork")
+    while pending:
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+            futures = {pool.submit(fn, experiment, spec): spec for spec in pending}
+            broken = False
+            while futures:
+                done, _ = wait(futures, return_when=FIRST_COMPLETED)
+                for future in done:
+                    spec = futures.pop(future)
+                    try:
+                        result = future.result()
+                    except BrokenProcessPool:
+                        broken = True
+                        continue
+                    pending.remove(spec)
+                    on_result(result)
+                if broken:
+                    break
+        if broken:
+            for spec in pending:
+                attempts[spec] += 1
+                if attempts[spec] > MAX_RETRIES:
+                    raise RunFailure(
+                        f"a worker died {MAX_RETRIES + 1} times while running shard {spec.name}; "
+                        "giving up (completed shards are kept, rerun to resume)"
+                    )
+                if on_retry is not None:
+                    on_retry(spec, attempts[spec])
+
+
+def run_dask(
+    fn: Callable,
+    experiment,
+    specs: Sequence,
+    scheduler: str | object,
+    on_result: Callable,
+) -> None:
+    """Run the shards on a dask.distributed cluster (``pip install ffopt[dask]``).
+
+    ``scheduler`` is an address (``tcp://host:8786``) or an existing ``Client``.  Dask retries
+    tasks whose worker died (``retries=MAX_RETRIES``).
+    """
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        from ffopt.errors import InputError
+
+        raise InputError(
+            "--executor dask needs dask.distributed: pip install 'ffopt[dask]'"
+        ) from None
+    own = not isinstance(scheduler, Client)
+    client = Client(scheduler) if own else scheduler
+    try:
+        remote = client.scatter(experiment, broadcast=True)
+        futures = [
+            client.submit(fn, remote, spec, pure=False, retries=MAX_RETRIES) for spec in specs
+        ]
+        for future in as_completed(futures):
+            on_result(future.result())
+    finally:
+        if own:
+            client.close()

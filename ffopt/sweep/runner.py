@@ -1,0 +1,171 @@
+"""Run a sweep plan: resume from committed shards, run the rest, gather, compare with theory."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ffopt import store
+from ffopt.errors import InputError
+from ffopt.simulation.experiment import PreparedLoop, prepare
+from ffopt.sweep.executors import run_dask, run_local
+from ffopt.sweep.plan import BIT_GENERATOR, SweepPlan
+from ffopt.sweep.statistics import LevelStatistics, level_statistics
+from ffopt.sweep.worker import ShardResult, run_shard, warm_up
+from ffopt.theory import predict_batch_bias
+
+
+@dataclass(frozen=True)
+class SweepOutcome:
+    """Everything a sweep produced; arrays as stored under ``/sweep``."""
+
+    plan: SweepPlan
+    loop: PreparedLoop
+    theta: np.ndarray  # (L, R, n_tasks, n_a)
+    rms_error: np.ndarray  # (L, R, n_tasks)
+    failed_at: np.ndarray  # (L, R), -1 where finite
+    statistics: LevelStatistics
+    theory: np.ndarray  # (L, n_tasks, n_a), NaN where no prediction applies
+    resumed_shards: int
+    computed_shards: int
+    output: Path
+
+    @property
+    def diverged(self) -> list[tuple[float, int, int]]:
+        """(noise variance, realization, sample index) of every diverged realization."""
+        rows = np.argwhere(self.failed_at >= 0)
+        return [(float(self.plan.levels[i]), int(r), int(self.failed_at[i, r])) for i, r in rows]
+
+
+def _check_shards(plan: SweepPlan, folder: Path, force: bool) -> None:
+    manifest = store.read_manifest(folder)
+    if manifest is not None and (force or manifest.get("key") != plan.key):
+        if not force:
+            raise InputError(
+                f"{folder}: holds shards of a sweep with a different config, levels, "
+                "realizations or ffopt/numpy version; refusing to mix them (pass --force to "
+                "start afresh)"
+            )
+        store.remove_shards(folder)
+        manifest = None
+    if manifest is None:
+        store.write_manifest(
+            folder,
+            plan.key,
+            {
+                "levels": [float(x) for x in plan.levels],
+                "realizations": plan.realizations,
+                "shard_size": plan.shard_size,
+                "config": plan.config_yaml,
+            },
+        )
+
+
+def run_sweep(
+    plan: SweepPlan,
+    output: Path,
+    *,
+    jobs: int = 1,
+    executor: str = "local",
+    scheduler: str | object | None = None,
+    force: bool = False,
+    on_start: Callable[[int, int], None] | None = None,
+    on_progress: Callable[[int], None] | None = None,
+) -> SweepOutcome:
+    """Compute the sweep into ``output``; ``on_start(done, total)`` and ``on_progress(done)``.
+
+    Shards are committed one by one beside ``output`` (``OUTPUT.parts/``); an interrupted sweep
+    resumes from them when the same command is run again.
+    """
+    output = Path(output)
+    store.check_writable(output, force)
+    folder = store.shard_dir(output)
+    _check_shards(plan, folder, force)
+    specs = plan.shards()
+    results: dict[str, ShardResult | dict] = {}
+    for spec in specs:
+        arrays = store.read_shard(folder, spec.name, plan.key)
+        if arrays is not None:
+            results[spec.name] = arrays
+    resumed = len(results)
+    if on_start is not None:
+        on_start(resumed, len(specs))
+    missing = [spec for spec in specs if spec.name not in results]
+
+    def commit(result: ShardResult) -> None:
+        arrays = {"theta": result.theta, "rms_error": result.rms_error,
+                  "failed_at": result.failed_at}  # fmt: skip
+        store.write_shard(folder, result.spec.name, plan.key, arrays)
+        results[result.spec.name] = arrays
+        if on_progress is not None:
+            on_progress(len(results))
+
+    if missing and executor == "local":
+        warm_up(plan.experiment)  # forked workers inherit the prepared loop and loaded kernel
+    if executor == "dask":
+        if scheduler is None:
+            raise InputError("--executor dask needs --scheduler ADDRESS")
+        run_dask(run_shard, plan.experiment, missing, scheduler, commit)
+    else:
+        run_local(run_shard, plan.experiment, missing, jobs, commit)
+
+    loop = prepare(plan.experiment)
+    n_levels, n_real = plan.levels.size, plan.realizations
+    n_tasks, n_a = loop.reference.n_tasks, loop.n_params
+    theta = np.empty((n_levels, n_real, n_tasks, n_a))
+    rms = np.empty((n_levels, n_real, n_tasks))
+    failed = np.empty((n_levels, n_real), dtype=np.int64)
+    for spec in specs:
+        arrays = results[spec.name]
+        theta[spec.level_index, spec.start : spec.stop] = arrays["theta"]
+        rms[spec.level_index, spec.start : spec.stop] = arrays["rms_error"]
+        failed[spec.level_index, spec.start : spec.stop] = arrays["failed_at"]
+    ok = failed < 0
+    stats = level_statistics(theta, rms, ok)
+    theory = np.stack([predict_batch_bias(loop, float(v)).theta for v in plan.levels])
+    outcome = SweepOutcome(plan, loop, theta, rms, failed, stats, theory, resumed,
+                           len(missing), output)  # fmt: skip
+    _write(outcome, force)
+    store.remove_shards(folder)
+    return outcome
+
+
+def _write(outcome: SweepOutcome, force: bool) -> None:
+    plan, stats = outcome.plan, outcome.statistics
+    tt = outcome.loop.feedforward.theta_true
+    theta0 = tt.theta if tt is not None else np.full(outcome.loop.n_params, np.nan)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        bias = stats.mean / theta0 - 1.0
+        theory_bias = outcome.theory / theta0 - 1.0
+    datasets = {
+        "noise_variance": plan.levels,
+        "theta": outcome.theta,
+        "rms_error": outcome.rms_error,
+        "failed_at": outcome.failed_at,
+        "theory": outcome.theory,
+        "theta_true": theta0,
+        "theta_mean": stats.mean,
+        "theta_std": stats.std,
+        "theta_standard_error": stats.standard_error,
+        "theta_mean_interval": stats.mean_interval,
+        "theta_interval": stats.interval,
+        "relative_bias": bias,
+        "theory_relative_bias": theory_bias,
+        "rms_error_mean": stats.rms_error_mean,
+        "count": stats.count,
+    }
+    attrs = {
+        "config": plan.config_yaml,
+        "name": plan.experiment.name,
+        "estimator": plan.experiment.estimator.label,
+        "bit_generator": BIT_GENERATOR,
+        "root_seed": plan.experiment.seed,
+        "realizations": plan.realizations,
+        "shard_size": plan.shard_size,
+        "sweep_key": plan.key,
+        "diverged": len(outcome.diverged),
+    }
+    store.write_sweep(outcome.output, attrs, datasets, outcome.loop, force=force)

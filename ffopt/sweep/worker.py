@@ -1,0 +1,66 @@
+"""One shard of a sweep: its realizations simulated 16 lanes at a time, summaries only."""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+
+from ffopt.simulation.experiment import Experiment, PreparedLoop, prepare
+from ffopt.simulation.run import KernelInputs, kernel_inputs, noise_generator, run_lanes
+from ffopt.sweep.plan import ShardSpec
+
+#: Realizations simulated side by side in one kernel call.
+LANES = 16
+
+
+@dataclass(frozen=True)
+class ShardResult:
+    spec: ShardSpec
+    theta: np.ndarray  # (B, n_tasks, n_a) estimate after each task
+    rms_error: np.ndarray  # (B, n_tasks)
+    failed_at: np.ndarray  # (B,) first non-finite sample, -1 if none
+
+
+def realization_key(level: float, realization: int) -> tuple[int, int]:
+    """Spawn key of a realization: the level's IEEE-754 bits and the realization index, so a
+    level's streams do not depend on which other levels are swept (NOTES section 5)."""
+    return int(np.float64(level).view(np.uint64)), int(realization)
+
+
+@functools.lru_cache(maxsize=4)
+def _prepared(experiment: Experiment) -> tuple[PreparedLoop, KernelInputs]:
+    loop = prepare(experiment)
+    return loop, kernel_inputs(loop)
+
+
+def warm_up(experiment: Experiment) -> None:
+    """Prepare the loop and load the compiled kernel in this process (before forking)."""
+    loop, inputs = _prepared(experiment)
+    run_lanes(loop, np.zeros((loop.n_samples, 1)), 0.0, inputs=inputs)
+
+
+def run_shard(experiment: Experiment, spec: ShardSpec) -> ShardResult:
+    """Simulate realizations ``spec.start .. spec.stop - 1`` at noise variance ``spec.level``."""
+    loop, inputs = _prepared(experiment)
+    n, n_tasks, n_a = loop.n_samples, loop.reference.n_tasks, loop.n_params
+    count = spec.stop - spec.start
+    theta = np.empty((count, n_tasks, n_a))
+    sse = np.empty((count, n_tasks))
+    failed = np.empty(count, dtype=np.int64)
+    sigma = float(np.sqrt(spec.level))
+    block = np.empty((LANES, n))
+    for first in range(0, count, LANES):
+        lanes = min(LANES, count - first)
+        for i in range(lanes):
+            rng = noise_generator(
+                experiment.seed, realization_key(spec.level, spec.start + first + i)
+            )
+            rng.standard_normal(out=block[i])
+        out = run_lanes(loop, np.ascontiguousarray(block[:lanes].T), sigma, inputs=inputs)
+        theta[first : first + lanes] = out.task_theta
+        sse[first : first + lanes] = out.task_sse
+        failed[first : first + lanes] = out.failed_at
+    lengths = np.diff(loop.reference.task_starts)
+    return ShardResult(spec, theta, np.sqrt(sse / lengths), failed)

@@ -1,0 +1,179 @@
+"""The expected least-squares estimate under measurement noise, in a form that holds.
+
+The paper's eq. (30) cannot be used as printed: it inverts ``[(R_yy + 2 R_yv + R_vv) Gamma_a]``,
+an ``n_psi x n_a`` matrix (not square unless n_a = n_psi); ``Gamma_a^T`` is missing on the left;
+and ``2 R_yv`` silently assumes ``R_yv`` symmetric, which feedback breaks.  NOTES section 2 gives
+the corrected form used here.  With ``phi(k) = G Y_m(k)``, ``G`` the (n_a, L) basis matrix
+(``G = Gamma_a^T``), ``Y(k) = [y(k), ..., y(k - L + 1)]^T`` and ``ubar = theta0^T G Y_0``
+(exact for the simulated plant, ``A y0 = B u``), the estimate of eq. (20) over a task converges to
+
+    theta_bar = (G M_mm G^T)^-1 G M_m0 G^T theta0,
+    M_mm = sum_k E[Y_m(k) Y_m(k)^T],   M_m0 = sum_k E[Y_m(k) Y_0(k)^T]
+
+(a ratio of expectations, exact to first order in 1/N).  During a task the controller is
+fixed, so with ``S = 1/(1 + P C_fb)`` and ``T = 1 - S``
+
+    y_m = y_det + S v,        y0 = y_det - T v,
+
+where ``y_det`` is the noise-free response to the reference and the feedforward in use.  Then
+``M_mm = sum Y_det Y_det^T + sigma^2 sum C_SS(k)`` and
+``M_m0 = sum Y_det Y_det^T - sigma^2 sum C_ST(k)``, with the finite-record covariances
+
+    C_SS(k)[a, b] = sum_{j=0}^{k - max(a,b)} s_j s_{j + |a - b|}
+    C_ST(k)[a, b] = [b >= a] s_{b - a} - C_SS(k)[a, b]          (T v = v - S v)
+
+from the impulse response ``s`` of ``S`` over the record (the noise starts at k = 0).
+
+* Noise free (Corollary 1): ``theta_bar = theta0``.
+* Open loop (Corollary 2): ``S = 1``, ``C_SS = I``, ``C_ST = 0``: the noise only inflates
+  ``M_mm`` and the estimate is attenuated towards zero.
+* Closed loop: ``C_ST != 0`` adds the correlation between ``y0`` and ``v`` that feedback creates.
+
+For batch mode (Procedure 1) task j is predicted with the feedforward in use during it: the
+prediction for task j-1 (``theta_init`` for the first task).  This neglects the correlation
+between a task's estimate and the tail of the previous task's noise through ``S``.  Online
+(recursive) estimation changes the controller every sample; no prediction applies there.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ffopt.lti import poly_add, poly_mul
+from ffopt.simulation.experiment import PreparedLoop
+
+
+def _lfilter(num: np.ndarray, den: np.ndarray, x: np.ndarray) -> np.ndarray:
+    from scipy.signal import lfilter  # lazily: keeps scipy.signal off the run path
+
+    return lfilter(num, den, x)
+
+
+def _lagged(y: np.ndarray, taps: int) -> np.ndarray:
+    """``(N, taps)`` with column a holding ``y(k - a)`` (zero before the record)."""
+    out = np.zeros((y.size, taps))
+    for a in range(taps):
+        out[a:, a] = y[: y.size - a]
+    return out
+
+
+@dataclass(frozen=True)
+class LoopResponses:
+    """Impulse response of S, and the closed-loop maps used for the noise-free response."""
+
+    s: np.ndarray  # impulse response of S over the record (s = delta in open loop)
+    sp_num: np.ndarray  # S P = B_p D_c / char
+    t_num: np.ndarray  # T = B_p N_c / char
+    char: np.ndarray  # A_p D_c + B_p N_c
+
+
+def loop_responses(loop: PreparedLoop) -> LoopResponses:
+    p, c = loop.plant, loop.feedback
+    char = poly_add(poly_mul(p.den, c.den), poly_mul(p.num, c.num))
+    impulse = np.zeros(loop.n_samples)
+    impulse[0] = 1.0
+    s = _lfilter(poly_mul(p.den, c.den), char, impulse)
+    return LoopResponses(s=s, sp_num=poly_mul(p.num, c.den), t_num=poly_mul(p.num, c.num),
+                         char=char)  # fmt: skip
+
+
+def _noise_sums(s: np.ndarray, taps: int, start: int, stop: int) -> tuple[np.ndarray, ...]:
+    """``sum_{k=start}^{stop-1} C_SS(k)`` and ``sum C_ST(k)`` (each taps x taps)."""
+    n = s.size
+    c_ss = np.zeros((taps, taps))
+    c_st = np.zeros((taps, taps))
+    # cumulative c_d(n) = sum_{j<=n} s_j s_{j+d}; sum over k of c_d(k - m) for m = max(a, b)
+    for d in range(taps):
+        prod = s[: n - d] * s[d:]
+        c = np.cumsum(prod)  # c[i] = c_d(i)
+        cc = np.concatenate([[0.0], np.cumsum(c)])  # cc[i] = sum_{n' < i} c_d(n')
+        for a in range(taps):
+            b = a + d
+            if b >= taps:
+                break
+            m = b
+            lo, hi = max(start - m, 0), max(stop - m, 0)
+            hi = min(hi, c.size)
+            total = cc[hi] - cc[lo] if hi > lo else 0.0
+            c_ss[a, b] = c_ss[b, a] = total
+    for a in range(taps):
+        for b in range(a, taps):
+            count = max(0, stop - max(start, b))  # samples with k - b >= 0
+            c_st[a, b] = s[b - a] * count
+    return c_ss, c_st - c_ss
+
+
+@dataclass(frozen=True)
+class BiasPrediction:
+    """Predicted estimate after each task, (n_tasks, n_a); NaN where no prediction applies."""
+
+    theta: np.ndarray
+    theta_true: np.ndarray
+
+
+def predicted_estimate(
+    loop: PreparedLoop,
+    variance: float,
+    theta_in_use: np.ndarray,
+    responses: LoopResponses | None = None,
+    tasks: range | None = None,
+) -> np.ndarray:
+    """theta_bar for ``tasks`` (default all), given the parameter in use in each task.
+
+    ``theta_in_use`` is (n_tasks, n_a).  Returns (n_tasks, n_a), NaN outside ``tasks``.
+    """
+    if loop.feedforward.theta_true is None:
+        raise ValueError("theta0 is undefined for this shaper; no bias prediction")
+    responses = responses or loop_responses(loop)
+    g = loop.feedforward.basis
+    taps = g.shape[1]
+    theta0 = loop.feedforward.theta_true.theta
+    starts = loop.reference.task_starts
+    task = loop.reference.task_index()
+    u_ff = np.einsum("kj,kj->k", loop.r_basis, theta_in_use[task])
+    if loop.open_loop:
+        y_det = _lfilter(loop.plant.num, loop.plant.den, u_ff)
+        s = np.zeros(loop.n_samples)
+        s[0] = 1.0
+    else:
+        y_det = _lfilter(responses.sp_num, responses.char, u_ff) + _lfilter(
+            responses.t_num, responses.char, loop.r_shaped
+        )
+        s = responses.s
+    lagged = _lagged(y_det, taps)
+    out = np.full(theta_in_use.shape, np.nan)
+    for j in tasks if tasks is not None else range(starts.size - 1):
+        block = lagged[starts[j] : starts[j + 1]]
+        det = block.T @ block
+        c_ss, c_st = _noise_sums(s, taps, int(starts[j]), int(starts[j + 1]))
+        m_mm = det + variance * c_ss
+        m_m0 = det - variance * c_st
+        out[j] = np.linalg.solve(g @ m_mm @ g.T, g @ m_m0 @ g.T @ theta0)
+    return out
+
+
+def predict_batch_bias(loop: PreparedLoop, variance: float) -> BiasPrediction:
+    """Procedure 1: task j estimated with the prediction of task j-1 in use (theta_init first).
+
+    Online and fixed-feedforward runs get NaN (no prediction applies).
+    """
+    from ffopt.estimators.base import EstimatorCode
+
+    n_tasks, n_a = loop.reference.n_tasks, loop.n_params
+    tt = loop.feedforward.theta_true
+    theta_true = tt.theta if tt is not None else np.full(n_a, np.nan)
+    if loop.experiment.estimator.code != EstimatorCode.BATCH_LS or tt is None:
+        return BiasPrediction(np.full((n_tasks, n_a), np.nan), theta_true)
+    responses = loop_responses(loop)
+    in_use = np.empty((n_tasks, n_a))
+    predicted = np.empty((n_tasks, n_a))
+    current = loop.feedforward.theta_init.astype(float)
+    # the prediction of task j depends on the parameter in use during task j only, but that
+    # parameter is the previous prediction: solve task by task
+    for j in range(n_tasks):
+        in_use[j] = current
+        predicted[j] = predicted_estimate(loop, variance, in_use, responses, range(j, j + 1))[j]
+        current = predicted[j]
+    return BiasPrediction(predicted, theta_true)
