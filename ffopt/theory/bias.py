@@ -142,15 +142,17 @@ def predicted_estimate(
             responses.t_num, responses.char, loop.r_shaped
         )
         s = responses.s
-    lagged = _lagged(y_det, taps)
+    # filter first (phi_det = G Y_det), then form moments: the quadratic form G (Y Y^T) G^T
+    # would cancel ~9 digits for the acceleration basis at 1 ms
+    phi_det = _lagged(y_det, taps) @ g.T
     out = np.full(theta_in_use.shape, np.nan)
     for j in tasks if tasks is not None else range(starts.size - 1):
-        block = lagged[starts[j] : starts[j + 1]]
+        block = phi_det[starts[j] : starts[j + 1]]
         det = block.T @ block
         c_ss, c_st = _noise_sums(s, taps, int(starts[j]), int(starts[j + 1]))
-        m_mm = det + variance * c_ss
-        m_m0 = det - variance * c_st
-        out[j] = np.linalg.solve(g @ m_mm @ g.T, g @ m_m0 @ g.T @ theta0)
+        m_mm = det + variance * (g @ c_ss @ g.T)  # G M_mm G^T
+        m_m0 = det - variance * (g @ c_st @ g.T)  # G M_m0 G^T
+        out[j] = np.linalg.solve(m_mm, m_m0 @ theta0)
     return out
 
 

@@ -1,0 +1,243 @@
+"""ffopt sweep noise: Monte Carlo against the bias theory, reproducibility and crash safety."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from ffopt.cli import app
+from ffopt.config import build_experiment, dump_config, load_config
+from ffopt.errors import InputError
+from ffopt.simulation import prepare
+from ffopt.sweep import make_plan, parse_levels, run_sweep
+from ffopt.sweep.executors import run_local
+from ffopt.theory import predict_batch_bias
+from tests.conftest import PAPER
+
+runner = CliRunner()
+ROOT = Path(__file__).resolve().parents[1]
+OPEN_LOOP = ("feedback={kind: none}", "feedforward.theta_init=[1.5]")
+
+
+def sweep(tmp_path, levels, realizations, *overrides, name="s.h5", **kwargs):
+    cfg = load_config(PAPER, ["estimator.mode=batch", "tasks=3", *overrides])
+    exp = build_experiment(cfg)
+    loop = prepare(exp)
+    plan = make_plan(exp, dump_config(cfg), np.asarray(levels), realizations, loop.n_samples,
+                     kwargs.pop("shard_size", None))  # fmt: skip
+    return run_sweep(plan, tmp_path / name, **kwargs)
+
+
+@pytest.mark.parametrize("loop_kind", ["closed loop", "open loop"])
+def test_monte_carlo_mean_agrees_with_theory_where_bias_is_visible(tmp_path, loop_kind):
+    # three levels where the bias is 1 % to 15 %; 400 realizations each
+    overrides = OPEN_LOOP if loop_kind == "open loop" else ()
+    levels = [1e-14, 1e-13, 3e-13]
+    out = sweep(tmp_path, levels, 400, *overrides)
+    stats = out.statistics
+    theta0 = out.loop.feedforward.theta_true.theta[0]
+    bias = out.theory[..., 0] / theta0 - 1
+    assert np.all(bias < -0.005)  # clearly visible: more than 0.5 % below theta0
+    # |MC mean - theory| within the 99.7 % interval of the mean (2.97 standard errors)
+    z = (stats.mean[..., 0] - out.theory[..., 0]) / stats.standard_error[..., 0]
+    assert np.all(np.abs(z) < 2.97), z
+    assert np.all(stats.count == 400)
+
+
+def test_theory_is_theta0_without_noise_and_bias_grows_with_noise():
+    loop = prepare(build_experiment(load_config(PAPER, ["estimator.mode=batch", "tasks=3"])))
+    np.testing.assert_allclose(predict_batch_bias(loop, 0.0).theta, 2.0, rtol=1e-10)
+    levels = [1e-15, 1e-14, 1e-13, 1e-12]
+    bias = [2.0 - predict_batch_bias(loop, v).theta[-1, 0] for v in levels]
+    assert all(b > 0 for b in bias) and np.all(np.diff(bias) > 0)
+
+
+def test_open_loop_theory_matches_the_errors_in_variables_closed_form():
+    # NOTES section 2: in open loop the noise adds 6 sigma^2 / Ts^4 per sample to the variance
+    # of phi = (1 - 2q^-1 + q^-2)/Ts^2 y_m; with y0 independent of v,
+    # theta_bar = theta0 sum(phi0^2) / (sum(phi0^2) + N 6 sigma^2 / Ts^4)   (Corollary 2)
+    cfg = load_config(PAPER, ["estimator.mode=batch", "tasks=3", *OPEN_LOOP])
+    loop = prepare(build_experiment(cfg))
+    from ffopt.simulation import simulate
+
+    variance = 1e-13
+    clean = simulate(loop, noise=np.zeros(loop.n_samples))
+    theory = predict_batch_bias(loop, variance).theta[0, 0]
+    # first task only: the feedforward in use is theta_init in the clean run and the theory
+    task = clean.task == 0
+    n = int(task.sum())
+    # sum_k E[(psi v)(k)^2] Ts^4 / sigma^2: 6 per sample, but 1 at k = 0 and 5 at k = 1
+    # (the record starts at rest, the taps reach before it)
+    taps = 6 * n - 5 - 1
+    s_phi2 = np.sum(clean.phi[task, 0] ** 2)
+    s_phi_ubar = np.sum(clean.phi[task, 0] * clean.ubar[task])
+    expected = s_phi_ubar / (s_phi2 + taps * variance / 1e-3**4)
+    assert theory == pytest.approx(expected, rel=1e-10)
+    assert s_phi_ubar / s_phi2 == pytest.approx(2.0, rel=1e-12)  # noise free: theta0
+
+
+def test_results_do_not_depend_on_jobs_or_shard_size(tmp_path):
+    a = sweep(tmp_path, [1e-13, 2e-13], 40, name="a.h5", jobs=1, shard_size=16)
+    b = sweep(tmp_path, [1e-13, 2e-13], 40, name="b.h5", jobs=2, shard_size=7)
+    np.testing.assert_array_equal(a.theta, b.theta)
+    np.testing.assert_array_equal(a.rms_error, b.rms_error)
+
+
+def test_streams_are_keyed_by_level_not_by_position(tmp_path):
+    a = sweep(tmp_path, [1e-13, 2e-13], 20, name="a.h5")
+    b = sweep(tmp_path, [2e-13], 20, name="b.h5")
+    np.testing.assert_array_equal(a.theta[1], b.theta[0])
+
+
+def test_dask_local_cluster_gives_identical_results(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:  # fmt: skip
+        d = sweep(tmp_path, [1e-13], 48, name="d.h5", executor="dask",
+                  scheduler=cluster.scheduler_address, shard_size=16)  # fmt: skip
+    local = sweep(tmp_path, [1e-13], 48, name="l.h5", jobs=1)
+    np.testing.assert_array_equal(d.theta, local.theta)
+
+
+def _dies_once(experiment, spec):
+    marker = Path(os.environ["FFOPT_TEST_MARKER"]) / f"{spec.name}"
+    if spec.start == 0 and not marker.exists():
+        marker.write_text("died")
+        os._exit(1)  # a worker that dies without a word
+    return spec.name
+
+
+def test_a_dying_worker_is_retried_and_never_hangs(tmp_path, monkeypatch):
+    from ffopt.sweep.plan import ShardSpec
+
+    monkeypatch.setenv("FFOPT_TEST_MARKER", str(tmp_path))
+    specs = [ShardSpec(0, 1e-13, s, s + 1) for s in range(6)]
+    done, retries = [], []
+    run_local(_dies_once, None, specs, 2, done.append, lambda s, n: retries.append(s))
+    assert sorted(done) == sorted(s.name for s in specs)
+    assert retries  # the unfinished shards were resubmitted after the pool broke
+
+
+def test_mismatched_shards_are_refused_and_force_starts_afresh(tmp_path):
+    from ffopt import store
+
+    out = tmp_path / "m.h5"
+    store.write_manifest(store.shard_dir(out), "another-sweep", {})
+    with pytest.raises(InputError, match="refusing to mix"):
+        sweep(tmp_path, [1e-13], 8, name="m.h5")
+    res = sweep(tmp_path, [1e-13], 8, name="m.h5", force=True)
+    assert res.theta.shape == (1, 8, 3, 1)
+    assert not store.shard_dir(out).exists()  # shards removed once the result is written
+
+
+def test_existing_result_is_not_overwritten(tmp_path):
+    sweep(tmp_path, [1e-13], 4, name="x.h5")
+    res = runner.invoke(app, ["sweep", "noise", str(PAPER), "--levels", "1e-13",
+                              "--realizations", "4", "-o", str(tmp_path / "x.h5"), "-q"])  # fmt: skip
+    assert res.exit_code == 2 and "already exists" in res.output
+
+
+def _cli(*args):
+    return runner.invoke(app, ["sweep", "noise", str(PAPER), *map(str, args)])
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("--levels", "abc", "--realizations", "10"), "--levels: 'abc' is not a number"),
+        (("--levels", "1e-13:1e-12", "--realizations", "10"), "expected start:stop:count"),
+        (("--levels", "-1e-13", "--realizations", "10"), "must be a finite variance >= 0"),
+        (("--levels", "0:1e-12:3", "--realizations", "10"), "need start > 0"),
+        (("--levels", "1e-13", "--realizations", "1"), "--realizations: at least 2"),
+        (("--levels", "1e-13", "--realizations", "4", "--jobs", "0"), "--jobs: must be at least 1"),
+        (("--levels", "1e-13", "--realizations", "4", "--set", "noise.variance=-1"),
+         "--set noise.variance"),
+    ],
+)  # fmt: skip
+def test_bad_sweep_input_exits_2(tmp_path, args, message):
+    res = _cli(*args, "-o", tmp_path / "bad.h5")
+    assert res.exit_code == 2, res.output
+    assert message in res.output and "Traceback" not in res.output
+
+
+def test_parse_levels():
+    np.testing.assert_allclose(parse_levels("1e-15:1e-11:5"), [1e-15, 1e-14, 1e-13, 1e-12, 1e-11])
+    np.testing.assert_array_equal(parse_levels("0,1e-13"), [0.0, 1e-13])
+
+
+def test_diverging_realizations_are_listed_excluded_and_exit_1(tmp_path):
+    # at variance 1e300 the online regressor overflows (phi^2 = inf): every realization of
+    # that level diverges, the 1e-13 level is unaffected
+    out = tmp_path / "div.h5"
+    res = _cli("--levels", "1e-13,1e300", "--realizations", "3", "--set", "tasks=1",
+               "-o", out, "--jobs", "1")  # fmt: skip
+    assert res.exit_code == 1, res.output
+    assert "3 realization(s) diverged" in res.output and "level 1e+300, realization 0" in res.output
+    with h5py.File(out) as f:
+        assert f.attrs["kind"] == "sweep" and f.attrs["diverged"] == 3
+        assert np.all(f["sweep/failed_at"][1] >= 0) and np.all(f["sweep/failed_at"][0] == -1)
+        assert list(f["sweep/count"][()]) == [3, 0]
+        assert np.all(np.isfinite(f["sweep/theta_mean"][0]))
+
+
+def test_output_layout(tmp_path):
+    out = tmp_path / "o.h5"
+    res = _cli("--levels", "1e-14:1e-13:2", "--realizations", "5", "--set", "tasks=2",
+               "--set", "estimator.mode=batch", "-o", out)  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "noise variance 1e-14" in res.output and "theory" in res.output
+    with h5py.File(out) as f:
+        for attr in ("config", "ffopt_version", "numpy_version", "bit_generator", "root_seed"):
+            assert attr in f.attrs
+        assert f.attrs["bit_generator"] == "PCG64"
+        s = f["sweep"]
+        assert s["noise_variance"].shape == (2,)
+        assert s["theta"].shape == (2, 5, 2, 1)
+        assert s["rms_error"].shape == (2, 5, 2)
+        assert s["theory"].shape == (2, 2, 1)
+        assert s["theta_mean"].shape == s["theta_std"].shape == (2, 2, 1)
+        assert s["theta_interval"].shape == s["theta_mean_interval"].shape == (2, 2, 1, 2)
+    online = tmp_path / "on.h5"
+    assert _cli("--levels", "1e-13", "--realizations", "3", "--set", "tasks=1", "-o",
+                online, "-q").exit_code == 0  # fmt: skip
+    with h5py.File(online) as f:
+        assert np.all(np.isnan(f["sweep/theory"][()]))  # no prediction for online RLS
+
+
+def test_resume_after_sigkill_is_bit_identical(tmp_path):
+    args = ["sweep", "noise", str(PAPER), "--levels", "1e-13,2e-13", "--realizations", "192",
+            "--set", "tasks=20", "--shard-size", "16", "--jobs", "2", "-q"]  # fmt: skip
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    killed = tmp_path / "killed.h5"
+    parts = Path(str(killed) + ".parts")
+    proc = subprocess.Popen([sys.executable, "-m", "ffopt", *args, "-o", str(killed)], env=env,
+                            cwd=tmp_path, start_new_session=True)  # fmt: skip
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(list(parts.glob("*.npz"))) < 3:
+        if proc.poll() is not None:
+            break
+        time.sleep(0.005)
+    assert proc.poll() is None, "the sweep finished before it could be killed"
+    os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its workers, at an arbitrary instant
+    proc.wait()
+    committed = len(list(parts.glob("*.npz")))
+    assert 3 <= committed < 24 and not killed.exists()
+    resumed = subprocess.run([sys.executable, "-m", "ffopt", *args[:-1], "-o", str(killed)],
+                             env=env, cwd=tmp_path, capture_output=True, text=True)  # fmt: skip
+    assert resumed.returncode == 0, resumed.stderr
+    assert "resuming" in resumed.stdout
+    whole = tmp_path / "whole.h5"
+    assert subprocess.run([sys.executable, "-m", "ffopt", *args, "-o", str(whole)], env=env,
+                          cwd=tmp_path).returncode == 0  # fmt: skip
+    with h5py.File(killed) as a, h5py.File(whole) as b:
+        for name in ("theta", "rms_error", "failed_at", "theta_mean", "theory"):
+            np.testing.assert_array_equal(a[f"sweep/{name}"][()], b[f"sweep/{name}"][()])
