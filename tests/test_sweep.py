@@ -141,8 +141,7 @@ def test_mismatched_shards_are_refused_and_force_starts_afresh(tmp_path):
 
 def test_existing_result_is_not_overwritten(tmp_path):
     sweep(tmp_path, [1e-13], 4, name="x.h5")
-    res = runner.invoke(app, ["sweep", "noise", str(PAPER), "--levels", "1e-13",
-                              "--realizations", "4", "-o", str(tmp_path / "x.h5"), "-q"])  # fmt: skip
+    res = _cli("--levels", "1e-13", "--realizations", "4", "-o", tmp_path / "x.h5", "-q")
     assert res.exit_code == 2 and "already exists" in res.output
 
 
