@@ -8,21 +8,8 @@ import numpy as np
 
 from ffopt.simulation.experiment import PreparedLoop
 from ffopt.simulation.kernel import simulate_kernel
+from ffopt.simulation.noise import noise_signal
 from ffopt.simulation.results import RunResult, TaskSummary
-
-
-def noise_generator(seed: int, key: tuple[int, ...] = ()) -> np.random.Generator:
-    """``PCG64(SeedSequence(seed, spawn_key=key))``: streams keyed, not counted (NOTES 5)."""
-    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=key)))
-
-
-def noise_signal(
-    variance: float, n_samples: int, seed: int, key: tuple[int, ...] = ()
-) -> np.ndarray:
-    """White Gaussian measurement noise ``v`` with ``variance`` (eq. 25, Assumption 3)."""
-    if variance == 0.0:
-        return np.zeros(n_samples)
-    return np.sqrt(variance) * noise_generator(seed, key).standard_normal(n_samples)
 
 
 @dataclass(frozen=True)

@@ -8,11 +8,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ffopt.simulation.experiment import Experiment, PreparedLoop, prepare
-from ffopt.simulation.run import KernelInputs, kernel_inputs, noise_generator, run_lanes
+from ffopt.simulation.noise import keyed_bit_generator, standard_normal
+from ffopt.simulation.run import KernelInputs, kernel_inputs, run_lanes
 from ffopt.sweep.plan import ShardSpec
 
 #: Realizations simulated side by side in one kernel call.
-LANES = 16
+LANES = 32
 
 
 @dataclass(frozen=True)
@@ -54,10 +55,8 @@ def run_shard(experiment: Experiment, spec: ShardSpec) -> ShardResult:
     for first in range(0, count, LANES):
         lanes = min(LANES, count - first)
         for i in range(lanes):
-            rng = noise_generator(
-                experiment.seed, realization_key(spec.level, spec.start + first + i)
-            )
-            rng.standard_normal(out=block[i])
+            key = realization_key(spec.level, spec.start + first + i)
+            standard_normal(keyed_bit_generator(experiment.seed, key), block[i])
         out = run_lanes(loop, np.ascontiguousarray(block[:lanes].T), sigma, inputs=inputs)
         theta[first : first + lanes] = out.task_theta
         sse[first : first + lanes] = out.task_sse

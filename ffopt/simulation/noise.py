@@ -1,0 +1,119 @@
+"""Measurement noise: keyed PCG64 streams turned into standard normals by a compiled ziggurat.
+
+Streams are keyed, not counted (NOTES section 5): realization ``key`` of root ``seed`` draws
+from ``PCG64(SeedSequence(seed, spawn_key=key))``, whatever else runs, in whatever order.
+
+The raw 64-bit words (``PCG64.random_raw``, ~5 ns each here) become normals with the 256-layer
+ziggurat of Marsaglia & Tsang (2000) in Doornik's (2005) form (ZIGNOR): one word gives the layer
+(low 8 bits) and a uniform in (-1, 1) (top 53 bits); about 99 % of draws take that fast path,
+the rest test a wedge or sample the tail beyond ``R`` with Marsaglia's exponential method.  It
+runs at about half the cost of ``Generator.standard_normal`` on this machine, which matters
+because noise generation is a third of a sweep's work.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+#: Ziggurat constants for 256 layers (Marsaglia & Tsang 2000): tail start and layer area.
+R = 3.6541528853610088
+V = 0.00492867323399
+_TO_UNIT = 2.0**-53
+
+
+def _tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Layer edges x[0..256] (x[0] the base strip's virtual width, x[256] = 0), ratios, f(x)."""
+    x = np.empty(257)
+    f = math.exp(-0.5 * R * R)
+    x[0] = V / f
+    x[1] = R
+    for i in range(2, 256):
+        x[i] = math.sqrt(-2.0 * math.log(V / x[i - 1] + f))
+        f = math.exp(-0.5 * x[i] * x[i])
+    x[256] = 0.0
+    ratio = x[1:] / x[:-1]  # |u| below this: inside the layer's rectangle, accept at once
+    fx = np.exp(-0.5 * x * x)
+    return x, ratio, fx
+
+
+X_TABLE, RATIO_TABLE, F_TABLE = _tables()
+
+
+@nb.njit(cache=True, error_model="numpy")
+def fill_standard_normal(raw, used, out, filled, x, ratio, fx):
+    """Fill ``out[filled:]`` from ``raw[used:]``; returns ``(filled, used)`` reached.
+
+    Stops early (returning ``filled < out.size``) only when ``raw`` runs out mid-draw; the
+    caller then supplies more words and calls again with the returned positions, which keeps
+    the stream-to-sample map independent of buffer sizes.
+    """
+    n_raw = raw.size
+    n = out.size
+    while filled < n:
+        start = used
+        while True:
+            if used >= n_raw:
+                return filled, start  # not enough words: redo this draw with more
+            w = raw[used]
+            used += 1
+            i = w & np.uint64(255)
+            u = 2.0 * ((w >> np.uint64(11)) * _TO_UNIT) - 1.0
+            if abs(u) < ratio[i]:
+                out[filled] = u * x[i]
+                break
+            if i == 0:  # the tail beyond R, Marsaglia's method
+                tail = 0.0
+                ok = False
+                while used + 1 < n_raw:
+                    a = ((raw[used] >> np.uint64(11)) + 1) * _TO_UNIT  # (0, 1]
+                    b = ((raw[used + 1] >> np.uint64(11)) + 1) * _TO_UNIT
+                    used += 2
+                    xt = -math.log(a) / R
+                    yt = -math.log(b)
+                    if yt + yt > xt * xt:
+                        tail = R + xt
+                        ok = True
+                        break
+                if not ok:
+                    return filled, start
+                out[filled] = tail if u > 0 else -tail
+                break
+            xu = u * x[i]
+            if used >= n_raw:
+                return filled, start
+            c = (raw[used] >> np.uint64(11)) * _TO_UNIT
+            used += 1
+            if fx[i + 1] + c * (fx[i] - fx[i + 1]) < math.exp(-0.5 * xu * xu):
+                out[filled] = xu
+                break
+        filled += 1
+    return filled, used
+
+
+def standard_normal(bit_generator: np.random.PCG64, out: np.ndarray) -> np.ndarray:
+    """Fill ``out`` (float64, contiguous) with standard normals from ``bit_generator``."""
+    n = out.size
+    raw = bit_generator.random_raw(n + n // 16 + 64)
+    filled, used = fill_standard_normal(raw, 0, out, 0, X_TABLE, RATIO_TABLE, F_TABLE)
+    while filled < n:  # rare: the buffer ran out; append words and redo the unfinished draw
+        raw = np.concatenate([raw[used:], bit_generator.random_raw(n // 8 + 64)])
+        filled, used = fill_standard_normal(raw, 0, out, filled, X_TABLE, RATIO_TABLE, F_TABLE)
+    return out
+
+
+def keyed_bit_generator(seed: int, key: tuple[int, ...] = ()) -> np.random.PCG64:
+    """``PCG64(SeedSequence(seed, spawn_key=key))``."""
+    return np.random.PCG64(np.random.SeedSequence(seed, spawn_key=key))
+
+
+def noise_signal(
+    variance: float, n_samples: int, seed: int, key: tuple[int, ...] = ()
+) -> np.ndarray:
+    """White Gaussian measurement noise ``v`` with ``variance`` (eq. 25, Assumption 3)."""
+    if variance == 0.0:
+        return np.zeros(n_samples)
+    z = standard_normal(keyed_bit_generator(seed, key), np.empty(n_samples))
+    return math.sqrt(variance) * z
