@@ -301,6 +301,35 @@ def sweep_noise(
 
 
 @app.command()
+@handles_errors
+def report(
+    files: Annotated[
+        list[Path], typer.Argument(help="run or sweep HDF5 files", show_default=False)
+    ],
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="output folder (default runs/report-TIME)")
+    ] = None,
+    fmt: Annotated[str, typer.Option("--format", help="figure format: png, svg or pdf")] = "png",
+    force: Annotated[bool, typer.Option(help="overwrite an existing report.html")] = False,
+) -> None:
+    """Draw the figures of runs and sweeps and write a readable report.html."""
+    from ffopt.report import build_report
+
+    folder = out if out is not None else Path("runs") / (
+        "report-" + datetime.now().strftime("%Y%m%d-%H%M%S")
+    )  # fmt: skip
+    result = build_report(files, folder, fmt, force)
+    for data in result.tables:
+        table = Table(title=data.title, title_justify="left")
+        for i, col in enumerate(data.columns):
+            table.add_column(col, justify="left" if i == 0 else "right")
+        for row in data.rows:
+            table.add_row(*row)
+        console.print(table)
+    console.print(f"wrote {len(result.files) - 1} figures and {result.html}")
+
+
+@app.command()
 def schema() -> None:
     """Print the JSON Schema of the config (for editors)."""
     from ffopt.config import json_schema

@@ -152,7 +152,7 @@ def _plain(value):
 
 
 # ---------------------------------------------------------------- sweeps
-def _atomic_bytes(path: Path, write) -> None:
+def atomic_write_bytes(path: Path, write) -> None:
     """Write through ``write(file)`` into a temporary file, fsync, rename over ``path``."""
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
@@ -175,7 +175,7 @@ def shard_dir(output: Path) -> Path:
 def write_manifest(folder: Path, key: str, description: dict) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     body = json.dumps({"key": key, **description}, indent=2).encode()
-    _atomic_bytes(folder / "manifest.json", lambda fh: fh.write(body))
+    atomic_write_bytes(folder / "manifest.json", lambda fh: fh.write(body))
 
 
 def read_manifest(folder: Path) -> dict | None:
@@ -192,7 +192,7 @@ def read_manifest(folder: Path) -> dict | None:
 
 def write_shard(folder: Path, name: str, key: str, arrays: dict[str, np.ndarray]) -> None:
     """Commit one shard atomically (``.npz``); its key guards against mixing sweeps."""
-    _atomic_bytes(folder / f"{name}.npz", lambda fh: np.savez(fh, key=np.array(key), **arrays))
+    atomic_write_bytes(folder / f"{name}.npz", lambda fh: np.savez(fh, key=np.array(key), **arrays))
 
 
 def read_shard(folder: Path, name: str, key: str) -> dict[str, np.ndarray] | None:

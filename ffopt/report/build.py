@@ -1,0 +1,142 @@
+"""Assemble a report: figures (png, svg or pdf) and a self-contained ``report.html``."""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+from matplotlib.figure import Figure
+
+from ffopt import store
+from ffopt.errors import InputError
+from ffopt.report import figures
+from ffopt.report.data import RunData, SweepData, load
+from ffopt.report.tables import TableData, config_summary, run_table, sweep_table
+
+FORMATS = ("png", "svg", "pdf")
+
+
+@dataclass(frozen=True)
+class ReportResult:
+    """What a report produced: figure objects by name, files written, tables."""
+
+    figures: dict[str, Figure]
+    files: list[Path]
+    html: Path
+    tables: list[TableData] = field(default_factory=list)
+
+
+def build_figures(runs: list[RunData], sweeps: list[SweepData]) -> dict[str, Figure]:
+    out: dict[str, Figure] = {}
+    if runs:
+        by_length = runs  # overlay requires a common time axis only for the zoom
+        out["parameter"] = figures.parameter_figure(by_length)
+        out["error"] = figures.error_figure(runs)
+        out["control"] = figures.control_figure(runs)
+    if sweeps:
+        out["sweep_mean"] = figures.sweep_mean_figure(sweeps)
+        out["sweep_bias"] = figures.sweep_bias_figure(sweeps)
+        out["sweep_spread"] = figures.sweep_spread_figure(sweeps)
+        out["sweep_rms"] = figures.sweep_rms_figure(sweeps)
+    return out
+
+
+def _figure_bytes(fig: Figure, fmt: str) -> bytes:
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format=fmt, dpi=150)
+    return buffer.getvalue()
+
+
+def _table_html(table: TableData) -> str:
+    head = "".join(f"<th>{html.escape(c)}</th>" for c in table.columns)
+    body = "".join(
+        "<tr>" + "".join(f"<td>{html.escape(v)}</td>" for v in row) + "</tr>" for row in table.rows
+    )
+    return (f"<h3>{html.escape(table.title)}</h3><table><thead><tr>{head}</tr></thead>"
+            f"<tbody>{body}</tbody></table>")  # fmt: skip
+
+
+def _inputs_html(data: list[RunData | SweepData]) -> str:
+    parts = []
+    for d in data:
+        rows = "".join(
+            f"<tr><th>{html.escape(k)}</th><td>{html.escape(v)}</td></tr>"
+            for k, v in config_summary(d)
+        )
+        config = html.escape(yaml.safe_dump(d.config, sort_keys=False))
+        parts.append(
+            f"<h3>{html.escape(d.name)} ({'run' if isinstance(d, RunData) else 'sweep'})</h3>"
+            f"<table class='kv'>{rows}</table><details><summary>resolved config</summary>"
+            f"<pre>{config}</pre></details>"
+        )
+    return "".join(parts)
+
+
+CSS = """body{font-family:sans-serif;max-width:980px;margin:2em auto;color:#222}
+table{border-collapse:collapse;margin:0.5em 0 1.5em}td,th{border:1px solid #ccc;
+padding:3px 8px;text-align:right;font-size:90%}table.kv td,table.kv th{text-align:left}
+img,svg{max-width:100%;height:auto}figure{margin:1em 0}figcaption{font-size:90%;color:#555}"""
+
+CAPTIONS = {
+    "parameter": "Parameter estimate against time; θ0 dashed; shaded: 99.7 % band from the RLS "
+    "covariance (noisy online runs); inset: the convergence (cf. the paper's Fig. 4).",
+    "error": "Positioning error r_s − y0 with a scaled reference (cf. the paper's Fig. 5).",
+    "control": "Control signals: total u, feedforward u_ff, feedback u_fb.",
+    "sweep_mean": "Monte Carlo mean of the estimate with the 99.7 % interval of the mean, and "
+    "the bias theory, against the noise variance.",
+    "sweep_bias": "Relative bias θ/θ0 − 1 against the noise variance.",
+    "sweep_spread": "Every estimate per noise level, and their central 99.7 %.",
+    "sweep_rms": "Mean RMS positioning error of the last task against the noise variance.",
+}
+
+
+def build_report(paths: list[Path], out_dir: Path, fmt: str = "png",
+                 force: bool = False) -> ReportResult:  # fmt: skip
+    """Load ``paths`` (runs and/or sweeps), draw the figures, write them and ``report.html``."""
+    if fmt not in FORMATS:
+        raise InputError(f"--format: {fmt!r} is not one of {', '.join(FORMATS)}")
+    if not paths:
+        raise InputError("no result files given")
+    data = [load(Path(p)) for p in paths]
+    runs = [d for d in data if isinstance(d, RunData)]
+    sweeps = [d for d in data if isinstance(d, SweepData)]
+    out_dir = Path(out_dir)
+    page = out_dir / "report.html"
+    store.check_writable(page, force)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    figs = build_figures(runs, sweeps)
+    tables = [run_table(r) for r in runs] + [sweep_table(s) for s in sweeps]
+    files = []
+    sections = []
+    for name, fig in figs.items():
+        path = out_dir / f"{name}.{fmt}"
+        content = _figure_bytes(fig, fmt)
+        store.atomic_write_bytes(path, lambda fh, c=content: fh.write(c))
+        files.append(path)
+        if fmt == "svg":
+            body = content.decode()
+            body = body[body.index("<svg") :]
+        else:
+            png = content if fmt == "png" else _figure_bytes(fig, "png")
+            body = (
+                f"<img alt='{name}' src='data:image/png;base64,{base64.b64encode(png).decode()}'>"
+            )
+            if fmt == "pdf":
+                body += f"<p><a href='{path.name}'>{path.name}</a></p>"
+        sections.append(f"<figure>{body}<figcaption>{html.escape(CAPTIONS[name])}"
+                        f"</figcaption></figure>")  # fmt: skip
+    document = (
+        "<!DOCTYPE html><html><head><meta charset='utf-8'><title>ffopt report</title>"
+        f"<style>{CSS}</style></head><body><h1>ffopt report</h1>"
+        f"<h2>Inputs</h2>{_inputs_html(data)}"
+        f"<h2>Figures</h2>{''.join(sections)}"
+        f"<h2>Tables</h2>{''.join(_table_html(t) for t in tables)}"
+        "</body></html>"
+    )
+    store.atomic_write_bytes(page, lambda fh: fh.write(document.encode()))
+    files.append(page)
+    return ReportResult(figs, files, page, tables)

@@ -1,0 +1,132 @@
+"""Result files loaded for reporting: small objects with named fields."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from ffopt import store
+from ffopt.errors import InputError
+
+#: Two-sided 99.7 % normal quantile (same as the sweep statistics).
+Z_997 = 2.967737925
+
+
+@dataclass(frozen=True)
+class RunData:
+    path: Path
+    name: str
+    config: dict
+    t: np.ndarray
+    r: np.ndarray
+    error: np.ndarray
+    u: np.ndarray
+    u_ff: np.ndarray
+    u_fb: np.ndarray
+    theta: np.ndarray  # (N, n_a)
+    theta_true: np.ndarray | None
+    task_start_times: np.ndarray
+    tasks: dict[str, np.ndarray]
+    interval: np.ndarray | None  # (N, n_a, 2): 99.7 % band from the RLS covariance
+    basis_names: list[str]
+
+    @property
+    def mode(self) -> str:
+        return self.config["estimator"]["mode"]
+
+    @property
+    def noise_variance(self) -> float:
+        return float(self.config["noise"]["variance"])
+
+
+@dataclass(frozen=True)
+class SweepData:
+    path: Path
+    name: str
+    config: dict
+    noise_variance: np.ndarray
+    theta: np.ndarray  # (L, R, n_tasks, n_a)
+    mean: np.ndarray  # (L, n_tasks, n_a)
+    mean_interval: np.ndarray  # (L, n_tasks, n_a, 2)
+    interval: np.ndarray
+    theory: np.ndarray
+    theta_true: np.ndarray
+    rms_error_mean: np.ndarray  # (L, n_tasks)
+    count: np.ndarray
+    basis_names: list[str]
+
+    @property
+    def mode(self) -> str:
+        return self.config["estimator"]["mode"]
+
+
+def _covariance_band(g: dict) -> np.ndarray | None:
+    """theta +- z sqrt(s2 diag P): P scaled by the residual variance of ubar - phi' theta.
+
+    RLS's P is the inverse information without the noise scale; the equation-error variance
+    ``s2`` is estimated from the a-priori residuals after the first task (where the estimate
+    has settled).  Online mode only.
+    """
+    sig = g["signals"]
+    if "covariance_diagonal" not in sig or "phi" not in sig:
+        return None
+    theta, phi, ubar = sig["theta"], sig["phi"], sig["ubar"]
+    prior = np.vstack([theta[:1], theta[:-1]])
+    resid = ubar - np.einsum("kj,kj->k", phi, prior)
+    later = sig["task"] >= min(1, int(sig["task"].max()))
+    s2 = float(np.mean(resid[later] ** 2))
+    half = Z_997 * np.sqrt(np.maximum(s2 * sig["covariance_diagonal"], 0.0))
+    return np.stack([theta - half, theta + half], axis=-1)
+
+
+def load(path: Path) -> RunData | SweepData:
+    """Load a result file; :class:`InputError` (exit 2) for a missing or foreign file."""
+    path = Path(path)
+    kind = store.file_kind(path)
+    if kind not in ("run", "sweep"):
+        raise InputError(f"{path}: unsupported result kind {kind!r} (expected run or sweep)")
+    g = store.read_groups(path)
+    attrs = g["attrs"]
+    config = yaml.safe_load(attrs["config"])
+    model = g["model"]
+    names = list(model["attrs"].get("basis_names", []))
+    theta_true = model.get("theta_true")
+    if kind == "run":
+        sig, tasks = g["signals"], g["tasks"]
+        dt = float(model["attrs"]["sample_time"])
+        return RunData(
+            path=path,
+            name=str(attrs["name"]),
+            config=config,
+            t=sig["t"],
+            r=sig["r"],
+            error=sig["error"],
+            u=sig["u"],
+            u_ff=sig["u_ff"],
+            u_fb=sig["u_fb"],
+            theta=sig["theta"],
+            theta_true=theta_true,
+            task_start_times=tasks["start"] * dt,
+            tasks={k: v for k, v in tasks.items() if k != "attrs"},
+            interval=_covariance_band(g),
+            basis_names=names,
+        )
+    s = g["sweep"]
+    return SweepData(
+        path=path,
+        name=str(attrs["name"]),
+        config=config,
+        noise_variance=s["noise_variance"],
+        theta=s["theta"],
+        mean=s["theta_mean"],
+        mean_interval=s["theta_mean_interval"],
+        interval=s["theta_interval"],
+        theory=s["theory"],
+        theta_true=s["theta_true"],
+        rms_error_mean=s["rms_error_mean"],
+        count=s["count"],
+        basis_names=names,
+    )

@@ -1,0 +1,204 @@
+"""Figure builders: data in, matplotlib Figure out (no pyplot state, no display).
+
+Every figure is readable in print: labelled axes with units, a legend per run or sweep, the
+true parameter dashed.  Runs overlay on the same axes (the paper's Figs. 4 and 5 overlay online
+noise-free, online noisy and batch noisy).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from ffopt.report.data import RunData, SweepData
+
+WIDTH = 7.0  # inches: a journal column and a half
+THETA_UNITS = {"acceleration": "kg", "velocity": "N s/m", "position": "N/m", "jerk": "kg s",
+               "snap": "kg s^2"}  # fmt: skip
+
+
+def _theta_label(names: list[str], p: int) -> str:
+    name = names[p] if p < len(names) else f"psi{p + 1}"
+    unit = THETA_UNITS.get(name)
+    return f"θ ({name})" + (f" [{unit}]" if unit else "")
+
+
+def _convergence_window(runs: list[RunData]) -> tuple[float, float] | None:
+    """From the first change of an online estimate to 0.15 s later (the paper: 0.04-0.2 s)."""
+    starts = []
+    for run in runs:
+        moved = np.nonzero(np.any(run.theta != run.theta[0], axis=1))[0]
+        if run.mode == "online" and moved.size:
+            starts.append(run.t[moved[0]])
+    if not starts:
+        return None
+    t0 = min(starts)
+    return max(0.0, t0 - 0.01), t0 + 0.15
+
+
+def parameter_figure(runs: list[RunData]) -> Figure:
+    """theta against time (Fig. 4): online theta(t), batch the per-task steps, theta0 dashed,
+    the 99.7 % band from the RLS covariance where there is noise, and a zoom on convergence."""
+    n_a = runs[0].theta.shape[1]
+    fig = Figure(figsize=(WIDTH, 3.2 * n_a), layout="constrained")
+    axes = fig.subplots(n_a, 1, squeeze=False)[:, 0]
+    window = _convergence_window(runs)
+    for p, ax in enumerate(axes):
+        targets = [ax]
+        if window is not None:
+            inset = ax.inset_axes([0.5, 0.1, 0.46, 0.5])
+            inset.set_xlim(*window)
+            inset.set_title("convergence", fontsize=8)
+            inset.tick_params(labelsize=7)
+            targets.append(inset)
+        for target in targets:
+            for run in runs:
+                (line,) = target.plot(run.t, run.theta[:, p], label=run.name, lw=1.2)
+                if run.interval is not None and run.noise_variance > 0 and target is ax:
+                    target.fill_between(run.t, run.interval[:, p, 0], run.interval[:, p, 1],
+                                        color=line.get_color(), alpha=0.2, lw=0,
+                                        label=f"{run.name}: 99.7 % (RLS covariance)")  # fmt: skip
+            truth = runs[0].theta_true
+            if truth is not None:
+                target.axhline(truth[p], color="k", ls="--", lw=1.0,
+                               label="θ0 (true)" if target is ax else None)  # fmt: skip
+        if window is not None:
+            mask = (runs[0].t >= window[0]) & (runs[0].t <= window[1])
+            values = np.concatenate([r.theta[mask, p] for r in runs if r.t.size == mask.size])
+            if values.size:
+                lo, hi = float(values.min()), float(values.max())
+                pad = 0.05 * (hi - lo or 1.0)
+                targets[1].set_ylim(lo - pad, hi + pad)
+        # limits from the estimates (the covariance band starts at sqrt(p0) and would dominate)
+        values = np.concatenate([r.theta[:, p] for r in runs])
+        if runs[0].theta_true is not None:
+            values = np.append(values, runs[0].theta_true[p])
+        lo, hi = float(values.min()), float(values.max())
+        pad = 0.08 * (hi - lo or 1.0)
+        ax.set_ylim(lo - pad, hi + pad)
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel(_theta_label(runs[0].basis_names, p))
+        ax.set_title("Feedforward parameter estimate")
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=3, fontsize=8)
+        ax.grid(alpha=0.3)
+    return fig
+
+
+def error_figure(runs: list[RunData]) -> Figure:
+    """Positioning error r_s - y0 against time with a scaled reference (Fig. 5)."""
+    fig = Figure(figsize=(WIDTH, 3.4), layout="constrained")
+    ax = fig.subplots()
+    peak = max(float(np.max(np.abs(run.error))) for run in runs) or 1.0
+    ref = runs[0]
+    scale = peak / (float(np.max(np.abs(ref.r))) or 1.0)
+    ax.plot(ref.t, ref.r * scale, color="0.6", lw=1.0, label=f"reference × {scale:.2g}")
+    for run in runs:
+        ax.plot(run.t, run.error, lw=1.0, label=run.name)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("positioning error [m]")
+    ax.set_title("Positioning error e = r_s − y0")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def control_figure(runs: list[RunData]) -> Figure:
+    """Control signals u, u_ff and u_fb against time."""
+    fig = Figure(figsize=(WIDTH, 6.0), layout="constrained")
+    axes = fig.subplots(3, 1, sharex=True)
+    for ax, (field, label) in zip(axes, [("u", "u"), ("u_ff", "u_ff"), ("u_fb", "u_fb")],
+                                  strict=True):  # fmt: skip
+        for run in runs:
+            ax.plot(run.t, getattr(run, field), lw=1.0, label=run.name)
+        ax.set_ylabel(f"{label} [N]")
+        ax.grid(alpha=0.3)
+    axes[0].set_title("Control signals: total, feedforward, feedback")
+    axes[0].legend(fontsize=8)
+    axes[-1].set_xlabel("time [s]")
+    return fig
+
+
+def _task_label(task: int) -> str:
+    return f"after task {task + 1}"
+
+
+def sweep_mean_figure(sweeps: list[SweepData], task: int = -1, p: int = 0) -> Figure:
+    """Mean estimate with the 99.7 % interval of the mean against noise variance, theory."""
+    fig = Figure(figsize=(WIDTH, 3.6), layout="constrained")
+    ax = fig.subplots()
+    for sw in sweeps:
+        x = sw.noise_variance
+        mean = sw.mean[:, task, p]
+        lo, hi = sw.mean_interval[:, task, p, 0], sw.mean_interval[:, task, p, 1]
+        ax.errorbar(x, mean, yerr=[mean - lo, hi - mean], fmt="o", capsize=3,
+                    label=f"{sw.name}: Monte Carlo mean, 99.7 %")  # fmt: skip
+        if np.any(np.isfinite(sw.theory[:, task, p])):
+            ax.plot(x, sw.theory[:, task, p], "-", label=f"{sw.name}: theory (NOTES §2)")
+    ax.axhline(sweeps[0].theta_true[p], color="k", ls="--", lw=1.0, label="θ0 (true)")
+    ax.set_xscale("log")
+    ax.set_xlabel("noise variance σ_v² [m²]")
+    ax.set_ylabel(_theta_label(sweeps[0].basis_names, p))
+    ax.set_title(f"Estimate {_task_label(task % sweeps[0].mean.shape[1])} against noise")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    return fig
+
+
+def sweep_bias_figure(sweeps: list[SweepData], task: int = -1, p: int = 0) -> Figure:
+    """Relative bias (mean / theta0 - 1) against noise variance, Monte Carlo and theory."""
+    fig = Figure(figsize=(WIDTH, 3.6), layout="constrained")
+    ax = fig.subplots()
+    for sw in sweeps:
+        truth = sw.theta_true[p]
+        ax.plot(sw.noise_variance, sw.mean[:, task, p] / truth - 1, "o",
+                label=f"{sw.name}: Monte Carlo")  # fmt: skip
+        if np.any(np.isfinite(sw.theory[:, task, p])):
+            ax.plot(sw.noise_variance, sw.theory[:, task, p] / truth - 1, "-",
+                    label=f"{sw.name}: theory")  # fmt: skip
+    ax.axhline(0.0, color="k", ls="--", lw=1.0)
+    ax.set_xscale("log")
+    ax.set_xlabel("noise variance σ_v² [m²]")
+    ax.set_ylabel("relative bias θ/θ0 − 1 [-]")
+    ax.set_title("Relative bias of the estimate")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    return fig
+
+
+def sweep_spread_figure(sweeps: list[SweepData], task: int = -1, p: int = 0) -> Figure:
+    """Every estimate per level (dots) and the central 99.7 % of them (band)."""
+    fig = Figure(figsize=(WIDTH, 3.6), layout="constrained")
+    ax = fig.subplots()
+    for sw in sweeps:
+        x = sw.noise_variance
+        values = sw.theta[:, :, task, p]
+        xs = np.repeat(x[:, None], values.shape[1], axis=1)
+        points = ax.scatter(xs.ravel(), values.ravel(), s=4, alpha=0.25,
+                            label=f"{sw.name}: estimates")  # fmt: skip
+        ax.fill_between(x, sw.interval[:, task, p, 0], sw.interval[:, task, p, 1],
+                        color=points.get_facecolor()[0], alpha=0.15,
+                        label=f"{sw.name}: central 99.7 %")  # fmt: skip
+    ax.axhline(sweeps[0].theta_true[p], color="k", ls="--", lw=1.0, label="θ0 (true)")
+    ax.set_xscale("log")
+    ax.set_xlabel("noise variance σ_v² [m²]")
+    ax.set_ylabel(_theta_label(sweeps[0].basis_names, p))
+    ax.set_title("Spread of the estimates per noise level")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    return fig
+
+
+def sweep_rms_figure(sweeps: list[SweepData], task: int = -1) -> Figure:
+    """Mean RMS positioning error of a task against noise variance."""
+    fig = Figure(figsize=(WIDTH, 3.6), layout="constrained")
+    ax = fig.subplots()
+    for sw in sweeps:
+        ax.plot(sw.noise_variance, sw.rms_error_mean[:, task], "o-", label=sw.name)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("noise variance σ_v² [m²]")
+    ax.set_ylabel("RMS positioning error [m]")
+    ax.set_title(f"RMS error in task {task % sweeps[0].rms_error_mean.shape[1] + 1}")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    return fig
