@@ -71,7 +71,7 @@ def _hand_worker(args):
     from ffopt.sweep.worker import realization_key
     from tests.conftest import paper_experiment
 
-    jobs, levels = args
+    jobs = args
     loop = prepare(paper_experiment())
     c = kernel_inputs(loop).coefficients
     fixed = [np.array(p) for p in c[:5]] + [np.array(c[5][0])]
@@ -92,7 +92,7 @@ def hand_written_wall(realizations: int) -> float:
     start = time.perf_counter()
     ctx = multiprocessing.get_context("spawn")  # fresh interpreters, like the CLI's start-up
     with ctx.Pool(2) as pool:
-        pool.map(_hand_worker, [(work[0::2], levels), (work[1::2], levels)])
+        pool.map(_hand_worker, [work[0::2], work[1::2]])
     return time.perf_counter() - start
 
 

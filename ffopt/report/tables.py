@@ -72,9 +72,11 @@ def config_summary(data: RunData | SweepData) -> list[tuple[str, str]]:
         else f"{plant['kind']} num {plant.get('num')} den {plant.get('den')}"
     )
     fb = c["feedback"]
-    fb_text = "none (open loop)" if fb["kind"] == "none" else (
-        f"{fb['kind']} num {fb.get('num')} den {fb.get('den')}"
-    )  # fmt: skip
+    fb_text = (
+        "none (open loop)"
+        if fb["kind"] == "none"
+        else f"{fb['kind']} num {fb.get('num')} den {fb.get('den')}"
+    )
     est = c["estimator"]
     est_text = est["mode"] + (
         f", lambda {est['forgetting']}, p0 {est['initial_covariance']}"
@@ -83,6 +85,7 @@ def config_summary(data: RunData | SweepData) -> list[tuple[str, str]]:
     )
     ref = c["reference"]
     lim = ref["limits"]
+    ff = c["feedforward"]
     return [
         ("file", str(data.path)),
         ("sample time", f"{c['sample_time']} s, {c['tasks']} tasks, seed {c['seed']}"),
@@ -90,14 +93,13 @@ def config_summary(data: RunData | SweepData) -> list[tuple[str, str]]:
         ("feedback", fb_text),
         (
             "feedforward",
-            f"basis {c['feedforward']['basis']}, shaper {c['feedforward']['shaper']}, "
-            f"theta_init {c['feedforward']['theta_init']}",
-        ),  # fmt: skip
+            f"basis {ff['basis']}, shaper {ff['shaper']}, theta_init {ff['theta_init']}",
+        ),
         (
             "reference",
             f"{ref['distance']} m moves, v {lim['velocity']}, a {lim['acceleration']}, "
             f"j {lim['jerk']}, s {lim['snap']}, dwell {ref['dwell']} s",
-        ),  # fmt: skip
+        ),
         ("noise variance", str(c["noise"]["variance"])),
         ("estimator", est_text),
     ]
