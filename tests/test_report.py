@@ -1,0 +1,150 @@
+"""ffopt report: figures carry the plotted data; HTML; bad inputs exit 2."""
+
+from __future__ import annotations
+
+import h5py
+import numpy as np
+import pytest
+from matplotlib.collections import PathCollection, PolyCollection
+from typer.testing import CliRunner
+
+from ffopt.cli import app
+from ffopt.report import build_report
+from tests.conftest import PAPER
+
+runner = CliRunner()
+
+
+def _run(out, *overrides):
+    args = ["run", str(PAPER), "-q", "-o", str(out), "--set", "tasks=2"]
+    for o in overrides:
+        args += ["--set", o]
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0, res.output
+    return out
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("results")
+    clean = _run(d / "clean.h5", "name=online-noise-free")
+    noisy = _run(d / "noisy.h5", "name=online-noisy", "noise.variance=1e-13")
+    batch = _run(d / "batch.h5", "name=batch-noisy", "noise.variance=1e-13", "estimator.mode=batch")
+    sweep = d / "sweep.h5"
+    res = runner.invoke(app, ["sweep", "noise", str(PAPER), "--levels", "1e-14,1e-13",
+                              "--realizations", "6", "--set", "tasks=2", "--set",
+                              "estimator.mode=batch", "-q", "-o", str(sweep)])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    return {"clean": clean, "noisy": noisy, "batch": batch, "sweep": sweep}
+
+
+def test_single_run_figures_carry_the_data(files, tmp_path):
+    result = build_report([files["clean"]], tmp_path / "r")
+    assert set(result.figures) == {"parameter", "error", "control"}
+    with h5py.File(files["clean"]) as f:
+        t, theta = f["signals/t"][()], f["signals/theta"][:, 0]
+        error, u = f["signals/error"][()], f["signals/u"][()]
+    ax = result.figures["parameter"].axes[0]
+    line = ax.lines[0]
+    np.testing.assert_array_equal(line.get_xdata(), t)
+    np.testing.assert_array_equal(line.get_ydata(), theta)
+    assert line.get_label() == "online-noise-free"
+    assert ax.get_xlabel() == "time [s]" and "[kg]" in ax.get_ylabel()
+    truth = [ln for ln in ax.lines if ln.get_label() == "θ0 (true)"][0]
+    assert truth.get_linestyle() == "--"
+    np.testing.assert_allclose(truth.get_ydata(), 2.0, rtol=1e-14)  # theta0 = m0 (eq. 37)
+    inset = ax.child_axes[0]  # the zoom on convergence (Fig. 4's inset)
+    lo, hi = inset.get_xlim()
+    assert hi - lo <= 0.16 and lo < t[np.argmax(theta != 0)] < hi  # from the first change
+    err_ax = result.figures["error"].axes[0]
+    np.testing.assert_array_equal(err_ax.lines[1].get_ydata(), error)
+    assert err_ax.lines[0].get_label().startswith("reference ×")
+    assert err_ax.get_ylabel() == "positioning error [m]"
+    control = result.figures["control"].axes
+    np.testing.assert_array_equal(control[0].lines[0].get_ydata(), u)
+    assert [a.get_ylabel() for a in control] == ["u [N]", "u_ff [N]", "u_fb [N]"]
+    page = result.html.read_text()
+    assert "data:image/png;base64" in page and "online-noise-free" in page and "<table>" in page
+    assert all(p.exists() for p in result.files)
+
+
+def test_several_runs_overlay_with_a_legend(files, tmp_path):
+    result = build_report([files["clean"], files["noisy"], files["batch"]], tmp_path / "r")
+    ax = result.figures["parameter"].axes[0]
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    for name in ("online-noise-free", "online-noisy", "batch-noisy"):
+        assert name in labels
+    # the noisy online run carries its 99.7 % band from the RLS covariance
+    bands = [c for c in ax.collections if isinstance(c, PolyCollection)]
+    assert len(bands) == 1 and "online-noisy" in bands[0].get_label()
+    # batch: the per-task steps (constant within a task)
+    with h5py.File(files["batch"]) as f:
+        task = f["signals/task"][()]
+    batch_line = [ln for ln in ax.lines if ln.get_label() == "batch-noisy"][0]
+    y = np.asarray(batch_line.get_ydata())
+    assert np.all(y[task == 0] == 0.0) and np.ptp(y[task == 1]) == 0.0
+    assert len(result.figures["error"].axes[0].lines) == 4  # reference + 3 runs
+    assert len(result.tables) == 3
+
+
+def test_sweep_figures_carry_the_data(files, tmp_path):
+    result = build_report([files["sweep"]], tmp_path / "s", fmt="svg")
+    assert set(result.figures) == {"sweep_mean", "sweep_bias", "sweep_spread", "sweep_rms"}
+    with h5py.File(files["sweep"]) as f:
+        levels = f["sweep/noise_variance"][()]
+        mean = f["sweep/theta_mean"][:, -1, 0]
+        theory = f["sweep/theory"][:, -1, 0]
+        theta = f["sweep/theta"][()]
+        rms = f["sweep/rms_error_mean"][:, -1]
+    ax = result.figures["sweep_mean"].axes[0]
+    assert ax.get_xscale() == "log" and "noise variance" in ax.get_xlabel()
+    data_line = ax.containers[0].lines[0]
+    np.testing.assert_array_equal(data_line.get_xdata(), levels)
+    np.testing.assert_array_equal(data_line.get_ydata(), mean)
+    theory_line = [ln for ln in ax.lines if "theory" in ln.get_label()][0]
+    np.testing.assert_array_equal(theory_line.get_ydata(), theory)
+    bias_ax = result.figures["sweep_bias"].axes[0]
+    np.testing.assert_allclose(bias_ax.lines[0].get_ydata(), mean / 2.0 - 1)
+    spread = [c for c in result.figures["sweep_spread"].axes[0].collections
+              if isinstance(c, PathCollection)][0]  # fmt: skip
+    assert spread.get_offsets().shape == (theta.shape[0] * theta.shape[1], 2)
+    rms_ax = result.figures["sweep_rms"].axes[0]
+    assert rms_ax.get_yscale() == "log"
+    np.testing.assert_array_equal(rms_ax.lines[0].get_ydata(), rms)
+    page = result.html.read_text()
+    assert "<svg" in page and "theory" in page
+
+
+def test_cli_report_prints_tables_and_writes_pdf(files, tmp_path):
+    out = tmp_path / "p"
+    res = runner.invoke(app, ["report", str(files["batch"]), str(files["sweep"]), "-o", str(out),
+                              "--format", "pdf"])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "batch-noisy" in res.output and "noise variance" in res.output
+    assert (out / "parameter.pdf").exists() and (out / "sweep_mean.pdf").exists()
+    assert "parameter.pdf" in (out / "report.html").read_text()
+    again = runner.invoke(app, ["report", str(files["batch"]), "-o", str(out)])
+    assert again.exit_code == 2 and "already exists" in again.output
+
+
+def test_bad_report_inputs_exit_2(files, tmp_path):
+    missing = runner.invoke(app, ["report", str(tmp_path / "none.h5"), "-o", str(tmp_path)])
+    assert missing.exit_code == 2 and "file not found" in missing.output
+    text = tmp_path / "x.h5"
+    text.write_text("not hdf5")
+    res = runner.invoke(app, ["report", str(text), "-o", str(tmp_path / "a")])
+    assert res.exit_code == 2 and "not an HDF5 file" in res.output
+    foreign = tmp_path / "f.h5"
+    with h5py.File(foreign, "w") as f:
+        f["x"] = 1
+    res = runner.invoke(app, ["report", str(foreign), "-o", str(tmp_path / "b")])
+    assert res.exit_code == 2 and "not an ffopt result file" in res.output
+    other = tmp_path / "o.h5"
+    with h5py.File(other, "w") as f:
+        f.attrs["kind"] = "spectrum"
+    res = runner.invoke(app, ["report", str(other), "-o", str(tmp_path / "c")])
+    assert res.exit_code == 2 and "unsupported result kind" in res.output
+    res = runner.invoke(app, ["report", str(files["clean"]), "--format", "gif", "-o",
+                              str(tmp_path / "d")])  # fmt: skip
+    assert res.exit_code == 2 and "--format" in res.output
+    assert "Traceback" not in res.output
