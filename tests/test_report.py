@@ -50,7 +50,7 @@ def test_single_run_figures_carry_the_data(files, tmp_path):
     np.testing.assert_array_equal(line.get_ydata(), theta)
     assert line.get_label() == "online-noise-free"
     assert ax.get_xlabel() == "time [s]" and "[kg]" in ax.get_ylabel()
-    truth = [ln for ln in ax.lines if ln.get_label() == "θ0 (true)"][0]
+    truth = next(ln for ln in ax.lines if ln.get_label() == "θ0 (true)")
     assert truth.get_linestyle() == "--"
     np.testing.assert_allclose(truth.get_ydata(), 2.0, rtol=1e-14)  # theta0 = m0 (eq. 37)
     inset = ax.child_axes[0]  # the zoom on convergence (Fig. 4's inset)
@@ -80,7 +80,7 @@ def test_several_runs_overlay_with_a_legend(files, tmp_path):
     # batch: the per-task steps (constant within a task)
     with h5py.File(files["batch"]) as f:
         task = f["signals/task"][()]
-    batch_line = [ln for ln in ax.lines if ln.get_label() == "batch-noisy"][0]
+    batch_line = next(ln for ln in ax.lines if ln.get_label() == "batch-noisy")
     y = np.asarray(batch_line.get_ydata())
     assert np.all(y[task == 0] == 0.0) and np.ptp(y[task == 1]) == 0.0
     assert len(result.figures["error"].axes[0].lines) == 4  # reference + 3 runs
@@ -101,12 +101,12 @@ def test_sweep_figures_carry_the_data(files, tmp_path):
     data_line = ax.containers[0].lines[0]
     np.testing.assert_array_equal(data_line.get_xdata(), levels)
     np.testing.assert_array_equal(data_line.get_ydata(), mean)
-    theory_line = [ln for ln in ax.lines if "theory" in ln.get_label()][0]
+    theory_line = next(ln for ln in ax.lines if "theory" in ln.get_label())
     np.testing.assert_array_equal(theory_line.get_ydata(), theory)
     bias_ax = result.figures["sweep_bias"].axes[0]
     np.testing.assert_allclose(bias_ax.lines[0].get_ydata(), mean / 2.0 - 1)
-    spread = [c for c in result.figures["sweep_spread"].axes[0].collections
-              if isinstance(c, PathCollection)][0]  # fmt: skip
+    spread = next(c for c in result.figures["sweep_spread"].axes[0].collections
+              if isinstance(c, PathCollection))  # fmt: skip
     assert spread.get_offsets().shape == (theta.shape[0] * theta.shape[1], 2)
     rms_ax = result.figures["sweep_rms"].axes[0]
     assert rms_ax.get_yscale() == "log"
