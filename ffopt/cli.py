@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import json
+import sys
 import time
 from datetime import datetime
 from pathlib import Path
@@ -26,7 +27,8 @@ app = typer.Typer(
     no_args_is_help=True,
     help="ffopt: automatic feedforward tuning experiments (batch-to-batch and online LS).",
 )
-console = Console(highlight=False)
+# Tables are the product: when piped or logged, do not squeeze them into 80 columns.
+console = Console(highlight=False, width=None if sys.stdout.isatty() else 120)
 
 ConfigArg = Annotated[Path, typer.Argument(help="YAML config file", show_default=False)]
 SetOpt = Annotated[

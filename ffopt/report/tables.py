@@ -29,7 +29,7 @@ def run_table(run: RunData) -> TableData:
             str(j + 1),
             _fmt(theta),
             _fmt(truth) if truth is not None else "-",
-            _fmt(theta / truth - 1) if truth is not None else "-",
+            ", ".join(f"{b:+.3e}" for b in theta / truth - 1) if truth is not None else "-",
             f"{run.tasks['rms_error'][j]:.3e}",
             f"{run.tasks['max_error'][j]:.3e}",
         ])  # fmt: skip
@@ -50,16 +50,15 @@ def sweep_table(sweep: SweepData, task: int = -1) -> TableData:
             rows.append([
                 f"{level:.3g}" if p == 0 else "",
                 str(int(sweep.count[i])) if p == 0 else "",
-                f"{mean:.7g}",
-                f"[{lo:.7g}, {hi:.7g}]",
-                f"{theory:.7g}" if np.isfinite(theory) else "n/a",
+                f"{mean:.6f} ± {(hi - lo) / 2:.1e}",
+                f"{theory:.6f}" if np.isfinite(theory) else "n/a",
                 f"{mean / truth[p] - 1:+.3e}",
                 f"{theory / truth[p] - 1:+.3e}" if np.isfinite(theory) else "n/a",
-                f"{sweep.rms_error_mean[i, task]:.3e}" if p == 0 else "",
+                f"{sweep.rms_error_mean[i, task]:.2e}" if p == 0 else "",
             ])  # fmt: skip
     title = f"{sweep.name}: {sweep.mode}, estimate after task {task % n_tasks + 1}"
-    columns = ["noise variance", "realizations", "MC mean", "99.7 % interval of the mean",
-               "theory", "MC relative bias", "theory relative bias", "RMS error [m]"]  # fmt: skip
+    columns = ["noise var. [m²]", "n", "MC mean ± 99.7 %", "theory", "MC bias", "theory bias",
+               "RMS [m]"]  # fmt: skip
     return TableData(title, columns, rows)
 
 
