@@ -213,8 +213,9 @@ def test_output_layout(tmp_path):
 
 
 def test_resume_after_sigkill_is_bit_identical(tmp_path):
-    args = ["sweep", "noise", str(PAPER), "--levels", "1e-13,2e-13", "--realizations", "192",
-            "--set", "tasks=20", "--shard-size", "16", "--jobs", "2", "-q"]  # fmt: skip
+    # 40 shards of 16 x 39,200 samples: ~0.5 s of work left when the third shard lands
+    args = ["sweep", "noise", str(PAPER), "--levels", "1e-13,2e-13", "--realizations", "320",
+            "--set", "tasks=40", "--shard-size", "16", "--jobs", "2", "-q"]  # fmt: skip
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     killed = tmp_path / "killed.h5"
     parts = Path(str(killed) + ".parts")
@@ -229,7 +230,7 @@ def test_resume_after_sigkill_is_bit_identical(tmp_path):
     os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its workers, at an arbitrary instant
     proc.wait()
     committed = len(list(parts.glob("*.npz")))
-    assert 3 <= committed < 24 and not killed.exists()
+    assert 3 <= committed < 40 and not killed.exists()
     resumed = subprocess.run([sys.executable, "-m", "ffopt", *args[:-1], "-o", str(killed)],
                              env=env, cwd=tmp_path, capture_output=True, text=True)  # fmt: skip
     assert resumed.returncode == 0, resumed.stderr
