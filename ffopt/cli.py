@@ -48,6 +48,13 @@ def handles_errors(command):
             for line in exc.lines:
                 typer.echo(f"error: {line}", err=True)
             raise typer.Exit(exc.exit_code) from None
+        except OSError as exc:  # unwritable output folder, full disk, ...
+            where = f"{exc.filename}: " if exc.filename else ""
+            typer.echo(f"error: {where}{exc.strerror or exc}", err=True)
+            raise typer.Exit(2) from None
+        except KeyboardInterrupt:
+            typer.echo("interrupted (committed work is kept)", err=True)
+            raise typer.Exit(130) from None
 
     return wrapper
 

@@ -203,3 +203,17 @@ def test_schema_and_validate():
     assert "plant" in schema["properties"] and schema["additionalProperties"] is False
     res = invoke("validate", PAPER)
     assert res.exit_code == 0 and "valid" in res.output
+
+
+def test_unwritable_output_exits_2_without_traceback(tmp_path):
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        res = invoke("run", PAPER, "-q", "-o", locked / "sub" / "x.h5")
+        if res.exit_code == 0:  # running as a user that ignores permissions (root)
+            pytest.skip("permissions are not enforced for this user")
+        assert res.exit_code == 2 and "Traceback" not in res.output
+        assert "error:" in res.output
+    finally:
+        locked.chmod(0o700)

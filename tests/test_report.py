@@ -148,3 +148,13 @@ def test_bad_report_inputs_exit_2(files, tmp_path):
                               str(tmp_path / "d")])  # fmt: skip
     assert res.exit_code == 2 and "--format" in res.output
     assert "Traceback" not in res.output
+
+
+def test_report_of_a_diverged_run(tmp_path):
+    out = tmp_path / "d.h5"
+    res = runner.invoke(app, ["run", str(PAPER), "-q", "-o", str(out), "--set", "tasks=1",
+                              "--set", "feedforward.theta_init=[1.0e308]", "--set",
+                              "estimator.mode=none"])  # fmt: skip
+    assert res.exit_code == 1
+    result = build_report([out], tmp_path / "r")
+    assert np.isnan(result.figures["control"].axes[0].lines[0].get_ydata()).any()

@@ -10,9 +10,10 @@ import yaml
 
 from ffopt import store
 from ffopt.errors import InputError
+from ffopt.sweep.statistics import Z_997
 
-#: Two-sided 99.7 % normal quantile (same as the sweep statistics).
-Z_997 = 2.967737925
+#: Magnitudes at or above this are shown as gaps (only a diverged run gets there).
+PLOT_LIMIT = 1e150
 
 
 @dataclass(frozen=True)
@@ -96,6 +97,11 @@ def load(path: Path) -> RunData | SweepData:
     theta_true = model.get("theta_true")
     if kind == "run":
         sig, tasks = g["signals"], g["tasks"]
+        for name, value in sig.items():
+            # a diverged run ends in inf or values near the float limit, on which matplotlib
+            # cannot place ticks: plot those samples as gaps
+            if isinstance(value, np.ndarray) and value.dtype.kind == "f":
+                sig[name] = np.where(np.abs(value) < PLOT_LIMIT, value, np.nan)
         dt = float(model["attrs"]["sample_time"])
         return RunData(
             path=path,

@@ -65,17 +65,20 @@ def parameter_figure(runs: list[RunData]) -> Figure:
         if window is not None:
             mask = (runs[0].t >= window[0]) & (runs[0].t <= window[1])
             values = np.concatenate([r.theta[mask, p] for r in runs if r.t.size == mask.size])
+            values = values[np.isfinite(values)]
             if values.size:
                 lo, hi = float(values.min()), float(values.max())
-                pad = 0.05 * (hi - lo or 1.0)
+                pad = 0.05 * ((hi - lo) or max(abs(hi), 1.0))
                 targets[1].set_ylim(lo - pad, hi + pad)
         # limits from the estimates (the covariance band starts at sqrt(p0) and would dominate)
         values = np.concatenate([r.theta[:, p] for r in runs])
         if runs[0].theta_true is not None:
             values = np.append(values, runs[0].theta_true[p])
-        lo, hi = float(values.min()), float(values.max())
-        pad = 0.08 * (hi - lo or 1.0)
-        ax.set_ylim(lo - pad, hi + pad)
+        values = values[np.isfinite(values)]
+        if values.size:
+            lo, hi = float(values.min()), float(values.max())
+            pad = 0.08 * ((hi - lo) or max(abs(hi), 1.0))
+            ax.set_ylim(lo - pad, hi + pad)
         ax.set_xlabel("time [s]")
         ax.set_ylabel(_theta_label(runs[0].basis_names, p))
         ax.set_title("Feedforward parameter estimate")
@@ -88,9 +91,9 @@ def error_figure(runs: list[RunData]) -> Figure:
     """Positioning error r_s - y0 against time with a scaled reference (Fig. 5)."""
     fig = Figure(figsize=(WIDTH, 3.4), layout="constrained")
     ax = fig.subplots()
-    peak = max(float(np.max(np.abs(run.error))) for run in runs) or 1.0
+    peak = max(float(np.nanmax(np.abs(run.error))) for run in runs) or 1.0
     ref = runs[0]
-    scale = peak / (float(np.max(np.abs(ref.r))) or 1.0)
+    scale = peak / (float(np.nanmax(np.abs(ref.r))) or 1.0)
     ax.plot(ref.t, ref.r * scale, color="0.6", lw=1.0, label=f"reference × {scale:.2g}")
     for run in runs:
         ax.plot(run.t, run.error, lw=1.0, label=run.name)
