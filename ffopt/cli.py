@@ -156,7 +156,11 @@ def run(
     write_run(path, result, dump_config(cfg), force=force)
     if not quiet:
         print_task_table(result)
-        console.print(f"simulated in {elapsed:.3f} s; wrote {path}")
+        from ffopt.simulation.kernel import simulate_kernel
+
+        compiled = sum(simulate_kernel.stats.cache_misses.values())
+        note = " (including compiling the kernel once; it is cached now)" if compiled else ""
+        console.print(f"simulated in {elapsed:.3f} s{note}; wrote {path}")
     if result.failed_at is not None:
         k = result.failed_at
         raise RunFailure(
