@@ -406,6 +406,15 @@ def dump_config(cfg: Config) -> str:
     return yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)
 
 
+def parse_resolved(text: str) -> dict:
+    """A resolved config stored in a result file, as plain data (no validation)."""
+    return parse_yaml(text)
+
+
+def format_yaml(data: dict) -> str:
+    return yaml.safe_dump(data, sort_keys=False)
+
+
 def json_schema() -> dict:
     return Config.model_json_schema()
 

@@ -8,10 +8,10 @@ import io
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
 from matplotlib.figure import Figure
 
 from ffopt import store
+from ffopt.config import format_yaml
 from ffopt.errors import InputError
 from ffopt.report import figures
 from ffopt.report.data import RunData, SweepData, load
@@ -67,7 +67,7 @@ def _inputs_html(data: list[RunData | SweepData]) -> str:
             f"<tr><th>{html.escape(k)}</th><td>{html.escape(v)}</td></tr>"
             for k, v in config_summary(d)
         )
-        config = html.escape(yaml.safe_dump(d.config, sort_keys=False))
+        config = html.escape(format_yaml(d.config))
         parts.append(
             f"<h3>{html.escape(d.name)} ({'run' if isinstance(d, RunData) else 'sweep'})</h3>"
             f"<table class='kv'>{rows}</table><details><summary>resolved config</summary>"

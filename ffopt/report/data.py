@@ -6,9 +6,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from ffopt import store
+from ffopt.config import parse_resolved
 from ffopt.errors import InputError
 from ffopt.sweep.statistics import Z_997
 
@@ -91,7 +91,7 @@ def load(path: Path) -> RunData | SweepData:
         raise InputError(f"{path}: unsupported result kind {kind!r} (expected run or sweep)")
     g = store.read_groups(path)
     attrs = g["attrs"]
-    config = yaml.safe_load(attrs["config"])
+    config = parse_resolved(attrs["config"])
     model = g["model"]
     names = list(model["attrs"].get("basis_names", []))
     theta_true = model.get("theta_true")
