@@ -206,14 +206,8 @@ def test_schema_and_validate():
 
 
 def test_unwritable_output_exits_2_without_traceback(tmp_path):
-    locked = tmp_path / "locked"
-    locked.mkdir()
-    locked.chmod(0o500)
-    try:
-        res = invoke("run", PAPER, "-q", "-o", locked / "sub" / "x.h5")
-        if res.exit_code == 0:  # running as a user that ignores permissions (root)
-            pytest.skip("permissions are not enforced for this user")
-        assert res.exit_code == 2 and "Traceback" not in res.output
-        assert "error:" in res.output
-    finally:
-        locked.chmod(0o700)
+    blocker = tmp_path / "afile"
+    blocker.write_text("a file where a folder would have to be")
+    res = invoke("run", PAPER, "-q", "-o", blocker / "x.h5")
+    assert res.exit_code == 2, res.output
+    assert "error:" in res.output and "afile" in res.output and "Traceback" not in res.output
