@@ -30,6 +30,11 @@ def check_writable(path: Path, force: bool) -> None:
         raise InputError(f"{path}: already exists; pass --force to overwrite it")
     if path.exists() and path.is_dir():
         raise InputError(f"{path}: is a directory")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError(f"{path}: {parent} is a file, not a folder")
+            break
 
 
 @contextlib.contextmanager
