@@ -33,8 +33,7 @@ class ReportResult:
 def build_figures(runs: list[RunData], sweeps: list[SweepData]) -> dict[str, Figure]:
     out: dict[str, Figure] = {}
     if runs:
-        by_length = runs  # overlay requires a common time axis only for the zoom
-        out["parameter"] = figures.parameter_figure(by_length)
+        out["parameter"] = figures.parameter_figure(runs)
         out["error"] = figures.error_figure(runs)
         out["control"] = figures.control_figure(runs)
     if sweeps:

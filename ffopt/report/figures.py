@@ -63,8 +63,9 @@ def parameter_figure(runs: list[RunData]) -> Figure:
                 target.axhline(truth[p], color="k", ls="--", lw=1.0,
                                label="θ0 (true)" if target is ax else None)  # fmt: skip
         if window is not None:
-            mask = (runs[0].t >= window[0]) & (runs[0].t <= window[1])
-            values = np.concatenate([r.theta[mask, p] for r in runs if r.t.size == mask.size])
+            values = np.concatenate(
+                [r.theta[(r.t >= window[0]) & (r.t <= window[1]), p] for r in runs]
+            )
             values = values[np.isfinite(values)]
             if values.size:
                 lo, hi = float(values.min()), float(values.max())
