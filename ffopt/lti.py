@@ -59,10 +59,6 @@ class DiscreteTF:
         zinv = np.exp(-1j * np.asarray(omega, dtype=float) * self.sample_time)
         return np.polyval(self.num[::-1], zinv) / np.polyval(self.den[::-1], zinv)
 
-    def poles(self) -> np.ndarray:
-        """Roots in z of ``den`` (``den(q^-1) z^n`` is an ordinary polynomial in z)."""
-        return np.roots(np.trim_zeros(self.den, "b")) if self.den.size > 1 else np.array([])
-
 
 def _binomial_power(sign: float, power: int) -> np.ndarray:
     """Coefficients of ``(1 + sign q^-1)^power``."""

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ffopt.lti import poly_add, poly_mul
+from ffopt.lti import closed_loop_characteristic, poly_mul
 from ffopt.simulation.experiment import PreparedLoop
 
 
@@ -71,7 +71,7 @@ class LoopResponses:
 
 def loop_responses(loop: PreparedLoop) -> LoopResponses:
     p, c = loop.plant, loop.feedback
-    char = poly_add(poly_mul(p.den, c.den), poly_mul(p.num, c.num))
+    char = closed_loop_characteristic(p, c)
     impulse = np.zeros(loop.n_samples)
     impulse[0] = 1.0
     s = _lfilter(poly_mul(p.den, c.den), char, impulse)
