@@ -100,32 +100,25 @@ def print_loop_summary(loop) -> None:
         )
 
 
-def print_task_table(result) -> None:
-    tt = result.loop.feedforward.theta_true
-    table = Table(title="per task", title_justify="left")
-    for col in ("task", "theta", "theta0", "relative bias", "RMS error [m]", "max error [m]"):
-        table.add_column(col, justify="left" if col == "task" else "right")
-    notes = []
-    for j in range(result.tasks.theta.shape[0]):
-        theta = result.tasks.theta[j]
-        theta0 = _fmt(tt.theta) if tt is not None else "-"
-        bias = _fmt((theta - tt.theta) / tt.theta) if tt is not None else "-"
-        flags = result.tasks.flags[j]
-        if flags & 1:
-            notes.append(f"task {j + 1}: Phi'Phi singular (no excitation): previous estimate kept")
-        if flags & 2:
-            notes.append(f"task {j + 1}: the initial window is still open (no excitation yet)")
-        table.add_row(
-            str(j + 1),
-            _fmt(theta),
-            theta0,
-            bias,
-            f"{result.tasks.rms_error[j]:.3e}",
-            f"{result.tasks.max_error[j]:.3e}",
-        )
+def print_table(data) -> None:
+    """Render a :class:`ffopt.tables.TableData` with rich, then its notes."""
+    table = Table(title=data.title, title_justify="left")
+    for i, col in enumerate(data.columns):
+        table.add_column(col, justify="left" if i == 0 or col == "parameter" else "right")
+    for row in data.rows:
+        table.add_row(*row)
     console.print(table)
-    for note in notes:
+    for note in data.notes:
         console.print(f"[yellow]note[/yellow]: {note}")
+
+
+def print_task_table(result) -> None:
+    from ffopt.tables import task_table
+
+    tt = result.loop.feedforward.theta_true
+    t = result.tasks
+    print_table(task_table("per task", t.theta, None if tt is None else tt.theta, t.rms_error,
+                           t.max_error, t.flags))  # fmt: skip
 
 
 @app.command()
@@ -189,38 +182,16 @@ app.add_typer(sweep_app, name="sweep")
 
 def print_sweep_tables(outcome) -> None:
     """Per level: MC mean +- half-width of its 99.7 % interval, theory, biases, RMS error."""
-    stats, plan = outcome.statistics, outcome.plan
-    tt = outcome.loop.feedforward.theta_true
-    names = outcome.loop.feedforward.basis_names
-    many = len(names) > 1
+    from ffopt.tables import level_table
 
-    def rel(value, p):
-        return f"{value / tt.theta[p] - 1:+.3e}" if tt is not None and np.isfinite(value) else "n/a"
-
+    stats, plan, loop = outcome.statistics, outcome.plan, outcome.loop
+    tt = loop.feedforward.theta_true
+    truth = tt.theta if tt is not None else np.full(loop.n_params, np.nan)
     for i, level in enumerate(plan.levels):
-        table = Table(
-            title=f"noise variance {level:.3g}: {int(stats.count[i])} realizations",
-            title_justify="left",
-        )
-        columns = ["task", *(["parameter"] if many else []), "MC mean ± 99.7 %", "theory",
-                   "MC bias", "theory bias", "RMS error [m]"]  # fmt: skip
-        for col in columns:
-            table.add_column(col, justify="left" if col in ("task", "parameter") else "right")
-        for j in range(stats.mean.shape[1]):
-            for p, name in enumerate(names):
-                mean = stats.mean[i, j, p]
-                half = (stats.mean_interval[i, j, p, 1] - stats.mean_interval[i, j, p, 0]) / 2
-                theory = outcome.theory[i, j, p]
-                row = [str(j + 1) if p == 0 else "", *([name] if many else [])]
-                row += [
-                    f"{mean:.6f} ± {half:.1e}",
-                    f"{theory:.6f}" if np.isfinite(theory) else "n/a",
-                    rel(mean, p),
-                    rel(theory, p),
-                    f"{stats.rms_error_mean[i, j]:.3e}" if p == 0 else "",
-                ]
-                table.add_row(*row)
-        console.print(table)
+        title = f"noise variance {level:.3g}: {int(stats.count[i])} realizations"
+        print_table(level_table(title, stats.mean[i], stats.mean_interval[i], outcome.theory[i],
+                                truth, stats.rms_error_mean[i],
+                                list(loop.feedforward.basis_names)))  # fmt: skip
 
 
 @sweep_app.command("noise")
@@ -333,12 +304,7 @@ def report(
     )  # fmt: skip
     result = build_report(files, folder, fmt, force)
     for data in result.tables:
-        table = Table(title=data.title, title_justify="left")
-        for i, col in enumerate(data.columns):
-            table.add_column(col, justify="left" if i == 0 else "right")
-        for row in data.rows:
-            table.add_row(*row)
-        console.print(table)
+        print_table(data)
     console.print(f"wrote {len(result.files) - 1} figures and {result.html}")
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -20,3 +21,12 @@ def paper_experiment(*overrides: str):
 @pytest.fixture
 def paper_config_path() -> Path:
     return PAPER
+
+
+# CI (CI=true) runs a fixed set of examples so that a landing never depends on luck; locally
+# hypothesis explores new examples every run.
+from hypothesis import settings as _settings  # noqa: E402
+
+_settings.register_profile("ci", derandomize=True, deadline=None, print_blob=True)
+if os.environ.get("CI"):
+    _settings.load_profile("ci")

@@ -40,11 +40,17 @@ def test_rls_lambda_one_equals_ridge_least_squares(seed, n, n_a, p0):
     phi, ubar, _ = _data(seed, n, n_a)
     theta_init = np.random.default_rng(seed + 1).uniform(-1, 1, n_a)
     theta, P = _run_rls(phi, ubar, theta_init, p0, 1.0)
-    normal = phi.T @ phi + np.eye(n_a) / p0
-    oracle = np.linalg.solve(normal, phi.T @ ubar + theta_init / p0)
+    # the oracle solved as the augmented least-squares problem [Phi; I/sqrt(p0)] theta =
+    # [Ubar; theta_init/sqrt(p0)] by SVD: forming the normal matrix would square its condition
+    # number (1e7 for one sample of four parameters at p0 = 1e4) and cost the oracle 1e-9
+    aug = np.vstack([phi, np.eye(n_a) / np.sqrt(p0)])
+    rhs = np.concatenate([ubar, theta_init / np.sqrt(p0)])
+    oracle = np.linalg.lstsq(aug, rhs, rcond=None)[0]
     scale = max(1.0, np.max(np.abs(oracle)))
     np.testing.assert_allclose(theta, oracle, rtol=0, atol=1e-10 * scale)
-    np.testing.assert_allclose(P, np.linalg.inv(normal), rtol=1e-8, atol=1e-12 * p0)
+    _, sv, vt = np.linalg.svd(aug, full_matrices=False)
+    P_oracle = (vt.T / sv**2) @ vt  # (Phi'Phi + I/p0)^-1
+    np.testing.assert_allclose(P, P_oracle, rtol=1e-8, atol=1e-12 * p0)
 
 
 @settings(max_examples=60, deadline=None)

@@ -15,7 +15,8 @@ from ffopt.config import format_yaml
 from ffopt.errors import InputError
 from ffopt.report import figures
 from ffopt.report.data import RunData, SweepData, load
-from ffopt.report.tables import TableData, config_summary, run_table, sweep_table
+from ffopt.report.tables import config_summary, run_table, sweep_summary
+from ffopt.tables import TableData
 
 FORMATS = ("png", "svg", "pdf")
 
@@ -108,7 +109,7 @@ def build_report(paths: list[Path], out_dir: Path, fmt: str = "png",
     store.check_writable(page, force)
     out_dir.mkdir(parents=True, exist_ok=True)
     figs = build_figures(runs, sweeps)
-    tables = [run_table(r) for r in runs] + [sweep_table(s) for s in sweeps]
+    tables = [run_table(r) for r in runs] + [sweep_summary(s) for s in sweeps]
     files = []
     sections = []
     for name, fig in figs.items():

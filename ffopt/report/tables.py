@@ -1,65 +1,24 @@
-"""The report's tables as plain rows, shared by the HTML page and the terminal."""
+"""The report's tables (built by :mod:`ffopt.tables`) and the summary of each input."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
-import numpy as np
-
 from ffopt.report.data import RunData, SweepData
-
-
-@dataclass(frozen=True)
-class TableData:
-    title: str
-    columns: list[str]
-    rows: list[list[str]]
-
-
-def _fmt(values) -> str:
-    return ", ".join(f"{v:.7g}" for v in np.atleast_1d(values))
+from ffopt.tables import TableData, sweep_table, task_table
 
 
 def run_table(run: RunData) -> TableData:
-    truth = run.theta_true
-    rows = []
-    for j in range(run.tasks["theta"].shape[0]):
-        theta = run.tasks["theta"][j]
-        rows.append([
-            str(j + 1),
-            _fmt(theta),
-            _fmt(truth) if truth is not None else "-",
-            ", ".join(f"{b:+.3e}" for b in theta / truth - 1) if truth is not None else "-",
-            f"{run.tasks['rms_error'][j]:.3e}",
-            f"{run.tasks['max_error'][j]:.3e}",
-        ])  # fmt: skip
     title = f"{run.name}: {run.mode}, noise variance {run.noise_variance:g}"
-    columns = ["task", "theta", "theta0", "relative bias", "RMS error [m]", "max error [m]"]
-    return TableData(title, columns, rows)
+    t = run.tasks
+    return task_table(title, t["theta"], run.theta_true, t["rms_error"], t["max_error"],
+                      t.get("flags"))  # fmt: skip
 
 
-def sweep_table(sweep: SweepData, task: int = -1) -> TableData:
-    truth = sweep.theta_true
+def sweep_summary(sweep: SweepData, task: int = -1) -> TableData:
     n_tasks = sweep.mean.shape[1]
-    rows = []
-    for i, level in enumerate(sweep.noise_variance):
-        for p in range(sweep.mean.shape[2]):
-            mean = sweep.mean[i, task, p]
-            lo, hi = sweep.mean_interval[i, task, p]
-            theory = sweep.theory[i, task, p]
-            rows.append([
-                f"{level:.3g}" if p == 0 else "",
-                str(int(sweep.count[i])) if p == 0 else "",
-                f"{mean:.6f} ± {(hi - lo) / 2:.1e}",
-                f"{theory:.6f}" if np.isfinite(theory) else "n/a",
-                f"{mean / truth[p] - 1:+.3e}",
-                f"{theory / truth[p] - 1:+.3e}" if np.isfinite(theory) else "n/a",
-                f"{sweep.rms_error_mean[i, task]:.2e}" if p == 0 else "",
-            ])  # fmt: skip
     title = f"{sweep.name}: {sweep.mode}, estimate after task {task % n_tasks + 1}"
-    columns = ["noise var. [m²]", "n", "MC mean ± 99.7 %", "theory", "MC bias", "theory bias",
-               "RMS [m]"]  # fmt: skip
-    return TableData(title, columns, rows)
+    return sweep_table(title, sweep.noise_variance, sweep.count, sweep.mean[:, task],
+                       sweep.mean_interval[:, task], sweep.theory[:, task], sweep.theta_true,
+                       sweep.rms_error_mean[:, task])  # fmt: skip
 
 
 def config_summary(data: RunData | SweepData) -> list[tuple[str, str]]:

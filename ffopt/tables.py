@@ -1,0 +1,87 @@
+"""Result tables as plain rows (title, columns, rows of strings), shared by the terminal (rich,
+in the CLI) and the HTML report.  Pure numpy: no I/O, no rendering."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class TableData:
+    title: str
+    columns: list[str]
+    rows: list[list[str]]
+    notes: tuple[str, ...] = ()
+
+
+def _fmt(values) -> str:
+    return ", ".join(f"{v:.8g}" for v in np.atleast_1d(values))
+
+
+def task_table(title: str, theta: np.ndarray, theta_true: np.ndarray | None,
+               rms_error: np.ndarray, max_error: np.ndarray,
+               flags: np.ndarray | None = None) -> TableData:  # fmt: skip
+    """Per task: theta (n_tasks, n_a), theta0, relative bias, RMS and max positioning error."""
+    rows, notes = [], []
+    for j in range(theta.shape[0]):
+        bias = (
+            ", ".join(f"{b:+.3e}" for b in theta[j] / theta_true - 1)
+            if theta_true is not None
+            else "-"
+        )
+        rows.append([str(j + 1), _fmt(theta[j]), _fmt(theta_true) if theta_true is not None
+                     else "-", bias, f"{rms_error[j]:.3e}", f"{max_error[j]:.3e}"])  # fmt: skip
+        flag = 0 if flags is None else int(flags[j])
+        if flag & 1:
+            notes.append(f"task {j + 1}: Phi'Phi singular (no excitation): previous estimate kept")
+        if flag & 2:
+            notes.append(f"task {j + 1}: the initial window is still open (no excitation yet)")
+    columns = ["task", "theta", "theta0", "relative bias", "RMS error [m]", "max error [m]"]
+    return TableData(title, columns, rows, tuple(notes))
+
+
+def _statistic_cells(mean, interval, theory, truth, rms) -> list[str]:
+    """MC mean +- half-width of its 99.7 % interval, theory, both relative biases, RMS."""
+    half = (interval[1] - interval[0]) / 2
+    finite = bool(np.isfinite(theory))
+    return [
+        f"{mean:.6f} ± {half:.1e}",
+        f"{theory:.6f}" if finite else "n/a",
+        f"{mean / truth - 1:+.3e}",
+        f"{theory / truth - 1:+.3e}" if finite else "n/a",
+        f"{rms:.3e}",
+    ]
+
+
+STAT_COLUMNS = ["MC mean ± 99.7 %", "theory", "MC bias", "theory bias", "RMS error [m]"]
+
+
+def level_table(title: str, mean: np.ndarray, mean_interval: np.ndarray, theory: np.ndarray,
+                theta_true: np.ndarray, rms_error: np.ndarray,
+                names: list[str]) -> TableData:  # fmt: skip
+    """One noise level, a row per task (and parameter): arrays (n_tasks, n_a[, 2])."""
+    many = len(names) > 1
+    rows = []
+    for j in range(mean.shape[0]):
+        for p, name in enumerate(names):
+            cells = _statistic_cells(mean[j, p], mean_interval[j, p], theory[j, p],
+                                     theta_true[p], rms_error[j])  # fmt: skip
+            rows.append([str(j + 1) if p == 0 else "", *([name] if many else []), *cells])
+    return TableData(title, ["task", *(["parameter"] if many else []), *STAT_COLUMNS], rows)
+
+
+def sweep_table(title: str, levels: np.ndarray, count: np.ndarray, mean: np.ndarray,
+                mean_interval: np.ndarray, theory: np.ndarray, theta_true: np.ndarray,
+                rms_error: np.ndarray) -> TableData:  # fmt: skip
+    """One task, a row per noise level (and parameter): arrays (L, n_a[, 2]) and (L,)."""
+    rows = []
+    for i, level in enumerate(levels):
+        for p in range(mean.shape[1]):
+            cells = _statistic_cells(mean[i, p], mean_interval[i, p], theory[i, p],
+                                     theta_true[p], rms_error[i])  # fmt: skip
+            first = p == 0
+            rows.append([f"{level:.3g}" if first else "", str(int(count[i])) if first else "",
+                         *cells])  # fmt: skip
+    return TableData(title, ["noise variance [m²]", "n", *STAT_COLUMNS], rows)
