@@ -101,8 +101,14 @@ def test_sweep_figures_carry_the_data(files, tmp_path):
     data_line = ax.containers[0].lines[0]
     np.testing.assert_array_equal(data_line.get_xdata(), levels)
     np.testing.assert_array_equal(data_line.get_ydata(), mean)
-    theory_line = next(ln for ln in ax.lines if "theory" in ln.get_label())
-    np.testing.assert_array_equal(theory_line.get_ydata(), theory)
+    at_levels = next(ln for ln in ax.lines if "theory at the levels" in ln.get_label())
+    np.testing.assert_array_equal(at_levels.get_xdata(), levels)
+    np.testing.assert_array_equal(at_levels.get_ydata(), theory)
+    # the dense curve, rebuilt from the stored config, runs through the stored predictions
+    curve = next(ln for ln in ax.lines if ln.get_label().endswith("theory (NOTES §2)"))
+    x, y = np.asarray(curve.get_xdata()), np.asarray(curve.get_ydata())
+    assert x[0] == levels.min() and x[-1] == levels.max() and x.size > 10
+    np.testing.assert_allclose(y[[0, -1]], theory[np.argsort(levels)][[0, -1]], rtol=1e-12)
     bias_ax = result.figures["sweep_bias"].axes[0]
     np.testing.assert_allclose(bias_ax.lines[0].get_ydata(), mean / 2.0 - 1)
     spread = next(c for c in result.figures["sweep_spread"].axes[0].collections

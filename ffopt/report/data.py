@@ -58,10 +58,32 @@ class SweepData:
     rms_error_mean: np.ndarray  # (L, n_tasks)
     count: np.ndarray
     basis_names: list[str]
+    theory_curve: tuple[np.ndarray, np.ndarray] | None = None  # (M,), (M, n_tasks, n_a)
 
     @property
     def mode(self) -> str:
         return self.config["estimator"]["mode"]
+
+
+def _theory_curve(text: str, source: str, levels: np.ndarray, points: int = 25):
+    """The prediction on a dense log grid over the swept levels, rebuilt from the stored
+    config (batch mode only; None where no prediction applies)."""
+    from ffopt.config import build_experiment, config_from_text
+    from ffopt.estimators.base import EstimatorCode
+    from ffopt.simulation import prepare
+    from ffopt.theory import predict_batch_bias
+
+    positive = levels[levels > 0]
+    if positive.size < 2:
+        return None
+    experiment = build_experiment(config_from_text(text, source))
+    if experiment.estimator.code != EstimatorCode.BATCH_LS:
+        return None
+    loop = prepare(experiment)
+    if loop.feedforward.theta_true is None:
+        return None
+    grid = np.geomspace(positive.min(), positive.max(), points)
+    return grid, np.stack([predict_batch_bias(loop, float(v)).theta for v in grid])
 
 
 def _covariance_band(g: dict) -> np.ndarray | None:
@@ -135,4 +157,5 @@ def load(path: Path) -> RunData | SweepData:
         rms_error_mean=s["rms_error_mean"],
         count=s["count"],
         basis_names=names,
+        theory_curve=_theory_curve(attrs["config"], str(path), s["noise_variance"]),
     )

@@ -126,6 +126,19 @@ def _task_label(task: int) -> str:
     return f"after task {task + 1}"
 
 
+def _theory_lines(ax, sw: SweepData, task: int, p: int, relative: bool) -> None:
+    """The theory as a dense curve (when it could be rebuilt) and at the swept levels."""
+    scale = sw.theta_true[p] if relative else 1.0
+    offset = 1.0 if relative else 0.0
+    if sw.theory_curve is not None:
+        grid, values = sw.theory_curve
+        ax.plot(grid, values[:, task, p] / scale - offset, "-",
+                label=f"{sw.name}: theory (NOTES §2)")  # fmt: skip
+    if np.any(np.isfinite(sw.theory[:, task, p])):
+        ax.plot(sw.noise_variance, sw.theory[:, task, p] / scale - offset, "x", color="k",
+                label=f"{sw.name}: theory at the levels")  # fmt: skip
+
+
 def sweep_mean_figure(sweeps: list[SweepData], task: int = -1, p: int = 0) -> Figure:
     """Mean estimate with the 99.7 % interval of the mean against noise variance, theory."""
     fig = Figure(figsize=(WIDTH, 3.6), layout="constrained")
@@ -136,8 +149,7 @@ def sweep_mean_figure(sweeps: list[SweepData], task: int = -1, p: int = 0) -> Fi
         lo, hi = sw.mean_interval[:, task, p, 0], sw.mean_interval[:, task, p, 1]
         ax.errorbar(x, mean, yerr=[mean - lo, hi - mean], fmt="o", capsize=3,
                     label=f"{sw.name}: Monte Carlo mean, 99.7 %")  # fmt: skip
-        if np.any(np.isfinite(sw.theory[:, task, p])):
-            ax.plot(x, sw.theory[:, task, p], "-", label=f"{sw.name}: theory (NOTES §2)")
+        _theory_lines(ax, sw, task, p, relative=False)
     ax.axhline(sweeps[0].theta_true[p], color="k", ls="--", lw=1.0, label="θ0 (true)")
     ax.set_xscale("log")
     ax.set_xlabel("noise variance σ_v² [m²]")
@@ -156,9 +168,7 @@ def sweep_bias_figure(sweeps: list[SweepData], task: int = -1, p: int = 0) -> Fi
         truth = sw.theta_true[p]
         ax.plot(sw.noise_variance, sw.mean[:, task, p] / truth - 1, "o",
                 label=f"{sw.name}: Monte Carlo")  # fmt: skip
-        if np.any(np.isfinite(sw.theory[:, task, p])):
-            ax.plot(sw.noise_variance, sw.theory[:, task, p] / truth - 1, "-",
-                    label=f"{sw.name}: theory")  # fmt: skip
+        _theory_lines(ax, sw, task, p, relative=True)
     ax.axhline(0.0, color="k", ls="--", lw=1.0)
     ax.set_xscale("log")
     ax.set_xlabel("noise variance σ_v² [m²]")
