@@ -46,11 +46,11 @@ def handles_errors(command):
             return command(*args, **kwargs)
         except FfoptError as exc:
             for line in exc.lines:
-                typer.echo(f"error: {line}", err=True)
+                typer.echo(line, err=True)  # already "file:line: dotted.path: message"
             raise typer.Exit(exc.exit_code) from None
         except OSError as exc:  # unwritable output folder, full disk, ...
             where = f"{exc.filename}: " if exc.filename else ""
-            typer.echo(f"error: {where}{exc.strerror or exc}", err=True)
+            typer.echo(f"{where}{exc.strerror or exc}", err=True)
             raise typer.Exit(2) from None
         except KeyboardInterrupt:
             typer.echo("interrupted (committed work is kept)", err=True)

@@ -156,9 +156,14 @@ def test_every_problem_gets_its_own_line(tmp_path):
     text = paper_text(**{"variance: 0.0": "variance: -1.0", "forgetting: 1.0": "forgetting: 2"})
     res = invoke("validate", write_config(tmp_path, text))
     assert res.exit_code == 2
-    lines = [ln for ln in res.output.splitlines() if ln.startswith("error:")]
+    lines = res.output.splitlines()
     assert len(lines) == 2
-    assert lines[0].startswith("error: ") and "c.yaml:31: noise.variance" in lines[0]
+    # exactly file:line: dotted.path: message
+    assert (
+        lines[0]
+        == f"{tmp_path / 'c.yaml'}:31: noise.variance: Input should be greater than or equal to 0"
+    )
+    assert lines[1].startswith(f"{tmp_path / 'c.yaml'}:35: estimator.forgetting: ")
 
 
 def test_missing_file_and_bad_override_exit_2(tmp_path):
@@ -210,4 +215,4 @@ def test_unwritable_output_exits_2_without_traceback(tmp_path):
     blocker.write_text("a file where a folder would have to be")
     res = invoke("run", PAPER, "-q", "-o", blocker / "x.h5")
     assert res.exit_code == 2, res.output
-    assert "error:" in res.output and "afile" in res.output and "Traceback" not in res.output
+    assert "afile is a file, not a folder" in res.output and "Traceback" not in res.output
