@@ -58,6 +58,12 @@ def config_summary(data: RunData | SweepData) -> list[tuple[str, str]]:
             f"{ref['distance']} m moves, v {lim['velocity']}, a {lim['acceleration']}, "
             f"j {lim['jerk']}, s {lim['snap']}, dwell {ref['dwell']} s",
         ),
-        ("noise variance", str(c["noise"]["variance"])),
+        (
+            "noise variance",
+            str(c["noise"]["variance"])
+            if isinstance(data, RunData)
+            else f"{data.noise_variance.size} levels {data.noise_variance.min():.3g} .. "
+            f"{data.noise_variance.max():.3g}, {data.theta.shape[1]} realizations each",
+        ),
         ("estimator", est_text),
     ]
