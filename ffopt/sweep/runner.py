@@ -46,8 +46,8 @@ def _check_shards(plan: SweepPlan, folder: Path, force: bool) -> None:
         if not force:
             raise InputError(
                 f"{folder}: holds shards of a sweep with a different config, levels, "
-                "realizations or ffopt/numpy version; refusing to mix them (pass --force to "
-                "start afresh)"
+                "realizations, shard size or ffopt/numpy version; refusing to mix them (pass "
+                "--force to start afresh)"
             )
         store.remove_shards(folder)
         manifest = None
