@@ -283,3 +283,19 @@ def test_a_diverging_lane_does_not_stop_the_others():
     out = run_lanes(loop, z, 1.0)
     assert list(out.failed_at) == [-1, 100, -1]
     assert np.all(np.isfinite(out.task_theta[[0, 2]]))
+
+
+def test_lanes_whose_initial_windows_close_at_different_samples_stay_independent():
+    # lane 0 is noisy (Phi^T Phi non-singular from the first sample), lane 1 noise-free (its
+    # window stays open until the move starts): lane 0 runs the one-lane RLS path meanwhile
+    from ffopt.simulation.run import run_lanes
+
+    loop = prepare(paper_experiment("estimator.initial_window=1", "tasks=2"))
+    z = np.zeros((loop.n_samples, 2))
+    z[:, 0] = np.random.default_rng(3).standard_normal(loop.n_samples)
+    sigma = np.sqrt(1e-13)
+    lanes = run_lanes(loop, z, sigma)
+    for r in range(2):
+        single = simulate(loop, noise=sigma * z[:, r])
+        np.testing.assert_array_equal(lanes.task_theta[r], single.tasks.theta)
+        np.testing.assert_array_equal(lanes.task_max[r], single.tasks.max_error)

@@ -21,8 +21,6 @@ written only when their arrays have N rows; with one row they are overwritten in
 
 from __future__ import annotations
 
-import math
-
 import numba as nb
 import numpy as np
 
@@ -65,20 +63,24 @@ def simulate_kernel(
     n_samples = r_shaped.size
     n_lanes = noise.shape[1]
     n_params = len(theta_init)
-    record = 1 if theta_trace.shape[0] == n_samples else 0
-    theta = np.empty((n_lanes, n_params))
-    P = np.empty((n_lanes, n_params, n_params))
-    for r in range(n_lanes):
-        for i in range(n_params):
-            theta[r, i] = theta_init[i]
-            for j in range(n_params):
-                P[r, i, j] = P0[i, j]
-    phi = np.zeros((n_lanes, n_params))
-    p_phi = np.zeros(n_params)
+    record = theta_trace.shape[0] == n_samples
+    # lane-minor state: every loop over lanes reads and writes contiguous memory (SIMD)
+    theta = np.empty((n_params, n_lanes))
+    P = np.empty((n_params, n_params, n_lanes))
+    for i in range(n_params):
+        theta[i, :] = theta_init[i]
+        for j in range(n_params):
+            P[i, j, :] = P0[i, j]
+    phi = np.zeros((n_params, n_lanes))
+    p_phi = np.zeros((n_params, n_lanes))
     ubar = np.zeros(n_lanes)
-    normal = np.zeros((n_lanes, n_params, n_params))  # Phi^T Phi of the current window / task
-    rhs = np.zeros((n_lanes, n_params))  # Phi^T Ubar
-    window_open = np.full(n_lanes, mode == ONLINE_RLS and initial_window > 0)
+    quad = np.zeros(n_lanes)
+    resid = np.zeros(n_lanes)
+    normal = np.zeros((n_params, n_params, n_lanes))  # Phi^T Phi of the current window / task
+    rhs = np.zeros((n_params, n_lanes))  # Phi^T Ubar
+    window = mode == ONLINE_RLS and initial_window > 0
+    window_open = np.full(n_lanes, window)
+    n_open = n_lanes if window else 0
     sse = np.zeros(n_lanes)
     emax = np.zeros(n_lanes)
     failed_at[:] = -1
@@ -89,7 +91,9 @@ def simulate_kernel(
     for k in range(n_samples):
         m = history + k
         now = m & mask
-        # 1. plant output (strictly proper: u(k) is not used)
+        rs = r_shaped[k]
+        # 1. plant output (strictly proper: u(k) is not used); 2. measurement, eq. (25);
+        # 3. feedback error e_fb = r_s - y_m
         for r in range(n_lanes):
             acc = 0.0
             for i in range(1, len(plant_num)):
@@ -97,10 +101,9 @@ def simulate_kernel(
             for i in range(1, len(plant_den)):
                 acc -= plant_den[i] * y0[(m - i) & mask, r]
             y0[now, r] = acc
-            # 2. measurement, eq. (25); 3. feedback error e_fb = r_s - y_m
             ym = acc + noise_scale * noise[k, r]
             y_m[now, r] = ym
-            e_fb[now, r] = r_shaped[k] - ym
+            e_fb[now, r] = rs - ym
         # 3. feedback u_fb = C_fb(q) e_fb
         for r in range(n_lanes):
             acc = 0.0
@@ -111,93 +114,164 @@ def simulate_kernel(
             u_fb[now, r] = acc
         # 4. estimator
         if mode != NONE:
-            for r in range(n_lanes):
-                for j in range(n_params):
-                    row = basis[j]
+            for j in range(n_params):
+                row = basis[j]
+                for r in range(n_lanes):
                     acc = 0.0
                     for i in range(len(row)):
                         acc += row[i] * y_m[(m - i) & mask, r]
-                    phi[r, j] = acc  # eq. (27)
+                    phi[j, r] = acc  # eq. (27)
+            for r in range(n_lanes):
                 acc = 0.0
                 for i in range(1, len(shaper)):
                     acc += shaper[i] * u[(m - i) & mask, r]  # eq. (13), B[0] == 0
                 ubar[r] = acc
-            for r in range(n_lanes):
-                if mode == ONLINE_RLS and not window_open[r]:
-                    # RLS step of ffopt.estimators.rls.rls_update, written out (its docstring)
-                    quad = 0.0
-                    pred = 0.0
-                    for i in range(n_params):
+            if mode == ONLINE_RLS and n_open == 0:
+                # RLS step of ffopt.estimators.rls.rls_update, written out (its docstring),
+                # the same arithmetic per lane, lanes side by side
+                for i in range(n_params):
+                    for r in range(n_lanes):
                         acc = 0.0
                         for j in range(n_params):
-                            acc += P[r, i, j] * phi[r, j]
-                        p_phi[i] = acc  # P phi
-                        quad += phi[r, i] * acc  # phi' P phi
-                        pred += phi[r, i] * theta[r, i]  # phi' theta
-                    residual = ubar[r] - pred
-                    inv_denom = 1.0 / (forgetting + quad)
+                            acc += P[i, j, r] * phi[j, r]
+                        p_phi[i, r] = acc  # P phi
+                for r in range(n_lanes):
+                    q = 0.0
+                    pred = 0.0
                     for i in range(n_params):
-                        theta[r, i] += p_phi[i] * inv_denom * residual  # eq. (21)
+                        q += phi[i, r] * p_phi[i, r]  # phi' P phi
+                        pred += phi[i, r] * theta[i, r]  # phi' theta
+                    quad[r] = 1.0 / (forgetting + q)  # 1 / (lambda + phi' P phi)
+                    resid[r] = ubar[r] - pred
+                for i in range(n_params):
+                    for r in range(n_lanes):
+                        theta[i, r] += p_phi[i, r] * quad[r] * resid[r]  # eq. (21)
+                for r in range(n_lanes):
                     trace = 0.0
                     for i in range(n_params):
                         for j in range(n_params):
-                            P[r, i, j] -= p_phi[i] * p_phi[j] * inv_denom  # P - K phi' P
-                        trace += P[r, i, i]
-                    scale = inv_forgetting if trace * inv_forgetting <= covariance_limit else 1.0
+                            P[i, j, r] -= p_phi[i, r] * p_phi[j, r] * quad[r]  # P - K phi' P
+                        trace += P[i, i, r]
+                    resid[r] = inv_forgetting if trace * inv_forgetting <= covariance_limit else 1.0
+                for i in range(n_params):
+                    for j in range(i, n_params):
+                        for r in range(n_lanes):
+                            value = 0.5 * (P[i, j, r] + P[j, i, r]) * resid[r]  # eq. (23)
+                            P[i, j, r] = value
+                            P[j, i, r] = value
+            elif mode == BATCH_LS:  # accumulate Phi^T Phi and Phi^T Ubar for eq. (20)
+                for i in range(n_params):
+                    for r in range(n_lanes):
+                        rhs[i, r] += phi[i, r] * ubar[r]
+                    for j in range(n_params):
+                        for r in range(n_lanes):
+                            normal[i, j, r] += phi[i, r] * phi[j, r]
+            else:  # online, some lanes still filling their initial window
+                for r in range(n_lanes):
+                    if mode == ONLINE_RLS and not window_open[r]:
+                        _rls_lane(theta, P, phi, ubar[r], forgetting, inv_forgetting,
+                                  covariance_limit, r)  # fmt: skip
+                        continue
                     for i in range(n_params):
-                        for j in range(i, n_params):
-                            value = 0.5 * (P[r, i, j] + P[r, j, i]) * scale  # eq. (23)
-                            P[r, i, j] = value
-                            P[r, j, i] = value
-                else:
-                    for i in range(n_params):
-                        rhs[r, i] += phi[r, i] * ubar[r]
+                        rhs[i, r] += phi[i, r] * ubar[r]
                         for j in range(n_params):
-                            normal[r, i, j] += phi[r, i] * phi[r, j]
+                            normal[i, j, r] += phi[i, r] * phi[j, r]
                     if window_open[r] and k + 1 >= initial_window:
-                        if solve_normal_equations(normal[r], rhs[r], theta[r]):
-                            inverse_normal_matrix(normal[r], P[r])  # P(t0) = (Phi^T Phi)^-1
+                        lane_theta = theta[:, r].copy()
+                        if solve_normal_equations(normal[:, :, r].copy(), rhs[:, r].copy(),
+                                                  lane_theta):  # fmt: skip
+                            theta[:, r] = lane_theta
+                            lane_p = np.empty((n_params, n_params))
+                            inverse_normal_matrix(normal[:, :, r].copy(), lane_p)  # P(t0)
+                            P[:, :, r] = lane_p
                             window_open[r] = False
-            row_index = k * record
-            for r in range(n_lanes):
-                for j in range(n_params):
-                    phi_trace[row_index, r, j] = phi[r, j]
-                    cov_trace[row_index, r, j] = P[r, j, j]
-                ubar_trace[row_index, r] = ubar[r]
+                            n_open -= 1
+            if record:
+                for r in range(n_lanes):
+                    for j in range(n_params):
+                        phi_trace[k, r, j] = phi[j, r]
+                        cov_trace[k, r, j] = P[j, j, r]
+                    ubar_trace[k, r] = ubar[r]
         # 5. feedforward with the parameter in use at k, and the positioning error
+        bad = 0
         for r in range(n_lanes):
             acc = 0.0
             for j in range(n_params):
-                acc += theta[r, j] * r_basis[k, j]
-                theta_trace[k * record, r, j] = theta[r, j]
+                acc += theta[j, r] * r_basis[k, j]
             u_ff[now, r] = acc
             uk = u_fb[now, r] + acc
             u[now, r] = uk
-            err = r_shaped[k] - y0[now, r]
+            yk = y0[now, r]
+            err = rs - yk
             sse[r] += err * err
-            emax[r] = max(emax[r], abs(err))
-            if not (math.isfinite(uk) and math.isfinite(y0[now, r])) and failed_at[r] < 0:
-                failed_at[r] = k
-                n_failed += 1
-        if n_failed == n_lanes:
-            return n_failed
+            a = abs(err)
+            emax[r] = a if a > emax[r] else emax[r]
+            bad += 0 if (abs(uk) < np.inf and abs(yk) < np.inf) else 1
+        if record:
+            for r in range(n_lanes):
+                for j in range(n_params):
+                    theta_trace[k, r, j] = theta[j, r]
+        if bad:  # rare: find the lanes that just failed
+            for r in range(n_lanes):
+                finite = abs(u[now, r]) < np.inf and abs(y0[now, r]) < np.inf
+                if not finite and failed_at[r] < 0:
+                    failed_at[r] = k
+                    n_failed += 1
+            if n_failed == n_lanes:
+                return n_failed
         # end of a task: summaries, and the batch update of Procedure 1
         if k + 1 == task_end:
             for r in range(n_lanes):
                 task_sse[r, task] = sse[r]
                 task_max[r, task] = emax[r]
                 if mode == BATCH_LS:
-                    if not solve_normal_equations(normal[r], rhs[r], theta[r]):
+                    lane_theta = theta[:, r].copy()
+                    if solve_normal_equations(normal[:, :, r].copy(), rhs[:, r].copy(),
+                                              lane_theta):  # fmt: skip
+                        theta[:, r] = lane_theta
+                    else:
                         task_flags[r, task] |= FLAG_SINGULAR
-                    normal[r, :, :] = 0.0
-                    rhs[r, :] = 0.0
+                    normal[:, :, r] = 0.0
+                    rhs[:, r] = 0.0
                 if window_open[r]:
                     task_flags[r, task] |= FLAG_WINDOW_OPEN
                 for j in range(n_params):
-                    task_theta[r, task, j] = theta[r, j]
+                    task_theta[r, task, j] = theta[j, r]
                 sse[r] = 0.0
                 emax[r] = 0.0
             task += 1
             if task < task_starts.size - 1:
                 task_end = task_starts[task + 1]
     return n_failed
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _rls_lane(theta, P, phi, ubar, forgetting, inv_forgetting, covariance_limit, r):
+    """The RLS step for one lane (used while other lanes still fill their initial window)."""
+    n = theta.shape[0]
+    p_phi = np.empty(n)
+    q = 0.0
+    pred = 0.0
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += P[i, j, r] * phi[j, r]
+        p_phi[i] = acc
+    for i in range(n):
+        q += phi[i, r] * p_phi[i]
+        pred += phi[i, r] * theta[i, r]
+    inv = 1.0 / (forgetting + q)
+    residual = ubar - pred
+    for i in range(n):
+        theta[i, r] += p_phi[i] * inv * residual
+    trace = 0.0
+    for i in range(n):
+        for j in range(n):
+            P[i, j, r] -= p_phi[i] * p_phi[j] * inv
+        trace += P[i, i, r]
+    scale = inv_forgetting if trace * inv_forgetting <= covariance_limit else 1.0
+    for i in range(n):
+        for j in range(i, n):
+            value = 0.5 * (P[i, j, r] + P[j, i, r]) * scale
+            P[i, j, r] = value
+            P[j, i, r] = value

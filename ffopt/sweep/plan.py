@@ -13,6 +13,8 @@ from ffopt.simulation.experiment import Experiment
 
 #: Bit generator of every noise stream (stored with the results).
 BIT_GENERATOR = "PCG64"
+#: Realizations simulated side by side in one kernel call (shards are sized in multiples).
+LANES = 64
 
 
 @dataclass(frozen=True)
@@ -61,8 +63,8 @@ class SweepPlan:
 
 
 def default_shard_size(n_samples: int, realizations: int) -> int:
-    """About 2^22 sample-steps per shard (a fraction of a second), in multiples of 16 lanes."""
-    size = max(16, (1 << 22) // max(n_samples, 1) // 16 * 16)
+    """About 2^22 sample-steps per shard (a fraction of a second), in whole kernel calls."""
+    size = max(LANES, (1 << 22) // max(n_samples, 1) // LANES * LANES)
     return min(size, max(realizations, 1))
 
 

@@ -10,10 +10,7 @@ import numpy as np
 from ffopt.simulation.experiment import Experiment, PreparedLoop, prepare
 from ffopt.simulation.noise import keyed_bit_generator, standard_normal
 from ffopt.simulation.run import KernelInputs, kernel_inputs, run_lanes
-from ffopt.sweep.plan import ShardSpec
-
-#: Realizations simulated side by side in one kernel call.
-LANES = 32
+from ffopt.sweep.plan import LANES, ShardSpec
 
 
 @dataclass(frozen=True)
