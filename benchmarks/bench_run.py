@@ -4,7 +4,7 @@ Measures, on this machine:
 * wall time of the whole command (subprocess, compiled kernel already cached), best of N,
   against a bare ``python -c pass``;
 * the kernel alone, ns per sample, for each estimator mode, one realization (a run) and
-  16 realizations in lockstep (a sweep);
+  64 realizations in lockstep (a sweep);
 * the hand-written paper-only loop of ``benchmarks/handwritten.py`` as the yardstick.
 
 Run with ``make bench`` or ``.venv/bin/python benchmarks/bench_run.py``.
@@ -68,11 +68,11 @@ def main() -> None:
     print(f"python -c pass               : {bare:.3f} s")
     print(f"beyond Python start-up       : {run_wall - bare:.3f} s")
     print()
-    print(f"{'mode':8} {'1 lane [ns/sample]':>20} {'16 lanes [ns/sample]':>22}")
+    print(f"{'mode':8} {'1 lane [ns/sample]':>20} {'64 lanes [ns/sample-step]':>27}")
     for mode in ("none", "batch", "online"):
         loop = prepare(paper_experiment(f"estimator.mode={mode}", "noise.variance=1e-13"))
-        one, many = kernel_ns_per_sample(loop, 1), kernel_ns_per_sample(loop, 16)
-        print(f"{mode:8} {one:20.1f} {many:22.1f}")
+        one, many = kernel_ns_per_sample(loop, 1), kernel_ns_per_sample(loop, 64)
+        print(f"{mode:8} {one:20.1f} {many:27.1f}")
     loop = prepare(paper_experiment("noise.variance=1e-13"))
     c = kernel_inputs(loop).coefficients
     args = (*(np.array(p) for p in c[:5]), np.array(c[5][0]), loop.r_shaped,
