@@ -68,3 +68,41 @@ def test_noise_is_keyed_and_scaled():
     assert not np.array_equal(a, noise_signal(4e-14, 1000, 5, (1, 3)))
     assert np.std(a) == pytest.approx(2e-7, rel=0.1)
     np.testing.assert_array_equal(noise_signal(0.0, 10, 5), 0.0)
+
+
+key_strategy = st.one_of(
+    st.just(()),
+    st.tuples(st.integers(0, 2**64 - 1), st.integers(0, 2**40)),
+    st.tuples(st.integers(0, 2**31)),
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(seed=st.integers(0, 2**70), key=key_strategy)
+def test_compiled_streams_are_numpys_word_for_word(seed, key):
+    # independent reference: numpy's own SeedSequence and PCG64
+    from ffopt.simulation.streams import entropy_prefix, pcg64_fill, pcg64_state, seed_pool
+
+    ss = np.random.SeedSequence(seed, spawn_key=key)
+    entropy = entropy_prefix(seed, key, more_key=False)
+    np.testing.assert_array_equal(seed_pool(entropy).astype(np.uint32), ss.pool)
+    state = pcg64_state(entropy)
+    expected = np.random.PCG64(ss).state["state"]
+    assert (int(state[0]) << 64 | int(state[1])) == expected["state"]
+    assert (int(state[2]) << 64 | int(state[3])) == expected["inc"]
+    words = np.empty(300, np.uint64)
+    pcg64_fill(state, words)
+    np.testing.assert_array_equal(words, np.random.PCG64(ss).random_raw(300))
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**63), level_bits=st.integers(0, 2**64 - 1),
+       first=st.sampled_from([0, 17, 2**32 - 1, 2**33]), n=st.integers(1, 3000))  # fmt: skip
+def test_keyed_normal_blocks_equal_the_numpy_streams(seed, level_bits, first, n):
+    from ffopt.simulation.noise import keyed_normals
+
+    out = np.empty((3, n))
+    keyed_normals(seed, (level_bits,), first, out)
+    for i in range(3):
+        bg = keyed_bit_generator(seed, (level_bits, first + i))
+        np.testing.assert_array_equal(out[i], standard_normal(bg, np.empty(n)))

@@ -18,6 +18,8 @@ import math
 import numba as nb
 import numpy as np
 
+from ffopt.simulation.streams import entropy_prefix, entropy_with, pcg64_fill, pcg64_state
+
 #: Ziggurat constants for 256 layers (Marsaglia & Tsang 2000): tail start and layer area.
 R = 3.6541528853610088
 V = 0.00492867323399
@@ -91,6 +93,38 @@ def fill_standard_normal(raw, used, out, filled, x, ratio, fx):
                 break
         filled += 1
     return filled, used
+
+
+@nb.njit(cache=True)
+def _normals_from_state(state, out, x, ratio, fx):
+    """Fill ``out`` from the PCG64 stream in ``state``, consuming words exactly as
+    :func:`standard_normal` does (same buffer growth, so the same samples)."""
+    n = out.size
+    raw = np.empty(n + n // 16 + 64, dtype=np.uint64)
+    pcg64_fill(state, raw)
+    filled, used = fill_standard_normal(raw, 0, out, 0, x, ratio, fx)
+    while filled < n:
+        extra = np.empty(n // 8 + 64, dtype=np.uint64)
+        pcg64_fill(state, extra)
+        raw = np.concatenate((raw[used:], extra))
+        filled, used = fill_standard_normal(raw, 0, out, filled, x, ratio, fx)
+
+
+@nb.njit(cache=True)
+def keyed_normal_block(prefix, first, out, x, ratio, fx):
+    """Row i of ``out`` gets the normals of ``SeedSequence`` entropy ``prefix + words(first +
+    i)``: the realizations of one noise level, bit-identical to :func:`standard_normal` on
+    ``keyed_bit_generator(seed, key + (first + i,))``."""
+    for i in range(out.shape[0]):
+        state = pcg64_state(entropy_with(prefix, first + i))
+        _normals_from_state(state, out[i], x, ratio, fx)
+
+
+def keyed_normals(seed: int, key_prefix: tuple[int, ...], first: int, out: np.ndarray) -> None:
+    """Fill the rows of ``out`` (R, N) with realizations ``first .. first + R - 1`` of the
+    stream family ``SeedSequence(seed, spawn_key=key_prefix + (realization,))``."""
+    prefix = entropy_prefix(seed, key_prefix, more_key=True)
+    keyed_normal_block(prefix, int(first), out, X_TABLE, RATIO_TABLE, F_TABLE)
 
 
 def standard_normal(bit_generator: np.random.PCG64, out: np.ndarray) -> np.ndarray:

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ffopt.simulation.experiment import Experiment, PreparedLoop, prepare
-from ffopt.simulation.noise import keyed_bit_generator, standard_normal
+from ffopt.simulation.noise import keyed_normals
 from ffopt.simulation.run import KernelInputs, kernel_inputs, run_lanes
 from ffopt.sweep.plan import LANES, ShardSpec
 
@@ -37,6 +37,7 @@ def warm_up(experiment: Experiment) -> None:
     """Prepare the loop and load the compiled kernel in this process (before forking)."""
     loop, inputs = _prepared(experiment)
     run_lanes(loop, np.zeros((loop.n_samples, 1)), 0.0, inputs=inputs)
+    keyed_normals(experiment.seed, (0,), 0, np.empty((1, 8)))
 
 
 def run_shard(experiment: Experiment, spec: ShardSpec) -> ShardResult:
@@ -49,11 +50,11 @@ def run_shard(experiment: Experiment, spec: ShardSpec) -> ShardResult:
     failed = np.empty(count, dtype=np.int64)
     sigma = float(np.sqrt(spec.level))
     block = np.empty((LANES, n))
+    level_bits = realization_key(spec.level, 0)[0]
     for first in range(0, count, LANES):
         lanes = min(LANES, count - first)
-        for i in range(lanes):
-            key = realization_key(spec.level, spec.start + first + i)
-            standard_normal(keyed_bit_generator(experiment.seed, key), block[i])
+        # rows: realizations spec.start + first + i, keyed (level bits, realization)
+        keyed_normals(experiment.seed, (level_bits,), spec.start + first, block[:lanes])
         out = run_lanes(loop, np.ascontiguousarray(block[:lanes].T), sigma, inputs=inputs)
         theta[first : first + lanes] = out.task_theta
         sse[first : first + lanes] = out.task_sse
