@@ -66,7 +66,7 @@ def _hand_worker(args):
     from handwritten import paper_online_loop
 
     from ffopt.simulation import prepare
-    from ffopt.simulation.noise import keyed_bit_generator, standard_normal
+    from ffopt.simulation.noise import keyed_normals
     from ffopt.simulation.run import kernel_inputs
     from ffopt.sweep.worker import realization_key
     from tests.conftest import paper_experiment
@@ -76,11 +76,11 @@ def _hand_worker(args):
     c = kernel_inputs(loop).coefficients
     fixed = [np.array(p) for p in c[:5]] + [np.array(c[5][0])]
     r_basis = loop.r_basis[:, 0].copy()
-    z = np.empty(loop.n_samples)
+    z = np.empty((1, loop.n_samples))
     for level, realization in jobs:
-        key = realization_key(level, realization)
-        standard_normal(keyed_bit_generator(loop.experiment.seed, key), z)
-        paper_online_loop(*fixed, loop.r_shaped, r_basis, np.sqrt(level) * z,
+        bits = realization_key(level, realization)[0]
+        keyed_normals(loop.experiment.seed, (bits,), realization, z)  # the same streams
+        paper_online_loop(*fixed, loop.r_shaped, r_basis, np.sqrt(level) * z[0],
                           loop.reference.task_starts, 1e3)  # fmt: skip
     return len(jobs)
 
