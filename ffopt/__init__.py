@@ -9,9 +9,6 @@ such arrays ``(num, den)``.  Signals are 1-D arrays indexed by sample ``k = 0 ..
 ``t = k * sample_time``; per-parameter signals are ``(N, n_a)``.
 """
 
-from importlib.metadata import PackageNotFoundError, version
-
-try:
-    __version__ = version("ffopt")
-except PackageNotFoundError:  # pragma: no cover - running from a source tree without install
-    __version__ = "0.0.0+unknown"
+#: The single source of the version (pyproject reads it); a literal, because looking it up with
+#: importlib.metadata costs 40 ms on every command.
+__version__ = "0.1.0"
