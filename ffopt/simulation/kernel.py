@@ -15,8 +15,11 @@ At sample k:
 Speed (a rule of the project: no per-sample Python): coefficients arrive as tuples, so numba
 compiles one specialisation per combination of orders with every filter loop of fixed length
 (unrolled); the signals that feed back (u, u_fb, e_fb, y0, y_m) carry ``history`` leading zeros
-so that no loop needs a bounds test.  Per-sample traces of theta, diag(P), phi and ubar are
-written only when their arrays have N rows; with one row they are overwritten in place (sweeps).
+so that no loop needs a bounds test; R realizations ("lanes") run in lockstep with all state
+stored lane-minor, so each stage is a branch-free loop over contiguous lanes that LLVM
+vectorises.  Each lane does exactly the arithmetic of a single run (tested bit for bit).
+Per-sample traces of theta, diag(P), phi and ubar are written only when their arrays have N
+rows (runs); sweeps pass one row and skip them.
 """
 
 from __future__ import annotations
@@ -56,7 +59,7 @@ def simulate_kernel(
     ``[(history + k) & mask, r]``: full records with ``L = history + N`` and ``mask = -1``, or
     ring buffers with ``L`` a power of two above ``history`` and ``mask = L - 1`` (sweeps).
     The first ``history`` rows are zero (initial rest).  Traces (theta, diag(P), phi: (T, R,
-    n_a); ubar: (T, R)) are recorded when ``T = N``; with ``T = 1`` they are overwritten.
+    n_a); ubar: (T, R)) are recorded when ``T = N`` and left untouched otherwise.
     ``failed_at[r]`` gets the first sample with a non-finite ``u`` or ``y0`` (else -1); the run
     stops when every lane has failed.
     """

@@ -54,7 +54,7 @@ def run_lanes(
     """Simulate R realizations side by side; ``noise`` is (N, R), scaled by ``noise_scale``.
 
     With ``record`` every signal and trace is kept in full; otherwise signals live in ring
-    buffers of a few samples and traces keep only the last sample, so memory does not grow
+    buffers of a few samples and traces are not kept, so memory does not grow
     with the record length.
     """
     exp = loop.experiment
