@@ -126,6 +126,22 @@ def _task_label(task: int) -> str:
     return f"after task {task + 1}"
 
 
+def _noise_axes():
+    """A figure with one axes over the noise variance (log scale)."""
+    fig = Figure(figsize=(WIDTH, 3.6), layout="constrained")
+    ax = fig.subplots()
+    ax.set_xscale("log")
+    ax.set_xlabel("noise variance σ_v² [m²]")
+    return fig, ax
+
+
+def _finish(ax, ylabel: str, title: str) -> None:
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+
+
 def _theory_lines(ax, sw: SweepData, task: int, p: int, relative: bool) -> None:
     """The theory as a dense curve (when it could be rebuilt) and at the swept levels."""
     scale = sw.theta_true[p] if relative else 1.0
@@ -141,8 +157,7 @@ def _theory_lines(ax, sw: SweepData, task: int, p: int, relative: bool) -> None:
 
 def sweep_mean_figure(sweeps: list[SweepData], task: int = -1, p: int = 0) -> Figure:
     """Mean estimate with the 99.7 % interval of the mean against noise variance, theory."""
-    fig = Figure(figsize=(WIDTH, 3.6), layout="constrained")
-    ax = fig.subplots()
+    fig, ax = _noise_axes()
     for sw in sweeps:
         x = sw.noise_variance
         mean = sw.mean[:, task, p]
@@ -151,38 +166,27 @@ def sweep_mean_figure(sweeps: list[SweepData], task: int = -1, p: int = 0) -> Fi
                     label=f"{sw.name}: Monte Carlo mean, 99.7 %")  # fmt: skip
         _theory_lines(ax, sw, task, p, relative=False)
     ax.axhline(sweeps[0].theta_true[p], color="k", ls="--", lw=1.0, label="θ0 (true)")
-    ax.set_xscale("log")
-    ax.set_xlabel("noise variance σ_v² [m²]")
-    ax.set_ylabel(_theta_label(sweeps[0].basis_names, p))
-    ax.set_title(f"Estimate {_task_label(task % sweeps[0].mean.shape[1])} against noise")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3, which="both")
+    title = f"Estimate {_task_label(task % sweeps[0].mean.shape[1])} against noise"
+    _finish(ax, _theta_label(sweeps[0].basis_names, p), title)
     return fig
 
 
 def sweep_bias_figure(sweeps: list[SweepData], task: int = -1, p: int = 0) -> Figure:
     """Relative bias (mean / theta0 - 1) against noise variance, Monte Carlo and theory."""
-    fig = Figure(figsize=(WIDTH, 3.6), layout="constrained")
-    ax = fig.subplots()
+    fig, ax = _noise_axes()
     for sw in sweeps:
         truth = sw.theta_true[p]
         ax.plot(sw.noise_variance, sw.mean[:, task, p] / truth - 1, "o",
                 label=f"{sw.name}: Monte Carlo")  # fmt: skip
         _theory_lines(ax, sw, task, p, relative=True)
     ax.axhline(0.0, color="k", ls="--", lw=1.0)
-    ax.set_xscale("log")
-    ax.set_xlabel("noise variance σ_v² [m²]")
-    ax.set_ylabel("relative bias θ/θ0 − 1 [-]")
-    ax.set_title("Relative bias of the estimate")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3, which="both")
+    _finish(ax, "relative bias θ/θ0 − 1 [-]", "Relative bias of the estimate")
     return fig
 
 
 def sweep_spread_figure(sweeps: list[SweepData], task: int = -1, p: int = 0) -> Figure:
     """Every estimate per level (dots) and the central 99.7 % of them (band)."""
-    fig = Figure(figsize=(WIDTH, 3.6), layout="constrained")
-    ax = fig.subplots()
+    fig, ax = _noise_axes()
     for sw in sweeps:
         x = sw.noise_variance
         values = sw.theta[:, :, task, p]
@@ -193,26 +197,16 @@ def sweep_spread_figure(sweeps: list[SweepData], task: int = -1, p: int = 0) -> 
                         color=points.get_facecolor()[0], alpha=0.15,
                         label=f"{sw.name}: central 99.7 %")  # fmt: skip
     ax.axhline(sweeps[0].theta_true[p], color="k", ls="--", lw=1.0, label="θ0 (true)")
-    ax.set_xscale("log")
-    ax.set_xlabel("noise variance σ_v² [m²]")
-    ax.set_ylabel(_theta_label(sweeps[0].basis_names, p))
-    ax.set_title("Spread of the estimates per noise level")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3, which="both")
+    _finish(ax, _theta_label(sweeps[0].basis_names, p), "Spread of the estimates per noise level")
     return fig
 
 
 def sweep_rms_figure(sweeps: list[SweepData], task: int = -1) -> Figure:
     """Mean RMS positioning error of a task against noise variance."""
-    fig = Figure(figsize=(WIDTH, 3.6), layout="constrained")
-    ax = fig.subplots()
+    fig, ax = _noise_axes()
     for sw in sweeps:
         ax.plot(sw.noise_variance, sw.rms_error_mean[:, task], "o-", label=sw.name)
-    ax.set_xscale("log")
     ax.set_yscale("log")
-    ax.set_xlabel("noise variance σ_v² [m²]")
-    ax.set_ylabel("RMS positioning error [m]")
-    ax.set_title(f"RMS error in task {task % sweeps[0].rms_error_mean.shape[1] + 1}")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3, which="both")
+    title = f"RMS error in task {task % sweeps[0].rms_error_mean.shape[1] + 1}"
+    _finish(ax, "RMS positioning error [m]", title)
     return fig
