@@ -84,6 +84,7 @@ def simulate_kernel(
     window = mode == ONLINE_RLS and initial_window > 0
     window_open = np.full(n_lanes, window)
     n_open = n_lanes if window else 0
+    active = np.full(n_lanes, 0.0 if window else 1.0)  # 1.0 where RLS updates run
     sse = np.zeros(n_lanes)
     emax = np.zeros(n_lanes)
     failed_at[:] = -1
@@ -129,9 +130,11 @@ def simulate_kernel(
                 for i in range(1, len(shaper)):
                     acc += shaper[i] * u[(m - i) & mask, r]  # eq. (13), B[0] == 0
                 ubar[r] = acc
-            if mode == ONLINE_RLS and n_open == 0:
+            if mode == ONLINE_RLS:
                 # RLS step of ffopt.estimators.rls.rls_update, written out (its docstring),
-                # the same arithmetic per lane, lanes side by side
+                # the same arithmetic per lane, lanes side by side.  ``active`` is 1.0, or
+                # 0.0 while a lane's initial window is open: x * 1.0 is exact, x * 0.0 leaves
+                # theta and P as they are, so no lane needs a branch of its own.
                 for i in range(n_params):
                     for r in range(n_lanes):
                         acc = 0.0
@@ -144,7 +147,7 @@ def simulate_kernel(
                     for i in range(n_params):
                         q += phi[i, r] * p_phi[i, r]  # phi' P phi
                         pred += phi[i, r] * theta[i, r]  # phi' theta
-                    quad[r] = 1.0 / (forgetting + q)  # 1 / (lambda + phi' P phi)
+                    quad[r] = 1.0 / (forgetting + q) * active[r]  # 1 / (lambda + phi' P phi)
                     resid[r] = ubar[r] - pred
                 for i in range(n_params):
                     for r in range(n_lanes):
@@ -155,13 +158,33 @@ def simulate_kernel(
                         for j in range(n_params):
                             P[i, j, r] -= p_phi[i, r] * p_phi[j, r] * quad[r]  # P - K phi' P
                         trace += P[i, i, r]
-                    resid[r] = inv_forgetting if trace * inv_forgetting <= covariance_limit else 1.0
+                    inflate = active[r] > 0.0 and trace * inv_forgetting <= covariance_limit
+                    resid[r] = inv_forgetting if inflate else 1.0
                 for i in range(n_params):
                     for j in range(i, n_params):
                         for r in range(n_lanes):
                             value = 0.5 * (P[i, j, r] + P[j, i, r]) * resid[r]  # eq. (23)
                             P[i, j, r] = value
                             P[j, i, r] = value
+                if n_open:  # the paper's start: P(t0) = (Phi^T Phi)^-1 from a first window
+                    for r in range(n_lanes):
+                        if not window_open[r]:
+                            continue
+                        for i in range(n_params):
+                            rhs[i, r] += phi[i, r] * ubar[r]
+                            for j in range(n_params):
+                                normal[i, j, r] += phi[i, r] * phi[j, r]
+                        if k + 1 >= initial_window:
+                            lane_theta = theta[:, r].copy()
+                            if solve_normal_equations(normal[:, :, r].copy(), rhs[:, r].copy(),
+                                                      lane_theta):  # fmt: skip
+                                theta[:, r] = lane_theta
+                                lane_p = np.empty((n_params, n_params))
+                                inverse_normal_matrix(normal[:, :, r].copy(), lane_p)
+                                P[:, :, r] = lane_p
+                                window_open[r] = False
+                                active[r] = 1.0
+                                n_open -= 1
             elif mode == BATCH_LS:  # accumulate Phi^T Phi and Phi^T Ubar for eq. (20)
                 for i in range(n_params):
                     for r in range(n_lanes):
@@ -169,26 +192,6 @@ def simulate_kernel(
                     for j in range(n_params):
                         for r in range(n_lanes):
                             normal[i, j, r] += phi[i, r] * phi[j, r]
-            else:  # online, some lanes still filling their initial window
-                for r in range(n_lanes):
-                    if mode == ONLINE_RLS and not window_open[r]:
-                        _rls_lane(theta, P, phi, ubar[r], forgetting, inv_forgetting,
-                                  covariance_limit, r)  # fmt: skip
-                        continue
-                    for i in range(n_params):
-                        rhs[i, r] += phi[i, r] * ubar[r]
-                        for j in range(n_params):
-                            normal[i, j, r] += phi[i, r] * phi[j, r]
-                    if window_open[r] and k + 1 >= initial_window:
-                        lane_theta = theta[:, r].copy()
-                        if solve_normal_equations(normal[:, :, r].copy(), rhs[:, r].copy(),
-                                                  lane_theta):  # fmt: skip
-                            theta[:, r] = lane_theta
-                            lane_p = np.empty((n_params, n_params))
-                            inverse_normal_matrix(normal[:, :, r].copy(), lane_p)  # P(t0)
-                            P[:, :, r] = lane_p
-                            window_open[r] = False
-                            n_open -= 1
             if record:
                 for r in range(n_lanes):
                     for j in range(n_params):
@@ -246,35 +249,3 @@ def simulate_kernel(
             if task < task_starts.size - 1:
                 task_end = task_starts[task + 1]
     return n_failed
-
-
-@nb.njit(cache=True, error_model="numpy")
-def _rls_lane(theta, P, phi, ubar, forgetting, inv_forgetting, covariance_limit, r):
-    """The RLS step for one lane (used while other lanes still fill their initial window)."""
-    n = theta.shape[0]
-    p_phi = np.empty(n)
-    q = 0.0
-    pred = 0.0
-    for i in range(n):
-        acc = 0.0
-        for j in range(n):
-            acc += P[i, j, r] * phi[j, r]
-        p_phi[i] = acc
-    for i in range(n):
-        q += phi[i, r] * p_phi[i]
-        pred += phi[i, r] * theta[i, r]
-    inv = 1.0 / (forgetting + q)
-    residual = ubar - pred
-    for i in range(n):
-        theta[i, r] += p_phi[i] * inv * residual
-    trace = 0.0
-    for i in range(n):
-        for j in range(n):
-            P[i, j, r] -= p_phi[i] * p_phi[j] * inv
-        trace += P[i, i, r]
-    scale = inv_forgetting if trace * inv_forgetting <= covariance_limit else 1.0
-    for i in range(n):
-        for j in range(i, n):
-            value = 0.5 * (P[i, j, r] + P[j, i, r]) * scale
-            P[i, j, r] = value
-            P[j, i, r] = value
