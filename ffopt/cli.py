@@ -21,6 +21,7 @@ from rich.table import Table
 
 from ffopt import __version__
 from ffopt.errors import FfoptError, RunFailure
+from ffopt.tables import format_values
 
 app = typer.Typer(
     add_completion=False,
@@ -70,10 +71,6 @@ def default_output(name: str) -> Path:
     return path
 
 
-def _fmt(values) -> str:
-    return ", ".join(f"{v:.8g}" for v in np.atleast_1d(values))
-
-
 def print_loop_summary(loop) -> None:
     exp = loop.experiment
     console.print(
@@ -96,7 +93,7 @@ def print_loop_summary(loop) -> None:
     elif not tt.exact:
         console.print(
             f"theta0: the plant denominator is not in the span of the basis; least-squares "
-            f"projection {_fmt(tt.theta)} (relative residual {tt.relative_residual:.2e})"
+            f"projection {format_values(tt.theta)} (relative residual {tt.relative_residual:.2e})"
         )
 
 
@@ -230,8 +227,8 @@ def sweep_noise(
 
     from ffopt.config import build_experiment, dump_config, load_config
     from ffopt.errors import InputError
-    from ffopt.simulation import prepare
     from ffopt.sweep import make_plan, parse_levels, run_sweep
+    from ffopt.sweep.worker import prepared
 
     level_values = parse_levels(levels)
     if realizations < 2:
@@ -244,7 +241,7 @@ def sweep_noise(
         raise InputError(f"--executor: {executor!r} is not one of local, dask")
     cfg = load_config(config, set_ or [])
     experiment = build_experiment(cfg)
-    loop = prepare(experiment)
+    loop, _ = prepared(experiment)  # cached: the runner and forked workers reuse it
     path = out if out is not None else Path("runs") / f"{cfg.name}-sweep.h5"
     plan = make_plan(experiment, dump_config(cfg), level_values, realizations, loop.n_samples,
                      shard_size)  # fmt: skip

@@ -16,7 +16,8 @@ class TableData:
     notes: tuple[str, ...] = ()
 
 
-def _fmt(values) -> str:
+def format_values(values) -> str:
+    """Comma-separated values to 8 significant digits."""
     return ", ".join(f"{v:.8g}" for v in np.atleast_1d(values))
 
 
@@ -31,8 +32,9 @@ def task_table(title: str, theta: np.ndarray, theta_true: np.ndarray | None,
             if theta_true is not None
             else "-"
         )
-        rows.append([str(j + 1), _fmt(theta[j]), _fmt(theta_true) if theta_true is not None
-                     else "-", bias, f"{rms_error[j]:.3e}", f"{max_error[j]:.3e}"])  # fmt: skip
+        truth = format_values(theta_true) if theta_true is not None else "-"
+        rows.append([str(j + 1), format_values(theta[j]), truth, bias, f"{rms_error[j]:.3e}",
+                     f"{max_error[j]:.3e}"])  # fmt: skip
         flag = 0 if flags is None else int(flags[j])
         if flag & 1:
             notes.append(f"task {j + 1}: Phi'Phi singular (no excitation): previous estimate kept")

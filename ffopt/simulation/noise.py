@@ -146,8 +146,14 @@ def keyed_bit_generator(seed: int, key: tuple[int, ...] = ()) -> np.random.PCG64
 def noise_signal(
     variance: float, n_samples: int, seed: int, key: tuple[int, ...] = ()
 ) -> np.ndarray:
-    """White Gaussian measurement noise ``v`` with ``variance`` (eq. 25, Assumption 3)."""
+    """White Gaussian measurement noise ``v`` with ``variance`` (eq. 25, Assumption 3).
+
+    The same compiled path as the sweeps; equal to ``standard_normal(keyed_bit_generator(seed,
+    key), ...)`` scaled (tested).
+    """
     if variance == 0.0:
         return np.zeros(n_samples)
-    z = standard_normal(keyed_bit_generator(seed, key), np.empty(n_samples))
+    z = np.empty(n_samples)
+    state = pcg64_state(entropy_prefix(seed, key, more_key=False))
+    _normals_from_state(state, z, X_TABLE, RATIO_TABLE, F_TABLE)
     return math.sqrt(variance) * z

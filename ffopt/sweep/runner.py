@@ -10,11 +10,11 @@ import numpy as np
 
 from ffopt import store
 from ffopt.errors import InputError
-from ffopt.simulation.experiment import PreparedLoop, prepare
+from ffopt.simulation.experiment import PreparedLoop
 from ffopt.sweep.executors import run_dask, run_local
 from ffopt.sweep.plan import BIT_GENERATOR, SweepPlan
 from ffopt.sweep.statistics import LevelStatistics, level_statistics
-from ffopt.sweep.worker import ShardResult, run_shard, warm_up
+from ffopt.sweep.worker import ShardResult, prepared, run_shard, warm_up
 from ffopt.theory import predict_batch_bias
 
 
@@ -112,7 +112,7 @@ def run_sweep(
     else:
         run_local(run_shard, plan.experiment, missing, jobs, commit)
 
-    loop = prepare(plan.experiment)
+    loop, _ = prepared(plan.experiment)
     n_levels, n_real = plan.levels.size, plan.realizations
     n_tasks, n_a = loop.reference.n_tasks, loop.n_params
     theta = np.empty((n_levels, n_real, n_tasks, n_a))

@@ -28,21 +28,23 @@ def realization_key(level: float, realization: int) -> tuple[int, int]:
 
 
 @functools.lru_cache(maxsize=4)
-def _prepared(experiment: Experiment) -> tuple[PreparedLoop, KernelInputs]:
+def prepared(experiment: Experiment) -> tuple[PreparedLoop, KernelInputs]:
+    """The prepared loop and kernel inputs, once per experiment in this process (forked
+    workers inherit the parent's)."""
     loop = prepare(experiment)
     return loop, kernel_inputs(loop)
 
 
 def warm_up(experiment: Experiment) -> None:
     """Prepare the loop and load the compiled kernel in this process (before forking)."""
-    loop, inputs = _prepared(experiment)
+    loop, inputs = prepared(experiment)
     run_lanes(loop, np.zeros((loop.n_samples, 1)), 0.0, inputs=inputs)
     keyed_normals(experiment.seed, (0,), 0, np.empty((1, 8)))
 
 
 def run_shard(experiment: Experiment, spec: ShardSpec) -> ShardResult:
     """Simulate realizations ``spec.start .. spec.stop - 1`` at noise variance ``spec.level``."""
-    loop, inputs = _prepared(experiment)
+    loop, inputs = prepared(experiment)
     n, n_tasks, n_a = loop.n_samples, loop.reference.n_tasks, loop.n_params
     count = spec.stop - spec.start
     theta = np.empty((count, n_tasks, n_a))
