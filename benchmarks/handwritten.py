@@ -2,7 +2,7 @@
 
 Everything fixed at compile time (mass plant of order 2, second-order controller, one
 acceleration basis function, online RLS with lambda = 1), all state in local scalars.  It does
-the same work as :func:`ffopt.simulation.kernel.simulate_kernel` in online mode without traces:
+the same work as :func:`ffopt.estimators.rls.drive_rls` in online mode without traces:
 the closed loop, phi, ubar, the RLS update and the per-task error and parameter summaries.
 """
 

@@ -146,16 +146,15 @@ def run(
     write_run(path, result, dump_config(cfg), force=force)
     if not quiet:
         print_task_table(result)
-        from ffopt.simulation.kernel import simulate_kernel
-
-        compiled = sum(simulate_kernel.stats.cache_misses.values())
+        driver = loop.experiment.estimator.driver()
+        compiled = sum(driver.stats.cache_misses.values())
         note = " (including compiling the kernel once; it is cached now)" if compiled else ""
         console.print(f"simulated in {elapsed:.3f} s{note}; wrote {path}")
     if result.failed_at is not None:
         k = result.failed_at
         raise RunFailure(
             f"the run diverged: non-finite u or y0 at sample {k} (t = "
-            f"{k * cfg.sample_time:.6g} s, task {int(result.task[k]) + 1}); "
+            f"{k * cfg.sample_time:.6g} s, task {int(result.task_index[k]) + 1}); "
             f"signals up to there are in {path}"
         )
 

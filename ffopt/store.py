@@ -65,10 +65,10 @@ def atomic_h5(path: Path, force: bool = False) -> Iterator[h5py.File]:
 def _write_model(group: h5py.Group, loop) -> None:
     """The discrete coefficients actually simulated, and the loop analysis."""
     ff = loop.feedforward
-    group["plant_num"] = loop.plant.num
-    group["plant_den"] = loop.plant.den
-    group["feedback_num"] = loop.feedback.num
-    group["feedback_den"] = loop.feedback.den
+    group["plant_num"] = loop.discrete_plant.num
+    group["plant_den"] = loop.discrete_plant.den
+    group["feedback_num"] = loop.discrete_feedback.num
+    group["feedback_den"] = loop.discrete_feedback.den
     group["shaper"] = ff.shaper
     group["basis"] = ff.basis
     group.attrs["basis_names"] = list(ff.basis_names)
@@ -105,12 +105,11 @@ def write_run(path: Path, result: RunResult, config_yaml: str, force: bool = Fal
         for name in ("t", "r", "r_shaped", "u", "u_ff", "u_fb", "y0", "y_m", "v", "error"):
             sig[name] = getattr(result, name)
         sig["theta"] = result.theta
-        sig["task"] = result.task
-        if result.loop.experiment.estimator.code != 0:
-            sig["phi"] = result.phi
-            sig["ubar"] = result.ubar
-        if result.loop.experiment.estimator.code == 2:
-            sig["covariance_diagonal"] = result.covariance_diagonal
+        sig["task"] = result.task_index
+        for name in ("phi", "ubar", "covariance_diagonal", "instrument"):
+            trace = getattr(result, name)
+            if trace is not None:  # what the estimator records
+                sig[name] = trace
         _write_model(f.create_group("model"), result.loop)
         tasks = f.create_group("tasks")
         tasks["theta"] = result.tasks.theta

@@ -37,15 +37,20 @@ BASES = [DifferenceBasis("acceleration", 2), DifferenceBasis("jerk", 3),
 def test_estimator_contract(estimator):
     assert isinstance(estimator, Estimator)
     for n_a in (1, 3):
-        p0, lam, limit, window = estimator.kernel_arguments(n_a)
-        assert p0.shape == (n_a, n_a) and np.allclose(p0, p0.T)
-        assert 0 < lam <= 1 and limit > 0 and window >= 0
-    assert estimator.label
+        settings = estimator.kernel_settings(n_a)
+        assert isinstance(settings, tuple)
+        for value in settings:
+            if isinstance(value, np.ndarray):
+                assert value.shape == (n_a, n_a) and np.allclose(value, value.T)
+    assert estimator.label and estimator.mode in ("none", "batch", "online")
+    assert estimator.records <= {"phi", "ubar", "covariance_diagonal", "instrument"}
+    assert estimator.estimates == (estimator.mode != "none")
+    assert hasattr(estimator.driver(), "py_func")  # a compiled (numba) driver
     assert hash(estimator) == hash(type(estimator)(**estimator.__dict__))  # frozen, hashable
 
 
-def test_estimator_codes_are_distinct():
-    assert len({type(e).code for e in ESTIMATORS}) == 3
+def test_estimators_pick_distinct_drivers():
+    assert len({e.driver() for e in ESTIMATORS[:3]}) == 3
 
 
 @pytest.mark.parametrize("system", SYSTEMS, ids=lambda s: type(s).__name__)

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ffopt.estimators import RLSFilter, least_squares, rls_update
-from ffopt.estimators.batch_ls import solve_normal_equations
+from ffopt.kernel.linalg import solve_normal_equations
 
 
 def _data(seed, n, n_a, noise=0.1):

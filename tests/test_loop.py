@@ -43,7 +43,7 @@ def experiment(plant, feedback, basis, theta, estimator=None, variance=0.0, task
 
 def python_control_loop(loop, noise, u_ff):
     """Independent simulation: ct.interconnect + ct.forced_response (NOTES section 4)."""
-    p, c = loop.plant, loop.feedback
+    p, c = loop.discrete_plant, loop.discrete_feedback
     n = max(p.num.size, p.den.size)
     plant = ct.tf(np.pad(p.num, (0, n - p.num.size)), np.pad(p.den, (0, n - p.den.size)), TS,
                   inputs="u", outputs="y0")  # fmt: skip
@@ -131,14 +131,14 @@ def test_noise_free_online_reaches_theta0_within_first_task_and_error_vanishes()
     theta0 = loop.feedforward.theta_true.theta
     assert loop.feedforward.theta_true.exact
     np.testing.assert_allclose(theta0, [2.0], rtol=1e-14)  # m0 = 2 (eq. 37)
-    first = res.task == 0
+    first = res.task_index == 0
     rel = np.abs(res.theta[first, 0] - 2.0) / 2.0
     k = int(np.argmax(rel < 1e-6))
     assert rel[k] < 1e-6 and k < first.sum() // 2  # within a fraction of the first task
     assert np.all(rel[k:] < 1e-6)  # and stays there
     # Corollary 1 / eq. (4): the positioning error vanishes once theta = theta0
     peak_first = np.max(np.abs(res.error[first]))
-    later = np.max(np.abs(res.error[res.task >= 1]))
+    later = np.max(np.abs(res.error[res.task_index >= 1]))
     # what is left is proportional to theta - theta0 (~1e-8 relative with the ridge prior of
     # p0 = 1e3): 1e-9 m against the 7.6e-5 m of the first task
     assert later < 2e-5 * peak_first
@@ -150,11 +150,11 @@ def test_noise_free_batch_is_exact_after_the_first_task():
     res = simulate(loop)
     np.testing.assert_allclose(res.tasks.theta[:, 0], 2.0, rtol=1e-10)
     # during task 1 the feedforward is theta_init = 0; from task 2 on it is exact
-    assert np.all(res.theta[res.task == 0, 0] == 0.0)
+    assert np.all(res.theta[res.task_index == 0, 0] == 0.0)
     assert res.tasks.rms_error[0] > 1e-3
     assert np.all(res.tasks.rms_error[2:] < 1e-12)
     # the kernel's normal equations agree with an lstsq oracle on the stored phi, ubar
-    first = res.task == 0
+    first = res.task_index == 0
     np.testing.assert_allclose(
         least_squares(res.phi[first], res.ubar[first]), res.tasks.theta[0], rtol=1e-9
     )
@@ -218,10 +218,10 @@ def test_divergence_is_reported_with_sample_index():
 
 def test_rls_estimator_defaults():
     est = RecursiveLeastSquares()
-    p0, lam, limit, window = est.kernel_arguments(2)
+    p0, lam, limit, window = est.kernel_settings(2)
     np.testing.assert_array_equal(p0, 1e3 * np.eye(2))
     assert (lam, limit, window) == (1.0, np.inf, 0)
-    assert RecursiveLeastSquares(forgetting=0.99).kernel_arguments(2)[2] == 2e3
+    assert RecursiveLeastSquares(forgetting=0.99).kernel_settings(2).covariance_limit == 2e3
 
 
 @pytest.mark.parametrize(
@@ -238,7 +238,7 @@ def test_kernel_rls_equals_plain_function_replayed_on_its_data(overrides):
 
     loop = prepare(paper_experiment(*overrides))
     res = simulate(loop)
-    p0, lam, limit, _ = loop.experiment.estimator.kernel_arguments(loop.n_params)
+    p0, lam, limit, _ = loop.experiment.estimator.kernel_settings(loop.n_params)
     theta, P = loop.feedforward.theta_init.copy(), p0
     replay = np.empty_like(res.theta)
     for k in range(res.phi.shape[0]):
@@ -264,14 +264,14 @@ def test_lanes_are_independent_realizations_bit_for_bit(mode):
     lanes = run_lanes(loop, z, sigma, record=False)  # ring buffers, no traces
     for r in range(5):
         single = simulate(loop, noise=sigma * z[:, r])
-        np.testing.assert_array_equal(lanes.task_theta[r], single.tasks.theta)
-        np.testing.assert_array_equal(lanes.task_max[r], single.tasks.max_error)
+        np.testing.assert_array_equal(lanes.tasks.theta[r], single.tasks.theta)
+        np.testing.assert_array_equal(lanes.tasks.max_error[r], single.tasks.max_error)
         np.testing.assert_allclose(
-            np.sqrt(lanes.task_sse[r] / np.diff(loop.reference.task_starts)),
+            np.sqrt(lanes.tasks.sse[r] / np.diff(loop.reference.task_starts)),
             single.tasks.rms_error,
             rtol=0,
         )
-    assert np.all(lanes.failed_at == -1)
+    assert np.all(lanes.tasks.failed_at == -1)
 
 
 def test_a_diverging_lane_does_not_stop_the_others():
@@ -281,8 +281,8 @@ def test_a_diverging_lane_does_not_stop_the_others():
     z = np.zeros((loop.n_samples, 3))
     z[100, 1] = np.inf  # lane 1 gets a non-finite measurement at sample 100
     out = run_lanes(loop, z, 1.0)
-    assert list(out.failed_at) == [-1, 100, -1]
-    assert np.all(np.isfinite(out.task_theta[[0, 2]]))
+    assert list(out.tasks.failed_at) == [-1, 100, -1]
+    assert np.all(np.isfinite(out.tasks.theta[[0, 2]]))
 
 
 def test_lanes_whose_initial_windows_close_at_different_samples_stay_independent():
@@ -297,5 +297,5 @@ def test_lanes_whose_initial_windows_close_at_different_samples_stay_independent
     lanes = run_lanes(loop, z, sigma)
     for r in range(2):
         single = simulate(loop, noise=sigma * z[:, r])
-        np.testing.assert_array_equal(lanes.task_theta[r], single.tasks.theta)
-        np.testing.assert_array_equal(lanes.task_max[r], single.tasks.max_error)
+        np.testing.assert_array_equal(lanes.tasks.theta[r], single.tasks.theta)
+        np.testing.assert_array_equal(lanes.tasks.max_error[r], single.tasks.max_error)

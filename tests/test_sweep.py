@@ -73,7 +73,7 @@ def test_open_loop_theory_matches_the_errors_in_variables_closed_form():
     clean = simulate(loop, noise=np.zeros(loop.n_samples))
     theory = predict_batch_bias(loop, variance).theta[0, 0]
     # first task only: the feedforward in use is theta_init in the clean run and the theory
-    task = clean.task == 0
+    task = clean.task_index == 0
     n = int(task.sum())
     # sum_k E[(psi v)(k)^2] Ts^4 / sigma^2: 6 per sample, but 1 at k = 0 and 5 at k = 1
     # (the record starts at rest, the taps reach before it)

@@ -1,23 +1,24 @@
-"""Estimators of the feedforward parameter theta (paper Section II.B).
+"""Estimators of the feedforward parameter theta (paper Section II.B), one module each.
 
-One module per estimator, each with a plain numpy reference function (state in, state out), an
-in-place compiled update used by the simulation kernel, and a frozen settings dataclass that
-satisfies :class:`~ffopt.estimators.base.Estimator`.  Adding one (e.g. instrumental variables)
-is one new module plus one dispatch branch in :mod:`ffopt.simulation.kernel`.
+Each module holds a frozen settings dataclass satisfying
+:class:`~ffopt.estimators.base.Estimator`, its per-sample step compiled beside a plain numpy
+twin, and its driver (the compiled loop of Fig. 1).  Adding one is one new module plus its
+config model (``CONTRIBUTING.md`` walks through it).
 """
 
-from ffopt.estimators.base import Estimator, EstimatorCode
-from ffopt.estimators.batch_ls import BatchLeastSquares, least_squares
+from ffopt.estimators.base import Estimator
+from ffopt.estimators.batch_ls import BatchLeastSquares, accumulate, least_squares
 from ffopt.estimators.none import NoEstimator
-from ffopt.estimators.rls import RecursiveLeastSquares, RLSFilter, rls_update
+from ffopt.estimators.rls import RecursiveLeastSquares, RLSFilter, RLSSettings, rls_update
 
 __all__ = [
     "BatchLeastSquares",
     "Estimator",
-    "EstimatorCode",
     "NoEstimator",
     "RLSFilter",
+    "RLSSettings",
     "RecursiveLeastSquares",
+    "accumulate",
     "least_squares",
     "rls_update",
 ]

@@ -1,28 +1,43 @@
-"""The estimator contract and the codes the compiled kernel dispatches on."""
+"""The estimator contract: settings that pick their compiled driver.
+
+An estimator is a frozen dataclass in its own module (``ffopt/estimators/<name>.py``) holding
+its settings, its per-sample step as a compiled ``inline="always"`` function beside a plain
+numpy twin with the same arithmetic (filterpy style), and one *driver*: the compiled loop that
+calls the shared stages of :mod:`ffopt.kernel.stages` and its own step in the order of Fig. 1.
+Nothing else in ffopt compares estimator kinds: results, store, theory and report ask the
+estimator (``mode``, ``method``, ``records``).
+"""
 
 from __future__ import annotations
 
-from enum import IntEnum
+from collections.abc import Callable
 from typing import Protocol, runtime_checkable
-
-import numpy as np
-
-
-class EstimatorCode(IntEnum):
-    """Dispatch codes of :func:`ffopt.simulation.kernel.simulate_kernel`."""
-
-    NONE = 0
-    BATCH_LS = 1
-    ONLINE_RLS = 2
 
 
 @runtime_checkable
 class Estimator(Protocol):
-    """Settings of one estimator, turned into the kernel's numeric arguments."""
+    """Settings of one estimator."""
 
-    code: EstimatorCode
+    #: ``none``, ``batch`` (Procedure 1) or ``online`` (Procedure 2), as in the config.
+    mode: str
+    #: ``ls`` or ``iv``.
+    method: str
+    #: One line for tables and result files.
     label: str
+    #: Per-sample traces the driver fills (names of :class:`ffopt.kernel.layout.Traces`
+    #: besides ``theta``); a run stores exactly these.
+    records: frozenset[str]
 
-    def kernel_arguments(self, n_params: int) -> tuple[np.ndarray, float, float, int]:
-        """``(P0, forgetting, covariance_limit, initial_window)`` for the kernel."""
+    @property
+    def estimates(self) -> bool:
+        """Whether theta is estimated (then ``ubar = B(q) u`` must use past inputs only)."""
+        ...
+
+    def driver(self) -> Callable:
+        """The compiled driver: ``driver(coefficients, drive, signals, traces, tasks,
+        settings) -> number of diverged lanes`` (groups of :mod:`ffopt.kernel.layout`)."""
+        ...
+
+    def kernel_settings(self, n_params: int) -> tuple:
+        """The driver's ``settings`` argument (a tuple or NamedTuple of numbers and arrays)."""
         ...

@@ -3,6 +3,9 @@
 After task j, ``theta^{j+1} = (Phi^T Phi)^-1 Phi^T Ubar`` from that task's data only; the new
 parameter is used throughout task j+1.  When ``Phi^T Phi`` is singular (no excitation) the
 previous estimate is kept and the task is flagged.
+
+Per sample the estimator only accumulates ``Phi^T Phi`` and ``Phi^T Ubar``
+(:func:`batch_accumulate`, twin :func:`accumulate`); the solve runs once per task.
 """
 
 from __future__ import annotations
@@ -13,20 +16,35 @@ from typing import ClassVar
 import numba as nb
 import numpy as np
 
-from ffopt.estimators.base import EstimatorCode
-
-#: ``Phi^T Phi`` counts as singular when, scaled to unit diagonal, a Cholesky pivot falls
-#: below this value (the smallest pivot bounds the smallest eigenvalue from above).
-SINGULAR_RCOND = 1e-12
+from ffopt.kernel.layout import FLAG_SINGULAR
+from ffopt.kernel.linalg import SINGULAR_RCOND, solve_normal_equations
+from ffopt.kernel.stages import (
+    close_task,
+    feedback,
+    feedforward_and_error,
+    lane_theta,
+    mark_failures,
+    plant_and_measure,
+    record_regressors,
+    record_theta,
+    regressors,
+    stage,
+)
 
 
 @dataclass(frozen=True)
 class BatchLeastSquares:
-    code: ClassVar[EstimatorCode] = EstimatorCode.BATCH_LS
+    mode: ClassVar[str] = "batch"
+    method: ClassVar[str] = "ls"
     label: ClassVar[str] = "batch-to-batch least squares (Procedure 1)"
+    records: ClassVar[frozenset[str]] = frozenset({"phi", "ubar"})
+    estimates: ClassVar[bool] = True
 
-    def kernel_arguments(self, n_params: int) -> tuple[np.ndarray, float, float, int]:
-        return np.zeros((n_params, n_params)), 1.0, np.inf, 0
+    def driver(self):
+        return drive_batch_ls
+
+    def kernel_settings(self, n_params: int) -> tuple:
+        return ()
 
 
 def least_squares(phi: np.ndarray, ubar: np.ndarray) -> np.ndarray | None:
@@ -44,84 +62,79 @@ def least_squares(phi: np.ndarray, ubar: np.ndarray) -> np.ndarray | None:
     return theta_scaled / scale
 
 
-@nb.njit(cache=True, error_model="numpy")
-def cholesky_scaled(normal: np.ndarray, d: np.ndarray, factor: np.ndarray) -> bool:
-    """Cholesky factor of ``D normal D`` with ``D = diag(normal)^-1/2``, into ``d`` and ``factor``.
-
-    False when a pivot is below :data:`SINGULAR_RCOND` (singular for our purpose).  Written out
-    so that the kernel needs no LAPACK (and no scipy import at start-up).
-    """
-    n = d.size
-    for i in range(n):
-        if not normal[i, i] > 0.0:
-            return False
-        d[i] = 1.0 / np.sqrt(normal[i, i])
-    for j in range(n):
-        acc = normal[j, j] * d[j] * d[j]
-        for m in range(j):
-            acc -= factor[j, m] * factor[j, m]
-        if not acc > SINGULAR_RCOND:
-            return False
-        factor[j, j] = np.sqrt(acc)
-        for i in range(j + 1, n):
-            acc = normal[i, j] * d[i] * d[j]
-            for m in range(j):
-                acc -= factor[i, m] * factor[j, m]
-            factor[i, j] = acc / factor[j, j]
-    return True
+def accumulate(
+    normal: np.ndarray, rhs: np.ndarray, phi: np.ndarray, ubar: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """One sample into ``Phi^T Phi`` and ``Phi^T Ubar`` (state in, state out): the plain twin of
+    :func:`batch_accumulate`, same arithmetic."""
+    return normal + np.outer(phi, phi), rhs + phi * ubar
 
 
-@nb.njit(cache=True, error_model="numpy")
-def _cholesky_solve(factor: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
-    n = b.size
-    for i in range(n):  # L z = b
-        acc = b[i]
-        for m in range(i):
-            acc -= factor[i, m] * out[m]
-        out[i] = acc / factor[i, i]
-    for i in range(n - 1, -1, -1):  # L' x = z
-        acc = out[i]
-        for m in range(i + 1, n):
-            acc -= factor[m, i] * out[m]
-        out[i] = acc / factor[i, i]
+@stage
+def batch_accumulate(n_lanes, normal, rhs, phi, ubar):
+    """``Phi^T Phi += phi phi^T``, ``Phi^T Ubar += phi ubar`` for every lane ((n_a, n_a, R),
+    (n_a, R))."""
+    n_params = phi.shape[0]
+    for i in range(n_params):
+        for r in range(n_lanes):
+            rhs[i, r] += phi[i, r] * ubar[r]
+        for j in range(n_params):
+            for r in range(n_lanes):
+                normal[i, j, r] += phi[i, r] * phi[j, r]
+
+
+@stage
+def batch_solve(theta, normal, rhs, flags, task):
+    """Eq. (20) for every lane after its task; singular lanes keep theta and are flagged.
+    Resets the sums for the next task."""
+    for r in range(theta.shape[1]):
+        estimate = theta[:, r].copy()
+        if solve_normal_equations(normal[:, :, r].copy(), rhs[:, r].copy(), estimate):
+            theta[:, r] = estimate
+        else:
+            flags[r, task] |= FLAG_SINGULAR
+        normal[:, :, r] = 0.0
+        rhs[:, r] = 0.0
 
 
 @nb.njit(cache=True, error_model="numpy")
-def solve_normal_equations(normal: np.ndarray, rhs: np.ndarray, theta_out: np.ndarray) -> bool:
-    """Solve ``normal theta = rhs`` (eq. 20 from ``Phi^T Phi``, ``Phi^T Ubar``) into ``theta_out``.
-
-    Returns False and leaves ``theta_out`` untouched when the matrix is singular.  Singularity is
-    judged on the diagonally scaled matrix so that basis scaling does not matter.
-    """
-    n = rhs.size
-    d = np.empty(n)
-    factor = np.zeros((n, n))
-    if not cholesky_scaled(normal, d, factor):
-        return False
-    sol = np.empty(n)
-    _cholesky_solve(factor, rhs * d, sol)
-    for i in range(n):
-        if not np.isfinite(sol[i]):
-            return False
-    for i in range(n):
-        theta_out[i] = sol[i] * d[i]
-    return True
-
-
-@nb.njit(cache=True, error_model="numpy")
-def inverse_normal_matrix(normal: np.ndarray, out: np.ndarray) -> bool:
-    """``out = normal^-1`` via the scaled Cholesky factor; False when singular."""
-    n = normal.shape[0]
-    d = np.empty(n)
-    factor = np.zeros((n, n))
-    if not cholesky_scaled(normal, d, factor):
-        return False
-    unit = np.zeros(n)
-    col = np.empty(n)
-    for j in range(n):
-        unit[:] = 0.0
-        unit[j] = d[j]
-        _cholesky_solve(factor, unit, col)
-        for i in range(n):
-            out[i, j] = col[i] * d[i]
-    return True
+def drive_batch_ls(c, d, s, traces, tasks, settings):
+    """Procedure 1: the loop of Fig. 1 with LS sums per sample and eq. (20) after each task."""
+    n_samples, n_lanes = d.noise.shape
+    n_params = len(c.theta_init)
+    record = traces.theta.shape[0] == n_samples
+    n_taps = len(c.basis[0])
+    theta = lane_theta(c.theta_init, n_lanes)
+    phi = np.zeros((n_params, n_lanes))
+    ubar = np.zeros(n_lanes)
+    normal = np.zeros((n_params, n_params, n_lanes))  # Phi^T Phi of the current task
+    rhs = np.zeros((n_params, n_lanes))  # Phi^T Ubar
+    sse = np.zeros(n_lanes)
+    emax = np.zeros(n_lanes)
+    tasks.failed_at[:] = -1
+    n_failed = 0
+    task = 0
+    task_end = d.task_starts[1]
+    for k in range(n_samples):
+        m = d.history + k
+        now = m & d.mask
+        plant_and_measure(n_lanes, c, d, s, k, m, now)
+        feedback(n_lanes, c, s, m, now, d.mask)
+        regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s.y_m, s.u, m, d.mask, phi, ubar)
+        batch_accumulate(n_lanes, normal, rhs, phi, ubar)
+        if record:
+            record_regressors(n_params, n_lanes, traces, k, phi, ubar)
+        bad = feedforward_and_error(n_params, n_lanes, theta, d, s, k, now, sse, emax)
+        if record:
+            record_theta(n_params, n_lanes, traces, k, theta)
+        if bad:
+            n_failed = mark_failures(n_lanes, s, now, k, tasks.failed_at, n_failed)
+            if n_failed == n_lanes:
+                return n_failed
+        if k + 1 == task_end:
+            batch_solve(theta, normal, rhs, tasks.flags, task)
+            close_task(n_params, n_lanes, tasks, task, theta, sse, emax)
+            task += 1
+            if task < d.task_starts.size - 1:
+                task_end = d.task_starts[task + 1]
+    return n_failed

@@ -5,15 +5,63 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
+import numba as nb
 import numpy as np
 
-from ffopt.estimators.base import EstimatorCode
+from ffopt.kernel.stages import (
+    close_task,
+    feedback,
+    feedforward_and_error,
+    lane_theta,
+    mark_failures,
+    plant_and_measure,
+    record_theta,
+)
 
 
 @dataclass(frozen=True)
 class NoEstimator:
-    code: ClassVar[EstimatorCode] = EstimatorCode.NONE
+    mode: ClassVar[str] = "none"
+    method: ClassVar[str] = "ls"
     label: ClassVar[str] = "none (fixed feedforward)"
+    records: ClassVar[frozenset[str]] = frozenset()
+    estimates: ClassVar[bool] = False
 
-    def kernel_arguments(self, n_params: int) -> tuple[np.ndarray, float, float, int]:
-        return np.zeros((n_params, n_params)), 1.0, np.inf, 0
+    def driver(self):
+        return drive_fixed
+
+    def kernel_settings(self, n_params: int) -> tuple:
+        return ()
+
+
+@nb.njit(cache=True, error_model="numpy")
+def drive_fixed(c, d, s, traces, tasks, settings):
+    """The loop with a fixed feedforward: stages 1, 2, 4, 5 of Fig. 1 (no estimator)."""
+    n_samples, n_lanes = d.noise.shape
+    n_params = len(c.theta_init)
+    record = traces.theta.shape[0] == n_samples
+    theta = lane_theta(c.theta_init, n_lanes)
+    sse = np.zeros(n_lanes)
+    emax = np.zeros(n_lanes)
+    tasks.failed_at[:] = -1
+    n_failed = 0
+    task = 0
+    task_end = d.task_starts[1]
+    for k in range(n_samples):
+        m = d.history + k
+        now = m & d.mask
+        plant_and_measure(n_lanes, c, d, s, k, m, now)
+        feedback(n_lanes, c, s, m, now, d.mask)
+        bad = feedforward_and_error(n_params, n_lanes, theta, d, s, k, now, sse, emax)
+        if record:
+            record_theta(n_params, n_lanes, traces, k, theta)
+        if bad:
+            n_failed = mark_failures(n_lanes, s, now, k, tasks.failed_at, n_failed)
+            if n_failed == n_lanes:
+                return n_failed
+        if k + 1 == task_end:
+            close_task(n_params, n_lanes, tasks, task, theta, sse, emax)
+            task += 1
+            if task < d.task_starts.size - 1:
+                task_end = d.task_starts[task + 1]
+    return n_failed

@@ -69,15 +69,15 @@ def _theory_curve(text: str, source: str, levels: np.ndarray, points: int = 25):
     """The prediction on a dense log grid over the swept levels, rebuilt from the stored
     config (batch mode only; None where no prediction applies)."""
     from ffopt.config import build_experiment, config_from_text
-    from ffopt.estimators.base import EstimatorCode
     from ffopt.simulation import prepare
     from ffopt.theory import predict_batch_bias
+    from ffopt.theory.bias import prediction_applies
 
     positive = levels[levels > 0]
     if positive.size < 2:
         return None
     experiment = build_experiment(config_from_text(text, source))
-    if experiment.estimator.code != EstimatorCode.BATCH_LS:
+    if not prediction_applies(experiment.estimator):
         return None
     loop = prepare(experiment)
     if loop.feedforward.theta_true is None:

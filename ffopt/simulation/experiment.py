@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ffopt.errors import InputError, RunFailure
-from ffopt.estimators.base import Estimator, EstimatorCode
+from ffopt.estimators.base import Estimator
 from ffopt.feedforward import (
     BasisFunction,
     FeedforwardDesign,
@@ -18,7 +18,6 @@ from ffopt.feedforward import (
 from ffopt.lti import DiscreteTF, LoopMargins, loop_margins
 from ffopt.reference.base import Reference, ReferenceSignal
 from ffopt.systems.base import LinearSystem
-from ffopt.systems.zero import NoFeedback
 
 #: ``shaper`` value meaning C_r = B, the normalised plant numerator (Definition 2).
 PLANT_NUMERATOR = "plant_numerator"
@@ -46,8 +45,8 @@ class PreparedLoop:
     """Discrete models, feedforward, sampled reference and loop analysis of an experiment."""
 
     experiment: Experiment
-    plant: DiscreteTF
-    feedback: DiscreteTF
+    discrete_plant: DiscreteTF  # P(q) = B/A, monic den, strictly proper
+    discrete_feedback: DiscreteTF  # C_fb(q); zero in open loop
     feedforward: FeedforwardDesign
     reference: ReferenceSignal
     r_shaped: np.ndarray  # C_r r
@@ -100,7 +99,7 @@ def prepare(experiment: Experiment) -> PreparedLoop:
             "y(k) before u(k)"
         )
     feedback = experiment.feedback.discretize(ts)
-    open_loop = isinstance(experiment.feedback, NoFeedback)
+    open_loop = not np.any(feedback.num)  # C_fb = 0, however it was written
     shaper, denominator = _shaper(experiment, plant)
     basis = basis_matrix(experiment.basis, ts)
     theta_init = np.asarray(experiment.theta_init, dtype=float)
@@ -108,7 +107,7 @@ def prepare(experiment: Experiment) -> PreparedLoop:
         raise InputError(
             f"feedforward.theta_init: {theta_init.size} values for {basis.shape[0]} basis functions"
         )
-    if experiment.estimator.code != EstimatorCode.NONE and shaper[0] != 0.0:
+    if experiment.estimator.estimates and shaper[0] != 0.0:
         raise InputError(
             "feedforward.shaper: the first coefficient must be 0 when estimating, since "
             "ubar(k) = B(q) u(k) may use past inputs only"
@@ -135,8 +134,8 @@ def prepare(experiment: Experiment) -> PreparedLoop:
             )
     return PreparedLoop(
         experiment=experiment,
-        plant=plant,
-        feedback=feedback,
+        discrete_plant=plant,
+        discrete_feedback=feedback,
         feedforward=design,
         reference=reference,
         r_shaped=np.ascontiguousarray(r_shaped),

@@ -26,7 +26,7 @@ class TaskSummary:
 
 @dataclass(frozen=True)
 class RunResult:
-    """Every signal of a run (NOTES section 1 names), with its prepared loop.
+    """Every signal of a run (names as in docs/theory.md), with its prepared loop.
 
     ``failed_at`` is the sample index of the first non-finite value, or None.
     """
@@ -42,12 +42,14 @@ class RunResult:
     y_m: np.ndarray
     v: np.ndarray
     theta: np.ndarray  # (N, n_a), parameter in use at each sample
-    covariance_diagonal: np.ndarray  # (N, n_a), online mode
-    phi: np.ndarray  # (N, n_a)
-    ubar: np.ndarray  # (N,)
-    task: np.ndarray  # (N,) task index per sample
-    tasks: TaskSummary
+    task_index: np.ndarray  # (N,) the task each sample belongs to (0-based)
+    tasks: TaskSummary  # per-task summaries
     failed_at: int | None
+    # per-sample estimator traces, None where the estimator does not produce them
+    phi: np.ndarray | None = None  # (N, n_a) regressor, eq. (27)
+    ubar: np.ndarray | None = None  # (N,) B(q) u, eq. (13)
+    covariance_diagonal: np.ndarray | None = None  # (N, n_a) diag P (recursive estimators)
+    instrument: np.ndarray | None = None  # (N, n_a) the instrument z (IV estimators)
 
     @property
     def error(self) -> np.ndarray:

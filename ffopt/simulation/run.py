@@ -1,4 +1,4 @@
-"""Running a prepared loop: noise generation and the call into the compiled kernel."""
+"""Running a prepared loop: the kernel's argument groups, the estimator's driver, results."""
 
 from __future__ import annotations
 
@@ -6,41 +6,43 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ffopt.kernel.layout import Drive, LoopCoefficients, Signals, TaskRecord, Traces
 from ffopt.simulation.experiment import PreparedLoop
-from ffopt.simulation.kernel import simulate_kernel
 from ffopt.simulation.noise import noise_signal
 from ffopt.simulation.results import RunResult, TaskSummary
 
 
 @dataclass(frozen=True)
 class KernelInputs:
-    """The loop's coefficients as tuples (one compiled specialisation per set of orders)."""
+    """What a loop gives every kernel call: coefficients as tuples, the history length and
+    the estimator's settings."""
 
-    coefficients: tuple
+    coefficients: LoopCoefficients
     history: int
+    settings: tuple
 
 
 def kernel_inputs(loop: PreparedLoop) -> KernelInputs:
     ff = loop.feedforward
-    polys = (loop.plant.num, loop.plant.den, loop.feedback.num, loop.feedback.den, ff.shaper)
-    basis = tuple(tuple(float(c) for c in row) for row in ff.basis)
-    theta = tuple(float(t) for t in ff.theta_init)
-    coefficients = (*(tuple(float(c) for c in p) for p in polys), basis, theta)
+    polys = (loop.discrete_plant.num, loop.discrete_plant.den, loop.discrete_feedback.num,
+             loop.discrete_feedback.den, ff.shaper)  # fmt: skip
+    coefficients = LoopCoefficients(
+        *(tuple(float(c) for c in p) for p in polys),
+        basis=tuple(tuple(float(c) for c in row) for row in ff.basis),
+        theta_init=tuple(float(t) for t in ff.theta_init),
+    )
     history = max(max(p.size for p in polys), ff.basis.shape[1])
-    return KernelInputs(coefficients, history)
+    settings = loop.experiment.estimator.kernel_settings(loop.n_params)
+    return KernelInputs(coefficients, history, settings)
 
 
 @dataclass(frozen=True)
 class LaneOutput:
     """Raw kernel output for R lanes; signal arrays are (L, R) (full records or rings)."""
 
-    signals: dict[str, np.ndarray]
-    traces: dict[str, np.ndarray]
-    task_theta: np.ndarray  # (R, n_tasks, n_a)
-    task_sse: np.ndarray  # (R, n_tasks)
-    task_max: np.ndarray  # (R, n_tasks)
-    task_flags: np.ndarray  # (R, n_tasks)
-    failed_at: np.ndarray  # (R,), -1 where the lane stayed finite
+    signals: Signals
+    traces: Traces
+    tasks: TaskRecord
     history: int
 
 
@@ -54,10 +56,9 @@ def run_lanes(
     """Simulate R realizations side by side; ``noise`` is (N, R), scaled by ``noise_scale``.
 
     With ``record`` every signal and trace is kept in full; otherwise signals live in ring
-    buffers of a few samples and traces are not kept, so memory does not grow
-    with the record length.
+    buffers of a few samples and traces are not kept, so memory does not grow with the record
+    length.
     """
-    exp = loop.experiment
     n, n_a = loop.n_samples, loop.n_params
     n_lanes = noise.shape[1]
     n_tasks = loop.reference.n_tasks
@@ -68,32 +69,28 @@ def run_lanes(
     else:
         length = 1 << int(np.ceil(np.log2(history + 1)))
         mask = length - 1
-    P0, forgetting, cov_limit, window = exp.estimator.kernel_arguments(n_a)
-    names = ("u", "u_ff", "u_fb", "e_fb", "y0", "y_m")
-    signals = {name: np.zeros((length, n_lanes)) for name in names}
+    drive = Drive(loop.r_shaped, loop.r_basis, np.ascontiguousarray(loop.feedforward.basis,
+                  dtype=float), np.ascontiguousarray(noise), float(noise_scale),
+                  loop.reference.task_starts, history, mask)  # fmt: skip
+    signals = Signals(*(np.zeros((length, n_lanes)) for _ in Signals._fields))
     rows = n if record else 1
-    traces = {
-        "theta": np.zeros((rows, n_lanes, n_a)),
-        "covariance_diagonal": np.zeros((rows, n_lanes, n_a)),
-        "phi": np.zeros((rows, n_lanes, n_a)),
-        "ubar": np.zeros((rows, n_lanes)),
-    }
-    task_theta = np.full((n_lanes, n_tasks, n_a), np.nan)
-    task_sse = np.full((n_lanes, n_tasks), np.nan)
-    task_max = np.full((n_lanes, n_tasks), np.nan)
-    task_flags = np.zeros((n_lanes, n_tasks), dtype=np.int64)
-    failed_at = np.full(n_lanes, -1, dtype=np.int64)
-    simulate_kernel(
-        *inputs.coefficients,
-        loop.r_shaped, loop.r_basis, np.ascontiguousarray(noise), float(noise_scale),
-        loop.reference.task_starts,
-        int(exp.estimator.code), forgetting, cov_limit, window, P0,
-        history, mask, *(signals[name] for name in names),
-        *traces.values(),
-        task_theta, task_sse, task_max, task_flags, failed_at,
-    )  # fmt: skip
-    return LaneOutput(signals, traces, task_theta, task_sse, task_max, task_flags, failed_at,
-                      history)  # fmt: skip
+    traces = Traces(
+        theta=np.zeros((rows, n_lanes, n_a)),
+        covariance_diagonal=np.zeros((rows, n_lanes, n_a)),
+        phi=np.zeros((rows, n_lanes, n_a)),
+        ubar=np.zeros((rows, n_lanes)),
+        instrument=np.zeros((rows, n_lanes, n_a)),
+    )
+    tasks = TaskRecord(
+        theta=np.full((n_lanes, n_tasks, n_a), np.nan),
+        sse=np.full((n_lanes, n_tasks), np.nan),
+        max_error=np.full((n_lanes, n_tasks), np.nan),
+        flags=np.zeros((n_lanes, n_tasks), dtype=np.int64),
+        failed_at=np.full(n_lanes, -1, dtype=np.int64),
+    )
+    driver = loop.experiment.estimator.driver()
+    driver(inputs.coefficients, drive, signals, traces, tasks, inputs.settings)
+    return LaneOutput(signals, traces, tasks, history)
 
 
 def simulate(loop: PreparedLoop, noise: np.ndarray | None = None) -> RunResult:
@@ -107,15 +104,18 @@ def simulate(loop: PreparedLoop, noise: np.ndarray | None = None) -> RunResult:
         noise = noise_signal(exp.noise_variance, n, exp.seed)
     out = run_lanes(loop, noise[:, None], 1.0, record=True)
     h = out.history
-    sig = {name: a[h:, 0] for name, a in out.signals.items()}
+    sig = {name: a[h:, 0] for name, a in out.signals._asdict().items()}
+    records = exp.estimator.records
+    traces = {name: a[:, 0] if name in records else None
+              for name, a in out.traces._asdict().items() if name != "theta"}  # fmt: skip
     lengths = np.diff(loop.reference.task_starts)
     tasks = TaskSummary(
-        theta=out.task_theta[0],
-        rms_error=np.sqrt(out.task_sse[0] / lengths),
-        max_error=out.task_max[0],
-        flags=out.task_flags[0],
+        theta=out.tasks.theta[0],
+        rms_error=np.sqrt(out.tasks.sse[0] / lengths),
+        max_error=out.tasks.max_error[0],
+        flags=out.tasks.flags[0],
     )
-    failed = int(out.failed_at[0])
+    failed = int(out.tasks.failed_at[0])
     return RunResult(
         loop=loop,
         t=np.arange(n) * exp.sample_time,
@@ -127,11 +127,9 @@ def simulate(loop: PreparedLoop, noise: np.ndarray | None = None) -> RunResult:
         y0=sig["y0"],
         y_m=sig["y_m"],
         v=noise,
-        theta=out.traces["theta"][:, 0],
-        covariance_diagonal=out.traces["covariance_diagonal"][:, 0],
-        phi=out.traces["phi"][:, 0],
-        ubar=out.traces["ubar"][:, 0],
-        task=loop.reference.task_index(),
+        theta=out.traces.theta[:, 0],
+        task_index=loop.reference.task_index(),
         tasks=tasks,
         failed_at=None if failed < 0 else failed,
+        **traces,
     )

@@ -1,4 +1,5 @@
-"""One shard of a sweep: its realizations simulated 16 lanes at a time, summaries only."""
+"""One shard of a sweep: its realizations in blocks of ``LANES`` (one kernel call each), summaries
+only."""
 
 from __future__ import annotations
 
@@ -58,8 +59,8 @@ def run_shard(experiment: Experiment, spec: ShardSpec) -> ShardResult:
         # rows: realizations spec.start + first + i, keyed (level bits, realization)
         keyed_normals(experiment.seed, (level_bits,), spec.start + first, block[:lanes])
         out = run_lanes(loop, np.ascontiguousarray(block[:lanes].T), sigma, inputs=inputs)
-        theta[first : first + lanes] = out.task_theta
-        sse[first : first + lanes] = out.task_sse
-        failed[first : first + lanes] = out.failed_at
+        theta[first : first + lanes] = out.tasks.theta
+        sse[first : first + lanes] = out.tasks.sse
+        failed[first : first + lanes] = out.tasks.failed_at
     lengths = np.diff(loop.reference.task_starts)
     return ShardResult(spec, theta, np.sqrt(sse / lengths), failed)

@@ -70,7 +70,7 @@ class LoopResponses:
 
 
 def loop_responses(loop: PreparedLoop) -> LoopResponses:
-    p, c = loop.plant, loop.feedback
+    p, c = loop.discrete_plant, loop.discrete_feedback
     char = closed_loop_characteristic(p, c)
     impulse = np.zeros(loop.n_samples)
     impulse[0] = 1.0
@@ -134,7 +134,7 @@ def predicted_estimate(
     task = loop.reference.task_index()
     u_ff = np.einsum("kj,kj->k", loop.r_basis, theta_in_use[task])
     if loop.open_loop:
-        y_det = _lfilter(loop.plant.num, loop.plant.den, u_ff)
+        y_det = _lfilter(loop.discrete_plant.num, loop.discrete_plant.den, u_ff)
         s = np.zeros(loop.n_samples)
         s[0] = 1.0
     else:
@@ -156,17 +156,22 @@ def predicted_estimate(
     return out
 
 
+def prediction_applies(estimator) -> bool:
+    """The first-order theory covers Procedure 1 with least squares (a fixed controller per
+    task); online estimators change the controller every sample."""
+    return estimator.mode == "batch" and estimator.method == "ls"
+
+
 def predict_batch_bias(loop: PreparedLoop, variance: float) -> BiasPrediction:
     """Procedure 1: task j estimated with the prediction of task j-1 in use (theta_init first).
 
     Online and fixed-feedforward runs get NaN (no prediction applies).
     """
-    from ffopt.estimators.base import EstimatorCode
-
     n_tasks, n_a = loop.reference.n_tasks, loop.n_params
     tt = loop.feedforward.theta_true
     theta_true = tt.theta if tt is not None else np.full(n_a, np.nan)
-    if loop.experiment.estimator.code != EstimatorCode.BATCH_LS or tt is None:
+    estimator = loop.experiment.estimator
+    if not prediction_applies(estimator) or tt is None:
         return BiasPrediction(np.full((n_tasks, n_a), np.nan), theta_true)
     responses = loop_responses(loop)
     in_use = np.empty((n_tasks, n_a))

@@ -1,0 +1,100 @@
+"""Kernel time per sample-step: estimator x number of parameters x lanes.
+
+For each estimator (none, batch LS, online RLS) and basis size n_a = 1, 2, 4 on the paper's
+plant and controller (noise variance 1e-13), the best of ``REPEATS`` calls of the compiled
+kernel for one realization and for 64 realizations in lockstep, in ns per sample-step.
+Compilation (or loading the cache) is excluded.  Bases: ``[acceleration]``,
+``[acceleration, velocity]``, ``[velocity, acceleration, jerk, snap]``.
+
+Single-lane timings are bimodal between processes on this VM (the same code runs at ~75 or
+~150 ns/sample for n_a = 4, depending on where the allocator puts the lane state), so every
+case is timed in ``--processes`` fresh processes and the best is reported.
+
+Run with ``.venv/bin/python benchmarks/bench_kernel.py [--repeats N] [--processes P]
+[--json FILE]``; ``--root DIR`` times another checkout of ffopt (e.g. the commit before a
+refactor) with the same script.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+BASES = {
+    1: ("[acceleration]", "[0.0]"),
+    2: ("[acceleration, velocity]", "[0.0, 0.0]"),
+    4: ("[velocity, acceleration, jerk, snap]", "[0.0, 0.0, 0.0, 0.0]"),
+}
+MODES = {
+    "none": ("estimator={mode: none}",),
+    "batch": ("estimator={mode: batch}",),
+    "online": ("estimator={mode: online}",),
+}
+
+
+def ns_per_step(loop, lanes: int, repeats: int) -> float:
+    from ffopt.simulation.run import kernel_inputs, run_lanes
+
+    inputs = kernel_inputs(loop)
+    z = np.random.default_rng(0).standard_normal((loop.n_samples, lanes))
+    run_lanes(loop, z, 3e-7, inputs=inputs)  # compile or load from the cache
+    best = np.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        run_lanes(loop, z, 3e-7, inputs=inputs)
+        best = min(best, time.perf_counter() - start)
+    return best / (loop.n_samples * lanes) * 1e9
+
+
+def measure(repeats: int) -> dict[str, tuple[float, float]]:
+    """Every case in this process: {"mode/n_a": (1 lane, 64 lanes)} in ns per sample-step."""
+    from ffopt.simulation import prepare
+    from tests.conftest import paper_experiment
+
+    table = {}
+    for mode, sets in MODES.items():
+        for n_a, (basis, theta) in BASES.items():
+            exp = paper_experiment(
+                *sets, f"feedforward.basis={basis}", f"feedforward.theta_init={theta}",
+                "noise.variance=1e-13", "tasks=24",
+            )  # fmt: skip
+            loop = prepare(exp)
+            table[f"{mode}/{n_a}"] = (ns_per_step(loop, 1, repeats), ns_per_step(loop, 64, 3))
+    return table
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--repeats", type=int, default=15)
+    parser.add_argument("--processes", type=int, default=4)
+    parser.add_argument("--root", type=Path, default=ROOT)
+    parser.add_argument("--json", type=Path)
+    parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        sys.path.insert(0, str(args.root))
+        print(json.dumps(measure(args.repeats)))
+        return
+    cmd = [sys.executable, __file__, "--child", "--root", str(args.root.resolve()),
+           "--repeats", str(args.repeats)]  # fmt: skip
+    runs = [json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
+            for _ in range(args.processes)]  # fmt: skip
+    table = {key: tuple(min(run[key][i] for run in runs) for i in range(2)) for key in runs[0]}
+    print(f"{'estimator':10} {'n_a':>3} {'1 lane [ns/sample]':>19} {'64 lanes [ns/step]':>19}")
+    for key, (one, many) in table.items():
+        mode, n_a = key.split("/")
+        print(f"{mode:10} {n_a:>3} {one:19.2f} {many:19.2f}")
+    if args.json:
+        args.json.write_text(json.dumps(table, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,63 @@
+"""Compare the HDF5 result files of two folders dataset by dataset, bit for bit.
+
+Used to show that a refactor changed no result: ``make paper`` before and after, then
+``python benchmarks/compare_results.py OLD_DIR NEW_DIR``.  Prints every dataset or attribute
+that differs (attributes that name versions are ignored) and exits 1 if any does.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+IGNORED_ATTRS = {"ffopt_version", "numpy_version"}
+
+
+def items(path: Path) -> dict[str, object]:
+    out: dict[str, object] = {}
+    with h5py.File(path, "r") as f:
+
+        def visit(name, obj):
+            if isinstance(obj, h5py.Dataset):
+                out[name] = obj[()]
+            for key, value in obj.attrs.items():
+                if key not in IGNORED_ATTRS:
+                    out[f"{name}@{key}"] = value
+
+        visit("/", f)
+        f.visititems(visit)
+    return out
+
+
+def same(a, b) -> bool:
+    a, b = np.asarray(a), np.asarray(b)
+    if a.shape != b.shape or a.dtype != b.dtype:
+        return False
+    if a.dtype.kind == "f":
+        return a.tobytes() == b.tobytes()
+    return bool(np.all(a == b))
+
+
+def main() -> int:
+    old_dir, new_dir = Path(sys.argv[1]), Path(sys.argv[2])
+    differences = 0
+    for old in sorted(old_dir.glob("*.h5")):
+        new = new_dir / old.name
+        a, b = items(old), items(new)
+        for key in sorted(set(a) | set(b)):
+            if key not in a or key not in b:
+                print(f"{old.name}: {key} only in {'old' if key in a else 'new'}")
+                differences += 1
+            elif not same(a[key], b[key]):
+                print(f"{old.name}: {key} differs")
+                differences += 1
+        print(f"{old.name}: {len(a)} items compared")
+    print("bit-identical" if not differences else f"{differences} differences")
+    return 1 if differences else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,52 @@
+"""A cache key over all of ffopt's compiled sources.
+
+Numba's on-disk cache of a function is keyed on the source file that defines it, not on the
+files of the functions it calls (inlined stages, dense solves, noise streams).  An edit of
+``ffopt/kernel/stages.py`` would otherwise leave the drivers in ``ffopt/estimators/`` loading
+machine code compiled from the old stages.  Here one digest covers every ffopt module that
+uses numba; when it differs from the digest stored beside the caches, all ffopt cache files
+(``*.nbi``, ``*.nbc``) are removed before anything is loaded, and the new digest is stored.
+Called once per process, on the first import of :mod:`ffopt.kernel` (about 1 ms).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parents[1]
+STAMP = PACKAGE / "__pycache__" / "compiled-sources.sha256"
+
+
+def compiled_sources() -> list[Path]:
+    """Every ffopt module that compiles code with numba, in a fixed order."""
+    return sorted(p for p in PACKAGE.rglob("*.py") if "numba" in p.read_text(errors="replace"))
+
+
+def sources_digest() -> str:
+    digest = hashlib.sha256()
+    for path in compiled_sources():
+        digest.update(str(path.relative_to(PACKAGE)).encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def refresh_compiled_cache() -> bool:
+    """Drop ffopt's numba caches if any compiled source changed; True when it did.
+
+    Best effort: an unwritable installation keeps numba's own per-file check.
+    """
+    try:
+        digest = sources_digest()
+        if STAMP.exists() and STAMP.read_text() == digest:
+            return False
+        for cached in PACKAGE.rglob("__pycache__/*.nb[ic]"):
+            cached.unlink(missing_ok=True)
+        STAMP.parent.mkdir(exist_ok=True)
+        tmp = STAMP.with_name(f"{STAMP.name}.{os.getpid()}.tmp")
+        tmp.write_text(digest)
+        os.replace(tmp, STAMP)
+        return True
+    except OSError:
+        return False

@@ -1,0 +1,77 @@
+"""The kernel's argument groups: one array convention, written down once.
+
+Lanes are realizations simulated in lockstep (R of them).  Every per-lane array is
+*lane-minor* (lanes last, contiguous), so each stage is a branch-free loop over lanes that the
+compiler vectorises.  Signals are (L, R): sample k of lane r lives in row ``(history + k) &
+mask``; full records have ``L = history + N`` and ``mask = -1``, ring buffers (sweeps) have
+``L`` a power of two above ``history`` and ``mask = L - 1``.  The first ``history`` rows are
+zero: the loop starts at rest.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+
+class LoopCoefficients(NamedTuple):
+    """Polynomials in q^-1 as tuples of floats (one compiled specialisation per set of orders,
+    every filter loop of fixed length); ``den[0] == 1``, ``plant_num[0] == 0``."""
+
+    plant_num: tuple
+    plant_den: tuple
+    feedback_num: tuple
+    feedback_den: tuple
+    shaper: tuple  # C_r = B, eq. (39)
+    basis: tuple  # n_a rows of equal length: psi_i(q), eq. (6)
+    theta_init: tuple  # n_a
+
+
+class Drive(NamedTuple):
+    """What drives the loop: the reference (shared by all lanes) and each lane's noise."""
+
+    r_shaped: np.ndarray  # (N,) C_r r
+    r_basis: np.ndarray  # (N, n_a) Psi(q) r
+    basis: np.ndarray  # (n_a, n_taps) the basis coefficients again, as an array (regressors)
+    noise: np.ndarray  # (N, R) standard noise; y_m = y0 + noise_scale * noise
+    noise_scale: float
+    task_starts: np.ndarray  # (n_tasks + 1,) int64, first sample of each task, then N
+    history: int  # leading zero rows of every signal
+    mask: int  # -1 for full records, L - 1 for ring buffers
+
+
+class Signals(NamedTuple):
+    """The loop's signals that feed back, each (L, R) (see the module docstring)."""
+
+    u: np.ndarray
+    u_ff: np.ndarray
+    u_fb: np.ndarray
+    e_fb: np.ndarray
+    y0: np.ndarray
+    y_m: np.ndarray
+
+
+class Traces(NamedTuple):
+    """Per-sample traces: T = N rows for runs (recorded), T = 1 for sweeps (left untouched)."""
+
+    theta: np.ndarray  # (T, R, n_a) the parameter in use at sample k
+    covariance_diagonal: np.ndarray  # (T, R, n_a) diag P (recursive estimators)
+    phi: np.ndarray  # (T, R, n_a) regressor Psi(q) y_m, eq. (27)
+    ubar: np.ndarray  # (T, R) B(q) u, eq. (13)
+    instrument: np.ndarray  # (T, R, n_a) the instrument z in use (IV estimators)
+
+
+class TaskRecord(NamedTuple):
+    """Per-task outputs of every lane."""
+
+    theta: np.ndarray  # (R, n_tasks, n_a) estimate at the task's end
+    sse: np.ndarray  # (R, n_tasks) sum of squared positioning errors
+    max_error: np.ndarray  # (R, n_tasks)
+    flags: np.ndarray  # (R, n_tasks) int64, FLAG_* bits
+    failed_at: np.ndarray  # (R,) int64, first non-finite sample or -1
+
+
+#: Per-task flags.
+FLAG_SINGULAR = 1  # batch: the normal (or IV) matrix is singular, previous estimate kept
+FLAG_WINDOW_OPEN = 2  # online: the initial window has not closed by the task's end

@@ -1,0 +1,165 @@
+"""The stages of the loop at sample k, in the order of Fig. 1 (conventions in docs/theory.md).
+
+1. :func:`plant_and_measure`  ``y0(k)`` from ``P = B/A`` (strictly proper), ``y_m = y0 + v``
+   (eq. 25), feedback error ``e_fb = r_s - y_m``
+2. :func:`feedback`           ``u_fb = C_fb(q) e_fb``
+3. :func:`regressors`         ``phi = Psi(q) y_m`` (eq. 27), ``ubar = B(q) u`` (eq. 13, past
+   inputs only); then the estimator's own step (``ffopt/estimators/``)
+4. :func:`feedforward_and_error`  ``u_ff = theta^T Psi(q) r``, ``u = u_fb + u_ff``; the
+   positioning error ``r_s - y0`` (eq. 3) accumulated for the task summary
+5. :func:`close_task`         per-task summaries after the task's last sample
+
+Each stage is ``inline="always"``: the driver that calls it compiles to one loop, with no
+call overhead.  What the benchmarks (``benchmarks/bench_kernel.py``) taught about splitting:
+indexing a tuple of tuples by a loop variable copies the tuple every sample (so the basis
+reaches :func:`regressors` as an array), and the parameter count passed into the RLS step
+as a compile-time constant made LLVM's code slower, not faster (71 against 30 ns/sample at
+one lane), so the estimator steps take it from their arrays.
+
+Lanes are the inner loop of every stage (lane-minor state: SIMD across realizations); each
+lane does exactly the arithmetic of a single run.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+stage = nb.njit(cache=True, error_model="numpy", inline="always")
+
+
+@stage
+def plant_and_measure(n_lanes, c, d, s, k, m, now):
+    """Stage 1: plant output, measurement (eq. 25) and feedback error, every lane."""
+    mask = d.mask
+    rs = d.r_shaped[k]
+    scale = d.noise_scale
+    for r in range(n_lanes):
+        acc = 0.0
+        for i in range(1, len(c.plant_num)):  # strictly proper: u(k) is not used
+            acc += c.plant_num[i] * s.u[(m - i) & mask, r]
+        for i in range(1, len(c.plant_den)):
+            acc -= c.plant_den[i] * s.y0[(m - i) & mask, r]
+        s.y0[now, r] = acc
+        ym = acc + scale * d.noise[k, r]
+        s.y_m[now, r] = ym
+        s.e_fb[now, r] = rs - ym
+
+
+@stage
+def feedback(n_lanes, c, s, m, now, mask):
+    """Stage 2: ``u_fb = C_fb(q) e_fb``."""
+    for r in range(n_lanes):
+        acc = 0.0
+        for i in range(len(c.feedback_num)):
+            acc += c.feedback_num[i] * s.e_fb[(m - i) & mask, r]
+        for i in range(1, len(c.feedback_den)):
+            acc -= c.feedback_den[i] * s.u_fb[(m - i) & mask, r]
+        s.u_fb[now, r] = acc
+
+
+@stage
+def regressors(n_lanes, n_params, n_taps, basis, shaper, y_m, u, m, mask, phi, ubar):
+    """Stage 3: ``phi = Psi(q) y_m`` (eq. 27) into ``phi`` (n_a, R), ``ubar = B(q) u`` (eq. 13).
+
+    ``basis`` is the (n_a, n_taps) array of :class:`~ffopt.kernel.layout.Drive`, with
+    ``n_params`` and ``n_taps`` compile-time constants (tuple lengths): indexing the tuple of
+    tuples by a loop variable instead copies the tuple every sample, which doubled the time of
+    RLS at one lane and four parameters.
+    """
+    for j in range(n_params):
+        for r in range(n_lanes):
+            acc = 0.0
+            for i in range(n_taps):
+                acc += basis[j, i] * y_m[(m - i) & mask, r]
+            phi[j, r] = acc
+    for r in range(n_lanes):
+        acc = 0.0
+        for i in range(1, len(shaper)):  # B[0] == 0: past inputs only
+            acc += shaper[i] * u[(m - i) & mask, r]
+        ubar[r] = acc
+
+
+@stage
+def feedforward_and_error(n_params, n_lanes, theta, d, s, k, now, sse, emax):
+    """Stage 4: ``u_ff = theta(k)^T Psi(q) r``, ``u = u_fb + u_ff``, error ``r_s - y0`` (eq. 3).
+
+    Returns the number of lanes whose ``u`` or ``y0`` is not finite at this sample.
+    """
+    rs = d.r_shaped[k]
+    bad = 0
+    for r in range(n_lanes):
+        acc = 0.0
+        for j in range(n_params):
+            acc += theta[j, r] * d.r_basis[k, j]
+        s.u_ff[now, r] = acc
+        uk = s.u_fb[now, r] + acc
+        s.u[now, r] = uk
+        yk = s.y0[now, r]
+        err = rs - yk
+        sse[r] += err * err
+        a = abs(err)
+        emax[r] = a if a > emax[r] else emax[r]
+        bad += 0 if (abs(uk) < np.inf and abs(yk) < np.inf) else 1
+    return bad
+
+
+@stage
+def mark_failures(n_lanes, s, now, k, failed_at, n_failed):
+    """Record ``k`` for lanes that just turned non-finite; returns the new failure count."""
+    for r in range(n_lanes):
+        finite = abs(s.u[now, r]) < np.inf and abs(s.y0[now, r]) < np.inf
+        if not finite and failed_at[r] < 0:
+            failed_at[r] = k
+            n_failed += 1
+    return n_failed
+
+
+@stage
+def record_theta(n_params, n_lanes, traces, k, theta):
+    for r in range(n_lanes):
+        for j in range(n_params):
+            traces.theta[k, r, j] = theta[j, r]
+
+
+@stage
+def record_regressors(n_params, n_lanes, traces, k, phi, ubar):
+    for r in range(n_lanes):
+        for j in range(n_params):
+            traces.phi[k, r, j] = phi[j, r]
+        traces.ubar[k, r] = ubar[r]
+
+
+@stage
+def record_covariance(n_params, n_lanes, traces, k, P):
+    for r in range(n_lanes):
+        for j in range(n_params):
+            traces.covariance_diagonal[k, r, j] = P[j, j, r]
+
+
+@stage
+def record_instrument(n_params, n_lanes, traces, k, z):
+    for r in range(n_lanes):
+        for j in range(n_params):
+            traces.instrument[k, r, j] = z[j, r]
+
+
+@stage
+def close_task(n_params, n_lanes, tasks, task, theta, sse, emax):
+    """Stage 5: the task's summaries (estimate, sum of squared errors, peak), then reset."""
+    for r in range(n_lanes):
+        tasks.sse[r, task] = sse[r]
+        tasks.max_error[r, task] = emax[r]
+        for j in range(n_params):
+            tasks.theta[r, task, j] = theta[j, r]
+        sse[r] = 0.0
+        emax[r] = 0.0
+
+
+@stage
+def lane_theta(theta_init, n_lanes):
+    """``theta`` (n_a, R) with every lane at ``theta_init``."""
+    theta = np.empty((len(theta_init), n_lanes))
+    for i in range(len(theta_init)):
+        theta[i, :] = theta_init[i]
+    return theta
