@@ -91,15 +91,30 @@ def rls_update(
     forgetting: float = 1.0,
     covariance_limit: float = np.inf,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """One RLS step, state in and state out (new arrays; inputs untouched)."""
-    p_phi = P @ phi
-    inv_denom = 1.0 / (forgetting + phi @ p_phi)
-    gain = p_phi * inv_denom  # K, eqs. (22), (24)
-    theta = theta + gain * (ubar - phi @ theta)  # eq. (21)
-    P_next = P - np.outer(p_phi, p_phi) * inv_denom  # P - K phi' P  (P symmetric)
-    if np.trace(P_next) / forgetting <= covariance_limit:
-        P_next = P_next * (1.0 / forgetting)  # eq. (23) with forgetting
-    return theta, 0.5 * (P_next + P_next.T)
+    """One RLS step, state in and state out (new arrays; inputs untouched).
+
+    The operations are those of :func:`rls_step`, in the same order (sums accumulated from
+    the first index up), so the two agree to the last bit; the downdate ``P - K phi' P``
+    cancels heavily under strong excitation, which would amplify any difference in order.
+    """
+    n = phi.size
+    p_phi = np.zeros(n)
+    for j in range(n):
+        p_phi = p_phi + P[:, j] * phi[j]  # P phi
+    q = 0.0
+    pred = 0.0
+    for i in range(n):
+        q += phi[i] * p_phi[i]  # phi' P phi
+        pred += phi[i] * theta[i]  # phi' theta
+    gain = 1.0 / (forgetting + q)  # K = P phi * gain, eqs. (22), (24)
+    theta = theta + p_phi * gain * (ubar - pred)  # eq. (21)
+    P_next = P - np.outer(p_phi, p_phi) * gain  # P - K phi' P  (P symmetric)
+    trace = 0.0
+    for i in range(n):
+        trace += P_next[i, i]
+    inv_forgetting = 1.0 / forgetting
+    inflation = inv_forgetting if trace * inv_forgetting <= covariance_limit else 1.0
+    return theta, 0.5 * (P_next + P_next.T) * inflation  # eq. (23), symmetric
 
 
 class RLSFilter:
