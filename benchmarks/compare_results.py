@@ -1,8 +1,10 @@
 """Compare the HDF5 result files of two folders dataset by dataset, bit for bit.
 
 Used to show that a refactor changed no result: ``make paper`` before and after, then
-``python benchmarks/compare_results.py OLD_DIR NEW_DIR``.  Prints every dataset or attribute
-that differs (attributes that name versions are ignored) and exits 1 if any does.
+``python benchmarks/compare_results.py OLD_DIR NEW_DIR [--ignore ATTR ...]``.  Prints every
+dataset or attribute that differs (attributes that name versions are ignored, and those given
+with ``--ignore``, e.g. ``config`` when only the config's spelling changed) and exits 1 if any
+does.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import numpy as np
 IGNORED_ATTRS = {"ffopt_version", "numpy_version"}
 
 
-def items(path: Path) -> dict[str, object]:
+def items(path: Path, ignored: set[str]) -> dict[str, object]:
     out: dict[str, object] = {}
     with h5py.File(path, "r") as f:
 
@@ -24,7 +26,7 @@ def items(path: Path) -> dict[str, object]:
             if isinstance(obj, h5py.Dataset):
                 out[name] = obj[()]
             for key, value in obj.attrs.items():
-                if key not in IGNORED_ATTRS:
+                if key not in IGNORED_ATTRS | ignored:
                     out[f"{name}@{key}"] = value
 
         visit("/", f)
@@ -43,10 +45,12 @@ def same(a, b) -> bool:
 
 def main() -> int:
     old_dir, new_dir = Path(sys.argv[1]), Path(sys.argv[2])
+    rest = sys.argv[3:]
+    ignored = {rest[i + 1] for i in range(len(rest) - 1) if rest[i] == "--ignore"}
     differences = 0
     for old in sorted(old_dir.glob("*.h5")):
         new = new_dir / old.name
-        a, b = items(old), items(new)
+        a, b = items(old, ignored), items(new, ignored)
         for key in sorted(set(a) | set(b)):
             if key not in a or key not in b:
                 print(f"{old.name}: {key} only in {'old' if key in a else 'new'}")

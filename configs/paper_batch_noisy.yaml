@@ -31,6 +31,4 @@ noise:
   variance: 1.0e-13         # sigma_v^2 [m^2], the paper's noisy case
 estimator:
   mode: batch               # none | batch | online
-  method: ls
-  forgetting: 1.0
-  initial_covariance: 1.0e3 # P0 = p0 I
+  # method: ls (default), eq. (20) after each task

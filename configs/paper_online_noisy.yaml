@@ -31,6 +31,5 @@ noise:
   variance: 1.0e-13         # sigma_v^2 [m^2], the paper's noisy case
 estimator:
   mode: online               # none | batch | online
-  method: ls
-  forgetting: 1.0
-  initial_covariance: 1.0e3 # P0 = p0 I
+  # method: ls (default), recursive least squares, eqs. (21)-(24); online defaults:
+  # forgetting: 1.0 (lambda), initial_covariance: 1.0e3 (P0 = p0 I)

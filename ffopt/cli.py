@@ -21,7 +21,7 @@ from rich.table import Table
 
 from ffopt import __version__
 from ffopt.errors import FfoptError, RunFailure
-from ffopt.tables import format_values
+from ffopt.result_tables import format_values
 
 app = typer.Typer(
     add_completion=False,
@@ -98,7 +98,7 @@ def print_loop_summary(loop) -> None:
 
 
 def print_table(data) -> None:
-    """Render a :class:`ffopt.tables.TableData` with rich, then its notes."""
+    """Render a :class:`ffopt.result_tables.TableData` with rich, then its notes."""
     table = Table(title=data.title, title_justify="left")
     for i, col in enumerate(data.columns):
         table.add_column(col, justify="left" if i == 0 or col == "parameter" else "right")
@@ -110,7 +110,7 @@ def print_table(data) -> None:
 
 
 def print_task_table(result) -> None:
-    from ffopt.tables import task_table
+    from ffopt.result_tables import task_table
 
     tt = result.loop.feedforward.theta_true
     t = result.tasks
@@ -178,7 +178,7 @@ app.add_typer(sweep_app, name="sweep")
 
 def print_sweep_tables(outcome) -> None:
     """Per level: MC mean +- half-width of its 99.7 % interval, theory, biases, RMS error."""
-    from ffopt.tables import level_table
+    from ffopt.result_tables import level_table
 
     stats, plan, loop = outcome.statistics, outcome.plan, outcome.loop
     tt = loop.feedforward.theta_true

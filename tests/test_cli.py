@@ -112,19 +112,34 @@ def test_default_output_goes_under_runs(tmp_path, monkeypatch):
 
 BAD = {
     "unknown key": (dict(replace={"  mass: 2.0": "  mass: 2.0\n  colour: red"}),
-                    r"c.yaml:12: plant.colour: Extra inputs are not permitted"),
+                    r"c.yaml:12: plant.colour: is not a setting of kind 'mass'"),
     "wrong type": (dict(replace={"tasks: 8": "tasks: eight"}),
                    "c.yaml:8: tasks: Input should be a valid integer"),
     "negative variance": (dict(replace={"variance: 0.0": "variance: -1.0e-13"}),
                           "noise.variance: Input should be greater than or equal to 0"),
-    "forgetting above one": (dict(replace={"forgetting: 1.0": "forgetting: 1.5"}),
+    "forgetting above one": (dict(replace={"  mode: online ": "  mode: online\n  forgetting: 1.5"}),
                              "estimator.forgetting: Input should be less than or equal to 1"),
     "basis and theta_init lengths": (dict(replace={"theta_init: [0.0]": "theta_init: [0.0, 1.0]"}),
                                      "feedforward.theta_init: has 2 values but"),
     # PyYAML notices the unclosed flow sequence on the next line
     "yaml syntax": (dict(replace={"tasks: 8": "tasks: [8"}), "c.yaml:9: (yaml)"),
     "bad estimator mode": (dict(replace={"mode: online": "mode: sometimes"}),
-                           "estimator.mode: Input should be 'none', 'batch' or 'online'"),
+                           "estimator: Input tag 'sometimes' found using 'mode'"),
+    "forgetting in batch mode": (dict(replace={"mode: online": "mode: batch\n  forgetting: 0.9"}),
+                                 "estimator.forgetting: is not a setting of mode 'batch'"),
+    "covariance limit without forgetting": (
+        dict(replace={"  mode: online ": "  mode: online\n  covariance_limit: 10.0"}),
+        "estimator.covariance_limit: has no effect with forgetting = 1"),
+    "tustin plant": (dict(replace={"kind: mass\n  mass: 2.0": "kind: transfer_function\n  "
+                                   "num: [1.0]\n  den: [2.0, 0.0, 0.0]\n  discretization: tustin"}),
+                     "plant.discretization: tustin cannot sample a plant"),
+    "distance with moves": (dict(replace={"  dwell: 0.7": "  dwell: 0.7\n  moves: "
+                                          "[{distance: 0.05}]"}),
+                            "reference.distance: is not used when moves is given"),
+    "limits unused": (dict(replace={"  dwell: 0.7": "  dwell: 0.7\n  moves: [{distance: 0.05, "
+                                    "limits: {velocity: 1, acceleration: 1, jerk: 1, snap: 1}}]",
+                                    "  distance: 0.1 ": "  "}),
+                      "reference.limits: is not used: every move sets its own limits"),
     "bad plant kind": (dict(replace={"kind: mass": "kind: spring"}), "plant: Input tag 'spring'"),
     "improper plant": (dict(replace={"kind: mass\n  mass: 2.0":
                                      "kind: discrete\n  num: [1.0, 1.0]\n  den: [1.0, -1.0]"}),
@@ -153,7 +168,8 @@ def test_bad_config_exits_2_with_file_line_path_message(tmp_path, case):
 
 
 def test_every_problem_gets_its_own_line(tmp_path):
-    text = paper_text(**{"variance: 0.0": "variance: -1.0", "forgetting: 1.0": "forgetting: 2"})
+    text = paper_text(**{"variance: 0.0": "variance: -1.0",
+                         "  mode: online ": "  mode: online\n  forgetting: 2"})  # fmt: skip
     res = invoke("validate", write_config(tmp_path, text))
     assert res.exit_code == 2
     lines = res.output.splitlines()
@@ -163,7 +179,7 @@ def test_every_problem_gets_its_own_line(tmp_path):
         lines[0]
         == f"{tmp_path / 'c.yaml'}:31: noise.variance: Input should be greater than or equal to 0"
     )
-    assert lines[1].startswith(f"{tmp_path / 'c.yaml'}:35: estimator.forgetting: ")
+    assert lines[1].startswith(f"{tmp_path / 'c.yaml'}:34: estimator.forgetting: ")
 
 
 def test_missing_file_and_bad_override_exit_2(tmp_path):

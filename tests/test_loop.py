@@ -299,3 +299,15 @@ def test_lanes_whose_initial_windows_close_at_different_samples_stay_independent
         single = simulate(loop, noise=sigma * z[:, r])
         np.testing.assert_array_equal(lanes.tasks.theta[r], single.tasks.theta)
         np.testing.assert_array_equal(lanes.tasks.max_error[r], single.tasks.max_error)
+
+
+def test_open_loop_is_detected_from_the_controller_not_its_kind():
+    # a zero controller written as a discrete transfer function is the open loop, exactly as
+    # kind none: same signals, no margins, no "unstable closed loop" failure
+    zero = prepare(paper_experiment("feedback={kind: discrete, num: [0.0], den: [1.0]}",
+                                    "estimator.mode=batch", "tasks=2"))  # fmt: skip
+    none = prepare(paper_experiment("feedback={kind: none}", "estimator.mode=batch", "tasks=2"))
+    assert zero.open_loop and none.open_loop and zero.margins is None
+    a, b = simulate(zero), simulate(none)
+    np.testing.assert_array_equal(a.u, b.u)
+    np.testing.assert_array_equal(a.tasks.theta, b.tasks.theta)

@@ -164,3 +164,17 @@ def test_report_of_a_diverged_run(tmp_path):
     assert res.exit_code == 1
     result = build_report([out], tmp_path / "r")
     assert np.isnan(result.figures["control"].axes[0].lines[0].get_ydata()).any()
+
+
+def test_config_summary_of_a_run_with_moves(tmp_path):
+    # per-task moves: the reference has no distance of its own; the summary lists the moves
+    from ffopt.report.data import load
+    from ffopt.report.summaries import config_summary
+
+    out = _run(tmp_path / "moves.h5",
+               "reference={kind: point_to_point, dwell: 0.1, limits: {velocity: 0.5, "
+               "acceleration: 10, jerk: 500, snap: 5.0e4}, moves: [{distance: 0.1}, "
+               "{distance: 0.02, dwell: 0.3}]}")  # fmt: skip
+    summary = dict(config_summary(load(out)))
+    assert summary["reference"].startswith("moves 0.1 m, v 0.5")
+    assert "0.02 m" in summary["reference"] and "dwell 0.3 s" in summary["reference"]

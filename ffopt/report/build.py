@@ -15,8 +15,8 @@ from ffopt.config import format_yaml
 from ffopt.errors import InputError
 from ffopt.report import figures
 from ffopt.report.data import RunData, SweepData, load
-from ffopt.report.tables import config_summary, run_table, sweep_summary
-from ffopt.tables import TableData
+from ffopt.report.summaries import config_summary, run_table, sweep_summary
+from ffopt.result_tables import TableData
 
 FORMATS = ("png", "svg", "pdf")
 

@@ -64,12 +64,15 @@ class PreparedLoop:
 
 
 def _shaper(experiment: Experiment, plant: DiscreteTF) -> tuple[np.ndarray, np.ndarray | None]:
-    """Shaper coefficients and the plant denominator matching it (None if no theta0 exists)."""
+    """Shaper coefficients and the plant denominator matching it (None if no theta0 exists).
+
+    Raises ValueError when the shaper is the plant numerator of a plant that has none usable.
+    """
     try:
         b_norm, a_norm = normalized_plant(plant)
-    except ValueError as exc:
+    except ValueError:
         if experiment.shaper == PLANT_NUMERATOR:
-            raise InputError(f"feedforward.shaper: {exc}") from None
+            raise
         b_norm = a_norm = None
     if experiment.shaper == PLANT_NUMERATOR:
         return b_norm, a_norm
@@ -85,33 +88,49 @@ def _shaper(experiment: Experiment, plant: DiscreteTF) -> tuple[np.ndarray, np.n
     return shaper, None
 
 
+def input_problems(experiment: Experiment) -> list[tuple[tuple, str]]:
+    """Everything that makes an experiment inconsistent, as (config path, message) pairs.
+
+    The one place these checks live: :func:`prepare` raises them, and the config loader
+    reports them at their lines in the file.
+    """
+    problems: list[tuple[tuple, str]] = []
+    n_basis, n_theta = len(experiment.basis), len(experiment.theta_init)
+    if n_theta != n_basis:
+        message = f"has {n_theta} values but feedforward.basis has {n_basis} functions"
+        problems.append((("feedforward", "theta_init"), message))
+    plant = experiment.plant.discretize(experiment.sample_time)
+    if not plant.strictly_proper:
+        message = "the discrete plant must be strictly proper (num[0] == 0): the loop computes "
+        problems.append((("plant", "num"), message + "y(k) before u(k)"))
+        return problems
+    try:
+        shaper, _ = _shaper(experiment, plant)
+    except ValueError as exc:
+        return [*problems, (("feedforward", "shaper"), str(exc))]
+    if experiment.estimator.estimates and shaper[0] != 0.0:
+        message = "the first coefficient must be 0 when estimating, since ubar(k) = B(q) u(k)"
+        problems.append((("feedforward", "shaper"), message + " may use past inputs only"))
+    return problems
+
+
 def prepare(experiment: Experiment) -> PreparedLoop:
     """Discretise, build the feedforward, sample the reference and check the loop.
 
-    Raises :class:`InputError` for inconsistent models and :class:`RunFailure` for an unstable
-    closed loop.
+    Raises :class:`InputError` for inconsistent models (:func:`input_problems`) and
+    :class:`RunFailure` for an unstable closed loop.
     """
+    problems = input_problems(experiment)
+    if problems:
+        lines = [f"{'.'.join(map(str, path))}: {message}" for path, message in problems]
+        raise InputError(lines[0], lines=lines)
     ts = experiment.sample_time
     plant = experiment.plant.discretize(ts)
-    if not plant.strictly_proper:
-        raise InputError(
-            "plant: the discrete plant must be strictly proper (num[0] == 0): the loop computes "
-            "y(k) before u(k)"
-        )
     feedback = experiment.feedback.discretize(ts)
     open_loop = not np.any(feedback.num)  # C_fb = 0, however it was written
     shaper, denominator = _shaper(experiment, plant)
     basis = basis_matrix(experiment.basis, ts)
     theta_init = np.asarray(experiment.theta_init, dtype=float)
-    if theta_init.size != basis.shape[0]:
-        raise InputError(
-            f"feedforward.theta_init: {theta_init.size} values for {basis.shape[0]} basis functions"
-        )
-    if experiment.estimator.estimates and shaper[0] != 0.0:
-        raise InputError(
-            "feedforward.shaper: the first coefficient must be 0 when estimating, since "
-            "ubar(k) = B(q) u(k) may use past inputs only"
-        )
     theta_true = None if denominator is None else true_parameter(denominator, basis)
     design = FeedforwardDesign(
         shaper=shaper,

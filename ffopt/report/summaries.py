@@ -1,9 +1,9 @@
-"""The report's tables (built by :mod:`ffopt.tables`) and the summary of each input."""
+"""The report's tables (built by :mod:`ffopt.result_tables`) and the summary of each input."""
 
 from __future__ import annotations
 
 from ffopt.report.data import RunData, SweepData
-from ffopt.tables import TableData, sweep_table, task_table
+from ffopt.result_tables import TableData, sweep_table, task_table
 
 
 def run_table(run: RunData) -> TableData:
@@ -42,7 +42,15 @@ def config_summary(data: RunData | SweepData) -> list[tuple[str, str]]:
         else ""
     )
     ref = c["reference"]
-    lim = ref["limits"]
+
+    def move_text(m: dict) -> str:
+        lim = m.get("limits") or ref["limits"]
+        dwell = m.get("dwell", ref.get("dwell"))
+        return (f"{m['distance']} m, v {lim['velocity']}, a {lim['acceleration']}, "
+                f"j {lim['jerk']}, s {lim['snap']}, dwell {dwell} s")  # fmt: skip
+
+    moves = ref.get("moves") or [{"distance": ref.get("distance")}]
+    ref_text = "; ".join(move_text(m) for m in moves)
     ff = c["feedforward"]
     return [
         ("file", str(data.path)),
@@ -53,11 +61,7 @@ def config_summary(data: RunData | SweepData) -> list[tuple[str, str]]:
             "feedforward",
             f"basis {ff['basis']}, shaper {ff['shaper']}, theta_init {ff['theta_init']}",
         ),
-        (
-            "reference",
-            f"{ref['distance']} m moves, v {lim['velocity']}, a {lim['acceleration']}, "
-            f"j {lim['jerk']}, s {lim['snap']}, dwell {ref['dwell']} s",
-        ),
+        ("reference", ("moves " if len(moves) > 1 else "moves of ") + ref_text),
         (
             "noise variance",
             str(c["noise"]["variance"])

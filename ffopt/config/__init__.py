@@ -1,0 +1,150 @@
+"""The config: YAML in, validated pydantic models, the core :class:`Experiment` out.
+
+The only package that touches pydantic and yaml.  Every problem is reported as one line
+``file:line: dotted.path: message`` (``--set dotted.path: message`` for command-line
+overrides) and raised as a single :class:`~ffopt.errors.InputError` (exit status 2).
+
+* :mod:`ffopt.config.models` -- the models; each maps itself to the core (``to_core``)
+* :mod:`ffopt.config.yaml_source` -- the YAML loader and the path-to-line map
+* :mod:`ffopt.config.overrides` -- ``--set dotted.key=value``
+* here -- loading, locating every problem at its line, dumping the resolved config
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import ValidationError
+
+from ffopt.config.models import Config
+from ffopt.config.overrides import apply_overrides, dotted
+from ffopt.config.yaml_source import format_yaml, line_map, parse_yaml
+from ffopt.errors import InputError
+from ffopt.simulation.experiment import Experiment, input_problems
+
+__all__ = [
+    "Config",
+    "build_experiment",
+    "config_from_text",
+    "dump_config",
+    "format_yaml",
+    "json_schema",
+    "load_config",
+    "parse_resolved",
+]
+
+#: Keys that select the member of a discriminated union.
+_TAGS = ("kind", "mode")
+
+
+def _data_path(data: Any, loc: tuple) -> tuple:
+    """Turn a pydantic error location into a path in the data.
+
+    A discriminated union puts the tag (the ``kind`` or ``mode`` value) into the location
+    right after the union's own key; it is dropped here.
+    """
+    path: list = []
+    cur = data
+    for item in loc:
+        tag = next((t for t in _TAGS if isinstance(cur, dict) and cur.get(t) == item), None)
+        if tag is not None and isinstance(item, str):
+            cur = dict(cur, **{tag: None})  # the tag, once
+            continue
+        if isinstance(cur, dict):
+            path.append(item)
+            cur = cur.get(item)
+        elif isinstance(cur, list) and isinstance(item, int) and 0 <= item < len(cur):
+            path.append(item)
+            cur = cur[item]
+        elif cur is None and not path:
+            path.append(item)
+    return tuple(path)
+
+
+def _message(data: Any, path: tuple, err: dict) -> str:
+    """Pydantic's message, made specific where it is generic."""
+    if err["type"] == "extra_forbidden" and len(path) >= 1:
+        parent: Any = data
+        for item in path[:-1]:
+            parent = parent[item] if isinstance(parent, dict | list) else None
+        if isinstance(parent, dict):
+            tag = next((t for t in _TAGS if isinstance(parent.get(t), str)), None)
+            if tag is not None:
+                return f"is not a setting of {tag} {parent[tag]!r}"
+        return "unknown key"
+    return err["msg"].removeprefix("Value error, ")
+
+
+def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:
+    """Read, override and validate a config file; all problems in one :class:`InputError`."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise InputError(f"{path}: file not found") from None
+    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: cannot read ({exc.__class__.__name__})") from None
+    return config_from_text(text, str(path), overrides or [])
+
+
+def config_from_text(text: str, source: str, overrides: list[str] | None = None) -> Config:
+    """Validate YAML ``text`` (``source`` names it in messages)."""
+    try:
+        data = parse_yaml(text)
+        lines = line_map(text)
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        line = mark.line + 1 if mark else 0
+        raise InputError(f"{source}:{line}: (yaml): {exc.problem or exc}") from None
+    except yaml.YAMLError as exc:
+        raise InputError(f"{source}: (yaml): {exc}") from None
+    data, touched = apply_overrides(data, overrides or [])
+
+    def where(path: tuple, message: str) -> str:
+        set_here = any(t[: len(path)] == path for t in touched) if path else False
+        if set_here or any(path[:n] in touched for n in range(1, len(path) + 1)):
+            return f"--set {dotted(path)}: {message}"
+        for n in range(len(path), -1, -1):
+            if path[:n] in lines:
+                return f"{source}:{lines[path[:n]]}: {dotted(path)}: {message}"
+        return f"{source}: {dotted(path)}: {message}"
+
+    def fail(messages: list[str]):
+        raise InputError(messages[0], lines=messages)
+
+    try:
+        cfg = Config.model_validate(data)
+    except ValidationError as exc:
+        messages = []
+        for err in exc.errors():
+            p = _data_path(data, tuple(err["loc"]))
+            messages.append(where(p, _message(data, p, err)))
+        fail(messages)
+    problems = cfg.problems()
+    if problems:
+        fail([where(p, m) for p, m in problems])
+    problems = input_problems(cfg.to_core())
+    if problems:
+        fail([where(p, m) for p, m in problems])
+    return cfg
+
+
+def build_experiment(cfg: Config) -> Experiment:
+    """The core experiment described by a validated config."""
+    return cfg.to_core()
+
+
+def dump_config(cfg: Config) -> str:
+    """The resolved config as YAML: loading it back reproduces the same run."""
+    return yaml.safe_dump(cfg.model_dump(mode="json", exclude_none=True), sort_keys=False)
+
+
+def parse_resolved(text: str) -> dict:
+    """A resolved config stored in a result file, as plain data (no validation)."""
+    return parse_yaml(text)
+
+
+def json_schema() -> dict:
+    return Config.model_json_schema()

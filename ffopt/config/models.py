@@ -1,0 +1,361 @@
+"""The config's pydantic models; each maps itself to the core (``to_core``) and reports the
+problems that per-field validation cannot express (``problems``, paths relative to itself).
+
+A discriminated union per pluggable part (``kind`` for systems and references, ``mode`` for
+estimators): adding a part is one model here, beside its core module.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, WrapValidator
+
+from ffopt.estimators import BatchLeastSquares, NoEstimator, RecursiveLeastSquares
+from ffopt.feedforward.basis import DERIVATIVE_ORDERS, DifferenceBasis, PolynomialBasis
+from ffopt.reference import Limits, Move, PointToPointSequence
+from ffopt.simulation.experiment import PLANT_NUMERATOR, Experiment
+from ffopt.systems import (
+    ContinuousTransferFunction,
+    DiscreteTransferFunction,
+    NoFeedback,
+    RigidBodyMass,
+)
+
+Problems = list[tuple[tuple, str]]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    def problems(self) -> Problems:
+        return []
+
+
+PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+Coefficients = Annotated[list[FiniteFloat], Field(min_length=1)]
+Discretization = Literal["zoh", "tustin"]
+
+
+def _trim(c: list[float]) -> list[float]:
+    """Drop leading zeros (descending powers of s)."""
+    i = 0
+    while i < len(c) - 1 and c[i] == 0.0:
+        i += 1
+    return c[i:]
+
+
+# ---------------------------------------------------------------- plant and feedback
+class _Continuous(_Model):
+    num: Coefficients
+    den: Coefficients
+
+    def problems(self) -> Problems:
+        if not any(self.den):
+            return [(("den",), "must have a non-zero coefficient")]
+        if len(_trim(self.num)) > len(_trim(self.den)):
+            return [(("num",), "improper: degree of num exceeds degree of den")]
+        return []
+
+    def to_core(self) -> ContinuousTransferFunction:
+        return ContinuousTransferFunction(tuple(self.num), tuple(self.den), self.discretization)
+
+
+class _Discrete(_Model):
+    num: Coefficients
+    den: Coefficients
+
+    def problems(self) -> Problems:
+        if not any(self.den):
+            return [(("den",), "must have a non-zero coefficient")]
+        if self.den[0] == 0.0:
+            return [(("den",), "den[0] must be non-zero (causal system)")]
+        return []
+
+    def to_core(self) -> DiscreteTransferFunction:
+        return DiscreteTransferFunction(tuple(self.num), tuple(self.den))
+
+
+class MassPlantConfig(_Model):
+    """Rigid body ``1/(m s^2)``, sampled ZOH-exactly (eq. 37)."""
+
+    kind: Literal["mass"]
+    mass: PositiveFloat = Field(description="mass m [kg]")
+
+    def to_core(self) -> RigidBodyMass:
+        return RigidBodyMass(self.mass)
+
+
+class TransferFunctionPlantConfig(_Continuous):
+    """Continuous ``num(s)/den(s)``, descending powers of s, sampled by ZOH."""
+
+    kind: Literal["transfer_function"]
+    discretization: Discretization = "zoh"
+
+    def problems(self) -> Problems:
+        if self.discretization == "tustin":
+            return [
+                (
+                    ("discretization",),
+                    "tustin cannot sample a plant: the bilinear map makes a strictly proper "
+                    "plant biproper (num[0] != 0), so y(k) would depend on u(k), which the "
+                    "loop computes after y(k); use zoh (exact for a plant driven through a "
+                    "zero-order hold)",
+                )
+            ]
+        return super().problems()
+
+
+class DiscretePlantConfig(_Discrete):
+    """Discrete ``num/den`` in powers of q^-1 (must be strictly proper: num[0] == 0)."""
+
+    kind: Literal["discrete"]
+
+
+class TransferFunctionFeedbackConfig(_Continuous):
+    """Continuous controller ``num(s)/den(s)``, e.g. eq. (38)."""
+
+    kind: Literal["transfer_function"]
+    discretization: Discretization = "tustin"
+
+
+class DiscreteFeedbackConfig(_Discrete):
+    kind: Literal["discrete"]
+
+
+class NoFeedbackConfig(_Model):
+    """Open loop: the feedforward alone drives the plant."""
+
+    kind: Literal["none"]
+
+    def to_core(self) -> NoFeedback:
+        return NoFeedback()
+
+
+PlantConfig = Annotated[
+    MassPlantConfig | TransferFunctionPlantConfig | DiscretePlantConfig,
+    Field(discriminator="kind"),
+]
+FeedbackConfig = Annotated[
+    TransferFunctionFeedbackConfig | DiscreteFeedbackConfig | NoFeedbackConfig,
+    Field(discriminator="kind"),
+]
+
+
+# ---------------------------------------------------------------- feedforward
+def _one_message(message: str):
+    """Collapse a union's per-member errors into one readable message."""
+
+    def validate(value, handler):
+        try:
+            return handler(value)
+        except ValidationError:
+            raise ValueError(message) from None
+
+    return WrapValidator(validate)
+
+
+BasisName = Literal["position", "velocity", "acceleration", "jerk", "snap"]
+BasisEntry = Annotated[
+    BasisName | Coefficients,
+    _one_message(f"must be one of {', '.join(DERIVATIVE_ORDERS)} or a list of q^-1 coefficients"),
+]
+Shaper = Annotated[
+    Literal["plant_numerator"] | Coefficients,
+    _one_message("must be 'plant_numerator' or a list of q^-1 coefficients"),
+]
+
+
+class FeedforwardConfig(_Model):
+    """``C_r = B`` (shaper) and ``C_ff = Psi^T theta`` (Definition 2)."""
+
+    basis: list[BasisEntry] = Field(min_length=1, description="basis functions psi_i (eq. 6)")
+    shaper: Shaper = Field(PLANT_NUMERATOR, description="input shaper C_r (eq. 39)")
+    theta_init: list[FiniteFloat] = Field(
+        description="initial parameter, one value per basis function"
+    )
+
+    def basis_functions(self) -> tuple:
+        return tuple(
+            DifferenceBasis(entry, DERIVATIVE_ORDERS[entry])
+            if isinstance(entry, str)
+            else PolynomialBasis(f"psi{i + 1}", tuple(entry))
+            for i, entry in enumerate(self.basis)
+        )
+
+
+# ---------------------------------------------------------------- reference
+class LimitsConfig(_Model):
+    velocity: PositiveFloat = Field(description="[m/s]")
+    acceleration: PositiveFloat = Field(description="[m/s^2]")
+    jerk: PositiveFloat = Field(description="[m/s^3]")
+    snap: PositiveFloat = Field(description="[m/s^4]")
+
+    def to_core(self) -> Limits:
+        return Limits(self.velocity, self.acceleration, self.jerk, self.snap)
+
+
+Dwell = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+
+
+class MoveConfig(_Model):
+    """One task's move; missing limits or dwell take the reference's."""
+
+    distance: FiniteFloat
+    limits: LimitsConfig | None = None
+    dwell: Dwell | None = None
+
+
+class PointToPointConfig(_Model):
+    """Fourth-order point-to-point moves, one per task: either one move (``distance``,
+    ``limits``, ``dwell``) repeated, or the list ``moves`` taken cyclically, whose missing
+    ``limits`` and ``dwell`` come from the reference's."""
+
+    kind: Literal["point_to_point"]
+    distance: FiniteFloat | None = Field(None, description="[m]; not with moves")
+    limits: LimitsConfig | None = None
+    dwell: Dwell | None = Field(None, description="settling time after each move [s]")
+    alternate: bool = Field(True, description="reverse every other move (back and forth)")
+    start: FiniteFloat = 0.0
+    moves: list[MoveConfig] | None = Field(
+        None, min_length=1, description="per-task moves, repeated cyclically over the tasks"
+    )
+
+    def problems(self) -> Problems:
+        out: Problems = []
+        if self.moves is None:
+            for key in ("distance", "limits", "dwell"):
+                if getattr(self, key) is None:
+                    out.append(((key,), "is required (or give moves)"))
+            return out
+        if self.distance is not None:
+            out.append((("distance",), "is not used when moves is given: remove it"))
+        for key in ("limits", "dwell"):
+            missing = [i for i, m in enumerate(self.moves) if getattr(m, key) is None]
+            if getattr(self, key) is None:
+                out.extend(((("moves", i, key)), "is required (no reference default)")
+                           for i in missing)  # fmt: skip
+            elif not missing:
+                out.append(((key,), f"is not used: every move sets its own {key}"))
+        return out
+
+    def to_core(self, tasks: int) -> PointToPointSequence:
+        moves = self.moves or [MoveConfig(distance=self.distance)]
+        core = tuple(
+            Move(
+                m.distance,
+                (m.limits or self.limits).to_core(),
+                self.dwell if m.dwell is None else m.dwell,
+            )
+            for m in moves
+        )
+        return PointToPointSequence(core, tasks, self.alternate, self.start)
+
+
+ReferenceConfig = Annotated[PointToPointConfig, Field(discriminator="kind")]
+
+
+# ---------------------------------------------------------------- noise and estimator
+class NoiseConfig(_Model):
+    variance: Annotated[float, Field(ge=0, allow_inf_nan=False)] = Field(
+        description="sigma_v^2 of white Gaussian noise on y [m^2]"
+    )
+
+
+class NoEstimatorConfig(_Model):
+    """A fixed feedforward: theta stays at theta_init."""
+
+    mode: Literal["none"]
+
+    def to_core(self) -> NoEstimator:
+        return NoEstimator()
+
+
+class BatchEstimatorConfig(_Model):
+    """Batch-to-batch estimation (Procedure 1): one estimate per task, used in the next."""
+
+    mode: Literal["batch"]
+    method: Literal["ls"] = "ls"
+
+    def to_core(self) -> BatchLeastSquares:
+        return BatchLeastSquares()
+
+
+class OnlineEstimatorConfig(_Model):
+    """Online estimation during the task (Procedure 2), recursive least squares."""
+
+    mode: Literal["online"]
+    method: Literal["ls"] = "ls"
+    forgetting: Annotated[float, Field(gt=0, le=1)] = Field(1.0, description="lambda")
+    initial_covariance: PositiveFloat = Field(1e3, description="P0 = p0 I")
+    initial_window: Annotated[int, Field(ge=0)] = Field(
+        0, description="samples for P(t0) = (Phi^T Phi)^-1; 0 uses P0 = p0 I"
+    )
+    covariance_limit: PositiveFloat | None = Field(
+        None, description="bound on trace(P) (default trace(P0)); needs forgetting < 1"
+    )
+
+    def problems(self) -> Problems:
+        out: Problems = []
+        if self.covariance_limit is not None and self.forgetting == 1.0:
+            out.append(
+                (
+                    ("covariance_limit",),
+                    "has no effect with forgetting = 1 (P only shrinks): remove it or set "
+                    "forgetting < 1",
+                )
+            )
+        return out
+
+    def to_core(self) -> RecursiveLeastSquares:
+        return RecursiveLeastSquares(
+            forgetting=self.forgetting,
+            initial_covariance=self.initial_covariance,
+            initial_window=self.initial_window,
+            covariance_limit=self.covariance_limit,
+        )
+
+
+EstimatorConfig = Annotated[
+    NoEstimatorConfig | BatchEstimatorConfig | OnlineEstimatorConfig,
+    Field(discriminator="mode"),
+]
+
+
+class Config(_Model):
+    """A complete ffopt experiment."""
+
+    name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.\-]+$")]
+    seed: Annotated[int, Field(ge=0)]
+    sample_time: PositiveFloat = Field(description="Ts [s]")
+    tasks: Annotated[int, Field(ge=1)]
+    plant: PlantConfig
+    feedback: FeedbackConfig
+    feedforward: FeedforwardConfig
+    reference: ReferenceConfig
+    noise: NoiseConfig
+    estimator: EstimatorConfig
+
+    def problems(self) -> Problems:
+        return [
+            ((key, *path), message)
+            for key in ("plant", "feedback", "feedforward", "reference", "estimator")
+            for path, message in getattr(self, key).problems()
+        ]
+
+    def to_core(self) -> Experiment:
+        ff = self.feedforward
+        return Experiment(
+            name=self.name,
+            seed=self.seed,
+            sample_time=self.sample_time,
+            plant=self.plant.to_core(),
+            feedback=self.feedback.to_core(),
+            basis=ff.basis_functions(),
+            shaper=ff.shaper if isinstance(ff.shaper, str) else tuple(ff.shaper),
+            theta_init=tuple(ff.theta_init),
+            reference=self.reference.to_core(self.tasks),
+            noise_variance=self.noise.variance,
+            estimator=self.estimator.to_core(),
+        )
