@@ -36,15 +36,20 @@ BASES = [DifferenceBasis("acceleration", 2), DifferenceBasis("jerk", 3),
 @pytest.mark.parametrize("estimator", ESTIMATORS, ids=lambda e: type(e).__name__)
 def test_estimator_contract(estimator):
     assert isinstance(estimator, Estimator)
+    from types import SimpleNamespace
+
     for n_a in (1, 3):
-        settings = estimator.kernel_settings(n_a)
+        loop = SimpleNamespace(n_params=n_a, r_shaped=np.ones(20),
+                               feedforward=SimpleNamespace(basis=np.ones((n_a, 3))))  # fmt: skip
+        settings = estimator.kernel_settings(loop)
         assert isinstance(settings, tuple)
         for value in settings:
             if isinstance(value, np.ndarray):
-                assert value.shape == (n_a, n_a) and np.allclose(value, value.T)
+                assert value.shape in ((n_a, n_a), (20, n_a))
     assert estimator.label and estimator.mode in ("none", "batch", "online")
     assert estimator.records <= {"phi", "ubar", "covariance_diagonal", "instrument"}
     assert estimator.estimates == (estimator.mode != "none")
+    assert estimator.problems(3) == [] or estimator.method == "iv"
     assert hasattr(estimator.driver(), "py_func")  # a compiled (numba) driver
     assert hash(estimator) == hash(type(estimator)(**estimator.__dict__))  # frozen, hashable
 

@@ -154,8 +154,11 @@ class NormalisedLMS:
     def driver(self):
         return drive_nlms
 
-    def kernel_settings(self, n_params: int) -> tuple:
+    def kernel_settings(self, loop) -> tuple:
         return (self.step_size,)
+
+    def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
+        return []
 
 
 def test_a_new_estimator_is_one_class_one_step_one_driver(tmp_path):

@@ -218,10 +218,10 @@ def test_divergence_is_reported_with_sample_index():
 
 def test_rls_estimator_defaults():
     est = RecursiveLeastSquares()
-    p0, lam, limit, window = est.kernel_settings(2)
+    p0, lam, limit, window = est.settings(2)
     np.testing.assert_array_equal(p0, 1e3 * np.eye(2))
     assert (lam, limit, window) == (1.0, np.inf, 0)
-    assert RecursiveLeastSquares(forgetting=0.99).kernel_settings(2).covariance_limit == 2e3
+    assert RecursiveLeastSquares(forgetting=0.99).settings(2).covariance_limit == 2e3
 
 
 @pytest.mark.parametrize(
@@ -238,7 +238,7 @@ def test_kernel_rls_equals_plain_function_replayed_on_its_data(overrides):
 
     loop = prepare(paper_experiment(*overrides))
     res = simulate(loop)
-    p0, lam, limit, _ = loop.experiment.estimator.kernel_settings(loop.n_params)
+    p0, lam, limit, _ = loop.experiment.estimator.settings(loop.n_params)
     theta, P = loop.feedforward.theta_init.copy(), p0
     replay = np.empty_like(res.theta)
     for k in range(res.phi.shape[0]):

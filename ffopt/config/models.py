@@ -9,10 +9,17 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, WrapValidator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, WrapValidator, model_validator
 
-from ffopt.estimators import BatchLeastSquares, NoEstimator, RecursiveLeastSquares
+from ffopt.estimators import (
+    BatchInstrumentalVariables,
+    BatchLeastSquares,
+    NoEstimator,
+    RecursiveInstrumentalVariables,
+    RecursiveLeastSquares,
+)
 from ffopt.feedforward.basis import DERIVATIVE_ORDERS, DifferenceBasis, PolynomialBasis
+from ffopt.instruments import DelayedRegressor, ReferenceRegressor
 from ffopt.reference import Limits, Move, PointToPointSequence
 from ffopt.simulation.experiment import PLANT_NUMERATOR, Experiment
 from ffopt.systems import (
@@ -272,32 +279,77 @@ class NoEstimatorConfig(_Model):
         return NoEstimator()
 
 
-class BatchEstimatorConfig(_Model):
+class ReferenceInstrumentConfig(_Model):
+    """``z(k) = Psi(q) r_s(k)``: the regressor of perfect tracking (the default)."""
+
+    kind: Literal["reference"]
+
+    def to_core(self) -> ReferenceRegressor:
+        return ReferenceRegressor()
+
+
+class DelayedInstrumentConfig(_Model):
+    """``z(k) = Psi(q) y_m(k - delay)``; ``delay`` at least the basis length."""
+
+    kind: Literal["delayed"]
+    delay: Annotated[int, Field(ge=1)] = Field(description="d [samples], at least the basis length")
+
+    def to_core(self) -> DelayedRegressor:
+        return DelayedRegressor(self.delay)
+
+
+InstrumentConfig = Annotated[
+    ReferenceInstrumentConfig | DelayedInstrumentConfig, Field(discriminator="kind")
+]
+
+
+class _Estimating(_Model):
+    """What every estimating mode shares: the method and, for IV, the instrument."""
+
+    method: Literal["ls", "iv"] = Field("ls", description="least squares or instrumental variables")
+    instrument: InstrumentConfig | None = Field(None, description="iv: default reference")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _default_instrument(cls, data):
+        """Method iv without an instrument uses the reference instrument, written out so that
+        the resolved config says which instrument ran."""
+        if isinstance(data, dict) and data.get("method") == "iv" and data.get("instrument") is None:
+            data = {**data, "instrument": {"kind": "reference"}}
+        return data
+
+    def problems(self) -> Problems:
+        if self.method == "ls" and self.instrument is not None:
+            return [(("instrument",), "is only used with method iv: remove it or set method: iv")]
+        return []
+
+
+class BatchEstimatorConfig(_Estimating):
     """Batch-to-batch estimation (Procedure 1): one estimate per task, used in the next."""
 
     mode: Literal["batch"]
-    method: Literal["ls"] = "ls"
 
-    def to_core(self) -> BatchLeastSquares:
+    def to_core(self) -> BatchLeastSquares | BatchInstrumentalVariables:
+        if self.method == "iv":
+            return BatchInstrumentalVariables(self.instrument.to_core())
         return BatchLeastSquares()
 
 
-class OnlineEstimatorConfig(_Model):
-    """Online estimation during the task (Procedure 2), recursive least squares."""
+class OnlineEstimatorConfig(_Estimating):
+    """Online estimation during the task (Procedure 2): recursive LS or recursive IV."""
 
     mode: Literal["online"]
-    method: Literal["ls"] = "ls"
     forgetting: Annotated[float, Field(gt=0, le=1)] = Field(1.0, description="lambda")
     initial_covariance: PositiveFloat = Field(1e3, description="P0 = p0 I")
     initial_window: Annotated[int, Field(ge=0)] = Field(
-        0, description="samples for P(t0) = (Phi^T Phi)^-1; 0 uses P0 = p0 I"
+        0, description="ls: samples for P(t0) = (Phi^T Phi)^-1; 0 uses P0 = p0 I"
     )
     covariance_limit: PositiveFloat | None = Field(
         None, description="bound on trace(P) (default trace(P0)); needs forgetting < 1"
     )
 
     def problems(self) -> Problems:
-        out: Problems = []
+        out = super().problems()
         if self.covariance_limit is not None and self.forgetting == 1.0:
             out.append(
                 (
@@ -306,9 +358,18 @@ class OnlineEstimatorConfig(_Model):
                     "forgetting < 1",
                 )
             )
+        if self.method == "iv" and self.initial_window > 0:
+            out.append((("initial_window",), "is available with method ls only"))
         return out
 
-    def to_core(self) -> RecursiveLeastSquares:
+    def to_core(self) -> RecursiveLeastSquares | RecursiveInstrumentalVariables:
+        if self.method == "iv":
+            return RecursiveInstrumentalVariables(
+                forgetting=self.forgetting,
+                initial_covariance=self.initial_covariance,
+                covariance_limit=self.covariance_limit,
+                instrument=self.instrument.to_core(),
+            )
         return RecursiveLeastSquares(
             forgetting=self.forgetting,
             initial_covariance=self.initial_covariance,

@@ -7,18 +7,29 @@ config model (``CONTRIBUTING.md`` walks through it).
 """
 
 from ffopt.estimators.base import Estimator
+from ffopt.estimators.batch_iv import (
+    BatchInstrumentalVariables,
+    accumulate_iv,
+    instrumental_variables,
+)
 from ffopt.estimators.batch_ls import BatchLeastSquares, accumulate, least_squares
 from ffopt.estimators.none import NoEstimator
+from ffopt.estimators.riv import RecursiveInstrumentalVariables, riv_update
 from ffopt.estimators.rls import RecursiveLeastSquares, RLSFilter, RLSSettings, rls_update
 
 __all__ = [
+    "BatchInstrumentalVariables",
     "BatchLeastSquares",
     "Estimator",
     "NoEstimator",
     "RLSFilter",
     "RLSSettings",
+    "RecursiveInstrumentalVariables",
     "RecursiveLeastSquares",
     "accumulate",
+    "accumulate_iv",
+    "instrumental_variables",
     "least_squares",
+    "riv_update",
     "rls_update",
 ]

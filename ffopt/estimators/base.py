@@ -38,6 +38,12 @@ class Estimator(Protocol):
         settings) -> number of diverged lanes`` (groups of :mod:`ffopt.kernel.layout`)."""
         ...
 
-    def kernel_settings(self, n_params: int) -> tuple:
-        """The driver's ``settings`` argument (a tuple or NamedTuple of numbers and arrays)."""
+    def kernel_settings(self, loop) -> tuple:
+        """The driver's ``settings`` argument (a tuple or NamedTuple of numbers and arrays) for
+        a prepared loop (``n_params``, ``r_shaped``, ``feedforward.basis`` are what they use)."""
+        ...
+
+    def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
+        """(path under ``estimator``, message) for settings that cannot work with a basis of
+        ``basis_length`` taps; checked with the rest of the experiment's consistency."""
         ...

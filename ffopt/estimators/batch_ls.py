@@ -43,8 +43,11 @@ class BatchLeastSquares:
     def driver(self):
         return drive_batch_ls
 
-    def kernel_settings(self, n_params: int) -> tuple:
+    def kernel_settings(self, loop) -> tuple:
         return ()
+
+    def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
+        return []
 
 
 def least_squares(phi: np.ndarray, ubar: np.ndarray) -> np.ndarray | None:

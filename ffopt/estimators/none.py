@@ -30,8 +30,11 @@ class NoEstimator:
     def driver(self):
         return drive_fixed
 
-    def kernel_settings(self, n_params: int) -> tuple:
+    def kernel_settings(self, loop) -> tuple:
         return ()
+
+    def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
+        return []
 
 
 @nb.njit(cache=True, error_model="numpy")

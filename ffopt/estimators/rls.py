@@ -75,7 +75,14 @@ class RecursiveLeastSquares:
     def driver(self):
         return drive_rls
 
-    def kernel_settings(self, n_params: int) -> RLSSettings:
+    def kernel_settings(self, loop) -> RLSSettings:
+        return self.settings(loop.n_params)
+
+    def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
+        return []
+
+    def settings(self, n_params: int) -> RLSSettings:
+        """The driver's numbers for ``n_params`` parameters."""
         p0 = self.initial_covariance * np.eye(n_params)
         limit = self.covariance_limit
         if limit is None:

@@ -94,3 +94,64 @@ def inverse_normal_matrix(normal: np.ndarray, out: np.ndarray) -> bool:
         for i in range(n):
             out[i, j] = col[i] * d[i]
     return True
+
+
+@nb.njit(cache=True, error_model="numpy")
+def solve_general(matrix: np.ndarray, rhs: np.ndarray, theta_out: np.ndarray) -> bool:
+    """Solve ``matrix theta = rhs`` for a square, not necessarily symmetric matrix (batch IV:
+    ``Z^T Phi theta = Z^T Ubar``) into ``theta_out``; False (``theta_out`` untouched) when it is
+    singular for our purpose.
+
+    Rows, then columns, are scaled to unit largest magnitude (so that basis scaling does not
+    matter), then LU with partial pivoting; singular when a pivot falls below
+    :data:`SINGULAR_RCOND` or the solution is not finite.  ``matrix`` and ``rhs`` are
+    overwritten.
+    """
+    n = rhs.size
+    col_scale = np.ones(n)
+    for i in range(n):
+        big = 0.0
+        for j in range(n):
+            big = max(big, abs(matrix[i, j]))
+        if not big > 0.0:
+            return False
+        for j in range(n):
+            matrix[i, j] /= big
+        rhs[i] /= big
+    for j in range(n):
+        big = 0.0
+        for i in range(n):
+            big = max(big, abs(matrix[i, j]))
+        if not big > 0.0:
+            return False
+        col_scale[j] = 1.0 / big
+        for i in range(n):
+            matrix[i, j] *= col_scale[j]
+    for c in range(n):  # LU with partial pivoting, applied to rhs as we go
+        p = c
+        for i in range(c + 1, n):
+            if abs(matrix[i, c]) > abs(matrix[p, c]):
+                p = i
+        if not abs(matrix[p, c]) > SINGULAR_RCOND:
+            return False
+        if p != c:
+            for j in range(n):
+                matrix[c, j], matrix[p, j] = matrix[p, j], matrix[c, j]
+            rhs[c], rhs[p] = rhs[p], rhs[c]
+        for i in range(c + 1, n):
+            f = matrix[i, c] / matrix[c, c]
+            for j in range(c, n):
+                matrix[i, j] -= f * matrix[c, j]
+            rhs[i] -= f * rhs[c]
+    sol = np.empty(n)
+    for i in range(n - 1, -1, -1):
+        acc = rhs[i]
+        for j in range(i + 1, n):
+            acc -= matrix[i, j] * sol[j]
+        sol[i] = acc / matrix[i, i]
+    for i in range(n):
+        if not np.isfinite(sol[i]):
+            return False
+    for i in range(n):
+        theta_out[i] = sol[i] * col_scale[i]
+    return True

@@ -163,3 +163,29 @@ def lane_theta(theta_init, n_lanes):
     for i in range(len(theta_init)):
         theta[i, :] = theta_init[i]
     return theta
+
+
+@stage
+def instrument(n_lanes, k, z_det, delay, phi, ring, z):
+    """``z(k) = z_det[k] + phi(k - delay)`` (docs/theory.md §4) into ``z`` (n_a, R).
+
+    ``ring`` (T, n_a, R), T a power of two above ``delay``, keeps the recent regressors; the
+    delayed part is absent when ``delay < 0`` and zero before the record (the loop starts at
+    rest).
+    """
+    n_params = phi.shape[0]
+    if delay >= 0:
+        rows = ring.shape[0]
+        here = k & (rows - 1)
+        for j in range(n_params):
+            for r in range(n_lanes):
+                ring[here, j, r] = phi[j, r]
+        if k >= delay:
+            back = (k - delay) & (rows - 1)
+            for j in range(n_params):
+                for r in range(n_lanes):
+                    z[j, r] = z_det[k, j] + ring[back, j, r]
+            return
+    for j in range(n_params):
+        for r in range(n_lanes):
+            z[j, r] = z_det[k, j]

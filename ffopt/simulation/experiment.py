@@ -108,6 +108,9 @@ def input_problems(experiment: Experiment) -> list[tuple[tuple, str]]:
         shaper, _ = _shaper(experiment, plant)
     except ValueError as exc:
         return [*problems, (("feedforward", "shaper"), str(exc))]
+    taps = max(np.asarray(b.coefficients(experiment.sample_time)).size for b in experiment.basis)
+    problems += [(("estimator", *path), message)
+                 for path, message in experiment.estimator.problems(taps)]  # fmt: skip
     if experiment.estimator.estimates and shaper[0] != 0.0:
         message = "the first coefficient must be 0 when estimating, since ubar(k) = B(q) u(k)"
         problems.append((("feedforward", "shaper"), message + " may use past inputs only"))

@@ -32,7 +32,7 @@ def kernel_inputs(loop: PreparedLoop) -> KernelInputs:
         theta_init=tuple(float(t) for t in ff.theta_init),
     )
     history = max(max(p.size for p in polys), ff.basis.shape[1])
-    settings = loop.experiment.estimator.kernel_settings(loop.n_params)
+    settings = loop.experiment.estimator.kernel_settings(loop)
     return KernelInputs(coefficients, history, settings)
 
 

@@ -1,0 +1,213 @@
+"""Recursive instrumental variables with forgetting (online, docs/theory.md §4)::
+
+    K     = P z / (lambda + phi' P z)
+    theta = theta + K (ubar - phi' theta)
+    P     = (P - K phi' P) / lambda
+
+``P`` is not symmetric and is not symmetrised.  With ``lambda = 1`` and ``P0 = p0 I`` the
+estimate equals the prior-regularised IV estimate ``(I/p0 + sum z phi')^-1 (theta_init/p0 +
+sum z ubar)``.  As for RLS, the division by lambda is skipped whenever it would push
+``trace(P)`` above ``covariance_limit`` (default ``trace(P0)`` when lambda < 1).
+
+The step exists twice with the same arithmetic: :func:`riv_step`, compiled, for every lane,
+and :func:`riv_update`, plain numpy, state in and state out; a test holds them equal.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import ClassVar, NamedTuple
+
+import numba as nb
+import numpy as np
+
+from ffopt.estimators.batch_iv import instrument_settings
+from ffopt.instruments import Instrument, ReferenceRegressor
+from ffopt.kernel.stages import (
+    close_task,
+    feedback,
+    feedforward_and_error,
+    instrument,
+    lane_theta,
+    mark_failures,
+    plant_and_measure,
+    record_covariance,
+    record_instrument,
+    record_regressors,
+    record_theta,
+    regressors,
+    stage,
+)
+
+
+class RIVSettings(NamedTuple):
+    P0: np.ndarray  # (n_a, n_a)
+    forgetting: float
+    covariance_limit: float
+    z_det: np.ndarray  # (N, n_a)
+    delay: int  # -1: none
+    ring_length: int
+
+
+@dataclass(frozen=True)
+class RecursiveInstrumentalVariables:
+    """Settings of online RIV (``P0 = initial_covariance * I``)."""
+
+    forgetting: float = 1.0
+    initial_covariance: float = 1e3
+    covariance_limit: float | None = None
+    instrument: Instrument = field(default_factory=ReferenceRegressor)
+
+    mode: ClassVar[str] = "online"
+    method: ClassVar[str] = "iv"
+    label: ClassVar[str] = "online recursive instrumental variables"
+    records: ClassVar[frozenset[str]] = frozenset(
+        {"phi", "ubar", "covariance_diagonal", "instrument"}
+    )
+    estimates: ClassVar[bool] = True
+
+    def driver(self):
+        return drive_riv
+
+    def kernel_settings(self, loop) -> RIVSettings:
+        p0 = self.initial_covariance * np.eye(loop.n_params)
+        limit = self.covariance_limit
+        if limit is None:
+            limit = np.inf if self.forgetting == 1.0 else float(np.trace(p0))
+        return RIVSettings(p0, float(self.forgetting), float(limit),
+                           *instrument_settings(self.instrument, loop))  # fmt: skip
+
+    def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
+        return [(("instrument", *p), m) for p, m in self.instrument.problems(basis_length)]
+
+
+def riv_update(
+    theta: np.ndarray,
+    P: np.ndarray,
+    phi: np.ndarray,
+    z: np.ndarray,
+    ubar: float,
+    forgetting: float = 1.0,
+    covariance_limit: float = np.inf,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One RIV step, state in and state out (new arrays), in the order of :func:`riv_step`."""
+    n = phi.size
+    p_z = np.zeros(n)
+    phi_p = np.zeros(n)
+    for j in range(n):
+        p_z = p_z + P[:, j] * z[j]  # P z
+    for i in range(n):
+        phi_p = phi_p + phi[i] * P[i, :]  # phi' P
+    q = 0.0
+    pred = 0.0
+    for i in range(n):
+        q += phi[i] * p_z[i]  # phi' P z
+        pred += phi[i] * theta[i]  # phi' theta
+    gain = 1.0 / (forgetting + q)  # K = P z * gain
+    theta = theta + p_z * gain * (ubar - pred)
+    P_next = P - np.outer(p_z, phi_p) * gain  # P - K phi' P
+    trace = 0.0
+    for i in range(n):
+        trace += P_next[i, i]
+    inv_forgetting = 1.0 / forgetting
+    inflation = inv_forgetting if trace * inv_forgetting <= covariance_limit else 1.0
+    return theta, P_next * inflation
+
+
+@stage
+def riv_step(n_lanes, theta, P, phi, z, ubar, forgetting, inv_forgetting, covariance_limit,
+             p_z, phi_p, gain, error, inflation):  # fmt: skip
+    """The step of :func:`riv_update` for every lane, in place; work arrays ``p_z``, ``phi_p``
+    (n_a, R), ``gain``, ``error``, ``inflation`` (R,)."""
+    n_params = phi.shape[0]
+    for i in range(n_params):
+        for r in range(n_lanes):
+            acc = 0.0
+            for j in range(n_params):
+                acc += P[i, j, r] * z[j, r]
+            p_z[i, r] = acc  # P z
+    for j in range(n_params):
+        for r in range(n_lanes):
+            acc = 0.0
+            for i in range(n_params):
+                acc += phi[i, r] * P[i, j, r]
+            phi_p[j, r] = acc  # phi' P
+    for r in range(n_lanes):
+        q = 0.0
+        pred = 0.0
+        for i in range(n_params):
+            q += phi[i, r] * p_z[i, r]  # phi' P z
+            pred += phi[i, r] * theta[i, r]  # phi' theta
+        gain[r] = 1.0 / (forgetting + q)
+        error[r] = ubar[r] - pred
+    for i in range(n_params):
+        for r in range(n_lanes):
+            theta[i, r] += p_z[i, r] * gain[r] * error[r]
+    for r in range(n_lanes):
+        trace = 0.0
+        for i in range(n_params):
+            for j in range(n_params):
+                P[i, j, r] -= p_z[i, r] * phi_p[j, r] * gain[r]  # P - K phi' P
+            trace += P[i, i, r]
+        inflation[r] = inv_forgetting if trace * inv_forgetting <= covariance_limit else 1.0
+    for i in range(n_params):
+        for j in range(n_params):
+            for r in range(n_lanes):
+                P[i, j, r] *= inflation[r]  # / lambda; not symmetrised
+
+
+@nb.njit(cache=True, error_model="numpy")
+def drive_riv(c, d, s, traces, tasks, settings):
+    """Online RIV: the loop of Fig. 1 with an IV step at every sample."""
+    n_samples, n_lanes = d.noise.shape
+    n_params = len(c.theta_init)
+    n_taps = len(c.basis[0])
+    record = traces.theta.shape[0] == n_samples
+    theta = lane_theta(c.theta_init, n_lanes)
+    P = np.empty((n_params, n_params, n_lanes))
+    for i in range(n_params):
+        for j in range(n_params):
+            P[i, j, :] = settings.P0[i, j]
+    phi = np.zeros((n_params, n_lanes))
+    ubar = np.zeros(n_lanes)
+    z = np.zeros((n_params, n_lanes))
+    ring = np.zeros((settings.ring_length, n_params, n_lanes))  # recent phi (delayed z)
+    p_z = np.zeros((n_params, n_lanes))
+    phi_p = np.zeros((n_params, n_lanes))
+    gain = np.zeros(n_lanes)
+    error = np.zeros(n_lanes)
+    inflation = np.zeros(n_lanes)
+    inv_forgetting = 1.0 / settings.forgetting
+    sse = np.zeros(n_lanes)
+    emax = np.zeros(n_lanes)
+    tasks.failed_at[:] = -1
+    n_failed = 0
+    task = 0
+    task_end = d.task_starts[1]
+    for k in range(n_samples):
+        m = d.history + k
+        now = m & d.mask
+        plant_and_measure(n_lanes, c, d, s, k, m, now)
+        feedback(n_lanes, c, s, m, now, d.mask)
+        regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s.y_m, s.u, m, d.mask, phi,
+                   ubar)  # fmt: skip
+        instrument(n_lanes, k, settings.z_det, settings.delay, phi, ring, z)
+        riv_step(n_lanes, theta, P, phi, z, ubar, settings.forgetting, inv_forgetting,
+                 settings.covariance_limit, p_z, phi_p, gain, error, inflation)  # fmt: skip
+        if record:
+            record_regressors(n_params, n_lanes, traces, k, phi, ubar)
+            record_instrument(n_params, n_lanes, traces, k, z)
+            record_covariance(n_params, n_lanes, traces, k, P)
+        bad = feedforward_and_error(n_params, n_lanes, theta, d, s, k, now, sse, emax)
+        if record:
+            record_theta(n_params, n_lanes, traces, k, theta)
+        if bad:
+            n_failed = mark_failures(n_lanes, s, now, k, tasks.failed_at, n_failed)
+            if n_failed == n_lanes:
+                return n_failed
+        if k + 1 == task_end:
+            close_task(n_params, n_lanes, tasks, task, theta, sse, emax)
+            task += 1
+            if task < d.task_starts.size - 1:
+                task_end = d.task_starts[task + 1]
+    return n_failed

@@ -1,0 +1,17 @@
+"""Instruments for instrumental-variable estimation (docs/theory.md §4), one module each.
+
+An instrument ``z(k)`` must be correlated with the regressor ``phi(k) = Psi(q) y_m(k)`` but not
+with the equation error ``-(a(q) v)(k)``.  For the kernel every instrument is data, so that
+any instrument works with every IV estimator's driver:
+
+    z(k) = deterministic[k] + phi(k - delay)        (the second term only if delay >= 0)
+
+A model-based ("refined") instrument, the noise-free regressor of a model simulated on the
+reference, is a new module that fills ``deterministic``.
+"""
+
+from ffopt.instruments.base import Instrument, KernelInstrument
+from ffopt.instruments.delayed import DelayedRegressor
+from ffopt.instruments.reference import ReferenceRegressor
+
+__all__ = ["DelayedRegressor", "Instrument", "KernelInstrument", "ReferenceRegressor"]

@@ -1,0 +1,39 @@
+"""The delayed-regressor instrument ``z(k) = Psi(q) y_m(k - d)`` (docs/theory.md §4).
+
+The equation error ``-(a(q) v)(k)`` spans ``v(k) .. v(k - L + 1)`` (``L`` the basis length) and
+``z(k)`` spans ``v(k - d) .. v(k - d - L + 1)`` plus older noise through the loop, so the two are
+uncorrelated exactly when ``d >= L``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from ffopt.instruments.base import KernelInstrument
+
+
+@dataclass(frozen=True)
+class DelayedRegressor:
+    delay: int
+
+    kind: ClassVar[str] = "delayed"
+
+    def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
+        if self.delay >= basis_length:
+            return []
+        last = basis_length - 1
+        return [
+            (
+                ("delay",),
+                f"must be at least {basis_length}: the equation error spans v(k) .. "
+                f"v(k - {last}) (basis length {basis_length}), so z(k) = Psi(q) y_m(k - d) "
+                f"shares noise with it for d < {basis_length} and the estimate stays biased; "
+                f"the smallest valid delay is {basis_length}",
+            )
+        ]
+
+    def for_kernel(self, r_shaped: np.ndarray, basis: np.ndarray) -> KernelInstrument:
+        return KernelInstrument(np.zeros((r_shaped.size, basis.shape[0])), int(self.delay))
