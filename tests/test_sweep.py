@@ -20,7 +20,7 @@ from ffopt.errors import InputError
 from ffopt.simulation import prepare
 from ffopt.sweep import make_plan, parse_levels, run_sweep
 from ffopt.sweep.executors import run_local
-from ffopt.theory import predict_batch_bias
+from ffopt.theory import predict_batch_ls
 from tests.conftest import PAPER
 
 runner = CliRunner()
@@ -55,9 +55,9 @@ def test_monte_carlo_mean_agrees_with_theory_where_bias_is_visible(tmp_path, loo
 
 def test_theory_is_theta0_without_noise_and_bias_grows_with_noise():
     loop = prepare(build_experiment(load_config(PAPER, ["estimator.mode=batch", "tasks=3"])))
-    np.testing.assert_allclose(predict_batch_bias(loop, 0.0).theta, 2.0, rtol=1e-10)
+    np.testing.assert_allclose(predict_batch_ls(loop, 0.0).theta, 2.0, rtol=1e-10)
     levels = [1e-15, 1e-14, 1e-13, 1e-12]
-    bias = [2.0 - predict_batch_bias(loop, v).theta[-1, 0] for v in levels]
+    bias = [2.0 - predict_batch_ls(loop, v).theta[-1, 0] for v in levels]
     assert all(b > 0 for b in bias) and np.all(np.diff(bias) > 0)
 
 
@@ -71,7 +71,7 @@ def test_open_loop_theory_matches_the_errors_in_variables_closed_form():
 
     variance = 1e-13
     clean = simulate(loop, noise=np.zeros(loop.n_samples))
-    theory = predict_batch_bias(loop, variance).theta[0, 0]
+    theory = predict_batch_ls(loop, variance).theta[0, 0]
     # first task only: the feedforward in use is theta_init in the clean run and the theory
     task = clean.task_index == 0
     n = int(task.sum())

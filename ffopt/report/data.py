@@ -70,20 +70,19 @@ def _theory_curve(text: str, source: str, levels: np.ndarray, points: int = 25):
     config (batch mode only; None where no prediction applies)."""
     from ffopt.config import build_experiment, config_from_text
     from ffopt.simulation import prepare
-    from ffopt.theory import predict_batch_bias
-    from ffopt.theory.bias import prediction_applies
+    from ffopt.theory import predict
 
     positive = levels[levels > 0]
     if positive.size < 2:
         return None
     experiment = build_experiment(config_from_text(text, source))
-    if not prediction_applies(experiment.estimator):
+    if experiment.estimator.mode != "batch":
         return None
     loop = prepare(experiment)
     if loop.feedforward.theta_true is None:
         return None
     grid = np.geomspace(positive.min(), positive.max(), points)
-    return grid, np.stack([predict_batch_bias(loop, float(v)).theta for v in grid])
+    return grid, np.stack([predict(loop, float(v)).theta for v in grid])
 
 
 def _covariance_band(g: dict) -> np.ndarray | None:

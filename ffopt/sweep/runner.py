@@ -15,7 +15,7 @@ from ffopt.sweep.executors import run_dask, run_local
 from ffopt.sweep.plan import BIT_GENERATOR, SweepPlan
 from ffopt.sweep.statistics import LevelStatistics, level_statistics
 from ffopt.sweep.worker import ShardResult, prepared, run_shard, warm_up
-from ffopt.theory import predict_batch_bias
+from ffopt.theory import predict
 
 
 @dataclass(frozen=True)
@@ -29,6 +29,7 @@ class SweepOutcome:
     failed_at: np.ndarray  # (L, R), -1 where finite
     statistics: LevelStatistics
     theory: np.ndarray  # (L, n_tasks, n_a), NaN where no prediction applies
+    theory_std: np.ndarray  # (L, n_tasks, n_a) first-order standard deviation, NaN likewise
     resumed_shards: int
     computed_shards: int
     output: Path
@@ -125,8 +126,10 @@ def run_sweep(
         failed[spec.level_index, spec.start : spec.stop] = arrays["failed_at"]
     ok = failed < 0
     stats = level_statistics(theta, rms, ok)
-    theory = np.stack([predict_batch_bias(loop, float(v)).theta for v in plan.levels])
-    outcome = SweepOutcome(plan, loop, theta, rms, failed, stats, theory, resumed,
+    predictions = [predict(loop, float(v)) for v in plan.levels]
+    theory = np.stack([p.theta for p in predictions])
+    theory_std = np.stack([p.std for p in predictions])
+    outcome = SweepOutcome(plan, loop, theta, rms, failed, stats, theory, theory_std, resumed,
                            len(missing), output)  # fmt: skip
     _write(outcome, force)
     store.remove_shards(folder)
@@ -146,6 +149,7 @@ def _write(outcome: SweepOutcome, force: bool) -> None:
         "rms_error": outcome.rms_error,
         "failed_at": outcome.failed_at,
         "theory": outcome.theory,
+        "theory_std": outcome.theory_std,
         "theta_true": theta0,
         "theta_mean": stats.mean,
         "theta_std": stats.std,

@@ -2,8 +2,8 @@
 
 The paper's eq. (30) cannot be used as printed: it inverts ``[(R_yy + 2 R_yv + R_vv) Gamma_a]``,
 an ``n_psi x n_a`` matrix (not square unless n_a = n_psi); ``Gamma_a^T`` is missing on the left;
-and ``2 R_yv`` silently assumes ``R_yv`` symmetric, which feedback breaks.  NOTES section 2 gives
-the corrected form used here.  With ``phi(k) = G Y_m(k)``, ``G`` the (n_a, L) basis matrix
+and ``2 R_yv`` silently assumes ``R_yv`` symmetric, which feedback breaks.  The corrected form
+used here (docs/theory.md §3):  With ``phi(k) = G Y_m(k)``, ``G`` the (n_a, L) basis matrix
 (``G = Gamma_a^T``), ``Y(k) = [y(k), ..., y(k - L + 1)]^T`` and ``ubar = theta0^T G Y_0``
 (exact for the simulated plant, ``A y0 = B u``), the estimate of eq. (20) over a task converges to
 
@@ -28,6 +28,8 @@ from the impulse response ``s`` of ``S`` over the record (the noise starts at k 
 * Open loop (Corollary 2): ``S = 1``, ``C_SS = I``, ``C_ST = 0``: the noise only inflates
   ``M_mm`` and the estimate is attenuated towards zero.
 * Closed loop: ``C_ST != 0`` adds the correlation between ``y0`` and ``v`` that feedback creates.
+
+The derivation, and the first-order spread, are in docs/theory.md §3-§4.
 
 For batch mode (Procedure 1) task j is predicted with the feedforward in use during it: the
 prediction for task j-1 (``theta_init`` for the first task).  This neglects the correlation
@@ -107,10 +109,30 @@ def _noise_sums(s: np.ndarray, taps: int, start: int, stop: int) -> tuple[np.nda
 
 @dataclass(frozen=True)
 class BiasPrediction:
-    """Predicted estimate after each task, (n_tasks, n_a); NaN where no prediction applies."""
+    """First-order prediction after each task, (n_tasks, n_a): the mean estimate ``theta`` and
+    its standard deviation ``std``; NaN where no prediction applies."""
 
     theta: np.ndarray
+    std: np.ndarray
     theta_true: np.ndarray
+
+
+def deterministic_response(
+    loop: PreparedLoop, theta_in_use: np.ndarray, responses: LoopResponses
+) -> tuple[np.ndarray, np.ndarray]:
+    """The noise-free output ``y_det`` with ``theta_in_use[task]`` in the feedforward, and the
+    impulse response ``s`` of S (a unit impulse in open loop)."""
+    task = loop.reference.task_index()
+    u_ff = np.einsum("kj,kj->k", loop.r_basis, theta_in_use[task])
+    if loop.open_loop:
+        y_det = _lfilter(loop.discrete_plant.num, loop.discrete_plant.den, u_ff)
+        s = np.zeros(loop.n_samples)
+        s[0] = 1.0
+        return y_det, s
+    y_det = _lfilter(responses.sp_num, responses.char, u_ff) + _lfilter(
+        responses.t_num, responses.char, loop.r_shaped
+    )
+    return y_det, responses.s
 
 
 def predicted_estimate(
@@ -131,17 +153,7 @@ def predicted_estimate(
     taps = g.shape[1]
     theta0 = loop.feedforward.theta_true.theta
     starts = loop.reference.task_starts
-    task = loop.reference.task_index()
-    u_ff = np.einsum("kj,kj->k", loop.r_basis, theta_in_use[task])
-    if loop.open_loop:
-        y_det = _lfilter(loop.discrete_plant.num, loop.discrete_plant.den, u_ff)
-        s = np.zeros(loop.n_samples)
-        s[0] = 1.0
-    else:
-        y_det = _lfilter(responses.sp_num, responses.char, u_ff) + _lfilter(
-            responses.t_num, responses.char, loop.r_shaped
-        )
-        s = responses.s
+    y_det, s = deterministic_response(loop, theta_in_use, responses)
     # filter first (phi_det = G Y_det), then form moments: the quadratic form G (Y Y^T) G^T
     # would cancel ~9 digits for the acceleration basis at 1 ms
     phi_det = _lagged(y_det, taps) @ g.T
@@ -156,23 +168,13 @@ def predicted_estimate(
     return out
 
 
-def prediction_applies(estimator) -> bool:
-    """The first-order theory covers Procedure 1 with least squares (a fixed controller per
-    task); online estimators change the controller every sample."""
-    return estimator.mode == "batch" and estimator.method == "ls"
+def predict_batch_ls(loop: PreparedLoop, variance: float) -> BiasPrediction:
+    """Procedure 1 with LS: task j estimated with the prediction of task j-1 in use
+    (theta_init first); mean by the corrected theorem, spread to first order (§3, §4)."""
+    from ffopt.theory.spread import least_squares_std
 
-
-def predict_batch_bias(loop: PreparedLoop, variance: float) -> BiasPrediction:
-    """Procedure 1: task j estimated with the prediction of task j-1 in use (theta_init first).
-
-    Online and fixed-feedforward runs get NaN (no prediction applies).
-    """
     n_tasks, n_a = loop.reference.n_tasks, loop.n_params
-    tt = loop.feedforward.theta_true
-    theta_true = tt.theta if tt is not None else np.full(n_a, np.nan)
-    estimator = loop.experiment.estimator
-    if not prediction_applies(estimator) or tt is None:
-        return BiasPrediction(np.full((n_tasks, n_a), np.nan), theta_true)
+    theta_true = loop.feedforward.theta_true.theta
     responses = loop_responses(loop)
     in_use = np.empty((n_tasks, n_a))
     predicted = np.empty((n_tasks, n_a))
@@ -183,4 +185,5 @@ def predict_batch_bias(loop: PreparedLoop, variance: float) -> BiasPrediction:
         in_use[j] = current
         predicted[j] = predicted_estimate(loop, variance, in_use, responses, range(j, j + 1))[j]
         current = predicted[j]
-    return BiasPrediction(predicted, theta_true)
+    std = least_squares_std(loop, variance, in_use, predicted, responses)
+    return BiasPrediction(predicted, std, theta_true)

@@ -1,0 +1,169 @@
+"""The spread of the batch estimates, and the IV prediction (docs/theory.md §4).
+
+Linearised around its mean, a task's estimate deviates by ``M^-1 (f - E f)`` with
+``f_i = sum_{k in task} x_i(k) y(k)``: the regressor or instrument ``x_i`` against the
+residual ``y = Ubar - Phi theta_bar``.  Both are a deterministic part plus filtered noise,
+``x_i = x_i,det + h_xi v`` and ``y = y_det + h_y v``, so (Gaussian v)
+
+    Cov(f) = sigma^2 W W^T + sigma^4 Q,
+    W_i(n) = corr(x_i,det, h_y)(n) + corr(y_det, h_xi)(n)          (first order)
+    Q_ij   = sum_tau (N_task - |tau|) [R_xixj R_yy + R_xiy R_yxj](tau)  (second order)
+
+with ``R_ab(tau) = sum_m h_a(m) h_b(m + tau)`` (the loop's noise taken as stationary over the
+task: exact but for the start of the record, where the loop starts at rest).  For least
+squares the second-order term dominates: the regressor's own noise (``6 sigma^2 / Ts^4`` for
+the acceleration basis) against the residual's.  For IV with the reference instrument
+``x = z`` is deterministic and only the first-order term remains; the delayed instrument
+carries noise and has both.
+
+* IV: ``M = Z^T Phi_det``, ``y = -a(q) v`` (``a(q) = theta0^T Psi(q)``), ``h_xi`` the delayed
+  ``psi_i S`` for the delayed instrument.
+* LS around ``theta_bar``: ``M = G M_mm G^T`` (as in the mean), ``x_i = phi_i`` with
+  ``h_xi = psi_i S``, ``y_det = (a - abar)(q) y_det``, ``h_y = -a + (a - abar) S``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ffopt.simulation.experiment import PreparedLoop
+from ffopt.theory.bias import (
+    BiasPrediction,
+    LoopResponses,
+    _lagged,
+    _noise_sums,
+    deterministic_response,
+    loop_responses,
+)
+
+
+def _fftconvolve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    from scipy.signal import fftconvolve  # lazily: keeps scipy.signal off the run path
+
+    return fftconvolve(a, b)
+
+
+def correlation(x: np.ndarray, h: np.ndarray, start: int, stop: int) -> np.ndarray:
+    """``w(n) = sum_{k=start}^{stop-1} x(k) h(k - n)`` for ``n = 0 .. stop - 1`` (``h`` causal,
+    its samples beyond its length zero)."""
+    seg = x[start:stop][::-1]  # seg[p] = x(stop - 1 - p)
+    conv = _fftconvolve(seg, h[:stop])  # conv(q) = sum_m x(stop - 1 - q + m) h(m)
+    w = np.zeros(stop)
+    # w(n) = conv(stop - 1 - n); conv has length (stop - start) + len(h) - 1
+    idx = stop - 1 - np.arange(stop)
+    ok = idx < conv.size
+    w[ok] = conv[idx[ok]]
+    return w
+
+
+def _lag_products(ha: np.ndarray, hb: np.ndarray, span: int) -> np.ndarray:
+    """``R_ab(tau)`` for ``tau = -(span - 1) .. span - 1``."""
+    c = _fftconvolve(ha[::-1], hb)  # c(q) = R_ab(q - (len(ha) - 1))
+    out = np.zeros(2 * span - 1)
+    for t in range(-(span - 1), span):
+        q = t + ha.size - 1
+        if 0 <= q < c.size:
+            out[t + span - 1] = c[q]
+    return out
+
+
+def _second_order(hx: list[np.ndarray], hy: np.ndarray, span: int) -> np.ndarray:
+    """``Q`` of the module docstring for a task of ``span`` samples."""
+    n_a = len(hx)
+    weight = span - np.abs(np.arange(-(span - 1), span))
+    r_yy = _lag_products(hy, hy, span)
+    r_xy = [_lag_products(h, hy, span) for h in hx]  # R_{x_i y}(tau)
+    Q = np.empty((n_a, n_a))
+    for i in range(n_a):
+        for j in range(i, n_a):
+            r_xx = _lag_products(hx[i], hx[j], span)
+            r_yx = r_xy[j][::-1]  # R_{y x_j}(tau) = R_{x_j y}(-tau)
+            Q[i, j] = Q[j, i] = np.sum(weight * (r_xx * r_yy + r_xy[i] * r_yx))
+    return Q
+
+
+def _spread(variance, M, x_det, hx, y_det, hy, lo, hi) -> np.ndarray:
+    """sqrt(diag(M^-1 Cov(f) M^-T)) for one task (module docstring)."""
+    n_a = M.shape[0]
+    W = np.stack([correlation(x_det[:, i], hy, lo, hi) + correlation(y_det, hx[i], lo, hi)
+                  for i in range(n_a)])  # fmt: skip
+    cov = variance * (W @ W.T) + variance**2 * _second_order(hx, hy, hi - lo)
+    left = np.linalg.solve(M, cov)
+    return np.sqrt(np.diag(np.linalg.solve(M, left.T)))
+
+
+def least_squares_std(
+    loop: PreparedLoop,
+    variance: float,
+    in_use: np.ndarray,
+    theta_bar: np.ndarray,
+    responses: LoopResponses,
+) -> np.ndarray:
+    """Standard deviation of each task's batch LS estimate, (n_tasks, n_a)."""
+    g = loop.feedforward.basis
+    n_a, taps = g.shape
+    theta0 = loop.feedforward.theta_true.theta
+    y_det, s = deterministic_response(loop, in_use, responses)
+    phi_det = _lagged(y_det, taps) @ g.T
+    starts = loop.reference.task_starts
+    n = loop.n_samples
+    a = g.T @ theta0  # a(q) = sum_i theta0_i psi_i(q)
+    out = np.empty(in_use.shape)
+    hx = [_fftconvolve(g[i], s)[:n] for i in range(n_a)]  # psi_i S
+    for j in range(starts.size - 1):
+        lo, hi = int(starts[j]), int(starts[j + 1])
+        block = phi_det[lo:hi]
+        c_ss, _ = _noise_sums(s, taps, lo, hi)
+        M = block.T @ block + variance * (g @ c_ss @ g.T)  # G M_mm G^T
+        delta = a - g.T @ theta_bar[j]  # a - abar
+        hy = _fftconvolve(delta, s)[:n]
+        hy[:taps] -= a
+        r_det = np.convolve(y_det, delta)[:n]
+        out[j] = _spread(variance, M, phi_det, hx, r_det, hy, lo, hi)
+    return out
+
+
+def predict_batch_iv(loop: PreparedLoop, variance: float) -> BiasPrediction:
+    """Procedure 1 with IV: mean theta0 for a valid instrument, spread per task with the
+    previous task's mean (theta0; theta_init first) in use."""
+    g = loop.feedforward.basis
+    n_a, taps = g.shape
+    n = loop.n_samples
+    theta0 = loop.feedforward.theta_true.theta
+    n_tasks = loop.reference.n_tasks
+    in_use = np.tile(theta0, (n_tasks, 1))
+    in_use[0] = loop.feedforward.theta_init
+    responses = loop_responses(loop)
+    y_det, s = deterministic_response(loop, in_use, responses)
+    phi_det = _lagged(y_det, taps) @ g.T
+    kernel = loop.experiment.estimator.instrument.for_kernel(loop.r_shaped, g)
+    z = kernel.deterministic.copy()
+    hx = [np.zeros(1) for _ in range(n_a)]
+    if kernel.delay >= 0:  # z = Psi y_m(k - d): the delayed phi_det plus delayed psi_i S v
+        d = kernel.delay
+        z[d:] += phi_det[: n - d]
+        hx = [np.concatenate([np.zeros(d), _fftconvolve(g[i], s)[: n - d]]) for i in range(n_a)]
+    hy = -(g.T @ theta0)  # the equation error -a(q) v
+    starts = loop.reference.task_starts
+    std = np.empty((n_tasks, n_a))
+    for j in range(n_tasks):
+        lo, hi = int(starts[j]), int(starts[j + 1])
+        M = z[lo:hi].T @ phi_det[lo:hi]  # Z^T Phi_det
+        std[j] = _spread(variance, M, z, hx, np.zeros(n), hy, lo, hi)
+    return BiasPrediction(np.tile(theta0, (n_tasks, 1)), std, theta0)
+
+
+def predict(loop: PreparedLoop, variance: float) -> BiasPrediction:
+    """The first-order prediction for the loop's estimator: batch LS and batch IV; NaN for
+    online estimation (the controller changes every sample) and where no theta0 exists."""
+    from ffopt.theory.bias import predict_batch_ls
+
+    est = loop.experiment.estimator
+    n_tasks, n_a = loop.reference.n_tasks, loop.n_params
+    tt = loop.feedforward.theta_true
+    nan = np.full((n_tasks, n_a), np.nan)
+    if tt is None or est.mode != "batch":
+        return BiasPrediction(nan, nan, tt.theta if tt is not None else np.full(n_a, np.nan))
+    if est.method == "iv":
+        return predict_batch_iv(loop, variance)
+    return predict_batch_ls(loop, variance)
