@@ -114,8 +114,10 @@ def print_task_table(result) -> None:
 
     tt = result.loop.feedforward.theta_true
     t = result.tasks
-    print_table(task_table("per task", t.theta, None if tt is None else tt.theta, t.rms_error,
-                           t.max_error, t.flags))  # fmt: skip
+    label = result.loop.experiment.estimator.label
+    truth = None if tt is None else tt.theta
+    print_table(task_table(f"per task: {label}", t.theta, truth, t.rms_error, t.max_error,
+                           t.flags))  # fmt: skip
 
 
 @app.command()
@@ -184,10 +186,11 @@ def print_sweep_tables(outcome) -> None:
     tt = loop.feedforward.theta_true
     truth = tt.theta if tt is not None else np.full(loop.n_params, np.nan)
     for i, level in enumerate(plan.levels):
-        title = f"noise variance {level:.3g}: {int(stats.count[i])} realizations"
+        title = (f"noise variance {level:.3g}: {int(stats.count[i])} realizations, "
+                 f"{loop.experiment.estimator.label}")  # fmt: skip
         print_table(level_table(title, stats.mean[i], stats.mean_interval[i], outcome.theory[i],
-                                truth, stats.rms_error_mean[i],
-                                list(loop.feedforward.basis_names)))  # fmt: skip
+                                truth, stats.rms_error_mean[i], list(loop.feedforward.basis_names),
+                                stats.std[i], outcome.theory_std[i]))  # fmt: skip
 
 
 @sweep_app.command("noise")

@@ -37,15 +37,17 @@ def task_table(title: str, theta: np.ndarray, theta_true: np.ndarray | None,
                      f"{max_error[j]:.3e}"])  # fmt: skip
         flag = 0 if flags is None else int(flags[j])
         if flag & 1:
-            notes.append(f"task {j + 1}: Phi'Phi singular (no excitation): previous estimate kept")
+            notes.append(f"task {j + 1}: Phi'Phi (Z'Phi for IV) singular or badly conditioned "
+                         "(no excitation): previous estimate kept")  # fmt: skip
         if flag & 2:
             notes.append(f"task {j + 1}: the initial window is still open (no excitation yet)")
     columns = ["task", "theta", "theta0", "relative bias", "RMS error [m]", "max error [m]"]
     return TableData(title, columns, rows, tuple(notes))
 
 
-def _statistic_cells(mean, interval, theory, truth, rms) -> list[str]:
-    """MC mean +- half-width of its 99.7 % interval, theory, both relative biases, RMS."""
+def _statistic_cells(mean, interval, theory, truth, rms, sd, theory_sd) -> list[str]:
+    """MC mean +- half-width of its 99.7 % interval, theory, both relative biases, both
+    standard deviations, RMS."""
     half = (interval[1] - interval[0]) / 2
     finite = bool(np.isfinite(theory))
     return [
@@ -53,36 +55,42 @@ def _statistic_cells(mean, interval, theory, truth, rms) -> list[str]:
         f"{theory:.6f}" if finite else "n/a",
         f"{mean / truth - 1:+.3e}",
         f"{theory / truth - 1:+.3e}" if finite else "n/a",
+        f"{sd:.3e}",
+        f"{theory_sd:.3e}" if np.isfinite(theory_sd) else "n/a",
         f"{rms:.3e}",
     ]
 
 
-STAT_COLUMNS = ["MC mean ± 99.7 %", "theory", "MC bias", "theory bias", "RMS error [m]"]
+STAT_COLUMNS = ["MC mean ± 99.7 %", "theory", "MC bias", "theory bias", "MC sd", "theory sd",
+                "RMS error [m]"]  # fmt: skip
 
 
 def level_table(title: str, mean: np.ndarray, mean_interval: np.ndarray, theory: np.ndarray,
-                theta_true: np.ndarray, rms_error: np.ndarray,
-                names: list[str]) -> TableData:  # fmt: skip
+                theta_true: np.ndarray, rms_error: np.ndarray, names: list[str],
+                std: np.ndarray, theory_std: np.ndarray) -> TableData:  # fmt: skip
     """One noise level, a row per task (and parameter): arrays (n_tasks, n_a[, 2])."""
     many = len(names) > 1
     rows = []
     for j in range(mean.shape[0]):
         for p, name in enumerate(names):
             cells = _statistic_cells(mean[j, p], mean_interval[j, p], theory[j, p],
-                                     theta_true[p], rms_error[j])  # fmt: skip
+                                     theta_true[p], rms_error[j], std[j, p],
+                                     theory_std[j, p])  # fmt: skip
             rows.append([str(j + 1) if p == 0 else "", *([name] if many else []), *cells])
     return TableData(title, ["task", *(["parameter"] if many else []), *STAT_COLUMNS], rows)
 
 
 def sweep_table(title: str, levels: np.ndarray, count: np.ndarray, mean: np.ndarray,
                 mean_interval: np.ndarray, theory: np.ndarray, theta_true: np.ndarray,
-                rms_error: np.ndarray) -> TableData:  # fmt: skip
+                rms_error: np.ndarray, std: np.ndarray,
+                theory_std: np.ndarray) -> TableData:  # fmt: skip
     """One task, a row per noise level (and parameter): arrays (L, n_a[, 2]) and (L,)."""
     rows = []
     for i, level in enumerate(levels):
         for p in range(mean.shape[1]):
             cells = _statistic_cells(mean[i, p], mean_interval[i, p], theory[i, p],
-                                     theta_true[p], rms_error[i])  # fmt: skip
+                                     theta_true[p], rms_error[i], std[i, p],
+                                     theory_std[i, p])  # fmt: skip
             first = p == 0
             rows.append([f"{level:.3g}" if first else "", str(int(count[i])) if first else "",
                          *cells])  # fmt: skip

@@ -22,8 +22,11 @@ BATCH_IV = "estimator={mode: batch, method: iv}"
 ONLINE_IV = "estimator={mode: online, method: iv}"
 DELAYED = "instrument: {kind: delayed, delay: 3}"
 OPEN_LOOP = ("feedback={kind: none}", "feedforward.theta_init=[1.5]")
-MASS_DAMPER = ("plant={kind: transfer_function, num: [1.0], den: [2.0, 5.0, 0.0]}",
-               "feedforward.basis=[velocity, acceleration]", "feedforward.theta_init=[0.0, 0.0]")  # fmt: skip
+MASS_DAMPER = (
+    "plant={kind: transfer_function, num: [1.0], den: [2.0, 5.0, 0.0]}",
+    "feedforward.basis=[velocity, acceleration]",
+    "feedforward.theta_init=[0.0, 0.0]",
+)
 
 
 def _filtered(x, coefficients):
@@ -103,7 +106,7 @@ def test_compiled_riv_step_equals_its_plain_twin(seed, n_a, lanes, forgetting):
     theta = rng.standard_normal((n_a, lanes))
     P = np.repeat((10.0 * np.eye(n_a))[:, :, None], lanes, axis=2)
     ref = [(theta[:, r].copy(), P[:, :, r].copy()) for r in range(lanes)]
-    work = [np.zeros((n_a, lanes)), np.zeros((n_a, lanes))] + [np.zeros(lanes)] * 0
+    work = [np.zeros((n_a, lanes)), np.zeros((n_a, lanes))]
     for _ in range(100):
         phi = rng.standard_normal((n_a, lanes))
         z = phi + 0.3 * rng.standard_normal((n_a, lanes))

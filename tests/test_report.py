@@ -105,7 +105,7 @@ def test_sweep_figures_carry_the_data(files, tmp_path):
     np.testing.assert_array_equal(at_levels.get_xdata(), levels)
     np.testing.assert_array_equal(at_levels.get_ydata(), theory)
     # the dense curve, rebuilt from the stored config, runs through the stored predictions
-    curve = next(ln for ln in ax.lines if ln.get_label().endswith("theory (NOTES §2)"))
+    curve = next(ln for ln in ax.lines if ln.get_label().endswith("theory (first order)"))
     x, y = np.asarray(curve.get_xdata()), np.asarray(curve.get_ydata())
     assert x[0] == levels.min() and x[-1] == levels.max() and x.size > 10
     np.testing.assert_allclose(y[[0, -1]], theory[np.argsort(levels)][[0, -1]], rtol=1e-12)
@@ -178,3 +178,29 @@ def test_config_summary_of_a_run_with_moves(tmp_path):
     summary = dict(config_summary(load(out)))
     assert summary["reference"].startswith("moves 0.1 m, v 0.5")
     assert "0.02 m" in summary["reference"] and "dwell 0.3 s" in summary["reference"]
+
+
+def test_least_squares_and_iv_sweeps_of_one_experiment_are_compared(files, tmp_path):
+    iv = tmp_path / "iv.h5"
+    res = runner.invoke(app, ["sweep", "noise", str(PAPER), "--levels", "1e-14,1e-13",
+                              "--realizations", "6", "--set", "tasks=2", "--set",
+                              "estimator={mode: batch, method: iv}", "--set", "name=iv", "-q",
+                              "-o", str(iv)])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    result = build_report([files["sweep"], iv], tmp_path / "r")
+    fig = result.figures["methods_1"]
+    bias_ax, sd_ax, rms_ax = fig.axes
+    labels = [ln.get_label() for ln in bias_ax.lines]
+    assert labels == ["LS", "IV (reference)"]
+    with h5py.File(iv) as f:
+        mean, truth = f["sweep/theta_mean"][:, -1, 0], f["sweep/theta_true"][0]
+        theory_sd = f["sweep/theory_std"][:, -1, 0]
+        rms = f["sweep/rms_error_mean"][:, -1]
+    np.testing.assert_allclose(bias_ax.lines[1].get_ydata(), np.abs(mean / truth - 1))
+    iv_theory = next(ln for ln in sd_ax.lines if ln.get_label() == "IV (reference): theory")
+    np.testing.assert_allclose(iv_theory.get_ydata(), theory_sd)
+    np.testing.assert_allclose(rms_ax.lines[1].get_ydata(), rms)
+    table = next(t for t in result.tables if t.title.startswith("LS vs IV (reference)"))
+    assert [row[1] for row in table.rows] == ["IV (reference)", "LS"] * 2
+    # the report says which method each input used
+    assert "batch IV (reference)" in result.html.read_text()

@@ -15,7 +15,13 @@ from ffopt.config import format_yaml
 from ffopt.errors import InputError
 from ffopt.report import figures
 from ffopt.report.data import RunData, SweepData, load
-from ffopt.report.summaries import config_summary, run_table, sweep_summary
+from ffopt.report.summaries import (
+    comparison_groups,
+    config_summary,
+    method_comparison,
+    run_table,
+    sweep_summary,
+)
 from ffopt.result_tables import TableData
 
 FORMATS = ("png", "svg", "pdf")
@@ -42,6 +48,8 @@ def build_figures(runs: list[RunData], sweeps: list[SweepData]) -> dict[str, Fig
         out["sweep_bias"] = figures.sweep_bias_figure(sweeps)
         out["sweep_spread"] = figures.sweep_spread_figure(sweeps)
         out["sweep_rms"] = figures.sweep_rms_figure(sweeps)
+        for i, group in enumerate(comparison_groups(sweeps)):
+            out[f"methods_{i + 1}"] = figures.method_comparison_figure(group)
     return out
 
 
@@ -91,6 +99,9 @@ CAPTIONS = {
     "sweep_bias": "Relative bias θ/θ0 − 1 against the noise variance.",
     "sweep_spread": "Every estimate per noise level, and their central 99.7 %.",
     "sweep_rms": "Mean RMS positioning error of the last task against the noise variance.",
+    "methods": "The same experiment estimated by different methods (e.g. least squares and "
+    "instrumental variables): |relative bias|, standard deviation of the estimate (theory "
+    "dashed) and RMS positioning error of the last task, against the noise variance.",
 }
 
 
@@ -110,6 +121,7 @@ def build_report(paths: list[Path], out_dir: Path, fmt: str = "png",
     out_dir.mkdir(parents=True, exist_ok=True)
     figs = build_figures(runs, sweeps)
     tables = [run_table(r) for r in runs] + [sweep_summary(s) for s in sweeps]
+    tables += [method_comparison(group) for group in comparison_groups(sweeps)]
     files = []
     sections = []
     for name, fig in figs.items():
@@ -127,7 +139,8 @@ def build_report(paths: list[Path], out_dir: Path, fmt: str = "png",
             )
             if fmt == "pdf":
                 body += f"<p><a href='{path.name}'>{path.name}</a></p>"
-        sections.append(f"<figure>{body}<figcaption>{html.escape(CAPTIONS[name])}"
+        caption = CAPTIONS["methods" if name.startswith("methods") else name]
+        sections.append(f"<figure>{body}<figcaption>{html.escape(caption)}"
                         f"</figcaption></figure>")  # fmt: skip
     document = (
         "<!DOCTYPE html><html><head><meta charset='utf-8'><title>ffopt report</title>"

@@ -39,6 +39,10 @@ class RunData:
         return self.config["estimator"]["mode"]
 
     @property
+    def method(self) -> str:
+        return method_label(self.config)
+
+    @property
     def noise_variance(self) -> float:
         return float(self.config["noise"]["variance"])
 
@@ -54,6 +58,8 @@ class SweepData:
     mean_interval: np.ndarray  # (L, n_tasks, n_a, 2)
     interval: np.ndarray
     theory: np.ndarray
+    theory_std: np.ndarray  # (L, n_tasks, n_a), NaN where no prediction applies
+    std: np.ndarray  # (L, n_tasks, n_a) Monte Carlo standard deviation
     theta_true: np.ndarray
     rms_error_mean: np.ndarray  # (L, n_tasks)
     count: np.ndarray
@@ -63,6 +69,33 @@ class SweepData:
     @property
     def mode(self) -> str:
         return self.config["estimator"]["mode"]
+
+    @property
+    def method(self) -> str:
+        return method_label(self.config)
+
+    def experiment_key(self) -> str:
+        """The config without name and estimation method: sweeps with equal keys ran the same
+        experiment with different estimators (compared side by side in the report)."""
+        config = dict(self.config, name=None)
+        est = dict(config["estimator"])
+        est.pop("method", None)
+        est.pop("instrument", None)
+        config["estimator"] = est
+        return repr(sorted(config.items()))
+
+
+def method_label(config: dict) -> str:
+    """``LS``, ``IV (reference)``, ``IV (delayed, d = 3)`` or ``none`` from a config."""
+    est = config["estimator"]
+    if est["mode"] == "none":
+        return "none"
+    if est.get("method", "ls") == "ls":
+        return "LS"
+    instrument = est.get("instrument") or {"kind": "reference"}
+    if instrument["kind"] == "delayed":
+        return f"IV (delayed, d = {instrument['delay']})"
+    return f"IV ({instrument['kind']})"
 
 
 def _theory_curve(text: str, source: str, levels: np.ndarray, points: int = 25):
@@ -152,6 +185,8 @@ def load(path: Path) -> RunData | SweepData:
         mean_interval=s["theta_mean_interval"],
         interval=s["theta_interval"],
         theory=s["theory"],
+        theory_std=s.get("theory_std", np.full(s["theory"].shape, np.nan)),
+        std=s["theta_std"],
         theta_true=s["theta_true"],
         rms_error_mean=s["rms_error_mean"],
         count=s["count"],

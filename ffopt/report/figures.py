@@ -149,7 +149,7 @@ def _theory_lines(ax, sw: SweepData, task: int, p: int, relative: bool) -> None:
     if sw.theory_curve is not None:
         grid, values = sw.theory_curve
         ax.plot(grid, values[:, task, p] / scale - offset, "-",
-                label=f"{sw.name}: theory (NOTES §2)")  # fmt: skip
+                label=f"{sw.name}: theory (first order)")  # fmt: skip
     if np.any(np.isfinite(sw.theory[:, task, p])):
         ax.plot(sw.noise_variance, sw.theory[:, task, p] / scale - offset, "x", color="k",
                 label=f"{sw.name}: theory at the levels")  # fmt: skip
@@ -209,4 +209,33 @@ def sweep_rms_figure(sweeps: list[SweepData], task: int = -1) -> Figure:
     ax.set_yscale("log")
     title = f"RMS error in task {task % sweeps[0].rms_error_mean.shape[1] + 1}"
     _finish(ax, "RMS positioning error [m]", title)
+    return fig
+
+
+def method_comparison_figure(group: list[SweepData], task: int = -1, p: int = 0) -> Figure:
+    """LS against IV on one experiment: |relative bias|, spread and RMS positioning error
+    against the noise variance, one line per method (Monte Carlo; theory dashed)."""
+    fig = Figure(figsize=(WIDTH, 3.4), layout="constrained")
+    axes = fig.subplots(1, 3)
+    for ax in axes:
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("noise variance σ_v² [m²]")
+        ax.grid(alpha=0.3, which="both")
+    for sw in group:
+        x = sw.noise_variance
+        bias = np.abs(sw.mean[:, task, p] / sw.theta_true[p] - 1)
+        (line,) = axes[0].plot(x, bias, "o-", label=sw.method)
+        axes[1].plot(x, sw.std[:, task, p], "o-", color=line.get_color(), label=sw.method)
+        if np.any(np.isfinite(sw.theory_std[:, task, p])):
+            axes[1].plot(x, sw.theory_std[:, task, p], "--", color=line.get_color(),
+                         label=f"{sw.method}: theory")  # fmt: skip
+        axes[2].plot(x, sw.rms_error_mean[:, task], "o-", color=line.get_color(),
+                     label=sw.method)  # fmt: skip
+    axes[0].set_title("|relative bias|", fontsize=10)
+    axes[1].set_title("standard deviation", fontsize=10)
+    axes[2].set_title(f"RMS error, task {task % group[0].rms_error_mean.shape[1] + 1} [m]",
+                      fontsize=10)  # fmt: skip
+    for ax in axes:
+        ax.legend(fontsize=7)
     return fig

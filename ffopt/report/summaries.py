@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
-from ffopt.report.data import RunData, SweepData
+import numpy as np
+
+from ffopt.report.data import RunData, SweepData, method_label
 from ffopt.result_tables import TableData, sweep_table, task_table
 
 
 def run_table(run: RunData) -> TableData:
-    title = f"{run.name}: {run.mode}, noise variance {run.noise_variance:g}"
+    title = f"{run.name}: {run.mode} {run.method}, noise variance {run.noise_variance:g}"
     t = run.tasks
     return task_table(title, t["theta"], run.theta_true, t["rms_error"], t["max_error"],
                       t.get("flags"))  # fmt: skip
@@ -15,10 +17,11 @@ def run_table(run: RunData) -> TableData:
 
 def sweep_summary(sweep: SweepData, task: int = -1) -> TableData:
     n_tasks = sweep.mean.shape[1]
-    title = f"{sweep.name}: {sweep.mode}, estimate after task {task % n_tasks + 1}"
+    title = f"{sweep.name}: {sweep.mode} {sweep.method}, estimate after task {task % n_tasks + 1}"
     return sweep_table(title, sweep.noise_variance, sweep.count, sweep.mean[:, task],
                        sweep.mean_interval[:, task], sweep.theory[:, task], sweep.theta_true,
-                       sweep.rms_error_mean[:, task])  # fmt: skip
+                       sweep.rms_error_mean[:, task], sweep.std[:, task],
+                       sweep.theory_std[:, task])  # fmt: skip
 
 
 def config_summary(data: RunData | SweepData) -> list[tuple[str, str]]:
@@ -36,7 +39,7 @@ def config_summary(data: RunData | SweepData) -> list[tuple[str, str]]:
         else f"{fb['kind']} num {fb.get('num')} den {fb.get('den')}"
     )
     est = c["estimator"]
-    est_text = est["mode"] + (
+    est_text = f"{est['mode']} {method_label(c)}" + (
         f", lambda {est['forgetting']}, p0 {est['initial_covariance']}"
         if est["mode"] == "online"
         else ""
@@ -71,3 +74,32 @@ def config_summary(data: RunData | SweepData) -> list[tuple[str, str]]:
         ),
         ("estimator", est_text),
     ]
+
+
+def comparison_groups(sweeps: list[SweepData]) -> list[list[SweepData]]:
+    """Sweeps of the same experiment with different estimation methods, two or more each."""
+    groups: dict[str, list[SweepData]] = {}
+    for sw in sweeps:
+        groups.setdefault(sw.experiment_key(), []).append(sw)
+    return [g for g in groups.values() if len({sw.method for sw in g}) > 1]
+
+
+def method_comparison(group: list[SweepData], task: int = -1, p: int = 0) -> TableData:
+    """Per noise level and method: relative bias, spread (Monte Carlo and theory), RMS error."""
+    n_tasks = group[0].mean.shape[1]
+    name = group[0].basis_names[p] if group[0].basis_names else f"theta{p + 1}"
+    title = (f"{' vs '.join(sw.method for sw in group)}: {name} after task "
+             f"{task % n_tasks + 1}")  # fmt: skip
+    rows = []
+    for sw in group:
+        truth = sw.theta_true[p]
+        for i, level in enumerate(sw.noise_variance):
+            bias = sw.mean[i, task, p] / truth - 1
+            theory_sd = sw.theory_std[i, task, p]
+            rows.append([f"{level:.3g}", sw.method, f"{bias:+.3e}", f"{sw.std[i, task, p]:.3e}",
+                         f"{theory_sd:.3e}" if np.isfinite(theory_sd) else "n/a",
+                         f"{sw.rms_error_mean[i, task]:.3e}"])  # fmt: skip
+    rows.sort(key=lambda r: (float(r[0]), r[1]))
+    columns = ["noise variance [m²]", "method", "relative bias", "sd", "sd (theory)",
+               "RMS error [m]"]  # fmt: skip
+    return TableData(title, columns, rows)
