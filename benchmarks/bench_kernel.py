@@ -1,6 +1,7 @@
 """Kernel time per sample-step: estimator x number of parameters x lanes.
 
-For each estimator (none, batch LS, online RLS) and basis size n_a = 1, 2, 4 on the paper's
+For each estimator (none, batch LS, online RLS, batch IV, online RIV; IV with the reference
+instrument) and basis size n_a = 1, 2, 4 on the paper's
 plant and controller (noise variance 1e-13), the best of ``REPEATS`` calls of the compiled
 kernel for one realization and for 64 realizations in lockstep, in ns per sample-step.
 Compilation (or loading the cache) is excluded.  Bases: ``[acceleration]``,
@@ -37,6 +38,8 @@ MODES = {
     "none": ("estimator={mode: none}",),
     "batch": ("estimator={mode: batch}",),
     "online": ("estimator={mode: online}",),
+    "batch-iv": ("estimator={mode: batch, method: iv}",),
+    "online-iv": ("estimator={mode: online, method: iv}",),
 }
 
 
@@ -54,6 +57,18 @@ def ns_per_step(loop, lanes: int, repeats: int) -> float:
     return best / (loop.n_samples * lanes) * 1e9
 
 
+def _available(sets) -> bool:
+    """False for estimators an older checkout (``--root``) does not know."""
+    from ffopt.errors import InputError
+    from tests.conftest import paper_experiment
+
+    try:
+        paper_experiment(*sets)
+    except InputError:
+        return False
+    return True
+
+
 def measure(repeats: int) -> dict[str, tuple[float, float]]:
     """Every case in this process: {"mode/n_a": (1 lane, 64 lanes)} in ns per sample-step."""
     from ffopt.simulation import prepare
@@ -61,6 +76,8 @@ def measure(repeats: int) -> dict[str, tuple[float, float]]:
 
     table = {}
     for mode, sets in MODES.items():
+        if not _available(sets):
+            continue
         for n_a, (basis, theta) in BASES.items():
             exp = paper_experiment(
                 *sets, f"feedforward.basis={basis}", f"feedforward.theta_init={theta}",
@@ -92,6 +109,11 @@ def main() -> None:
     for key, (one, many) in table.items():
         mode, n_a = key.split("/")
         print(f"{mode:10} {n_a:>3} {one:19.2f} {many:19.2f}")
+    if "online-iv/1" in table:
+        print("\nrecursive IV / RLS, time per sample-step:")
+        for n_a in BASES:
+            iv, ls = table[f"online-iv/{n_a}"], table[f"online/{n_a}"]
+            print(f"  n_a = {n_a}: {iv[0] / ls[0]:.2f}x at 1 lane, {iv[1] / ls[1]:.2f}x at 64")
     if args.json:
         args.json.write_text(json.dumps(table, indent=1))
 

@@ -160,6 +160,9 @@ class NormalisedLMS:
     def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
         return []
 
+    def signal_history(self, n_taps: int) -> int:
+        return n_taps
+
 
 def test_a_new_estimator_is_one_class_one_step_one_driver(tmp_path):
     from dataclasses import replace

@@ -43,6 +43,10 @@ class Estimator(Protocol):
         a prepared loop (``n_params``, ``r_shaped``, ``feedforward.basis`` are what they use)."""
         ...
 
+    def signal_history(self, n_taps: int) -> int:
+        """Past samples of the loop's signals the driver reads (``n_taps``: the basis length)."""
+        ...
+
     def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
         """(path under ``estimator``, message) for settings that cannot work with a basis of
         ``basis_length`` taps; checked with the rest of the experiment's consistency."""

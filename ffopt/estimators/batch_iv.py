@@ -36,17 +36,18 @@ from ffopt.kernel.stages import (
 
 
 class IVSettings(NamedTuple):
-    """The instrument in the kernel's form (:class:`ffopt.instruments.KernelInstrument`)."""
+    """The instrument in the kernel's form: ``z(k) = z_det[k] + weight * phi(k - delay)``."""
 
     z_det: np.ndarray  # (N, n_a)
-    delay: int  # -1: none
-    ring_length: int  # power of two above delay
+    delay: int
+    weight: float  # 1.0 with a delayed part, 0.0 without
 
 
-def instrument_settings(instr: Instrument, loop) -> tuple[np.ndarray, int, int]:
+def instrument_settings(instr: Instrument, loop) -> tuple[np.ndarray, int, float]:
+    """``(z_det, delay, weight)`` from :class:`ffopt.instruments.KernelInstrument`."""
     kernel = instr.for_kernel(loop.r_shaped, loop.feedforward.basis)
-    ring = 1 << int(np.ceil(np.log2(max(kernel.delay, 0) + 2)))
-    return kernel.deterministic, kernel.delay, ring
+    delay, weight = (kernel.delay, 1.0) if kernel.delay >= 0 else (0, 0.0)
+    return kernel.deterministic, delay, weight
 
 
 @dataclass(frozen=True)
@@ -67,6 +68,9 @@ class BatchInstrumentalVariables:
 
     def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
         return [(("instrument", *p), m) for p, m in self.instrument.problems(basis_length)]
+
+    def signal_history(self, n_taps: int) -> int:
+        return n_taps + self.instrument.lookback
 
 
 def instrumental_variables(z: np.ndarray, phi: np.ndarray, ubar: np.ndarray) -> np.ndarray:
@@ -119,7 +123,6 @@ def drive_batch_iv(c, d, s, traces, tasks, settings):
     phi = np.zeros((n_params, n_lanes))
     ubar = np.zeros(n_lanes)
     z = np.zeros((n_params, n_lanes))
-    ring = np.zeros((settings.ring_length, n_params, n_lanes))  # recent phi (delayed z)
     cross = np.zeros((n_params, n_params, n_lanes))  # Z^T Phi of the current task
     rhs = np.zeros((n_params, n_lanes))  # Z^T Ubar
     sse = np.zeros(n_lanes)
@@ -135,7 +138,8 @@ def drive_batch_iv(c, d, s, traces, tasks, settings):
         feedback(n_lanes, c, s, m, now, d.mask)
         regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s.y_m, s.u, m, d.mask, phi,
                    ubar)  # fmt: skip
-        instrument(n_lanes, k, settings.z_det, settings.delay, phi, ring, z)
+        instrument(n_lanes, n_params, n_taps, k, settings.z_det, settings.delay, settings.weight,
+                   d.basis, s.y_m, m, d.mask, z)  # fmt: skip
         iv_accumulate(n_lanes, cross, rhs, z, phi, ubar)
         if record:
             record_regressors(n_params, n_lanes, traces, k, phi, ubar)

@@ -49,6 +49,9 @@ class BatchLeastSquares:
     def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
         return []
 
+    def signal_history(self, n_taps: int) -> int:
+        return n_taps
+
 
 def least_squares(phi: np.ndarray, ubar: np.ndarray) -> np.ndarray | None:
     """Eq. (20) by a QR-based solve; ``None`` when ``Phi`` lacks full column rank.

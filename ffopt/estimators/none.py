@@ -36,6 +36,9 @@ class NoEstimator:
     def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
         return []
 
+    def signal_history(self, n_taps: int) -> int:
+        return n_taps
+
 
 @nb.njit(cache=True, error_model="numpy")
 def drive_fixed(c, d, s, traces, tasks, settings):

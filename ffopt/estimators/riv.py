@@ -45,8 +45,8 @@ class RIVSettings(NamedTuple):
     forgetting: float
     covariance_limit: float
     z_det: np.ndarray  # (N, n_a)
-    delay: int  # -1: none
-    ring_length: int
+    delay: int
+    weight: float  # 1.0 with a delayed part, 0.0 without
 
 
 @dataclass(frozen=True)
@@ -79,6 +79,9 @@ class RecursiveInstrumentalVariables:
 
     def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
         return [(("instrument", *p), m) for p, m in self.instrument.problems(basis_length)]
+
+    def signal_history(self, n_taps: int) -> int:
+        return n_taps + self.instrument.lookback
 
 
 def riv_update(
@@ -171,7 +174,6 @@ def drive_riv(c, d, s, traces, tasks, settings):
     phi = np.zeros((n_params, n_lanes))
     ubar = np.zeros(n_lanes)
     z = np.zeros((n_params, n_lanes))
-    ring = np.zeros((settings.ring_length, n_params, n_lanes))  # recent phi (delayed z)
     p_z = np.zeros((n_params, n_lanes))
     phi_p = np.zeros((n_params, n_lanes))
     gain = np.zeros(n_lanes)
@@ -191,7 +193,8 @@ def drive_riv(c, d, s, traces, tasks, settings):
         feedback(n_lanes, c, s, m, now, d.mask)
         regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s.y_m, s.u, m, d.mask, phi,
                    ubar)  # fmt: skip
-        instrument(n_lanes, k, settings.z_det, settings.delay, phi, ring, z)
+        instrument(n_lanes, n_params, n_taps, k, settings.z_det, settings.delay, settings.weight,
+                   d.basis, s.y_m, m, d.mask, z)  # fmt: skip
         riv_step(n_lanes, theta, P, phi, z, ubar, settings.forgetting, inv_forgetting,
                  settings.covariance_limit, p_z, phi_p, gain, error, inflation)  # fmt: skip
         if record:

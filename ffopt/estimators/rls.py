@@ -81,6 +81,9 @@ class RecursiveLeastSquares:
     def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
         return []
 
+    def signal_history(self, n_taps: int) -> int:
+        return n_taps
+
     def settings(self, n_params: int) -> RLSSettings:
         """The driver's numbers for ``n_params`` parameters."""
         p0 = self.initial_covariance * np.eye(n_params)

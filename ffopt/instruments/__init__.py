@@ -6,6 +6,9 @@ any instrument works with every IV estimator's driver:
 
     z(k) = deterministic[k] + phi(k - delay)        (the second term only if delay >= 0)
 
+(the kernel reads ``phi(k - delay)`` from the measured output's buffer, ``lookback`` samples
+deeper than the basis needs).
+
 A model-based ("refined") instrument, the noise-free regressor of a model simulated on the
 reference, is a new module that fills ``deterministic``.
 """

@@ -20,6 +20,8 @@ class Instrument(Protocol):
 
     #: The config's ``instrument.kind``.
     kind: str
+    #: How far back, beyond the basis length, the instrument reads the measured output.
+    lookback: int
 
     def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
         """(path under ``estimator.instrument``, message) for settings that make it invalid."""

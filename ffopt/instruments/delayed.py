@@ -21,6 +21,10 @@ class DelayedRegressor:
 
     kind: ClassVar[str] = "delayed"
 
+    @property
+    def lookback(self) -> int:
+        return self.delay
+
     def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
         if self.delay >= basis_length:
             return []

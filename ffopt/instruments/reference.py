@@ -18,6 +18,7 @@ from ffopt.instruments.base import KernelInstrument
 @dataclass(frozen=True)
 class ReferenceRegressor:
     kind: ClassVar[str] = "reference"
+    lookback: ClassVar[int] = 0
 
     def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
         return []

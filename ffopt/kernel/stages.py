@@ -166,26 +166,19 @@ def lane_theta(theta_init, n_lanes):
 
 
 @stage
-def instrument(n_lanes, k, z_det, delay, phi, ring, z):
-    """``z(k) = z_det[k] + phi(k - delay)`` (docs/theory.md §4) into ``z`` (n_a, R).
+def instrument(n_lanes, n_params, n_taps, k, z_det, delay, weight, basis, y_m, m, mask, z):
+    """``z(k) = z_det[k] + weight * (Psi(q) y_m)(k - delay)`` into ``z`` (n_a, R)
+    (docs/theory.md §4).
 
-    ``ring`` (T, n_a, R), T a power of two above ``delay``, keeps the recent regressors; the
-    delayed part is absent when ``delay < 0`` and zero before the record (the loop starts at
-    rest).
+    The delayed regressor is read from the measured output's own buffer (its history covers
+    ``delay + n_taps`` samples, zero before the record: the loop starts at rest).
+    Instruments without a delayed part pass ``weight = 0.0`` (``x * 0.0`` adds a zero: z is
+    ``z_det`` exactly): branch-free and with no extra store, since either, even a branch
+    never taken, made LLVM's code for the whole RIV loop four times slower at one lane.
     """
-    n_params = phi.shape[0]
-    if delay >= 0:
-        rows = ring.shape[0]
-        here = k & (rows - 1)
-        for j in range(n_params):
-            for r in range(n_lanes):
-                ring[here, j, r] = phi[j, r]
-        if k >= delay:
-            back = (k - delay) & (rows - 1)
-            for j in range(n_params):
-                for r in range(n_lanes):
-                    z[j, r] = z_det[k, j] + ring[back, j, r]
-            return
     for j in range(n_params):
         for r in range(n_lanes):
-            z[j, r] = z_det[k, j]
+            acc = 0.0
+            for i in range(n_taps):
+                acc += basis[j, i] * y_m[(m - delay - i) & mask, r]
+            z[j, r] = z_det[k, j] + weight * acc

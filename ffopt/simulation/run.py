@@ -31,8 +31,9 @@ def kernel_inputs(loop: PreparedLoop) -> KernelInputs:
         basis=tuple(tuple(float(c) for c in row) for row in ff.basis),
         theta_init=tuple(float(t) for t in ff.theta_init),
     )
-    history = max(max(p.size for p in polys), ff.basis.shape[1])
-    settings = loop.experiment.estimator.kernel_settings(loop)
+    estimator = loop.experiment.estimator
+    history = max(max(p.size for p in polys), estimator.signal_history(ff.basis.shape[1]))
+    settings = estimator.kernel_settings(loop)
     return KernelInputs(coefficients, history, settings)
 
 
