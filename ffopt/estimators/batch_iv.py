@@ -138,7 +138,7 @@ def drive_batch_iv(c, d, s, traces, tasks, settings):
         feedback(n_lanes, c, s, m, now, d.mask)
         regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s.y_m, s.u, m, d.mask, phi,
                    ubar)  # fmt: skip
-        instrument(n_lanes, n_params, n_taps, k, settings.z_det, settings.delay, settings.weight,
+        instrument(n_lanes, n_taps, k, settings.z_det, settings.delay, settings.weight,
                    d.basis, s.y_m, m, d.mask, z)  # fmt: skip
         iv_accumulate(n_lanes, cross, rhs, z, phi, ubar)
         if record:

@@ -193,7 +193,7 @@ def drive_riv(c, d, s, traces, tasks, settings):
         feedback(n_lanes, c, s, m, now, d.mask)
         regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s.y_m, s.u, m, d.mask, phi,
                    ubar)  # fmt: skip
-        instrument(n_lanes, n_params, n_taps, k, settings.z_det, settings.delay, settings.weight,
+        instrument(n_lanes, n_taps, k, settings.z_det, settings.delay, settings.weight,
                    d.basis, s.y_m, m, d.mask, z)  # fmt: skip
         riv_step(n_lanes, theta, P, phi, z, ubar, settings.forgetting, inv_forgetting,
                  settings.covariance_limit, p_z, phi_p, gain, error, inflation)  # fmt: skip

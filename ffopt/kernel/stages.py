@@ -166,7 +166,7 @@ def lane_theta(theta_init, n_lanes):
 
 
 @stage
-def instrument(n_lanes, n_params, n_taps, k, z_det, delay, weight, basis, y_m, m, mask, z):
+def instrument(n_lanes, n_taps, k, z_det, delay, weight, basis, y_m, m, mask, z):
     """``z(k) = z_det[k] + weight * (Psi(q) y_m)(k - delay)`` into ``z`` (n_a, R)
     (docs/theory.md §4).
 
@@ -174,8 +174,10 @@ def instrument(n_lanes, n_params, n_taps, k, z_det, delay, weight, basis, y_m, m
     ``delay + n_taps`` samples, zero before the record: the loop starts at rest).
     Instruments without a delayed part pass ``weight = 0.0`` (``x * 0.0`` adds a zero: z is
     ``z_det`` exactly): branch-free and with no extra store, since either, even a branch
-    never taken, made LLVM's code for the whole RIV loop four times slower at one lane.
+    never taken, made LLVM's code for the whole RIV loop four times slower at one lane (and
+    the parameter count passed in as a constant, twice as slow at four parameters).
     """
+    n_params = z.shape[0]
     for j in range(n_params):
         for r in range(n_lanes):
             acc = 0.0
