@@ -28,7 +28,8 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_run.py
 	$(BIN)/python benchmarks/bench_sweep.py
 
-# The paper's Figs. 4 and 5 and its bias claim: three runs, two sweeps, one report.
+# The paper's Figs. 4 and 5 and its bias claim, and the cure by instrumental variables: four runs,
+# three sweeps (batch LS, online RLS, batch IV), one report.
 # Regenerates runs/paper/ (its previous contents are replaced: --force).
 PAPER_DIR := runs/paper
 SWEEP_LEVELS := 1e-15:1e-12:7
@@ -38,13 +39,16 @@ paper: $(STAMP)
 	    --set name=online-noise-free
 	$(BIN)/ffopt run configs/paper_online_noisy.yaml -q --force -o $(PAPER_DIR)/online-noisy.h5
 	$(BIN)/ffopt run configs/paper_batch_noisy.yaml -q --force -o $(PAPER_DIR)/batch-noisy.h5
+	$(BIN)/ffopt run configs/paper_online_iv.yaml -q --force -o $(PAPER_DIR)/online-iv-noisy.h5
 	$(BIN)/ffopt sweep noise configs/paper_bias_sweep.yaml --levels $(SWEEP_LEVELS) \
 	    --realizations 400 -q --force -o $(PAPER_DIR)/sweep-batch.h5
 	$(BIN)/ffopt sweep noise configs/paper_online_noisy.yaml --levels $(SWEEP_LEVELS) \
 	    --realizations 400 -q --force -o $(PAPER_DIR)/sweep-online.h5 --set name=bias-sweep-online
+	$(BIN)/ffopt sweep noise configs/paper_iv_sweep.yaml --levels $(SWEEP_LEVELS) \
+	    --realizations 400 -q --force -o $(PAPER_DIR)/sweep-batch-iv.h5
 	$(BIN)/ffopt report $(PAPER_DIR)/online-noise-free.h5 $(PAPER_DIR)/online-noisy.h5 \
-	    $(PAPER_DIR)/batch-noisy.h5 $(PAPER_DIR)/sweep-batch.h5 $(PAPER_DIR)/sweep-online.h5 \
-	    --out $(PAPER_DIR) --force
+	    $(PAPER_DIR)/batch-noisy.h5 $(PAPER_DIR)/online-iv-noisy.h5 $(PAPER_DIR)/sweep-batch.h5 \
+	    $(PAPER_DIR)/sweep-online.h5 $(PAPER_DIR)/sweep-batch-iv.h5 --out $(PAPER_DIR) --force
 
 clean-cache:
 	find ffopt benchmarks -name '*.nbi' -delete -o -name '*.nbc' -delete

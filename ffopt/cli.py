@@ -217,7 +217,7 @@ def sweep_noise(
     ] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar or tables")] = False,
 ) -> None:
-    """Monte Carlo bias sweep over noise levels, against the bias theory (NOTES section 2).
+    """Monte Carlo bias sweep over noise levels, against the bias theory (docs/theory.md §3).
 
     Each realization is the full configured experiment with its own noise stream, keyed by
     (level, realization) from the config's seed.  Interrupted sweeps resume when the same

@@ -1,6 +1,6 @@
 """HDF5 result files: the only module that touches h5py.
 
-Every file is written atomically (NOTES section 5): into a temporary file in the same folder,
+Every file is written atomically (docs/theory.md §6): into a temporary file in the same folder,
 closed, fsync'ed and renamed over the target with :func:`os.replace`.  A killed process leaves
 either the old file or the new one, never a broken one, and an existing file is replaced only
 with ``force``.

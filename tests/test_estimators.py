@@ -1,4 +1,4 @@
-"""RLS and batch LS against least-squares oracles (NOTES sections 1 and 4)."""
+"""RLS and batch LS against least-squares oracles (docs/theory.md §2, §5)."""
 
 from __future__ import annotations
 
@@ -35,7 +35,7 @@ def _run_rls(phi, ubar, theta0, p0, lam, limit=np.inf):
     p0=st.sampled_from([1e-2, 1.0, 1e2, 1e4]),
 )
 def test_rls_lambda_one_equals_ridge_least_squares(seed, n, n_a, p0):
-    # oracle (NOTES section 1): RLS with P0 = p0 I from theta_init equals ridge LS with prior
+    # oracle (docs/theory.md §2): RLS with P0 = p0 I from theta_init equals ridge LS with prior
     # I/p0 centred on theta_init: solve(Phi'Phi + I/p0, Phi'Ubar + theta_init/p0)
     phi, ubar, _ = _data(seed, n, n_a)
     theta_init = np.random.default_rng(seed + 1).uniform(-1, 1, n_a)
@@ -135,7 +135,7 @@ def test_batch_least_squares_flags_singular_problems():
 
 
 def test_scaled_columns_do_not_break_batch_least_squares():
-    # acceleration / jerk / snap columns at Ts = 1 ms differ by ~1e3 each (NOTES section 4)
+    # acceleration / jerk / snap columns at Ts = 1 ms differ by ~1e3 each (docs/theory.md §5)
     rng = np.random.default_rng(0)
     phi = rng.standard_normal((500, 3)) * np.array([1.0, 1e3, 1e6])
     theta_true = np.array([2.0, 1e-3, 1e-6])

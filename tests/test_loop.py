@@ -1,4 +1,4 @@
-"""The closed loop against python-control (NOTES section 4) and the paper's claims."""
+"""The closed loop against python-control (docs/theory.md §5) and the paper's claims."""
 
 from __future__ import annotations
 
@@ -42,7 +42,7 @@ def experiment(plant, feedback, basis, theta, estimator=None, variance=0.0, task
 
 
 def python_control_loop(loop, noise, u_ff):
-    """Independent simulation: ct.interconnect + ct.forced_response (NOTES section 4)."""
+    """Independent simulation: ct.interconnect + ct.forced_response (docs/theory.md §5)."""
     p, c = loop.discrete_plant, loop.discrete_feedback
     n = max(p.num.size, p.den.size)
     plant = ct.tf(np.pad(p.num, (0, n - p.num.size)), np.pad(p.den, (0, n - p.den.size)), TS,

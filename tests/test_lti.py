@@ -1,4 +1,4 @@
-"""Discretisation and loop analysis against NOTES section 3 and python-control."""
+"""Discretisation and loop analysis against docs/theory.md §5 and python-control."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ C38_DEN = (1.0, 1.3e4, 3.2e6)
 
 
 def test_tustin_of_eq38_matches_notes():
-    # reference values: NOTES section 3 ("Tustin of (38)")
+    # reference values: docs/theory.md §5 ("Tustin of (38)")
     c = ContinuousTransferFunction(C38_NUM, C38_DEN, "tustin").discretize(TS)
     np.testing.assert_allclose(c.num, [11535.69, 179.81, -11355.88], rtol=0, atol=0.006)
     np.testing.assert_allclose(c.den, [1, -0.048193, -0.566265], rtol=0, atol=6e-7)
@@ -37,7 +37,7 @@ def test_mass_is_eq37_and_matches_zoh_of_continuous_mass():
 
 
 def test_paper_loop_margins_match_notes_and_python_control():
-    # NOTES section 3: about 5.2 Hz crossover and 56 degrees phase margin (not the paper's 10 Hz)
+    # docs/theory.md §5: about 5.2 Hz crossover and 56 degrees phase margin (not the paper's 10 Hz)
     p = RigidBodyMass(2.0).discretize(TS)
     c = ContinuousTransferFunction(C38_NUM, C38_DEN, "tustin").discretize(TS)
     m = loop_margins(p, c)
@@ -54,7 +54,7 @@ def test_paper_loop_margins_match_notes_and_python_control():
 
 
 def test_mass_with_unit_mass_crosses_near_9_5_hz():
-    # NOTES section 3: "with m = 1 it would be about 9.5 Hz"
+    # docs/theory.md §5: "with m = 1 it would be about 9.5 Hz"
     p = RigidBodyMass(1.0).discretize(TS)
     c = ContinuousTransferFunction(C38_NUM, C38_DEN, "tustin").discretize(TS)
     assert loop_margins(p, c).crossover_hz == pytest.approx(9.5, abs=0.15)

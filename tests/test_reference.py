@@ -1,4 +1,4 @@
-"""Fourth-order point-to-point profiles (Lambrechts et al. 2005, NOTES section 3)."""
+"""Fourth-order point-to-point profiles (Lambrechts et al. 2005, docs/theory.md §5)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ TS = 1e-3
 
 
 def test_large_snap_limit_is_the_jerk_limited_duration():
-    # NOTES section 3: distance 0.1, v 1, a 10, j 1000 -> 0.210250 s (third-order closed form)
+    # docs/theory.md §5: distance 0.1, v 1, a 10, j 1000 -> 0.210250 s (third-order closed form)
     p = fourth_order_profile(0.1, Limits(1.0, 10.0, 1000.0, 1e12))
     assert p.duration == pytest.approx(0.210250, abs=1e-6)
 

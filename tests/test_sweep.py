@@ -62,7 +62,7 @@ def test_theory_is_theta0_without_noise_and_bias_grows_with_noise():
 
 
 def test_open_loop_theory_matches_the_errors_in_variables_closed_form():
-    # NOTES section 2: in open loop the noise adds 6 sigma^2 / Ts^4 per sample to the variance
+    # docs/theory.md §3: in open loop the noise adds 6 sigma^2 / Ts^4 per sample to the variance
     # of phi = (1 - 2q^-1 + q^-2)/Ts^2 y_m; with y0 independent of v,
     # theta_bar = theta0 sum(phi0^2) / (sum(phi0^2) + N 6 sigma^2 / Ts^4)   (Corollary 2)
     cfg = load_config(PAPER, ["estimator.mode=batch", "tasks=3", *OPEN_LOOP])

@@ -171,7 +171,8 @@ def load(path: Path) -> RunData | SweepData:
             theta_true=theta_true,
             task_start_times=tasks["start"] * dt,
             tasks={k: v for k, v in tasks.items() if k != "attrs"},
-            interval=_covariance_band(g),
+            # RLS only: recursive IV's P is not a covariance (not even symmetric)
+            interval=_covariance_band(g) if method_label(config) == "LS" else None,
             basis_names=names,
         )
     s = g["sweep"]

@@ -1,6 +1,6 @@
 """Measurement noise: keyed PCG64 streams turned into standard normals by a compiled ziggurat.
 
-Streams are keyed, not counted (NOTES section 5): realization ``key`` of root ``seed`` draws
+Streams are keyed, not counted (docs/theory.md §6): realization ``key`` of root ``seed`` draws
 from ``PCG64(SeedSequence(seed, spawn_key=key))``, whatever else runs, in whatever order.
 
 The raw 64-bit words (``PCG64.random_raw``, ~5 ns each here) become normals with the 256-layer

@@ -29,7 +29,7 @@ def run_local(
 
     A worker that dies (segfault, OOM kill, SIGKILL) breaks a ProcessPoolExecutor; the pool is
     then rebuilt and every unfinished shard resubmitted, up to :data:`MAX_RETRIES` times each.
-    ``multiprocessing.Pool`` would hang instead (NOTES section 5).  ``jobs == 1`` runs in this
+    ``multiprocessing.Pool`` would hang instead (docs/theory.md §6).  ``jobs == 1`` runs in this
     process.
     """
     if jobs == 1:

@@ -24,7 +24,7 @@ class ShardResult:
 
 def realization_key(level: float, realization: int) -> tuple[int, int]:
     """Spawn key of a realization: the level's IEEE-754 bits and the realization index, so a
-    level's streams do not depend on which other levels are swept (NOTES section 5)."""
+    level's streams do not depend on which other levels are swept (docs/theory.md §6)."""
     return int(np.float64(level).view(np.uint64)), int(realization)
 
 
