@@ -26,6 +26,7 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_run.py
+	$(BIN)/python benchmarks/bench_kernel.py
 	$(BIN)/python benchmarks/bench_sweep.py
 
 # The paper's Figs. 4 and 5 and its bias claim, and the cure by instrumental variables: four runs,
@@ -52,6 +53,7 @@ paper: $(STAMP)
 
 clean-cache:
 	find ffopt benchmarks -name '*.nbi' -delete -o -name '*.nbc' -delete
+	rm -f ffopt/__pycache__/compiled-sources.sha256
 
 clean: clean-cache
 	rm -rf $(VENV) .pytest_cache

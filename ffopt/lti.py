@@ -207,7 +207,10 @@ def loop_margins(plant: DiscreteTF, controller: DiscreteTF, points: int = 20000)
         # exact phase at the refined point, on the same branch as the unwrapped grid
         exact = np.angle(loop(crossover))
         ph = exact + 2 * math.pi * round((ph - exact) / (2 * math.pi))
-        phase_margin = math.degrees(ph) + 180.0
+        # 180 deg plus the phase, taken modulo 360 into (-180, 180]: the unwrapped phase
+        # starts from np.angle at the lowest frequency, 360 deg off whenever the loop's
+        # low-frequency phase is below -180 deg (three integrators: PID on a mass)
+        phase_margin = 180.0 - ((180.0 - (math.degrees(ph) + 180.0)) % 360.0)
 
     gain_margin = math.inf
     phase_crossover = math.nan

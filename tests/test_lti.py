@@ -104,3 +104,50 @@ def test_zoh_of_first_order_lag_is_exact(a):
     pole = np.exp(-a * TS)
     np.testing.assert_allclose(z.num, [0.0, (1 - pole) / a], rtol=1e-12)
     np.testing.assert_allclose(z.den, [1.0, -pole], rtol=1e-12)  # expm (Pade) is ~5e-14 here
+
+
+LOOPS = {
+    # (plant num, den in s; controller num, den in s) -- reference: python-control
+    "paper (double integrator, lead-lag)": ((1.0,), (2.0, 0.0, 0.0), C38_NUM, C38_DEN),
+    "PID on a mass (three integrators)": ((1.0,), (2.0, 0.0, 0.0),
+                                          (1.9e8, 3.9349e9, 1.49245e10),
+                                          (1.0, 1.3e4, 3.2e6, 0.0)),
+    "unstable PID on a mass": ((1.0,), (2.0, 0.0, 0.0), (1.9e8, 2.9849e9),
+                               (1.0, 1.3e4, 3.2e6, 0.0)),
+    "PI on a mass-damper (two integrators)": ((1.0,), (2.0, 5.0, 0.0), (3000.0, 30000.0),
+                                              (1.0, 0.0)),
+    "lead-lag with a notch": ((1.0,), (2.0, 0.0, 0.0),
+                              tuple(np.polymul(C38_NUM, (1.0, 40.0, 4e6))),
+                              tuple(np.polymul(C38_DEN, (1.0, 2000.0, 4e6)))),
+    "resonant plant": ((1.0, 0.0, 4e5), (2.0, 8.0, 1.6e6, 0.0, 0.0), C38_NUM, C38_DEN),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", LOOPS)
+def test_margins_match_python_control_for_loops_with_integrators_and_resonances(case):
+    pn, pd, cn, cd = LOOPS[case]
+    p = ContinuousTransferFunction(pn, pd, "zoh").discretize(TS)
+    c = ContinuousTransferFunction(cn, cd, "tustin").discretize(TS)
+    m = loop_margins(p, c)
+    loop = ct.tf(p.num, p.den, TS) * ct.tf(c.num, c.den, TS)
+    gm, pm, _, wpc, wgc, _ = ct.stability_margins(loop, returnall=True)
+    # our crossover is the first gain crossing; python-control lists them all
+    i = int(np.argmin(np.abs(np.asarray(wgc) / (2 * np.pi) - m.crossover_hz)))
+    assert m.crossover_hz == pytest.approx(wgc[i] / (2 * np.pi), rel=1e-5)
+    assert m.phase_margin_deg == pytest.approx(pm[i], abs=1e-3)
+    assert -180.0 < m.phase_margin_deg <= 180.0
+    if np.isfinite(m.gain_margin):
+        j = int(np.argmin(np.abs(np.asarray(wpc) / (2 * np.pi) - m.phase_crossover_hz)))
+        assert m.gain_margin == pytest.approx(gm[j], rel=1e-4)
+
+
+def test_pid_on_a_mass_has_the_phase_margin_python_control_gives():
+    # three integrators: the low-frequency loop phase is -270 deg, where an unwrap started
+    # from np.angle (+90 deg) put the margin 360 deg off (407.3 instead of 47.3)
+    p = RigidBodyMass(2.0).discretize(TS)
+    c = ContinuousTransferFunction((1.9e8, 3.9349e9, 1.49245e10), (1.0, 1.3e4, 3.2e6, 0.0),
+                                   "tustin").discretize(TS)  # fmt: skip
+    m = loop_margins(p, c)
+    assert m.closed_loop_stable
+    # reference: ct.stability_margins on the same discrete loop gives 47.3302 deg
+    assert m.phase_margin_deg == pytest.approx(47.3302, abs=1e-3)
