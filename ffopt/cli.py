@@ -227,7 +227,7 @@ def sweep_noise(
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
-    from ffopt.config import build_experiment, dump_config, load_config
+    from ffopt.config import build_experiment, dump_config, for_noise_sweep, load_config
     from ffopt.errors import InputError
     from ffopt.sweep import make_plan, parse_levels, run_sweep
     from ffopt.sweep.worker import prepared
@@ -241,7 +241,7 @@ def sweep_noise(
         raise InputError("--shard-size: must be at least 1")
     if executor not in ("local", "dask"):
         raise InputError(f"--executor: {executor!r} is not one of local, dask")
-    cfg = load_config(config, set_ or [])
+    cfg = for_noise_sweep(load_config(config, set_ or []))
     experiment = build_experiment(cfg)
     loop, _ = prepared(experiment)  # cached: the runner and forked workers reuse it
     path = out if out is not None else Path("runs") / f"{cfg.name}-sweep.h5"

@@ -21,6 +21,21 @@ def format_values(values) -> str:
     return ", ".join(f"{v:.8g}" for v in np.atleast_1d(values))
 
 
+def bias_text(value: float, truth: float) -> str:
+    """The bias of ``value``: relative (``value / truth - 1``), or absolute where the true
+    value is exactly zero (marked ``abs``)."""
+    if truth == 0.0:
+        return f"{value - truth:+.3e} abs"
+    return f"{value / truth - 1:+.3e}"
+
+
+def relative_bias(values: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """``values / truth - 1``, NaN where the true value is exactly zero."""
+    truth = np.asarray(truth, dtype=float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(truth != 0.0, values / np.where(truth != 0.0, truth, 1.0) - 1.0, np.nan)
+
+
 def task_table(title: str, theta: np.ndarray, theta_true: np.ndarray | None,
                rms_error: np.ndarray, max_error: np.ndarray,
                flags: np.ndarray | None = None) -> TableData:  # fmt: skip
@@ -28,7 +43,7 @@ def task_table(title: str, theta: np.ndarray, theta_true: np.ndarray | None,
     rows, notes = [], []
     for j in range(theta.shape[0]):
         bias = (
-            ", ".join(f"{b:+.3e}" for b in theta[j] / theta_true - 1)
+            ", ".join(bias_text(v, t) for v, t in zip(theta[j], theta_true, strict=True))
             if theta_true is not None
             else "-"
         )
@@ -51,10 +66,10 @@ def _statistic_cells(mean, interval, theory, truth, rms, sd, theory_sd) -> list[
     half = (interval[1] - interval[0]) / 2
     finite = bool(np.isfinite(theory))
     return [
-        f"{mean:.6f} ± {half:.1e}",
-        f"{theory:.6f}" if finite else "n/a",
-        f"{mean / truth - 1:+.3e}",
-        f"{theory / truth - 1:+.3e}" if finite else "n/a",
+        f"{mean:.7g} ± {half:.1e}",
+        f"{theory:.7g}" if finite else "n/a",
+        bias_text(mean, truth),
+        bias_text(theory, truth) if finite else "n/a",
         f"{sd:.3e}",
         f"{theory_sd:.3e}" if np.isfinite(theory_sd) else "n/a",
         f"{rms:.3e}",

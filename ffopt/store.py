@@ -37,6 +37,14 @@ def check_writable(path: Path, force: bool) -> None:
             break
 
 
+def _as_user_file(path: str) -> None:
+    """Give a temporary file the mode of any file the user creates (``0o666`` less the umask):
+    mkstemp makes it ``0o600``, which the rename would keep, hiding results from colleagues."""
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(path, 0o666 & ~mask)
+
+
 @contextlib.contextmanager
 def atomic_h5(path: Path, force: bool = False) -> Iterator[h5py.File]:
     """Yield an open HDF5 file that appears at ``path`` only when the block succeeds."""
@@ -50,6 +58,7 @@ def atomic_h5(path: Path, force: bool = False) -> Iterator[h5py.File]:
             yield f
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
+        _as_user_file(tmp)
         os.replace(tmp, path)
         dir_fd = os.open(path.parent, os.O_RDONLY)
         try:
@@ -164,6 +173,7 @@ def atomic_write_bytes(path: Path, write) -> None:
             write(fh)
             fh.flush()
             os.fsync(fh.fileno())
+        _as_user_file(tmp)
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import h5py
@@ -232,3 +233,19 @@ def test_unwritable_output_exits_2_without_traceback(tmp_path):
     res = invoke("run", PAPER, "-q", "-o", blocker / "x.h5")
     assert res.exit_code == 2, res.output
     assert "afile is a file, not a folder" in res.output and "Traceback" not in res.output
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077])
+def test_outputs_respect_the_umask(tmp_path, umask):
+    # mkstemp creates 0600 files; the rename used to keep that mode whatever the umask
+    old = os.umask(umask)
+    try:
+        out = tmp_path / "u.h5"
+        assert invoke("run", PAPER, "-q", "-o", out, "--set", "tasks=1").exit_code == 0
+        rep = tmp_path / "rep"
+        assert invoke("report", out, "--out", rep).exit_code == 0
+    finally:
+        os.umask(old)
+    expected = 0o666 & ~umask
+    for path in [out, rep / "report.html", *rep.glob("*.png")]:
+        assert (path.stat().st_mode & 0o777) == expected, path

@@ -241,3 +241,93 @@ def test_resume_after_sigkill_is_bit_identical(tmp_path):
     with h5py.File(killed) as a, h5py.File(whole) as b:
         for name in ("theta", "rms_error", "failed_at", "theta_mean", "theory"):
             np.testing.assert_array_equal(a[f"sweep/{name}"][()], b[f"sweep/{name}"][()])
+
+
+def test_zero_true_parameters_get_absolute_biases_not_relative_round_off(tmp_path):
+    # mass-damper 1/(2 s^2 + 5 s) with [velocity, acceleration, jerk, snap]: theta0 = [5, ~2, 0,
+    # 0]; the projection used to give jerk/snap 2e-18 and 4e-22, and biases of +2.4e5
+    damper = ("plant={kind: transfer_function, num: [1.0], den: [2.0, 5.0, 0.0]}",
+              "feedforward.basis=[velocity, acceleration, jerk, snap]",
+              "feedforward.theta_init=[0.0, 0.0, 0.0, 0.0]")  # fmt: skip
+    out = sweep(tmp_path, [1e-13], 4, *damper)
+    theta0 = out.loop.feedforward.theta_true.theta
+    assert theta0[2] == 0.0 and theta0[3] == 0.0 and theta0[0] == pytest.approx(5.0, rel=1e-9)
+    with h5py.File(tmp_path / "s.h5") as f:
+        rel = f["sweep/relative_bias"][()]
+        absolute = f["sweep/bias"][()]
+    assert np.all(np.isnan(rel[..., 2:])) and np.all(np.isfinite(rel[..., :2]))
+    np.testing.assert_allclose(absolute, out.statistics.mean - theta0, rtol=0, atol=0)
+    sets = [a for o in (*damper, "estimator.mode=batch", "tasks=3") for a in ("--set", o)]
+    res = _cli("--levels", "1e-13", "--realizations", "4", "-o", tmp_path / "t.h5", *sets)
+    assert res.exit_code == 0, res.output
+    assert " abs" in res.output and "e+05" not in res.output
+    assert "-0.000000 " not in res.output  # small parameters in significant digits
+
+
+def test_the_configs_noise_variance_does_not_decide_resumption(tmp_path):
+    # sweep noise replaces noise.variance by each level: editing it must not discard shards
+    out = tmp_path / "v.h5"
+    args = ("--levels", "1e-13", "--realizations", "4", "--set", "tasks=2", "-q", "-o", out)
+    assert _cli(*args, "--set", "noise.variance=0.0").exit_code == 0
+    with h5py.File(out) as f:
+        key, theta = f.attrs["sweep_key"], f["sweep/theta"][()]
+        assert yaml_variance(f.attrs["config"]) == 0.0
+    out.unlink()
+    assert _cli(*args, "--set", "noise.variance=5e-13").exit_code == 0
+    with h5py.File(out) as f:
+        assert f.attrs["sweep_key"] == key
+        np.testing.assert_array_equal(f["sweep/theta"][()], theta)
+
+
+def yaml_variance(text: str) -> float:
+    import yaml
+
+    return float(yaml.safe_load(text)["noise"]["variance"])
+
+
+def test_ctrl_c_exits_130_and_keeps_the_committed_shards(tmp_path):
+    # the terminal sends SIGINT to the whole process group: the sweep and its workers
+    args = ["sweep", "noise", str(PAPER), "--levels", "1e-13,2e-13", "--realizations", "640",
+            "--set", "tasks=40", "--shard-size", "16", "--jobs", "2", "-q"]  # fmt: skip
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    out = tmp_path / "int.h5"
+    parts = Path(str(out) + ".parts")
+    proc = subprocess.Popen([sys.executable, "-m", "ffopt", *args, "-o", str(out)], env=env,
+                            cwd=tmp_path, start_new_session=True, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(list(parts.glob("*.npz"))) < 2:
+        if proc.poll() is not None:
+            break
+        time.sleep(0.005)
+    assert proc.poll() is None, "the sweep finished before it could be interrupted"
+    os.killpg(proc.pid, signal.SIGINT)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr
+    assert not out.exists() and len(list(parts.glob("*.npz"))) >= 2  # shards kept to resume
+
+
+def _always_dies(experiment, spec):
+    os._exit(9)
+
+
+def test_a_worker_that_keeps_dying_exits_1(tmp_path, monkeypatch):
+    # every worker process dies at once: after MAX_RETRIES rebuilds the sweep gives up
+    import ffopt.sweep.runner
+
+    monkeypatch.setattr(ffopt.sweep.runner, "run_shard", _always_dies)
+    res = _cli("--levels", "1e-13", "--realizations", "8", "--set", "tasks=1", "--jobs", "2",
+               "-q", "-o", tmp_path / "dead.h5")  # fmt: skip
+    assert res.exit_code == 1, res.output
+    assert "Traceback" not in res.output and not (tmp_path / "dead.h5").exists()
+
+
+def test_shards_of_another_sweep_exit_2_through_the_cli(tmp_path):
+    from ffopt import store
+
+    out = tmp_path / "other.h5"
+    store.write_manifest(store.shard_dir(out), "another-sweep", {})
+    res = _cli("--levels", "1e-13", "--realizations", "4", "--set", "tasks=1", "-q", "-o", out)
+    assert res.exit_code == 2 and "refusing to mix" in res.output
+    assert "Traceback" not in res.output

@@ -29,6 +29,7 @@ __all__ = [
     "build_experiment",
     "config_from_text",
     "dump_config",
+    "for_noise_sweep",
     "format_yaml",
     "json_schema",
     "load_config",
@@ -134,6 +135,12 @@ def config_from_text(text: str, source: str, overrides: list[str] | None = None)
 def build_experiment(cfg: Config) -> Experiment:
     """The core experiment described by a validated config."""
     return cfg.to_core()
+
+
+def for_noise_sweep(cfg: Config) -> Config:
+    """The config a noise sweep runs and stores: ``noise.variance`` is replaced by each level,
+    so it is set to 0 (and no longer decides whether committed shards can be resumed)."""
+    return cfg.model_copy(update={"noise": cfg.noise.model_copy(update={"variance": 0.0})})
 
 
 def dump_config(cfg: Config) -> str:

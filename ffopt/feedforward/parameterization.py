@@ -45,6 +45,9 @@ def true_parameter(denominator: np.ndarray, basis: np.ndarray) -> TrueParameter:
     # Column scaling keeps the solve accurate when basis rows differ by orders of magnitude.
     scale = np.linalg.norm(g, axis=1)
     theta_scaled, *_ = np.linalg.lstsq((g / scale[:, None]).T, a, rcond=None)
+    # a component whose contribution to A is round-off (below 1e-12 of |A|) is exactly zero:
+    # e.g. jerk and snap on a mass-damper, 2e-18 and 4e-22 otherwise
+    theta_scaled[np.abs(theta_scaled) <= 1e-12 * np.linalg.norm(a)] = 0.0
     theta = theta_scaled / scale
     residual = np.linalg.norm(g.T @ theta - a) / max(np.linalg.norm(a), 1e-300)
     return TrueParameter(theta=theta, relative_residual=float(residual))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ffopt.report.data import RunData, SweepData, method_label
-from ffopt.result_tables import TableData, sweep_table, task_table
+from ffopt.result_tables import TableData, bias_text, sweep_table, task_table
 
 
 def run_table(run: RunData) -> TableData:
@@ -94,9 +94,9 @@ def method_comparison(group: list[SweepData], task: int = -1, p: int = 0) -> Tab
     for sw in group:
         truth = sw.theta_true[p]
         for i, level in enumerate(sw.noise_variance):
-            bias = sw.mean[i, task, p] / truth - 1
+            bias = bias_text(sw.mean[i, task, p], truth)
             theory_sd = sw.theory_std[i, task, p]
-            rows.append([f"{level:.3g}", sw.method, f"{bias:+.3e}", f"{sw.std[i, task, p]:.3e}",
+            rows.append([f"{level:.3g}", sw.method, bias, f"{sw.std[i, task, p]:.3e}",
                          f"{theory_sd:.3e}" if np.isfinite(theory_sd) else "n/a",
                          f"{sw.rms_error_mean[i, task]:.3e}"])  # fmt: skip
     rows.sort(key=lambda r: (float(r[0]), r[1]))

@@ -10,6 +10,7 @@ import numpy as np
 
 from ffopt import store
 from ffopt.errors import InputError
+from ffopt.result_tables import relative_bias
 from ffopt.simulation.experiment import PreparedLoop
 from ffopt.sweep.executors import run_dask, run_local
 from ffopt.sweep.plan import BIT_GENERATOR, SweepPlan
@@ -140,9 +141,8 @@ def _write(outcome: SweepOutcome, force: bool) -> None:
     plan, stats = outcome.plan, outcome.statistics
     tt = outcome.loop.feedforward.theta_true
     theta0 = tt.theta if tt is not None else np.full(outcome.loop.n_params, np.nan)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        bias = stats.mean / theta0 - 1.0
-        theory_bias = outcome.theory / theta0 - 1.0
+    bias = relative_bias(stats.mean, theta0)  # NaN where theta0 is exactly zero
+    theory_bias = relative_bias(outcome.theory, theta0)
     datasets = {
         "noise_variance": plan.levels,
         "theta": outcome.theta,
@@ -158,6 +158,8 @@ def _write(outcome: SweepOutcome, force: bool) -> None:
         "theta_interval": stats.interval,
         "relative_bias": bias,
         "theory_relative_bias": theory_bias,
+        "bias": stats.mean - theta0,
+        "theory_bias": outcome.theory - theta0,
         "rms_error_mean": stats.rms_error_mean,
         "count": stats.count,
     }
