@@ -311,3 +311,25 @@ def test_open_loop_is_detected_from_the_controller_not_its_kind():
     a, b = simulate(zero), simulate(none)
     np.testing.assert_array_equal(a.u, b.u)
     np.testing.assert_array_equal(a.tasks.theta, b.tasks.theta)
+
+
+def test_a_nonzero_start_is_the_same_run_shifted_to_rest_there():
+    # reference.start = 0.3: the loop rests at 0.3 before the first task (no step at k = 0):
+    # inputs and positioning errors are those of start = 0, positions shifted by 0.3
+    base = simulate(prepare(paper_experiment("tasks=2", "noise.variance=1e-13")))
+    moved = simulate(prepare(paper_experiment("tasks=2", "noise.variance=1e-13",
+                                              "reference.start=0.3")))  # fmt: skip
+    np.testing.assert_array_equal(moved.u, base.u)
+    np.testing.assert_array_equal(moved.tasks.theta, base.tasks.theta)
+    np.testing.assert_array_equal(moved.tasks.rms_error, base.tasks.rms_error)
+    np.testing.assert_allclose(moved.y0, base.y0 + 0.3, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(moved.r, base.r + 0.3, rtol=0, atol=1e-15)
+    assert moved.r[0] == pytest.approx(0.3, abs=1e-15) and abs(moved.u_ff[0]) < 1e-9
+
+
+def test_a_nonzero_start_is_refused_where_resting_there_needs_an_input():
+    from ffopt.errors import InputError
+
+    with pytest.raises(InputError, match=r"reference\.start: must be 0 for a plant without"):
+        paper_experiment("plant={kind: transfer_function, num: [1.0], den: [2.0, 5.0, 100.0]}",
+                         "reference.start=0.3")  # fmt: skip

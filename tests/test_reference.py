@@ -39,6 +39,14 @@ limits_strategy = st.builds(
 )
 
 
+def _finite_difference_peaks(p) -> list[float]:
+    """max |backward difference of order k| / Ts^k of the sampled position, k = 1..4, with the
+    rest before and after included."""
+    n = round(p.duration / TS)
+    x = p.evaluate(np.arange(-4, n + 5) * TS)[0]
+    return [float(np.max(np.abs(np.diff(x, k)))) / TS**k for k in range(1, 5)]
+
+
 @settings(max_examples=150, deadline=None)
 @given(distance=st.floats(1e-4, 1.0), limits=limits_strategy, discrete=st.booleans())
 def test_profile_respects_limits_and_reaches_distance(distance, limits, discrete):
@@ -49,50 +57,106 @@ def test_profile_respects_limits_and_reaches_distance(distance, limits, discrete
     assert peaks["acceleration"] <= limits.acceleration * tol
     assert peaks["jerk"] <= limits.jerk * tol
     assert peaks["snap"] <= limits.snap * tol
-    # the evaluated profile agrees with the closed-form peaks and ends exactly at distance
+    # the evaluated profile agrees with the closed-form peaks
     t = np.linspace(0, p.duration, 4001)
     x, v, a, j = p.evaluate(t)
     assert np.max(np.abs(v)) <= limits.velocity * tol
     assert np.max(np.abs(a)) <= limits.acceleration * tol
     assert np.max(np.abs(j)) <= limits.jerk * tol
-    assert p.evaluate(np.array([p.duration]))[0, 0] == distance
-    # continuity at the end: the last polynomial piece lands on the distance
-    x_end = p.evaluate(np.array([p.duration * (1 - 1e-12)]))[0, 0]
-    assert x_end == pytest.approx(distance, rel=1e-6, abs=1e-12)
+    # the chain of polynomial pieces (not the clamp after the end) lands on the distance
+    x_end = p.evaluate(np.array([p.duration * (1 - 1e-13)]))[0, 0]
+    assert x_end == pytest.approx(distance, rel=1e-9, abs=1e-15)
     assert np.all(np.diff(x) >= -1e-15)  # monotone rest-to-rest move
     if discrete:
-        for ti in (p.t1, p.t2, p.t3, p.t4):
-            assert abs(ti / TS - round(ti / TS)) < 1e-9
+        # a whole number of samples, within one sample of the continuous optimum
+        n = p.duration / TS
+        assert abs(n - round(n)) < 1e-9
+        optimum = fourth_order_profile(distance, limits).duration
+        assert optimum - 1e-12 <= p.duration < optimum + TS
+        # every limit holds for the finite differences of the sampled position too (their
+        # rounding error, 2^k eps |x| / Ts^k, allowed for)
+        bounds = (limits.velocity, limits.acceleration, limits.jerk, limits.snap)
+        for k, (peak, bound) in enumerate(zip(_finite_difference_peaks(p), bounds,
+                                              strict=True), start=1):  # fmt: skip
+            assert peak <= bound * (1 + 1e-9) + 2**k * 2.3e-16 * distance / TS**k, k
+
+
+def test_the_issue_case_is_within_one_sample_of_the_optimum():
+    # 0.1 m at 0.5 m/s, 10 m/s^2, 500 m/s^3, snap 1e9: continuous 0.2700005 s; rounding every
+    # phase up on its own gave 0.278 s (eight t1 phases of a whole sample); 0.271 s is possible
+    lim = Limits(0.5, 10.0, 500.0, 1e9)
+    assert fourth_order_profile(0.1, lim).duration == pytest.approx(0.2700005, abs=1e-9)
+    assert fourth_order_profile(0.1, lim, TS).duration == pytest.approx(0.271, abs=1e-12)
+
+
+def test_fourth_order_branches_by_hand():
+    # every bound active (the paper's limits): t1 = j/s = 0.01, t2 = a/j - t1 = 0.01,
+    # t3 = v/a - (2 t1 + t2) = 0.02, t4 = x/v - (4 t1 + 2 t2 + t3) = 0.12: T = 0.28 s
+    p = fourth_order_profile(0.1, Limits(0.5, 10.0, 500.0, 5e4))
+    np.testing.assert_allclose([p.t1, p.t2, p.t3, p.t4], [0.01, 0.01, 0.02, 0.12], rtol=1e-12)
+    # distance-limited: a short move never reaches the other bounds, t2 = t3 = t4 = 0 and
+    # x = 8 s t1^4 (j = s t1, a = j t1, v = 2 a t1, x = 4 v t1)
+    x, s = 1e-4, 1e3
+    p = fourth_order_profile(x, Limits(10.0, 100.0, 1e4, s))
+    np.testing.assert_allclose([p.t2, p.t3, p.t4], 0.0, atol=1e-15)
+    assert p.duration == pytest.approx(8 * (x / (8 * s)) ** 0.25, rel=1e-12)
+    # snap- and jerk-limited, then distance-limited in t2: x = 2 j (t1 + t2)(2 t1 + t2)^2
+    # with t1 = J/S = 0.01, j = 500: solve the cubic for t2 by numpy.roots
+    p = fourth_order_profile(0.01, Limits(10.0, 100.0, 500.0, 5e4))
+    t1, j = 0.01, 500.0
+    coefficients = np.polymul(np.polymul([1.0, t1], [1.0, 2 * t1]), [2 * j, 4 * j * t1])
+    coefficients[-1] -= 0.01
+    t2 = max(r.real for r in np.roots(coefficients) if abs(r.imag) < 1e-12)
+    assert p.t1 == pytest.approx(t1, rel=1e-12) and p.t2 == pytest.approx(t2, rel=1e-9)
+    np.testing.assert_allclose([p.t3, p.t4], 0.0, atol=1e-15)
+
+
+def _ruckig_duration(distance: float, limits: Limits) -> float:
+    """The time-optimal jerk-limited rest-to-rest duration by ruckig (test-only, independent)."""
+    from ruckig import InputParameter, Result, Ruckig, Trajectory
+
+    inp = InputParameter(1)
+    inp.current_position, inp.current_velocity, inp.current_acceleration = [0.0], [0.0], [0.0]
+    inp.target_position, inp.target_velocity, inp.target_acceleration = [distance], [0.0], [0.0]
+    inp.max_velocity = [limits.velocity]
+    inp.max_acceleration = [limits.acceleration]
+    inp.max_jerk = [limits.jerk]
+    trajectory = Trajectory(1)
+    assert Ruckig(1).calculate(inp, trajectory) in (Result.Working, Result.Finished)
+    return trajectory.duration
 
 
 @settings(max_examples=60, deadline=None)
 @given(distance=st.floats(1e-3, 1.0), limits=limits_strategy)
-def test_time_optimal_a_tighter_profile_is_not_faster(distance, limits):
-    # time optimality in the continuous case: raising any bound never makes the move slower,
-    # and at least one bound is active
-    p = fourth_order_profile(distance, limits)
-    for field in ("velocity", "acceleration", "jerk", "snap"):
-        looser = Limits(**{**limits.__dict__, field: getattr(limits, field) * 1.5})
-        assert fourth_order_profile(distance, looser).duration <= p.duration * (1 + 1e-9)
-    peaks = p.peaks
-    active = [
-        np.isclose(peaks[k], getattr(limits, k), rtol=1e-6)
-        for k in ("velocity", "acceleration", "jerk", "snap")
-    ]
-    assert any(active)
+def test_in_the_jerk_limited_limit_the_profile_is_ruckigs_optimum(distance, limits):
+    # snap bound far above jerk^2 / acceleration: the fourth-order optimum tends to the
+    # third-order one, which ruckig computes (its duration exceeds it by O(jerk / snap))
+    fast = Limits(limits.velocity, limits.acceleration, limits.jerk, 1e13)
+    ours = fourth_order_profile(distance, fast).duration
+    assert ours == pytest.approx(_ruckig_duration(distance, fast), abs=8 * limits.jerk / 1e13
+                                 + 1e-9)  # fmt: skip
+    # and within one sample of it in discrete time
+    discrete = fourth_order_profile(distance, fast, TS).duration
+    assert ours - 1e-12 <= discrete < ours + TS
 
 
-def test_discrete_profile_accounts_for_distance_by_fourfold_integration():
-    # the sampled snap integrated four times (trapezoid-free: exact per-segment polynomials)
-    # reproduces the position; check at the samples against a fine numerical integration
+def test_profile_positions_follow_from_integrating_the_snap_independently():
+    # the snap segments (the profile's definition) integrated four times on a fine grid by
+    # cumulative sums here; the closed-form evaluation must agree
     p = fourth_order_profile(0.1, Limits(0.5, 10.0, 500.0, 5e4), TS)
-    t = np.linspace(0, p.duration, 200001)
-    x, v, a, _ = p.evaluate(t)
-    dt = t[1] - t[0]
-    v_num = np.concatenate([[0], np.cumsum((a[1:] + a[:-1]) / 2) * dt])
-    x_num = np.concatenate([[0], np.cumsum((v_num[1:] + v_num[:-1]) / 2) * dt])
-    np.testing.assert_allclose(v_num, v, atol=1e-8)
-    np.testing.assert_allclose(x_num, x, atol=1e-9)
+    durations, snaps = p._segments()
+    edges = np.concatenate([[0.0], np.cumsum(durations)])
+    dt = 1e-6
+    t = np.arange(0.0, p.duration, dt) + dt / 2  # midpoints
+    s = snaps[np.clip(np.searchsorted(edges, t, side="right") - 1, 0, snaps.size - 1)]
+    j = np.cumsum(s) * dt
+    a = np.cumsum(j) * dt
+    v = np.cumsum(a) * dt
+    x = np.cumsum(v) * dt
+    _, v_ref, a_ref, _ = p.evaluate(t + dt / 2)
+    np.testing.assert_allclose(a, a_ref, atol=1e-4 * 10.0)
+    np.testing.assert_allclose(v, v_ref, atol=1e-4 * 0.5)
+    assert x[-1] == pytest.approx(0.1, rel=1e-4)
 
 
 def test_sequence_alternates_and_returns():

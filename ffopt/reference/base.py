@@ -10,13 +10,21 @@ import numpy as np
 
 @dataclass(frozen=True)
 class ReferenceSignal:
-    """``r`` (N,) and ``task_starts`` (n_tasks + 1,).
+    """``r`` (N,) relative to ``start``, and ``task_starts`` (n_tasks + 1,).
 
-    Task j is ``r[task_starts[j]:task_starts[j + 1]]``.
+    Task j is ``r[task_starts[j]:task_starts[j + 1]]``.  The loop is simulated in coordinates
+    relative to ``start``, where it rests before the first task (zero initial conditions);
+    results add ``start`` back (:attr:`absolute`).
     """
 
     r: np.ndarray
     task_starts: np.ndarray
+    start: float = 0.0
+
+    @property
+    def absolute(self) -> np.ndarray:
+        """The reference position, ``start + r``."""
+        return self.r + self.start
 
     @property
     def n_tasks(self) -> int:
@@ -30,5 +38,8 @@ class ReferenceSignal:
 @runtime_checkable
 class Reference(Protocol):
     """Anything that produces a :class:`ReferenceSignal` for a sample time."""
+
+    #: The position where the loop rests before the first task [m].
+    start: float
 
     def sample(self, sample_time: float) -> ReferenceSignal: ...

@@ -41,7 +41,7 @@ class PointToPointSequence:
     def sample(self, sample_time: float) -> ReferenceSignal:
         pieces = []
         starts = [0]
-        position = self.start
+        position = 0.0  # relative to start (ReferenceSignal)
         for distance, move in self.task_moves():
             profile = fourth_order_profile(distance, move.limits, sample_time)
             n = round(profile.duration / sample_time) + round(move.dwell / sample_time)
@@ -50,4 +50,5 @@ class PointToPointSequence:
             pieces.append(position + profile.evaluate(t)[0])
             position += distance
             starts.append(starts[-1] + n)
-        return ReferenceSignal(np.concatenate(pieces), np.asarray(starts, dtype=np.int64))
+        return ReferenceSignal(np.concatenate(pieces), np.asarray(starts, dtype=np.int64),
+                               float(self.start))  # fmt: skip

@@ -8,9 +8,17 @@ total duration ``8 t1 + 4 t2 + 2 t3 + t4``.  With the peak values
     j = s t1,   a = j (t1 + t2),   v = a (2 t1 + t2 + t3),   x = v (4 t1 + 2 t2 + t3 + t4)
 
 each duration is the largest one that respects every bound, found in the order t1, t2, t3, t4.
-For discrete time every duration is rounded up to a whole number of samples and the snap is
-recomputed from ``x`` so that the distance is reached exactly; because every factor above grows
-with rounding, the recomputed jerk, acceleration and velocity stay within their bounds.
+
+For discrete time the move must last a whole number of samples.  When every phase already
+does (to 1e-9 of a sample) it is kept as it is; otherwise the whole profile is stretched in
+time by ``c = ceil(T / Ts) Ts / T`` (``T`` the continuous duration), which keeps the distance
+and divides the peak velocity, acceleration, jerk and snap by ``c, c^2, c^3, c^4``: the move
+ends within one sample of the continuous optimum with every limit kept.  The limits hold for
+the finite differences of the sampled position too: the k-th backward difference over
+``Ts^k`` is the k-th derivative averaged by a non-negative B-spline kernel of unit mass, so it
+never exceeds the derivative's peak.  (Rounding every phase up on its own instead, as
+Lambrechts et al. do for piecewise-constant discrete snap, can cost up to 15 samples: eight
+``t1`` phases when ``t1 < Ts``.)
 """
 
 from __future__ import annotations
@@ -139,8 +147,8 @@ def fourth_order_profile(
 ) -> FourthOrderProfile:
     """The time-optimal profile for ``distance`` within ``limits``.
 
-    With ``sample_time`` every phase lasts a whole number of samples (rounded up) and the snap
-    is lowered so that ``distance`` is met exactly (Lambrechts et al., discrete-time rounding).
+    With ``sample_time`` the move lasts a whole number of samples, within one sample of the
+    continuous optimum, with the distance met exactly and every limit kept (module docstring).
     """
     x = abs(float(distance))
     if x == 0.0:
@@ -148,10 +156,13 @@ def fourth_order_profile(
     t1, t2, t3, t4 = _continuous_timing(x, limits)
     snap = limits.snap
     if sample_time is not None:
-        # round up; 1e-9 guards values that are whole numbers of samples up to round-off
-        t1, t2, t3, t4 = (
-            math.ceil(ti / sample_time - 1e-9) * sample_time for ti in (t1, t2, t3, t4)
-        )
-        t1 = max(t1, sample_time)
+        samples = [ti / sample_time for ti in (t1, t2, t3, t4)]
+        if all(abs(n - round(n)) < 1e-9 for n in samples) and round(samples[0]) >= 1:
+            # whole samples already (up to round-off): snap them there
+            t1, t2, t3, t4 = (round(n) * sample_time for n in samples)
+        else:  # stretch the whole profile in time to the next whole number of samples
+            total = 8 * t1 + 4 * t2 + 2 * t3 + t4
+            stretch = math.ceil(total / sample_time - 1e-9) * sample_time / total
+            t1, t2, t3, t4 = (ti * stretch for ti in (t1, t2, t3, t4))
         snap = x / (t1 * (t1 + t2) * (2 * t1 + t2 + t3) * (4 * t1 + 2 * t2 + t3 + t4))
     return FourthOrderProfile(float(distance), t1, t2, t3, t4, snap)

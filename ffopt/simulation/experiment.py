@@ -111,6 +111,16 @@ def input_problems(experiment: Experiment) -> list[tuple[tuple, str]]:
     taps = max(np.asarray(b.coefficients(experiment.sample_time)).size for b in experiment.basis)
     problems += [(("estimator", *path), message)
                  for path, message in experiment.estimator.problems(taps)]  # fmt: skip
+    # the loop runs relative to reference.start, which is exact when resting there takes no
+    # input (an integrator, A(1) = 0) and r_s rests there too (C_r(1) = 1)
+    start = float(experiment.reference.start)
+    integrator = abs(float(np.sum(plant.den))) <= 1e-12 * float(np.sum(np.abs(plant.den)))
+    if start != 0.0 and not integrator:
+        message = "must be 0 for a plant without an integrator (A(1) != 0): resting at "
+        problems.append((("reference", "start"), message + "another position needs an input"))
+    elif start != 0.0 and abs(float(np.sum(shaper)) - 1.0) > 1e-12:
+        message = "must be 0 unless the shaper has unit DC gain (coefficients summing to 1): "
+        problems.append((("reference", "start"), message + "r_s would not rest at start"))
     if experiment.estimator.estimates and shaper[0] != 0.0:
         message = "the first coefficient must be 0 when estimating, since ubar(k) = B(q) u(k)"
         problems.append((("feedforward", "shaper"), message + " may use past inputs only"))

@@ -106,6 +106,9 @@ def simulate(loop: PreparedLoop, noise: np.ndarray | None = None) -> RunResult:
     out = run_lanes(loop, noise[:, None], 1.0, record=True)
     h = out.history
     sig = {name: a[h:, 0] for name, a in out.signals._asdict().items()}
+    start = loop.reference.start  # simulated relative to the rest position: add it back
+    for name in ("y0", "y_m"):
+        sig[name] = sig[name] + start
     records = exp.estimator.records
     traces = {name: a[:, 0] if name in records else None
               for name, a in out.traces._asdict().items() if name != "theta"}  # fmt: skip
@@ -120,8 +123,8 @@ def simulate(loop: PreparedLoop, noise: np.ndarray | None = None) -> RunResult:
     return RunResult(
         loop=loop,
         t=np.arange(n) * exp.sample_time,
-        r=loop.reference.r,
-        r_shaped=loop.r_shaped,
+        r=loop.reference.absolute,
+        r_shaped=loop.r_shaped + start,  # the shaper has unit DC gain when start != 0
         u=sig["u"],
         u_ff=sig["u_ff"],
         u_fb=sig["u_fb"],
