@@ -107,7 +107,10 @@ def _zoh(num: np.ndarray, den: np.ndarray, sample_time: float) -> tuple[np.ndarr
     # den = det(zI - Ad); num from the Markov parameters h[0] = D, h[k] = C Ad^(k-1) Bd as
     # num[k] = sum_j den[j] h[k-j].  Unlike poly(A - B C) + (D - 1) poly(A) this does not
     # cancel O(1) terms to get coefficients of O(Ts^2).
-    den_z = np.real(np.poly(ad))
+    # den = prod (1 - e^{p_i Ts} q^-1) from the continuous poles: the eigenvalues of Ad (a
+    # matrix exponential of a companion matrix) lose ~7 digits of 1 - e^{p Ts} for slow poles,
+    # which the low-frequency response divides by
+    den_z = np.real(np.poly(np.exp(np.roots(den) * sample_time)))
     h = np.empty(n + 1)
     h[0] = d
     x = bd.copy()

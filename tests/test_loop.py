@@ -161,11 +161,18 @@ def test_noise_free_batch_is_exact_after_the_first_task():
 
 
 def test_noise_biases_the_estimate_towards_zero():
-    # paper Section IV.C: with sigma_v^2 = 1e-13 the estimate does not converge to theta0
+    # paper Section IV.C: with sigma_v^2 = 1e-13 the estimate does not converge to theta0 but
+    # to a value biased towards zero.  Expected: the errors-in-variables estimate of
+    # docs/theory.md §3, 1 - 6 sigma^2 N / (Ts^4 sum phi0^2) relative, with phi0 from the
+    # noise-free run (the closed-loop correction is small here); an estimator stuck at
+    # theta_init = 0, or one ignoring the noise, fails it
+    clean = simulate(prepare(paper_experiment()))
     res = simulate(prepare(paper_experiment("noise.variance=1e-13")))
-    final = res.tasks.theta[-1, 0]
-    assert final < 2.0 * (1 - 0.02)
-    assert np.all(res.tasks.theta[:, 0] < 2.0)
+    n = res.t.size
+    attenuation = 1 - 6 * 1e-13 * n / (1e-3**4 * np.sum(clean.phi[:, 0] ** 2))
+    assert attenuation == pytest.approx(0.93, abs=0.01)
+    np.testing.assert_allclose(res.tasks.theta[-1, 0], 2.0 * attenuation, rtol=0.01)
+    assert np.all(res.tasks.theta[1:, 0] > 1.5)  # it learned: far from theta_init = 0
 
 
 def test_online_initial_window_starts_from_the_window_least_squares():
@@ -181,15 +188,35 @@ def test_online_initial_window_starts_from_the_window_least_squares():
     )
 
 
+def _regressors_from_signals(loop, res):
+    """phi = Psi(q) y_m and ubar = B(q) u built here from the measured output and the input
+    (not the kernel's own traces: a regressor built from y0 would fail against these)."""
+    g, shaper = loop.feedforward.basis, loop.feedforward.shaper
+    phi = np.stack([np.convolve(res.y_m, row)[: res.y_m.size] for row in g], axis=1)
+    ubar = np.convolve(res.u, shaper)[: res.u.size]
+    return phi, ubar
+
+
+def _assert_same_regressors(loop, res, phi):
+    """The kernel's phi equals ours up to the rounding of the filter sums: 8 eps sum_i
+    |g_i y_m(k - i)| (differences of nearly equal positions cancel many digits)."""
+    g = loop.feedforward.basis
+    bound = np.stack([np.convolve(np.abs(res.y_m), np.abs(row))[: res.y_m.size] for row in g],
+                     axis=1) * 8 * np.finfo(float).eps  # fmt: skip
+    assert np.all(np.abs(res.phi - phi) <= bound + 1e-300)
+
+
 def test_online_rls_in_loop_equals_recursive_oracle_on_the_recorded_data():
-    res = simulate(prepare(paper_experiment("noise.variance=1e-13")))
-    # replay the recorded phi, ubar through the plain function: same theta to 1e-12
+    loop = prepare(paper_experiment("noise.variance=1e-13"))
+    res = simulate(loop)
     from ffopt.estimators import rls_update
 
+    phi, ubar = _regressors_from_signals(loop, res)
+    _assert_same_regressors(loop, res, phi)
     theta, P = np.zeros(1), 1e3 * np.eye(1)
-    for k in range(0, res.phi.shape[0]):
-        theta, P = rls_update(theta, P, res.phi[k], res.ubar[k])
-    np.testing.assert_allclose(theta, res.theta[-1], rtol=1e-12)
+    for k in range(phi.shape[0]):
+        theta, P = rls_update(theta, P, phi[k], ubar[k])
+    np.testing.assert_allclose(theta, res.theta[-1], rtol=1e-9)
 
 
 def test_batch_singular_task_keeps_previous_estimate():
@@ -208,6 +235,28 @@ def test_forgetting_converges_and_bounds_the_covariance():
     res = simulate(prepare(exp))
     np.testing.assert_allclose(res.tasks.theta[:, 0], 2.0, rtol=1e-6)
     assert np.all(res.covariance_diagonal <= 1e3 * (1 + 1e-12))
+
+
+def test_forgetting_acts_in_the_loop():
+    # with noise, lambda < 1 weights recent samples: P stays larger and the estimate moves
+    # more; checked against the exponentially weighted LS oracle on regressors built here
+    # (a kernel ignoring lambda would equal the lambda = 1 run and fail both)
+    lam = 0.995
+    one = simulate(prepare(paper_experiment("noise.variance=1e-13", "tasks=2")))
+    loop = prepare(paper_experiment("noise.variance=1e-13", "tasks=2",
+                                    f"estimator.forgetting={lam}"))  # fmt: skip
+    res = simulate(loop)
+    assert res.covariance_diagonal[-1, 0] > 10 * one.covariance_diagonal[-1, 0]
+    phi, ubar = _regressors_from_signals(loop, res)
+    # EWLS with prior: theta_k solves (lam^k / p0 + sum lam^(k-i) phi_i^2) theta =
+    # lam^k theta_init / p0 + sum lam^(k-i) phi_i ubar_i, while trace(P) stays below its bound
+    k = 300  # inside the first move, where P is far below its bound (inflation applies)
+    assert np.all(res.covariance_diagonal[: k + 1, 0] * (1 / lam) <= 1e3)
+    w = lam ** np.arange(k, -1, -1)
+    oracle = np.sum(w * phi[: k + 1, 0] * ubar[: k + 1]) / (
+        lam ** (k + 1) / 1e3 + np.sum(w * phi[: k + 1, 0] ** 2)
+    )
+    assert res.theta[k, 0] == pytest.approx(oracle, rel=1e-9)
 
 
 def test_divergence_is_reported_with_sample_index():
@@ -241,6 +290,8 @@ def test_kernel_rls_equals_plain_function_replayed_on_its_data(overrides):
     p0, lam, limit, _ = loop.experiment.estimator.settings(loop.n_params)
     theta, P = loop.feedforward.theta_init.copy(), p0
     replay = np.empty_like(res.theta)
+    phi, _ = _regressors_from_signals(loop, res)  # from y_m, not the kernel's traces
+    _assert_same_regressors(loop, res, phi)
     for k in range(res.phi.shape[0]):
         theta, P = rls_update(theta, P, res.phi[k], res.ubar[k], lam, limit)
         replay[k] = theta

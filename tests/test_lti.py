@@ -151,3 +151,46 @@ def test_pid_on_a_mass_has_the_phase_margin_python_control_gives():
     assert m.closed_loop_stable
     # reference: ct.stability_margins on the same discrete loop gives 47.3302 deg
     assert m.phase_margin_deg == pytest.approx(47.3302, abs=1e-3)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    integrators=st.integers(0, 2),
+    resonance=st.tuples(st.floats(5.0, 500.0), st.floats(1e-3, 0.5)),
+    real=st.lists(st.floats(0.1, 100.0), min_size=0, max_size=2),
+    gain=st.floats(0.1, 10.0),
+    ts=st.sampled_from([1e-3, 1e-2]),
+)
+def test_zoh_with_integrators_and_resonances_matches_scipy(integrators, resonance, real, gain,
+                                                           ts):  # fmt: skip
+    # plants as ffopt meets them: rigid-body integrators, a lightly damped mode, real poles;
+    # reference: scipy.signal.cont2discrete (ZOH) on the state-space form, its frequency
+    # response C (zI - Ad)^-1 Bd evaluated by a linear solve (scipy's transfer-function
+    # numerator cancels ~4 digits with two integrators and a mode near z = 1)
+    omega, zeta = resonance
+    mode = np.polymul([1.0, 2 * zeta * omega, omega**2], [1.0] + [0.0] * integrators)
+    den = np.polymul(np.poly(-np.asarray(real)) if real else [1.0], mode)
+    num = np.array([gain * omega**2])
+    ours = continuous_to_discrete(num, den, ts, "zoh")
+    A, B, C, D = signal.tf2ss(num, den)
+    Ad, Bd, Cd, Dd, _ = signal.cont2discrete((A, B, C, D), ts, method="zoh")
+    # up to 0.3 Nyquist: towards Nyquist |G| falls by many decades onto the sampling zeros and
+    # every method (this one, scipy's, partial fractions) keeps only ~5 digits there
+    w = np.geomspace(1e-3, 0.3, 30) * np.pi / ts
+    eye = np.eye(Ad.shape[0])
+    theirs = np.array([(Cd @ np.linalg.solve(np.exp(1j * wk * ts) * eye - Ad, Bd))[0, 0]
+                       + Dd[0, 0] for wk in w])  # fmt: skip
+    mine = ours.frequency_response(w)
+    # a coefficient list in q^-1 holds G only to its conditioning: each coefficient's rounding
+    # moves den(z) by eps |den_i| (large near z = 1, the slow poles) and num(z) by eps |num_i|
+    # (large near z = -1, the sampling zeros): allow 256 eps of both
+    zinv = np.exp(-1j * w * ts)
+    den_value = np.abs(np.polyval(ours.den[::-1], zinv))
+    num_value = np.abs(np.polyval(ours.num[::-1], zinv))
+    eps = np.finfo(float).eps
+    tolerance = 256 * eps * (np.sum(np.abs(ours.den)) / den_value
+                             + np.sum(np.abs(ours.num)) / num_value)  # fmt: skip
+    # plus 1e-9 of the peak response (|G| falls by ~9 decades over this range)
+    error = np.abs(mine - theirs)
+    assert np.all(error <= tolerance * np.abs(theirs) + 1e-9 * np.max(np.abs(theirs)))
+    assert ours.num[0] == 0.0  # strictly proper, as the loop needs

@@ -53,12 +53,22 @@ def test_monte_carlo_mean_agrees_with_theory_where_bias_is_visible(tmp_path, loo
     assert np.all(stats.count == 400)
 
 
-def test_theory_is_theta0_without_noise_and_bias_grows_with_noise():
-    loop = prepare(build_experiment(load_config(PAPER, ["estimator.mode=batch", "tasks=3"])))
+def test_theory_is_theta0_without_noise_and_tends_to_errors_in_variables_at_low_noise():
+    # reference: the errors-in-variables closed form of docs/theory.md §3,
+    # theta0 sum phi0^2 / (sum phi0^2 + 6 N sigma^2 / Ts^4), phi0 from the noise-free run of
+    # the task; the closed-loop terms add to the bias, relatively more as the noise grows
+    from ffopt.simulation import simulate
+
+    cfg = load_config(PAPER, ["estimator.mode=batch", "tasks=3", "feedforward.theta_init=[2.0]"])
+    loop = prepare(build_experiment(cfg))
     np.testing.assert_allclose(predict_batch_ls(loop, 0.0).theta, 2.0, rtol=1e-10)
-    levels = [1e-15, 1e-14, 1e-13, 1e-12]
-    bias = [2.0 - predict_batch_ls(loop, v).theta[-1, 0] for v in levels]
-    assert all(b > 0 for b in bias) and np.all(np.diff(bias) > 0)
+    clean = simulate(loop)
+    task = clean.task_index == 2
+    energy, n = np.sum(clean.phi[task, 0] ** 2), int(task.sum())
+    for level, closeness in ((1e-15, 0.002), (1e-14, 0.01), (1e-13, 0.06), (1e-12, 0.12)):
+        eiv = 2.0 * energy / (energy + 6 * n * level / 1e-3**4)
+        ratio = (predict_batch_ls(loop, level).theta[-1, 0] - 2.0) / (eiv - 2.0)
+        assert 1.0 <= ratio < 1.0 + closeness, (level, ratio)
 
 
 def test_open_loop_theory_matches_the_errors_in_variables_closed_form():
