@@ -338,7 +338,8 @@ def test_a_diverging_lane_does_not_stop_the_others():
 
 def test_lanes_whose_initial_windows_close_at_different_samples_stay_independent():
     # lane 0 is noisy (Phi^T Phi non-singular from the first sample), lane 1 noise-free (its
-    # window stays open until the move starts): lane 0 runs the one-lane RLS path meanwhile
+    # window stays open until the move starts): meanwhile lane 0 updates (active = 1.0) while
+    # lane 1 is masked (active = 0.0) in the same RLS step
     from ffopt.simulation.run import run_lanes
 
     loop = prepare(paper_experiment("estimator.initial_window=1", "tasks=2"))
