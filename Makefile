@@ -30,7 +30,8 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_sweep.py
 
 # The paper's Figs. 4 and 5 and its bias claim, and the cure by instrumental variables: four runs,
-# three sweeps (batch LS, online RLS, batch IV), one report.
+# three sweeps (batch LS, online RLS, batch IV), one report; then a flexible plant (eq. 36) with
+# a basis that does not span it: two runs, a sweep, a report in runs/paper/flexible/.
 # Regenerates runs/paper/ (its previous contents are replaced: --force).
 PAPER_DIR := runs/paper
 SWEEP_LEVELS := 1e-15:1e-12:7
@@ -50,6 +51,14 @@ paper: $(STAMP)
 	$(BIN)/ffopt report $(PAPER_DIR)/online-noise-free.h5 $(PAPER_DIR)/online-noisy.h5 \
 	    $(PAPER_DIR)/batch-noisy.h5 $(PAPER_DIR)/online-iv-noisy.h5 $(PAPER_DIR)/sweep-batch.h5 \
 	    $(PAPER_DIR)/sweep-online.h5 $(PAPER_DIR)/sweep-batch-iv.h5 --out $(PAPER_DIR) --force
+	$(BIN)/ffopt run configs/flexible.yaml -q --force -o $(PAPER_DIR)/flexible.h5
+	$(BIN)/ffopt run configs/flexible.yaml -q --force -o $(PAPER_DIR)/flexible-acceleration.h5 \
+	    --set name=flexible-acceleration --set 'feedforward.basis=[acceleration]' \
+	    --set 'feedforward.theta_init=[0.0]'
+	$(BIN)/ffopt sweep noise configs/flexible.yaml --levels $(SWEEP_LEVELS) --realizations 200 \
+	    -q --force -o $(PAPER_DIR)/sweep-flexible.h5 --set name=sweep-flexible
+	$(BIN)/ffopt report $(PAPER_DIR)/flexible.h5 $(PAPER_DIR)/sweep-flexible.h5 \
+	    --out $(PAPER_DIR)/flexible --force
 
 clean-cache:
 	find ffopt benchmarks -name '*.nbi' -delete -o -name '*.nbc' -delete

@@ -14,14 +14,12 @@ from datetime import datetime
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import typer
 from rich.console import Console
 from rich.table import Table
 
 from ffopt import __version__
 from ffopt.errors import FfoptError, RunFailure
-from ffopt.result_tables import format_values
 
 app = typer.Typer(
     add_completion=False,
@@ -87,13 +85,15 @@ def print_loop_summary(loop) -> None:
             f"gain margin {m.gain_margin_db:.1f} dB, closed loop stable "
             f"(max |pole| {m.max_pole_magnitude:.6f})"
         )
-    tt = loop.feedforward.theta_true
-    if tt is None:
+    ff = loop.feedforward
+    if ff.theta_projection is None:
         console.print("theta0: undefined (the shaper is not a multiple of the plant numerator)")
-    elif not tt.exact:
+    elif ff.theta_true is None:
+        proj = ff.theta_projection
         console.print(
-            f"theta0: the plant denominator is not in the span of the basis; least-squares "
-            f"projection {format_values(tt.theta)} (relative residual {tt.relative_residual:.2e})"
+            "theta0: none, the basis does not span the plant denominator (relative residual "
+            f"{proj.relative_residual:.2e}); biases are measured against the noise-free "
+            "estimate of the same experiment"
         )
 
 
@@ -112,12 +112,12 @@ def print_table(data) -> None:
 def print_task_table(result) -> None:
     from ffopt.result_tables import task_table
 
-    tt = result.loop.feedforward.theta_true
     t = result.tasks
     label = result.loop.experiment.estimator.label
-    truth = None if tt is None else tt.theta
-    print_table(task_table(f"per task: {label}", t.theta, truth, t.rms_error, t.max_error,
-                           t.flags))  # fmt: skip
+    reference, name = result.bias_reference
+    name = "theta (noise-free)" if name == "noise-free" else name
+    print_table(task_table(f"per task: {label}", t.theta, reference, t.rms_error, t.max_error,
+                           t.flags, name))  # fmt: skip
 
 
 @app.command()
@@ -183,8 +183,10 @@ def print_sweep_tables(outcome) -> None:
     from ffopt.result_tables import level_table
 
     stats, plan, loop = outcome.statistics, outcome.plan, outcome.loop
-    tt = loop.feedforward.theta_true
-    truth = tt.theta if tt is not None else np.full(loop.n_params, np.nan)
+    truth = outcome.reference
+    if outcome.reference_name != "theta0":
+        console.print("biases are against the noise-free estimate of each task (the basis "
+                      "does not span the plant: no theta0)")  # fmt: skip
     for i, level in enumerate(plan.levels):
         title = (f"noise variance {level:.3g}: {int(stats.count[i])} realizations, "
                  f"{loop.experiment.estimator.label}")  # fmt: skip

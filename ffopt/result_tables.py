@@ -36,18 +36,21 @@ def relative_bias(values: np.ndarray, truth: np.ndarray) -> np.ndarray:
         return np.where(truth != 0.0, values / np.where(truth != 0.0, truth, 1.0) - 1.0, np.nan)
 
 
-def task_table(title: str, theta: np.ndarray, theta_true: np.ndarray | None,
-               rms_error: np.ndarray, max_error: np.ndarray,
-               flags: np.ndarray | None = None) -> TableData:  # fmt: skip
-    """Per task: theta (n_tasks, n_a), theta0, relative bias, RMS and max positioning error."""
+def task_table(title: str, theta: np.ndarray, reference: np.ndarray | None,
+               rms_error: np.ndarray, max_error: np.ndarray, flags: np.ndarray | None = None,
+               reference_name: str = "theta0") -> TableData:  # fmt: skip
+    """Per task: theta (n_tasks, n_a), the reference for the bias ((n_a,) theta0, or per task
+    (n_tasks, n_a), e.g. the noise-free estimate), relative bias, RMS and max error."""
     rows, notes = [], []
+    if reference is not None:
+        reference = np.broadcast_to(reference, theta.shape)
     for j in range(theta.shape[0]):
         bias = (
-            ", ".join(bias_text(v, t) for v, t in zip(theta[j], theta_true, strict=True))
-            if theta_true is not None
+            ", ".join(bias_text(v, t) for v, t in zip(theta[j], reference[j], strict=True))
+            if reference is not None
             else "-"
         )
-        truth = format_values(theta_true) if theta_true is not None else "-"
+        truth = format_values(reference[j]) if reference is not None else "-"
         rows.append([str(j + 1), format_values(theta[j]), truth, bias, f"{rms_error[j]:.3e}",
                      f"{max_error[j]:.3e}"])  # fmt: skip
         flag = 0 if flags is None else int(flags[j])
@@ -56,7 +59,8 @@ def task_table(title: str, theta: np.ndarray, theta_true: np.ndarray | None,
                          "(no excitation): previous estimate kept")  # fmt: skip
         if flag & 2:
             notes.append(f"task {j + 1}: the initial window is still open (no excitation yet)")
-    columns = ["task", "theta", "theta0", "relative bias", "RMS error [m]", "max error [m]"]
+    columns = ["task", "theta", reference_name, "relative bias", "RMS error [m]",
+               "max error [m]"]  # fmt: skip
     return TableData(title, columns, rows, tuple(notes))
 
 
@@ -81,30 +85,32 @@ STAT_COLUMNS = ["MC mean ± 99.7 %", "theory", "MC bias", "theory bias", "MC sd"
 
 
 def level_table(title: str, mean: np.ndarray, mean_interval: np.ndarray, theory: np.ndarray,
-                theta_true: np.ndarray, rms_error: np.ndarray, names: list[str],
+                reference: np.ndarray, rms_error: np.ndarray, names: list[str],
                 std: np.ndarray, theory_std: np.ndarray) -> TableData:  # fmt: skip
-    """One noise level, a row per task (and parameter): arrays (n_tasks, n_a[, 2])."""
+    """One noise level, a row per task (and parameter): arrays (n_tasks, n_a[, 2]); biases
+    against ``reference`` (n_tasks, n_a): theta0, or the noise-free estimate."""
     many = len(names) > 1
     rows = []
     for j in range(mean.shape[0]):
         for p, name in enumerate(names):
             cells = _statistic_cells(mean[j, p], mean_interval[j, p], theory[j, p],
-                                     theta_true[p], rms_error[j], std[j, p],
+                                     reference[j, p], rms_error[j], std[j, p],
                                      theory_std[j, p])  # fmt: skip
             rows.append([str(j + 1) if p == 0 else "", *([name] if many else []), *cells])
     return TableData(title, ["task", *(["parameter"] if many else []), *STAT_COLUMNS], rows)
 
 
 def sweep_table(title: str, levels: np.ndarray, count: np.ndarray, mean: np.ndarray,
-                mean_interval: np.ndarray, theory: np.ndarray, theta_true: np.ndarray,
+                mean_interval: np.ndarray, theory: np.ndarray, reference: np.ndarray,
                 rms_error: np.ndarray, std: np.ndarray,
                 theory_std: np.ndarray) -> TableData:  # fmt: skip
-    """One task, a row per noise level (and parameter): arrays (L, n_a[, 2]) and (L,)."""
+    """One task, a row per noise level (and parameter): arrays (L, n_a[, 2]) and (L,); biases
+    against ``reference`` (n_a,)."""
     rows = []
     for i, level in enumerate(levels):
         for p in range(mean.shape[1]):
             cells = _statistic_cells(mean[i, p], mean_interval[i, p], theory[i, p],
-                                     theta_true[p], rms_error[i], std[i, p],
+                                     reference[p], rms_error[i], std[i, p],
                                      theory_std[i, p])  # fmt: skip
             first = p == 0
             rows.append([f"{level:.3g}" if first else "", str(int(count[i])) if first else "",

@@ -85,8 +85,10 @@ def _write_model(group: h5py.Group, loop) -> None:
     group.attrs["open_loop"] = loop.open_loop
     if ff.theta_true is not None:
         group["theta_true"] = ff.theta_true.theta
-        group.attrs["theta_true_exact"] = ff.theta_true.exact
-        group.attrs["theta_true_relative_residual"] = ff.theta_true.relative_residual
+    if ff.theta_projection is not None:  # never called theta0 when the basis does not span A
+        group["theta_projection"] = ff.theta_projection.theta
+        group.attrs["basis_spans_plant"] = ff.theta_projection.exact
+        group.attrs["projection_relative_residual"] = ff.theta_projection.relative_residual
     if loop.margins is not None:
         m = loop.margins
         for name in (
@@ -125,6 +127,8 @@ def write_run(path: Path, result: RunResult, config_yaml: str, force: bool = Fal
         tasks["rms_error"] = result.tasks.rms_error
         tasks["max_error"] = result.tasks.max_error
         tasks["flags"] = result.tasks.flags
+        if result.theta_noise_free is not None:
+            tasks["theta_noise_free"] = result.theta_noise_free
         tasks["start"] = result.loop.reference.task_starts[:-1]
 
 

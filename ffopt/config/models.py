@@ -25,6 +25,8 @@ from ffopt.simulation.experiment import PLANT_NUMERATOR, Experiment
 from ffopt.systems import (
     ContinuousTransferFunction,
     DiscreteTransferFunction,
+    FlexibleMode,
+    FlexiblePlant,
     NoFeedback,
     RigidBodyMass,
 )
@@ -94,6 +96,40 @@ class MassPlantConfig(_Model):
         return RigidBodyMass(self.mass)
 
 
+class ModeConfig(_Model):
+    """One flexible mode of eq. (36): ``(gain + velocity_gain s) / (s^2 + 2 zeta w s + w^2)``."""
+
+    frequency: PositiveFloat = Field(description="undamped natural frequency [Hz]")
+    damping: Annotated[float, Field(ge=0, allow_inf_nan=False)] = Field(
+        description="damping ratio zeta (>= 0)"
+    )
+    gain: FiniteFloat = Field(description="modal gain [m/(N s^2)], e.g. 1/m of the mode")
+    velocity_gain: FiniteFloat = Field(0.0, description="gain of the s term [m/(N s)]")
+
+    def to_core(self) -> FlexibleMode:
+        return FlexibleMode(self.frequency, self.damping, self.gain, self.velocity_gain)
+
+
+class FlexiblePlantConfig(_Model):
+    """A rigid body plus flexible modes, eq. (36), sampled ZOH-exactly."""
+
+    kind: Literal["flexible"]
+    mass: PositiveFloat = Field(description="rigid-body mass m [kg]")
+    modes: list[ModeConfig] = Field(min_length=1)
+
+    def nyquist_problems(self, sample_time: float) -> Problems:
+        nyquist = 0.5 / sample_time
+        return [
+            (("modes", i, "frequency"), f"{m.frequency:g} Hz is not below the Nyquist frequency "
+             f"{nyquist:g} Hz of sample_time {sample_time:g} s: the mode cannot be sampled")
+            for i, m in enumerate(self.modes)
+            if m.frequency >= nyquist
+        ]  # fmt: skip
+
+    def to_core(self) -> FlexiblePlant:
+        return FlexiblePlant(self.mass, tuple(m.to_core() for m in self.modes))
+
+
 class TransferFunctionPlantConfig(_Continuous):
     """Continuous ``num(s)/den(s)``, descending powers of s, sampled by ZOH."""
 
@@ -141,7 +177,7 @@ class NoFeedbackConfig(_Model):
 
 
 PlantConfig = Annotated[
-    MassPlantConfig | TransferFunctionPlantConfig | DiscretePlantConfig,
+    MassPlantConfig | FlexiblePlantConfig | TransferFunctionPlantConfig | DiscretePlantConfig,
     Field(discriminator="kind"),
 ]
 FeedbackConfig = Annotated[
@@ -399,11 +435,14 @@ class Config(_Model):
     estimator: EstimatorConfig
 
     def problems(self) -> Problems:
-        return [
+        out = [
             ((key, *path), message)
             for key in ("plant", "feedback", "feedforward", "reference", "estimator")
             for path, message in getattr(self, key).problems()
         ]
+        if isinstance(self.plant, FlexiblePlantConfig):
+            out += [(("plant", *p), m) for p, m in self.plant.nyquist_problems(self.sample_time)]
+        return out
 
     def to_core(self) -> Experiment:
         ff = self.feedforward

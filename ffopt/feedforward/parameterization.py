@@ -61,4 +61,10 @@ class FeedforwardDesign:
     basis: np.ndarray  # (n_a, L) rows psi_i, eq. (40)
     basis_names: tuple[str, ...]
     theta_init: np.ndarray  # (n_a,)
-    theta_true: TrueParameter | None  # None when the shaper is not the plant numerator
+    #: theta0, where the basis spans the plant denominator (else None: no true parameter)
+    theta_true: TrueParameter | None
+    #: the least-squares fit of the basis to A's coefficients (None without a plant shaper);
+    #: equal to theta0 where that exists, otherwise only a coefficient-space projection
+    theta_projection: TrueParameter | None = None
+    #: ``a``: A normalised to the shaper (``ubar = a(q) y0`` exactly), None when unknown
+    denominator: np.ndarray | None = None

@@ -28,7 +28,8 @@ class RunData:
     u_ff: np.ndarray
     u_fb: np.ndarray
     theta: np.ndarray  # (N, n_a)
-    theta_true: np.ndarray | None
+    theta_true: np.ndarray | None  # theta0, only where the basis spans the plant
+    theta_noise_free: np.ndarray | None  # (n_tasks, n_a), where there is no theta0
     task_start_times: np.ndarray
     tasks: dict[str, np.ndarray]
     interval: np.ndarray | None  # (N, n_a, 2): 99.7 % band from the RLS covariance
@@ -41,6 +42,14 @@ class RunData:
     @property
     def method(self) -> str:
         return method_label(self.config)
+
+    @property
+    def reference(self) -> tuple[np.ndarray | None, str]:
+        """The bias reference per task (n_tasks, n_a) and the name of its column."""
+        n_tasks = self.tasks["theta"].shape
+        if self.theta_true is not None:
+            return np.broadcast_to(self.theta_true, n_tasks), "theta0"
+        return self.theta_noise_free, "theta (noise-free)"
 
     @property
     def noise_variance(self) -> float:
@@ -60,7 +69,8 @@ class SweepData:
     theory: np.ndarray
     theory_std: np.ndarray  # (L, n_tasks, n_a), NaN where no prediction applies
     std: np.ndarray  # (L, n_tasks, n_a) Monte Carlo standard deviation
-    theta_true: np.ndarray
+    reference: np.ndarray  # (n_tasks, n_a): theta0, or the noise-free estimate of each task
+    reference_label: str  # "θ0 (true)" or "noise-free estimate"
     rms_error_mean: np.ndarray  # (L, n_tasks)
     count: np.ndarray
     basis_names: list[str]
@@ -112,7 +122,7 @@ def _theory_curve(text: str, source: str, levels: np.ndarray, points: int = 25):
     if experiment.estimator.mode != "batch":
         return None
     loop = prepare(experiment)
-    if loop.feedforward.theta_true is None:
+    if loop.feedforward.denominator is None:
         return None
     grid = np.geomspace(positive.min(), positive.max(), points)
     return grid, np.stack([predict(loop, float(v)).theta for v in grid])
@@ -135,6 +145,16 @@ def _covariance_band(g: dict) -> np.ndarray | None:
     s2 = float(np.mean(resid[later] ** 2))
     half = Z_997 * np.sqrt(np.maximum(s2 * sig["covariance_diagonal"], 0.0))
     return np.stack([theta - half, theta + half], axis=-1)
+
+
+def _sweep_reference(s: dict) -> dict:
+    """theta0 where stored (the basis spans the plant), else the noise-free estimates."""
+    n_tasks, n_a = s["theta_mean"].shape[1:]
+    if "theta_true" in s and np.all(np.isfinite(s["theta_true"])):
+        return {"reference": np.broadcast_to(s["theta_true"], (n_tasks, n_a)),
+                "reference_label": "θ0 (true)"}  # fmt: skip
+    free = s.get("theta_noise_free", np.full((n_tasks, n_a), np.nan))
+    return {"reference": free, "reference_label": "noise-free estimate"}
 
 
 def load(path: Path) -> RunData | SweepData:
@@ -169,6 +189,7 @@ def load(path: Path) -> RunData | SweepData:
             u_fb=sig["u_fb"],
             theta=sig["theta"],
             theta_true=theta_true,
+            theta_noise_free=tasks.get("theta_noise_free"),
             task_start_times=tasks["start"] * dt,
             tasks={k: v for k, v in tasks.items() if k != "attrs"},
             # RLS only: recursive IV's P is not a covariance (not even symmetric)
@@ -188,7 +209,7 @@ def load(path: Path) -> RunData | SweepData:
         theory=s["theory"],
         theory_std=s.get("theory_std", np.full(s["theory"].shape, np.nan)),
         std=s["theta_std"],
-        theta_true=s["theta_true"],
+        **_sweep_reference(s),
         rms_error_mean=s["rms_error_mean"],
         count=s["count"],
         basis_names=names,

@@ -62,6 +62,10 @@ def parameter_figure(runs: list[RunData]) -> Figure:
             if truth is not None:
                 target.axhline(truth[p], color="k", ls="--", lw=1.0,
                                label="θ0 (true)" if target is ax else None)  # fmt: skip
+            elif runs[0].theta_noise_free is not None:  # no theta0: the noise-free estimate
+                target.axhline(runs[0].theta_noise_free[-1, p], color="k", ls=":", lw=1.0,
+                               label="noise-free estimate (last task)" if target is ax
+                               else None)  # fmt: skip
         if window is not None:
             values = np.concatenate(
                 [r.theta[(r.t >= window[0]) & (r.t <= window[1]), p] for r in runs]
@@ -144,7 +148,7 @@ def _finish(ax, ylabel: str, title: str) -> None:
 
 def _theory_lines(ax, sw: SweepData, task: int, p: int, relative: bool) -> None:
     """The theory as a dense curve (when it could be rebuilt) and at the swept levels."""
-    scale = sw.theta_true[p] if relative else 1.0
+    scale = sw.reference[task, p] if relative else 1.0
     offset = 1.0 if relative else 0.0
     if sw.theory_curve is not None:
         grid, values = sw.theory_curve
@@ -165,7 +169,8 @@ def sweep_mean_figure(sweeps: list[SweepData], task: int = -1, p: int = 0) -> Fi
         ax.errorbar(x, mean, yerr=[mean - lo, hi - mean], fmt="o", capsize=3,
                     label=f"{sw.name}: Monte Carlo mean, 99.7 %")  # fmt: skip
         _theory_lines(ax, sw, task, p, relative=False)
-    ax.axhline(sweeps[0].theta_true[p], color="k", ls="--", lw=1.0, label="θ0 (true)")
+    ax.axhline(sweeps[0].reference[task, p], color="k", ls="--", lw=1.0,
+               label=sweeps[0].reference_label)  # fmt: skip
     title = f"Estimate {_task_label(task % sweeps[0].mean.shape[1])} against noise"
     _finish(ax, _theta_label(sweeps[0].basis_names, p), title)
     return fig
@@ -175,12 +180,13 @@ def sweep_bias_figure(sweeps: list[SweepData], task: int = -1, p: int = 0) -> Fi
     """Relative bias (mean / theta0 - 1) against noise variance, Monte Carlo and theory."""
     fig, ax = _noise_axes()
     for sw in sweeps:
-        truth = sw.theta_true[p]
+        truth = sw.reference[task, p]
         ax.plot(sw.noise_variance, sw.mean[:, task, p] / truth - 1, "o",
                 label=f"{sw.name}: Monte Carlo")  # fmt: skip
         _theory_lines(ax, sw, task, p, relative=True)
     ax.axhline(0.0, color="k", ls="--", lw=1.0)
-    _finish(ax, "relative bias θ/θ0 − 1 [-]", "Relative bias of the estimate")
+    symbol = "θ0" if sweeps[0].reference_label.startswith("θ0") else "θ(noise-free)"
+    _finish(ax, f"relative bias θ/{symbol} − 1 [-]", "Relative bias of the estimate")
     return fig
 
 
@@ -196,7 +202,8 @@ def sweep_spread_figure(sweeps: list[SweepData], task: int = -1, p: int = 0) -> 
         ax.fill_between(x, sw.interval[:, task, p, 0], sw.interval[:, task, p, 1],
                         color=points.get_facecolor()[0], alpha=0.15,
                         label=f"{sw.name}: central 99.7 %")  # fmt: skip
-    ax.axhline(sweeps[0].theta_true[p], color="k", ls="--", lw=1.0, label="θ0 (true)")
+    ax.axhline(sweeps[0].reference[task, p], color="k", ls="--", lw=1.0,
+               label=sweeps[0].reference_label)  # fmt: skip
     _finish(ax, _theta_label(sweeps[0].basis_names, p), "Spread of the estimates per noise level")
     return fig
 
@@ -224,7 +231,7 @@ def method_comparison_figure(group: list[SweepData], task: int = -1, p: int = 0)
         ax.grid(alpha=0.3, which="both")
     for sw in group:
         x = sw.noise_variance
-        bias = np.abs(sw.mean[:, task, p] / sw.theta_true[p] - 1)
+        bias = np.abs(sw.mean[:, task, p] / sw.reference[task, p] - 1)
         (line,) = axes[0].plot(x, bias, "o-", label=sw.method)
         axes[1].plot(x, sw.std[:, task, p], "o-", color=line.get_color(), label=sw.method)
         if np.any(np.isfinite(sw.theory_std[:, task, p])):

@@ -11,15 +11,17 @@ from ffopt.result_tables import TableData, bias_text, sweep_table, task_table
 def run_table(run: RunData) -> TableData:
     title = f"{run.name}: {run.mode} {run.method}, noise variance {run.noise_variance:g}"
     t = run.tasks
-    return task_table(title, t["theta"], run.theta_true, t["rms_error"], t["max_error"],
-                      t.get("flags"))  # fmt: skip
+    reference, name = run.reference
+    return task_table(title, t["theta"], reference, t["rms_error"], t["max_error"],
+                      t.get("flags"), name)  # fmt: skip
 
 
 def sweep_summary(sweep: SweepData, task: int = -1) -> TableData:
     n_tasks = sweep.mean.shape[1]
     title = f"{sweep.name}: {sweep.mode} {sweep.method}, estimate after task {task % n_tasks + 1}"
     return sweep_table(title, sweep.noise_variance, sweep.count, sweep.mean[:, task],
-                       sweep.mean_interval[:, task], sweep.theory[:, task], sweep.theta_true,
+                       sweep.mean_interval[:, task], sweep.theory[:, task],
+                       sweep.reference[task],
                        sweep.rms_error_mean[:, task], sweep.std[:, task],
                        sweep.theory_std[:, task])  # fmt: skip
 
@@ -92,7 +94,7 @@ def method_comparison(group: list[SweepData], task: int = -1, p: int = 0) -> Tab
              f"{task % n_tasks + 1}")  # fmt: skip
     rows = []
     for sw in group:
-        truth = sw.theta_true[p]
+        truth = sw.reference[task, p]
         for i, level in enumerate(sw.noise_variance):
             bias = bias_text(sw.mean[i, task, p], truth)
             theory_sd = sw.theory_std[i, task, p]

@@ -144,13 +144,16 @@ def prepare(experiment: Experiment) -> PreparedLoop:
     shaper, denominator = _shaper(experiment, plant)
     basis = basis_matrix(experiment.basis, ts)
     theta_init = np.asarray(experiment.theta_init, dtype=float)
-    theta_true = None if denominator is None else true_parameter(denominator, basis)
+    projection = None if denominator is None else true_parameter(denominator, basis)
     design = FeedforwardDesign(
         shaper=shaper,
         basis=basis,
         basis_names=tuple(b.name for b in experiment.basis),
         theta_init=theta_init,
-        theta_true=theta_true,
+        # theta0 exists only where A lies in the span of the basis (Corollary 1)
+        theta_true=projection if projection is not None and projection.exact else None,
+        theta_projection=projection,
+        denominator=denominator,
     )
     reference = experiment.reference.sample(ts)
     r = reference.r

@@ -50,6 +50,19 @@ class RunResult:
     ubar: np.ndarray | None = None  # (N,) B(q) u, eq. (13)
     covariance_diagonal: np.ndarray | None = None  # (N, n_a) diag P (recursive estimators)
     instrument: np.ndarray | None = None  # (N, n_a) the instrument z (IV estimators)
+    #: (n_tasks, n_a): the per-task estimates of the same experiment without noise, where no
+    #: theta0 exists (the basis does not span the plant): the reference for the bias
+    theta_noise_free: np.ndarray | None = None
+
+    @property
+    def bias_reference(self) -> tuple[np.ndarray | None, str]:
+        """What biases are measured against, (n_tasks, n_a), and its name."""
+        tt = self.loop.feedforward.theta_true
+        if tt is not None:
+            return np.broadcast_to(tt.theta, self.tasks.theta.shape), "theta0"
+        if self.theta_noise_free is not None:
+            return self.theta_noise_free, "noise-free"
+        return None, "theta0"
 
     @property
     def error(self) -> np.ndarray:

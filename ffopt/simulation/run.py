@@ -120,6 +120,13 @@ def simulate(loop: PreparedLoop, noise: np.ndarray | None = None) -> RunResult:
         flags=out.tasks.flags[0],
     )
     failed = int(out.tasks.failed_at[0])
+    theta_noise_free = None
+    if loop.feedforward.theta_true is None:  # no theta0: the noise-free run is the reference
+        if np.any(noise):
+            clean = run_lanes(loop, np.zeros((n, 1)), 0.0)
+            theta_noise_free = clean.tasks.theta[0]
+        else:
+            theta_noise_free = tasks.theta.copy()
     return RunResult(
         loop=loop,
         t=np.arange(n) * exp.sample_time,
@@ -135,5 +142,6 @@ def simulate(loop: PreparedLoop, noise: np.ndarray | None = None) -> RunResult:
         task_index=loop.reference.task_index(),
         tasks=tasks,
         failed_at=None if failed < 0 else failed,
+        theta_noise_free=theta_noise_free,
         **traces,
     )

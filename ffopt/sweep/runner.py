@@ -12,6 +12,7 @@ from ffopt import store
 from ffopt.errors import InputError
 from ffopt.result_tables import relative_bias
 from ffopt.simulation.experiment import PreparedLoop
+from ffopt.simulation.run import run_lanes
 from ffopt.sweep.executors import run_dask, run_local
 from ffopt.sweep.plan import BIT_GENERATOR, SweepPlan
 from ffopt.sweep.statistics import LevelStatistics, level_statistics
@@ -31,9 +32,24 @@ class SweepOutcome:
     statistics: LevelStatistics
     theory: np.ndarray  # (L, n_tasks, n_a), NaN where no prediction applies
     theory_std: np.ndarray  # (L, n_tasks, n_a) first-order standard deviation, NaN likewise
+    theta_noise_free: np.ndarray  # (n_tasks, n_a) the estimates of one noise-free run
     resumed_shards: int
     computed_shards: int
     output: Path
+
+    @property
+    def reference_name(self) -> str:
+        """``theta0`` where the basis spans the plant, else ``noise-free``."""
+        return "theta0" if self.loop.feedforward.theta_true is not None else "noise-free"
+
+    @property
+    def reference(self) -> np.ndarray:
+        """What biases are measured against, (n_tasks, n_a): theta0 where it exists, else the
+        noise-free estimate of each task (the basis does not span the plant)."""
+        tt = self.loop.feedforward.theta_true
+        if tt is not None:
+            return np.broadcast_to(tt.theta, self.theta_noise_free.shape)
+        return self.theta_noise_free
 
     @property
     def diverged(self) -> list[tuple[float, int, int]]:
@@ -127,10 +143,13 @@ def run_sweep(
         failed[spec.level_index, spec.start : spec.stop] = arrays["failed_at"]
     ok = failed < 0
     stats = level_statistics(theta, rms, ok)
+    clean = run_lanes(loop, np.zeros((loop.n_samples, 1)), 0.0, inputs=prepared(plan.experiment)[1])
+    theta_noise_free = clean.tasks.theta[0]
     predictions = [predict(loop, float(v)) for v in plan.levels]
     theory = np.stack([p.theta for p in predictions])
     theory_std = np.stack([p.std for p in predictions])
-    outcome = SweepOutcome(plan, loop, theta, rms, failed, stats, theory, theory_std, resumed,
+    outcome = SweepOutcome(plan, loop, theta, rms, failed, stats, theory, theory_std,
+                           theta_noise_free, resumed,
                            len(missing), output)  # fmt: skip
     _write(outcome, force)
     store.remove_shards(folder)
@@ -139,10 +158,9 @@ def run_sweep(
 
 def _write(outcome: SweepOutcome, force: bool) -> None:
     plan, stats = outcome.plan, outcome.statistics
-    tt = outcome.loop.feedforward.theta_true
-    theta0 = tt.theta if tt is not None else np.full(outcome.loop.n_params, np.nan)
-    bias = relative_bias(stats.mean, theta0)  # NaN where theta0 is exactly zero
-    theory_bias = relative_bias(outcome.theory, theta0)
+    reference = np.asarray(outcome.reference)[None]  # theta0, or the noise-free estimates
+    bias = relative_bias(stats.mean, reference)  # NaN where the reference is exactly zero
+    theory_bias = relative_bias(outcome.theory, reference)
     datasets = {
         "noise_variance": plan.levels,
         "theta": outcome.theta,
@@ -150,7 +168,7 @@ def _write(outcome: SweepOutcome, force: bool) -> None:
         "failed_at": outcome.failed_at,
         "theory": outcome.theory,
         "theory_std": outcome.theory_std,
-        "theta_true": theta0,
+        "theta_noise_free": outcome.theta_noise_free,
         "theta_mean": stats.mean,
         "theta_std": stats.std,
         "theta_standard_error": stats.standard_error,
@@ -158,11 +176,14 @@ def _write(outcome: SweepOutcome, force: bool) -> None:
         "theta_interval": stats.interval,
         "relative_bias": bias,
         "theory_relative_bias": theory_bias,
-        "bias": stats.mean - theta0,
-        "theory_bias": outcome.theory - theta0,
+        "bias": stats.mean - reference,
+        "theory_bias": outcome.theory - reference,
         "rms_error_mean": stats.rms_error_mean,
         "count": stats.count,
     }
+    tt = outcome.loop.feedforward.theta_true
+    if tt is not None:  # theta0 only where Corollary 1 applies
+        datasets["theta_true"] = tt.theta
     attrs = {
         "config": plan.config_yaml,
         "name": plan.experiment.name,
@@ -173,5 +194,6 @@ def _write(outcome: SweepOutcome, force: bool) -> None:
         "shard_size": plan.shard_size,
         "sweep_key": plan.key,
         "diverged": len(outcome.diverged),
+        "bias_reference": outcome.reference_name,
     }
     store.write_sweep(outcome.output, attrs, datasets, outcome.loop, force=force)

@@ -135,6 +135,15 @@ def deterministic_response(
     return y_det, responses.s
 
 
+def regression_target(loop: PreparedLoop) -> tuple[np.ndarray, np.ndarray, int]:
+    """``(G, a, L)``: the basis matrix and the plant denominator ``a`` (``ubar = a(q) y0``
+    exactly, whatever the basis; docs/theory.md §3), both zero-padded to ``L`` taps."""
+    g = loop.feedforward.basis
+    a = loop.feedforward.denominator
+    taps = max(g.shape[1], a.size)
+    return np.pad(g, ((0, 0), (0, taps - g.shape[1]))), np.pad(a, (0, taps - a.size)), taps
+
+
 def predicted_estimate(
     loop: PreparedLoop,
     variance: float,
@@ -145,26 +154,35 @@ def predicted_estimate(
     """theta_bar for ``tasks`` (default all), given the parameter in use in each task.
 
     ``theta_in_use`` is (n_tasks, n_a).  Returns (n_tasks, n_a), NaN outside ``tasks``.
+    Where the basis spans the plant, ``G M_m0 a = G M_m0 G^T theta0`` (the form used since the
+    first release, kept so that those predictions stay bit for bit); otherwise ``ubar =
+    a(q) y0`` with the plant's own ``a``, and at zero noise the prediction is the noise-free
+    least-squares estimate.
     """
-    if loop.feedforward.theta_true is None:
-        raise ValueError("theta0 is undefined for this shaper; no bias prediction")
+    if loop.feedforward.denominator is None:
+        raise ValueError("the plant denominator is unknown for this shaper; no bias prediction")
     responses = responses or loop_responses(loop)
-    g = loop.feedforward.basis
-    taps = g.shape[1]
-    theta0 = loop.feedforward.theta_true.theta
+    g, a, taps = regression_target(loop)
+    tt = loop.feedforward.theta_true
     starts = loop.reference.task_starts
     y_det, s = deterministic_response(loop, theta_in_use, responses)
     # filter first (phi_det = G Y_det), then form moments: the quadratic form G (Y Y^T) G^T
     # would cancel ~9 digits for the acceleration basis at 1 ms
     phi_det = _lagged(y_det, taps) @ g.T
+    ubar_det = np.convolve(y_det, a)[: y_det.size]  # a(q) y_det
     out = np.full(theta_in_use.shape, np.nan)
     for j in tasks if tasks is not None else range(starts.size - 1):
-        block = phi_det[starts[j] : starts[j + 1]]
+        lo, hi = int(starts[j]), int(starts[j + 1])
+        block = phi_det[lo:hi]
         det = block.T @ block
-        c_ss, c_st = _noise_sums(s, taps, int(starts[j]), int(starts[j + 1]))
+        c_ss, c_st = _noise_sums(s, taps, lo, hi)
         m_mm = det + variance * (g @ c_ss @ g.T)  # G M_mm G^T
-        m_m0 = det - variance * (g @ c_st @ g.T)  # G M_m0 G^T
-        out[j] = np.linalg.solve(m_mm, m_m0 @ theta0)
+        if tt is not None:
+            m_m0 = det - variance * (g @ c_st @ g.T)  # G M_m0 G^T
+            out[j] = np.linalg.solve(m_mm, m_m0 @ tt.theta)
+        else:
+            rhs = block.T @ ubar_det[lo:hi] - variance * (g @ c_st @ a)  # G M_m0 a
+            out[j] = np.linalg.solve(m_mm, rhs)
     return out
 
 
@@ -174,7 +192,8 @@ def predict_batch_ls(loop: PreparedLoop, variance: float) -> BiasPrediction:
     from ffopt.theory.spread import least_squares_std
 
     n_tasks, n_a = loop.reference.n_tasks, loop.n_params
-    theta_true = loop.feedforward.theta_true.theta
+    tt = loop.feedforward.theta_true
+    theta_true = tt.theta if tt is not None else np.full(n_a, np.nan)
     responses = loop_responses(loop)
     in_use = np.empty((n_tasks, n_a))
     predicted = np.empty((n_tasks, n_a))

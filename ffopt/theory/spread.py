@@ -34,6 +34,7 @@ from ffopt.theory.bias import (
     _noise_sums,
     deterministic_response,
     loop_responses,
+    regression_target,
 )
 
 
@@ -100,14 +101,12 @@ def least_squares_std(
     responses: LoopResponses,
 ) -> np.ndarray:
     """Standard deviation of each task's batch LS estimate, (n_tasks, n_a)."""
-    g = loop.feedforward.basis
-    n_a, taps = g.shape
-    theta0 = loop.feedforward.theta_true.theta
+    g, a, taps = regression_target(loop)  # ubar = a(q) y0, a = G^T theta0 where that exists
+    n_a = g.shape[0]
     y_det, s = deterministic_response(loop, in_use, responses)
     phi_det = _lagged(y_det, taps) @ g.T
     starts = loop.reference.task_starts
     n = loop.n_samples
-    a = g.T @ theta0  # a(q) = sum_i theta0_i psi_i(q)
     out = np.empty(in_use.shape)
     hx = [_fftconvolve(g[i], s)[:n] for i in range(n_a)]  # psi_i S
     for j in range(starts.size - 1):
@@ -124,45 +123,60 @@ def least_squares_std(
 
 
 def predict_batch_iv(loop: PreparedLoop, variance: float) -> BiasPrediction:
-    """Procedure 1 with IV: mean theta0 for a valid instrument, spread per task with the
-    previous task's mean (theta0; theta_init first) in use."""
-    g = loop.feedforward.basis
-    n_a, taps = g.shape
+    """Procedure 1 with IV, task by task with the previous task's mean in use (theta_init
+    first): the mean is theta0 for a valid instrument where the basis spans the plant, else
+    the noise-free IV estimate ``(Z^T Phi_det)^-1 Z^T a(q) y_det``; and the spread."""
+    g, a, taps = regression_target(loop)
+    n_a = g.shape[0]
     n = loop.n_samples
-    theta0 = loop.feedforward.theta_true.theta
+    tt = loop.feedforward.theta_true
     n_tasks = loop.reference.n_tasks
-    in_use = np.tile(theta0, (n_tasks, 1))
-    in_use[0] = loop.feedforward.theta_init
     responses = loop_responses(loop)
-    y_det, s = deterministic_response(loop, in_use, responses)
-    phi_det = _lagged(y_det, taps) @ g.T
-    kernel = loop.experiment.estimator.instrument.for_kernel(loop.r_shaped, g)
-    z = kernel.deterministic.copy()
-    hx = [np.zeros(1) for _ in range(n_a)]
-    if kernel.delay >= 0:  # z = Psi y_m(k - d): the delayed phi_det plus delayed psi_i S v
-        d = kernel.delay
-        z[d:] += phi_det[: n - d]
-        hx = [np.concatenate([np.zeros(d), _fftconvolve(g[i], s)[: n - d]]) for i in range(n_a)]
-    hy = -(g.T @ theta0)  # the equation error -a(q) v
+    kernel = loop.experiment.estimator.instrument.for_kernel(loop.r_shaped,
+                                                             loop.feedforward.basis)  # fmt: skip
     starts = loop.reference.task_starts
+    mean = np.empty((n_tasks, n_a))
     std = np.empty((n_tasks, n_a))
+    in_use = np.empty((n_tasks, n_a))
+    current = loop.feedforward.theta_init.astype(float)
     for j in range(n_tasks):
+        in_use[j:] = current  # tasks after j do not affect task j (causal), but keep them finite
+        y_det, s = deterministic_response(loop, in_use, responses)
+        phi_det = _lagged(y_det, taps) @ g.T
+        z = kernel.deterministic.copy()
+        hx = [np.zeros(1) for _ in range(n_a)]
+        if kernel.delay >= 0:  # z = Psi y_m(k - d): delayed phi_det plus delayed psi_i S v
+            d = kernel.delay
+            z[d:] += phi_det[: n - d]
+            hx = [np.concatenate([np.zeros(d), _fftconvolve(g[i], s)[: n - d]])
+                  for i in range(n_a)]  # fmt: skip
         lo, hi = int(starts[j]), int(starts[j + 1])
         M = z[lo:hi].T @ phi_det[lo:hi]  # Z^T Phi_det
-        std[j] = _spread(variance, M, z, hx, np.zeros(n), hy, lo, hi)
-    return BiasPrediction(np.tile(theta0, (n_tasks, 1)), std, theta0)
+        if tt is not None:
+            mean[j] = tt.theta
+        else:
+            mean[j] = np.linalg.solve(M, z[lo:hi].T @ np.convolve(y_det, a)[lo:hi])
+        # residual at the mean: (a - abar)(q) y_det - a(q) v + (a - abar)(q) S v
+        delta = a - g.T @ mean[j]
+        hy = _fftconvolve(delta, s)[:n]
+        hy[:taps] -= a
+        r_det = np.convolve(y_det, delta)[:n]
+        std[j] = _spread(variance, M, z, hx, r_det, hy, lo, hi)
+        current = mean[j]
+    return BiasPrediction(mean, std, tt.theta if tt is not None else np.full(n_a, np.nan))
 
 
 def predict(loop: PreparedLoop, variance: float) -> BiasPrediction:
     """The first-order prediction for the loop's estimator: batch LS and batch IV; NaN for
-    online estimation (the controller changes every sample) and where no theta0 exists."""
+    online estimation (the controller changes every sample) and where the plant denominator
+    is unknown (a shaper that is not a multiple of the plant numerator)."""
     from ffopt.theory.bias import predict_batch_ls
 
     est = loop.experiment.estimator
     n_tasks, n_a = loop.reference.n_tasks, loop.n_params
     tt = loop.feedforward.theta_true
     nan = np.full((n_tasks, n_a), np.nan)
-    if tt is None or est.mode != "batch":
+    if loop.feedforward.denominator is None or est.mode != "batch":
         return BiasPrediction(nan, nan, tt.theta if tt is not None else np.full(n_a, np.nan))
     if est.method == "iv":
         return predict_batch_iv(loop, variance)
