@@ -126,7 +126,7 @@ def run(
     config: ConfigArg,
     set_: SetOpt = None,
     out: Annotated[
-        Path | None, typer.Option("--out", "-o", help="output HDF5 (default runs/NAME-TIME.h5)")
+        str | None, typer.Option("--out", "-o", help="output HDF5 (default runs/NAME-TIME.h5)")
     ] = None,
     force: Annotated[bool, typer.Option(help="overwrite an existing output")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no tables")] = False,
@@ -137,8 +137,9 @@ def run(
     from ffopt.store import check_writable, write_run
 
     cfg = load_config(config, set_ or [])
-    path = out if out is not None else default_output(cfg.name)
-    check_writable(path, force)
+    target = out if out is not None else default_output(cfg.name)
+    check_writable(target, force)
+    path = Path(target)
     loop = prepare(build_experiment(cfg))
     if not quiet:
         print_loop_summary(loop)
@@ -207,7 +208,7 @@ def sweep_noise(
     jobs: Annotated[int | None, typer.Option(help="worker processes (default: all cores)")] = None,
     set_: SetOpt = None,
     out: Annotated[
-        Path | None, typer.Option("--out", "-o", help="output HDF5 (default runs/NAME-sweep.h5)")
+        str | None, typer.Option("--out", "-o", help="output HDF5 (default runs/NAME-sweep.h5)")
     ] = None,
     force: Annotated[bool, typer.Option(help="overwrite the output, discard old shards")] = False,
     executor: Annotated[str, typer.Option(help="local or dask")] = "local",
@@ -246,7 +247,11 @@ def sweep_noise(
     cfg = for_noise_sweep(load_config(config, set_ or []))
     experiment = build_experiment(cfg)
     loop, _ = prepared(experiment)  # cached: the runner and forked workers reuse it
-    path = out if out is not None else Path("runs") / f"{cfg.name}-sweep.h5"
+    if out is not None:
+        from ffopt.store import check_writable
+
+        check_writable(out, True)  # a folder, device or link is refused even before --force
+    path = Path(out) if out is not None else Path("runs") / f"{cfg.name}-sweep.h5"
     plan = make_plan(experiment, dump_config(cfg), level_values, realizations, loop.n_samples,
                      shard_size)  # fmt: skip
     n_jobs = jobs or os.cpu_count() or 1

@@ -1,7 +1,8 @@
 """HDF5 result files: the only module that touches h5py.
 
-Every file is written atomically (docs/theory.md §6): into a temporary file in the same folder,
-closed, fsync'ed and renamed over the target with :func:`os.replace`.  A killed process leaves
+Every file is written atomically (docs/theory.md §6): built in memory, written into a temporary
+file in the same folder (``.NAME.PID.RANDOM.tmp``), fsync'ed and renamed over the target with
+:func:`os.replace`.  A killed process leaves
 either the old file or the new one, never a broken one, and an existing file is replaced only
 with ``force``.
 """
@@ -9,9 +10,12 @@ with ``force``.
 from __future__ import annotations
 
 import contextlib
+import errno
+import io
 import json
 import os
 import shutil
+import stat
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -24,17 +28,73 @@ from ffopt.errors import InputError
 from ffopt.simulation.results import RunResult
 
 
-def check_writable(path: Path, force: bool) -> None:
-    """Refuse to replace an existing result unless ``force`` (exit status 2)."""
-    if path.exists() and not force:
-        raise InputError(f"{path}: already exists; pass --force to overwrite it")
-    if path.exists() and path.is_dir():
-        raise InputError(f"{path}: is a directory")
+def check_writable(path: Path | str, force: bool) -> None:
+    """Refuse, with exit status 2, to write ``path`` unless it is absent or (with ``force``) an
+    existing regular file: never a folder, device, FIFO, socket or symbolic link, whatever
+    ``force`` says, and never into a folder that is a file."""
+    text = str(path)
+    path = Path(path)
+    if text.endswith(os.sep):
+        raise InputError(f"{text}: names a folder; give a file name")
+    if os.path.islink(path):
+        raise InputError(f"{path}: is a symbolic link; refusing to replace it")
+    if path.exists():
+        mode = os.stat(path).st_mode
+        if stat.S_ISDIR(mode):
+            raise InputError(f"{path}: is a folder")
+        if not stat.S_ISREG(mode):
+            raise InputError(f"{path}: is not a regular file (a device, FIFO or socket); "
+                             "refusing to replace it")  # fmt: skip
+        if not force:
+            raise InputError(f"{path}: already exists; pass --force to overwrite it")
     for parent in path.parents:
         if parent.exists():
             if not parent.is_dir():
                 raise InputError(f"{path}: {parent} is a file, not a folder")
             break
+
+
+def _temporary_name(path: Path) -> str:
+    """``.NAME.PID.RANDOM.tmp`` beside ``path``: the writer's pid lets a later writer remove
+    the temporaries of writers that were killed."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp",
+                               dir=path.parent)  # fmt: skip
+    os.close(fd)
+    return tmp
+
+
+def remove_stale_temporaries(path: Path) -> list[Path]:
+    """Remove the temporaries of ``path`` left by writers that no longer run (SIGKILL, power
+    loss); those of live processes are kept.  Returns what was removed."""
+    removed = []
+    for tmp in Path(path).parent.glob(f".{Path(path).name}.*.tmp"):
+        parts = tmp.name[len(Path(path).name) + 2 :].split(".")
+        if not parts or not parts[0].isdigit():
+            continue
+        pid = int(parts[0])
+        try:
+            os.kill(pid, 0)
+            continue  # alive (or not ours to judge): keep
+        except ProcessLookupError:
+            pass
+        except PermissionError:
+            continue
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+            removed.append(tmp)
+    return removed
+
+
+def _write_fully(fd: int, data: bytes, path: Path) -> None:
+    view = memoryview(data)
+    while view:
+        try:
+            written = os.write(fd, view)
+        except OSError as exc:
+            if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+                raise InputError(f"no space left on device: {path}") from None
+            raise InputError(f"{path}: cannot write ({exc.strerror})") from None
+        view = view[written:]
 
 
 def _as_user_file(path: str) -> None:
@@ -47,28 +107,15 @@ def _as_user_file(path: str) -> None:
 
 @contextlib.contextmanager
 def atomic_h5(path: Path, force: bool = False) -> Iterator[h5py.File]:
-    """Yield an open HDF5 file that appears at ``path`` only when the block succeeds."""
+    """Yield an HDF5 file, built in memory, that appears at ``path`` only when the block
+    succeeds: the bytes are then written to a temporary file beside it, fsynced and renamed
+    (so a full disk is a clear error, never a broken HDF5 library state)."""
     path = Path(path)
     check_writable(path, force)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w") as f:
-            yield f
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        _as_user_file(tmp)
-        os.replace(tmp, path)
-        dir_fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+    buffer = io.BytesIO()
+    with h5py.File(buffer, "w") as f:
+        yield f
+    atomic_write_bytes(path, lambda fh: fh.write(buffer.getbuffer()), force=force)
 
 
 def _write_model(group: h5py.Group, loop) -> None:
@@ -169,16 +216,34 @@ def _plain(value):
 
 
 # ---------------------------------------------------------------- sweeps
-def atomic_write_bytes(path: Path, write) -> None:
-    """Write through ``write(file)`` into a temporary file, fsync, rename over ``path``."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+def atomic_write_bytes(path: Path, write, force: bool = True) -> None:
+    """Write through ``write(file)`` into a temporary file, fsync, rename over ``path``.
+
+    ``write`` gets a binary buffer; its bytes reach the disk in one loop that turns a full disk
+    into :class:`InputError` ("no space left on device").  The temporary is removed on any
+    failure, Ctrl-C included; temporaries of killed writers are removed first.
+    """
+    path = Path(path)
+    check_writable(path, force)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(path)
+    buffer = io.BytesIO()
+    write(buffer)
+    tmp = _temporary_name(path)
     try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
+        fd = os.open(tmp, os.O_WRONLY | os.O_TRUNC)
+        try:
+            _write_fully(fd, buffer.getbuffer(), path)
+            os.fsync(fd)
+        finally:
+            os.close(fd)
         _as_user_file(tmp)
         os.replace(tmp, path)
+        dir_fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)

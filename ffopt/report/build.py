@@ -118,8 +118,10 @@ def build_report(paths: list[Path], out_dir: Path, fmt: str = "png",
     out_dir = Path(out_dir)
     page = out_dir / "report.html"
     store.check_writable(page, force)
-    out_dir.mkdir(parents=True, exist_ok=True)
     figs = build_figures(runs, sweeps)
+    for name in figs:  # every target checked before anything is written
+        store.check_writable(out_dir / f"{name}.{fmt}", force)
+    out_dir.mkdir(parents=True, exist_ok=True)
     tables = [run_table(r) for r in runs] + [sweep_summary(s) for s in sweeps]
     tables += [method_comparison(group) for group in comparison_groups(sweeps)]
     files = []
@@ -127,7 +129,7 @@ def build_report(paths: list[Path], out_dir: Path, fmt: str = "png",
     for name, fig in figs.items():
         path = out_dir / f"{name}.{fmt}"
         content = _figure_bytes(fig, fmt)
-        store.atomic_write_bytes(path, lambda fh, c=content: fh.write(c))
+        store.atomic_write_bytes(path, lambda fh, c=content: fh.write(c), force=force)
         files.append(path)
         if fmt == "svg":
             body = content.decode()
@@ -150,6 +152,6 @@ def build_report(paths: list[Path], out_dir: Path, fmt: str = "png",
         f"<h2>Tables</h2>{''.join(_table_html(t) for t in tables)}"
         "</body></html>"
     )
-    store.atomic_write_bytes(page, lambda fh: fh.write(document.encode()))
+    store.atomic_write_bytes(page, lambda fh: fh.write(document.encode()), force=force)
     files.append(page)
     return ReportResult(figs, files, page, tables)

@@ -7,6 +7,11 @@ caller commits each result atomically, so a killed sweep loses only the work in 
 from __future__ import annotations
 
 import multiprocessing
+import os
+import signal
+import sys
+import threading
+import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -15,6 +20,30 @@ from ffopt.errors import RunFailure
 
 #: Times a shard is resubmitted after its worker died before the sweep gives up.
 MAX_RETRIES = 3
+
+
+def _die_with_parent(parent: int) -> None:
+    """Worker initializer: exit when the sweep's process dies (SIGKILL included), so that no
+    worker is left blocked forever.  Linux: the kernel sends SIGKILL on the parent's death
+    (PR_SET_PDEATHSIG); elsewhere a thread polls the parent pid once a second."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            libc = ctypes.CDLL("libc.so.6", use_errno=True)
+            libc.prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
+        except OSError:
+            pass
+    if os.getppid() != parent:  # the parent died before the request took effect
+        os._exit(1)
+
+    def watch() -> None:
+        while True:
+            time.sleep(1.0)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
 
 
 def run_local(
@@ -40,7 +69,9 @@ def run_local(
     attempts = {spec: 0 for spec in specs}
     context = multiprocessing.get_context("fork")
     while pending:
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=context,
+                                 initializer=_die_with_parent,
+                                 initargs=(os.getpid(),)) as pool:  # fmt: skip
             futures = {pool.submit(fn, experiment, spec): spec for spec in pending}
             broken = False
             while futures:

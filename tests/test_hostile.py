@@ -1,0 +1,159 @@
+"""Faults and hostile input: nothing destroyed or left behind, bounded resources, one clear line
+and a documented exit status instead of a traceback."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from ffopt import store
+from ffopt.cli import app
+from tests.conftest import PAPER, ROOT
+
+runner = CliRunner()
+SMALL = ("--set", "tasks=1")
+
+
+def run_cli(*args):
+    res = runner.invoke(app, [str(a) for a in args])
+    assert "Traceback" not in res.output
+    return res
+
+
+# ---------------------------------------------------------------- never destroy a target
+def test_a_fifo_or_device_at_the_target_is_refused_even_with_force(tmp_path):
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    for extra in ((), ("--force",)):
+        res = run_cli("run", PAPER, "-q", *SMALL, "-o", fifo, *extra)
+        assert res.exit_code == 2 and "is not a regular file" in res.output
+        assert Path(fifo).is_fifo()
+    res = run_cli("run", PAPER, "-q", *SMALL, "-o", "/dev/null", "--force")
+    assert res.exit_code == 2 and "is not a regular file" in res.output
+    assert Path("/dev/null").is_char_device()
+
+
+def test_symbolic_links_and_folder_names_are_refused(tmp_path):
+    dangling = tmp_path / "link.h5"
+    dangling.symlink_to(tmp_path / "nowhere.h5")
+    res = run_cli("run", PAPER, "-q", *SMALL, "-o", dangling)
+    assert res.exit_code == 2 and "symbolic link" in res.output and dangling.is_symlink()
+    res = run_cli("run", PAPER, "-q", *SMALL, "-o", f"{tmp_path}/newdir/")
+    assert res.exit_code == 2 and "names a folder" in res.output
+    assert not (tmp_path / "newdir").exists()
+
+
+def test_report_does_not_overwrite_existing_figures_without_force(tmp_path):
+    out = tmp_path / "r.h5"
+    assert run_cli("run", PAPER, "-q", *SMALL, "-o", out).exit_code == 0
+    folder = tmp_path / "rep"
+    folder.mkdir()
+    figure = folder / "parameter.png"
+    figure.write_bytes(b"mine")
+    res = run_cli("report", out, "--out", folder)
+    assert res.exit_code == 2 and "already exists" in res.output
+    assert figure.read_bytes() == b"mine" and not (folder / "report.html").exists()
+    assert run_cli("report", out, "--out", folder, "--force").exit_code == 0
+
+
+def test_a_full_disk_is_a_clear_error_and_leaves_no_temporary(tmp_path, monkeypatch):
+    # the final write hits ENOSPC (simulated at os.write: a full filesystem cannot be made here)
+    import errno
+
+    real_write = os.write
+
+    def full(fd, data):
+        if len(data) > 1000:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real_write(fd, data)
+
+    monkeypatch.setattr(os, "write", full)
+    out = tmp_path / "full.h5"
+    res = run_cli("run", PAPER, "-q", *SMALL, "-o", out)
+    assert res.exit_code == 2 and f"no space left on device: {out}" in res.output
+    assert list(tmp_path.iterdir()) == []  # no file, no temporary
+
+
+def test_ctrl_c_during_the_write_exits_130_and_leaves_the_previous_file(tmp_path, monkeypatch):
+    out = tmp_path / "keep.h5"
+    assert run_cli("run", PAPER, "-q", *SMALL, "-o", out).exit_code == 0
+    before = out.read_bytes()
+
+    def interrupted(fd, data):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(os, "write", interrupted)
+    res = run_cli("run", PAPER, "-q", *SMALL, "-o", out, "--force")
+    assert res.exit_code == 130
+    assert out.read_bytes() == before and [p.name for p in tmp_path.iterdir()] == ["keep.h5"]
+
+
+def test_temporaries_of_killed_writers_are_removed_and_live_ones_kept(tmp_path):
+    out = tmp_path / "x.h5"
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    alive = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        stale = tmp_path / f".x.h5.{dead.pid}.abc.tmp"
+        live = tmp_path / f".x.h5.{alive.pid}.def.tmp"
+        stale.write_bytes(b"left by a SIGKILL")
+        live.write_bytes(b"being written")
+        assert run_cli("run", PAPER, "-q", *SMALL, "-o", out).exit_code == 0
+        assert not stale.exists() and live.exists() and out.exists()
+    finally:
+        alive.kill()
+
+
+def test_sigkill_of_a_run_leaves_at_most_a_temporary_that_the_next_write_removes(tmp_path):
+    # results are built in memory and reach the disk only in the final write: a run killed
+    # then leaves a temporary named with its pid, which the next writer of that target removes
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    out = tmp_path / "k.h5"
+    cmd = [sys.executable, "-m", "ffopt", "run", str(PAPER), "-q", "-o", str(out)]
+    proc = subprocess.Popen([*cmd, "--set", "tasks=3000"], env=env, cwd=tmp_path)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not list(tmp_path.glob(".k.h5.*.tmp")):
+        assert proc.poll() is None, "the run finished before it could be killed"
+        time.sleep(0.01)
+    proc.kill()
+    proc.wait()
+    left = list(tmp_path.glob(".k.h5.*.tmp"))
+    assert len(left) == 1 and f".{proc.pid}." in left[0].name and not out.exists()
+    subprocess.run([*cmd, "--set", "tasks=1"], env=env, cwd=tmp_path, check=True)
+    assert [p.name for p in tmp_path.iterdir()] == ["k.h5"]
+
+
+def test_atomic_write_refuses_a_folder_at_the_target(tmp_path):
+    target = tmp_path / "f"
+    target.mkdir()
+    with pytest.raises(store.InputError, match="is a folder"):
+        store.atomic_write_bytes(target, lambda fh: fh.write(b"x"))
+
+
+def test_workers_exit_when_the_sweep_process_is_killed(tmp_path):
+    import psutil
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    out = tmp_path / "orphans.h5"
+    parts = Path(str(out) + ".parts")
+    proc = subprocess.Popen([sys.executable, "-m", "ffopt", "sweep", "noise", str(PAPER),
+                             "--levels", "1e-13", "--realizations", "2000", "--set", "tasks=40",
+                             "--shard-size", "16", "--jobs", "2", "-q", "-o", str(out)],
+                            env=env, cwd=tmp_path, start_new_session=True)  # fmt: skip
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(list(parts.glob("*.npz"))) < 2:
+        assert proc.poll() is None
+        time.sleep(0.01)
+    workers = psutil.Process(proc.pid).children(recursive=True)
+    assert len(workers) >= 2
+    proc.kill()  # the parent only, as the OOM killer or `kill -9 PID` would
+    proc.wait()
+    gone, alive = psutil.wait_procs(workers, timeout=10)
+    assert not alive, [p.pid for p in alive]
+    assert len(list(parts.glob("*.npz"))) >= 2  # committed shards stay for a resume
