@@ -196,6 +196,25 @@ def print_sweep_tables(outcome) -> None:
                                 stats.std[i], outcome.theory_std[i]))  # fmt: skip
 
 
+def _check_sweep_budget(loop, plan, jobs: int) -> None:
+    """Refuse, before any work, a sweep whose results or workers would not fit in memory."""
+    from ffopt.errors import InputError
+    from ffopt.simulation.budget import gib, memory_limit, sweep_bytes
+    from ffopt.sweep.plan import LANES
+
+    need = sweep_bytes(loop.n_samples, loop.n_params, plan.levels.size, plan.realizations,
+                       loop.reference.n_tasks, jobs, LANES)  # fmt: skip
+    limit, source = memory_limit()
+    if need > limit:
+        steps = float(plan.levels.size) * plan.realizations * loop.n_samples
+        raise InputError(
+            f"--realizations: {plan.levels.size} levels x {plan.realizations} realizations x "
+            f"{loop.n_samples} samples ({steps:.3g} sample-steps) need about {gib(need)} of "
+            f"memory (and about as much disk for the result), above the limit of {gib(limit)} "
+            f"({source}; set FFOPT_MEMORY_LIMIT to change it)"
+        )
+
+
 @sweep_app.command("noise")
 @handles_errors
 def sweep_noise(
@@ -255,6 +274,7 @@ def sweep_noise(
     plan = make_plan(experiment, dump_config(cfg), level_values, realizations, loop.n_samples,
                      shard_size)  # fmt: skip
     n_jobs = jobs or os.cpu_count() or 1
+    _check_sweep_budget(loop, plan, n_jobs)
     if not quiet:
         print_loop_summary(loop)
     progress = Progress(

@@ -154,6 +154,80 @@ def test_workers_exit_when_the_sweep_process_is_killed(tmp_path):
     assert len(workers) >= 2
     proc.kill()  # the parent only, as the OOM killer or `kill -9 PID` would
     proc.wait()
-    gone, alive = psutil.wait_procs(workers, timeout=10)
+    _, alive = psutil.wait_procs(workers, timeout=10)
     assert not alive, [p.pid for p in alive]
     assert len(list(parts.glob("*.npz"))) >= 2  # committed shards stay for a resume
+
+
+# ---------------------------------------------------------------- bounded resources
+@pytest.mark.parametrize(
+    "sets",
+    [
+        ("sample_time=1e-6", "tasks=100000"),
+        ("reference.distance=1e6",),
+        ("reference.dwell=1e12",),
+    ],
+)
+def test_runs_too_large_for_memory_are_refused_up_front_with_the_numbers(sets, tmp_path):
+    args = [a for s in sets for a in ("--set", s)]
+    start = time.monotonic()
+    res = run_cli("run", PAPER, "-q", *args, "-o", tmp_path / "big.h5")
+    assert res.exit_code == 2 and "samples, about" in res.output and "GiB" in res.output
+    assert "FFOPT_MEMORY_LIMIT" in res.output and time.monotonic() - start < 10
+    assert not (tmp_path / "big.h5").exists()
+
+
+def test_the_memory_limit_can_be_raised(tmp_path, monkeypatch):
+    monkeypatch.setenv("FFOPT_MEMORY_LIMIT", "1K")
+    res = run_cli("validate", PAPER)
+    assert res.exit_code == 2 and "FFOPT_MEMORY_LIMIT" in res.output
+    monkeypatch.setenv("FFOPT_MEMORY_LIMIT", "64G")
+    assert run_cli("validate", PAPER, "--set", "tasks=2000").exit_code == 0
+
+
+def test_degenerate_distances_do_not_explode_the_sample_count():
+    from ffopt.reference import Limits, fourth_order_profile
+
+    # a 1e-300 m move took t2 = 1.6e12 s (a bisection over a bracket of 1e72 s)
+    p = fourth_order_profile(1e-300, Limits(0.5, 10.0, 500.0, 5e4))
+    assert p.duration < 1e-70 and p.t2 == 0.0
+    assert run_cli("validate", PAPER, "--set", "reference.distance=1e-300").exit_code == 0
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("--levels", "1e-13:1e-12:100000000", "--realizations", "4"), "at most 100000"),
+        (("--levels", "1e-13", "--realizations", "1000000000000"), "GiB of memory"),
+    ],
+)
+def test_sweeps_too_large_are_refused_before_any_work(tmp_path, args, message):
+    out = tmp_path / "huge.h5"
+    start = time.monotonic()
+    res = run_cli("sweep", "noise", PAPER, *args, "-o", out)
+    assert res.exit_code == 2 and message in res.output and time.monotonic() - start < 10
+    assert list(tmp_path.iterdir()) == []  # no manifest, no shards
+
+
+def test_alias_bombs_deep_nesting_and_endless_files_are_refused_quickly(tmp_path):
+    levels = ["a: &a [lol, lol, lol, lol, lol, lol, lol, lol, lol]"]
+    for i, name in enumerate("bcdefghi"):
+        prev = "abcdefghi"[i]
+        levels.append(f"{name}: &{name} [" + ", ".join([f"*{prev}"] * 9) + "]")
+    bomb = tmp_path / "bomb.yaml"
+    bomb.write_text("\n".join(levels) + "\nfeedforward: {basis: *i}\n")
+    deep = tmp_path / "deep.yaml"
+    deep.write_text("a: " + "[" * 5000 + "]" * 5000 + "\n")
+    cases = [(bomb, "aliases"), (deep, "nested"), (Path("/dev/zero"), "larger than")]
+    for path, message in cases:
+        start = time.monotonic()
+        res = run_cli("validate", path)
+        assert res.exit_code == 2 and message in res.output, res.output
+        assert time.monotonic() - start < 5
+
+
+def test_duplicate_keys_are_refused_with_both_lines(tmp_path):
+    path = tmp_path / "dup.yaml"
+    path.write_text(PAPER.read_text() + "tasks: 3\n")
+    res = run_cli("validate", path)
+    assert res.exit_code == 2 and "duplicate key 'tasks' (first on line 8)" in res.output

@@ -20,7 +20,13 @@ from pydantic import ValidationError
 
 from ffopt.config.models import Config
 from ffopt.config.overrides import apply_overrides, dotted
-from ffopt.config.yaml_source import format_yaml, line_map, parse_yaml
+from ffopt.config.yaml_source import (
+    MAX_BYTES,
+    ConfigTooLarge,
+    format_yaml,
+    parse_document,
+    parse_yaml,
+)
 from ffopt.errors import InputError
 from ffopt.simulation.experiment import Experiment, input_problems
 
@@ -82,19 +88,30 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:
     """Read, override and validate a config file; all problems in one :class:`InputError`."""
     path = Path(path)
     try:
-        text = path.read_text()
+        with open(path, "rb") as fh:  # at most one byte past the bound: /dev/zero ends here
+            raw = fh.read(MAX_BYTES + 1)
     except FileNotFoundError:
         raise InputError(f"{path}: file not found") from None
-    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as exc:
+    except (IsADirectoryError, PermissionError, OSError) as exc:
         raise InputError(f"{path}: cannot read ({exc.__class__.__name__})") from None
+    if len(raw) > MAX_BYTES:
+        raise InputError(f"{path}: larger than {MAX_BYTES // 1024} KiB; a config is a page of "
+                         "YAML")  # fmt: skip
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a UTF-8 text file") from None
     return config_from_text(text, str(path), overrides or [])
 
 
 def config_from_text(text: str, source: str, overrides: list[str] | None = None) -> Config:
     """Validate YAML ``text`` (``source`` names it in messages)."""
     try:
-        data = parse_yaml(text)
-        lines = line_map(text)
+        data, lines = parse_document(text)
+    except ConfigTooLarge as exc:
+        raise InputError(f"{source}: {exc}") from None
+    except RecursionError:
+        raise InputError(f"{source}: nested too deeply") from None
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         line = mark.line + 1 if mark else 0

@@ -28,8 +28,11 @@ def apply_overrides(data: Any, overrides: list[str]) -> tuple[dict, set[tuple]]:
         parts = key.strip().split(".")
         try:
             value = parse_yaml(raw)
-        except yaml.YAMLError as exc:
-            raise InputError(f"--set {key}: value is not valid YAML ({exc})") from None
+        except yaml.MarkedYAMLError as exc:
+            raise InputError(f"--set {key}: value is not valid YAML ({exc.problem})") from None
+        except (yaml.YAMLError, ValueError, RecursionError) as exc:
+            message = str(exc).splitlines()[0] if str(exc) else exc.__class__.__name__
+            raise InputError(f"--set {key}: value is not valid YAML ({message})") from None
         cur: Any = data
         path: list = []
         for part in parts[:-1]:

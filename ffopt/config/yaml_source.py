@@ -26,28 +26,83 @@ _Loader.add_implicit_resolver(
 )
 
 
+#: Bounds on a config document: a config is a page of YAML, not a data file.
+MAX_BYTES = 1 << 20
+MAX_ALIASES = 20  # expansion at most ~e^(20/e) ~ 1600-fold
+MAX_DEPTH = 50
+
+
+class ConfigTooLarge(ValueError):
+    """The document exceeds one of the bounds (message says which)."""
+
+
 def parse_yaml(text: str) -> Any:
-    return yaml.load(text, Loader=_Loader)
+    """Plain data from YAML text (for values of ``--set`` and stored configs)."""
+    return parse_document(text)[0]
+
+
+def parse_document(text: str) -> tuple[Any, dict[tuple, int]]:
+    """Data and the map from dotted paths to 1-based lines, from one parse.
+
+    Refuses (:class:`ConfigTooLarge`) documents over :data:`MAX_BYTES`, with more than
+    :data:`MAX_ALIASES` aliases (an alias bomb expands exponentially), or nested deeper than
+    :data:`MAX_DEPTH`; duplicate keys in a mapping are refused with both lines.
+    """
+    if len(text) > MAX_BYTES:
+        raise ConfigTooLarge(f"larger than {MAX_BYTES // 1024} KiB; a config is a page of YAML")
+    aliases = depth = 0
+    for event in yaml.parse(text, Loader=_Loader):  # iterative: cheap checks before composing
+        if isinstance(event, yaml.AliasEvent):
+            aliases += 1
+            if aliases > MAX_ALIASES:
+                raise ConfigTooLarge(f"more than {MAX_ALIASES} aliases: refusing to expand them")
+        elif isinstance(event, yaml.CollectionStartEvent):
+            depth += 1
+            if depth > MAX_DEPTH:
+                raise ConfigTooLarge(f"nested deeper than {MAX_DEPTH} levels")
+        elif isinstance(event, yaml.CollectionEndEvent):
+            depth -= 1
+    loader = _Loader(text)
+    try:
+        root = loader.get_single_node()
+        lines: dict[tuple, int] = {}
+        if root is not None:
+            _walk(root, (), lines, set())
+            data = loader.construct_document(root)
+        else:
+            data = None
+    finally:
+        loader.dispose()
+    return data, lines
+
+
+def _walk(node, path: tuple, lines: dict, seen: set) -> None:
+    if len(path) > MAX_DEPTH:
+        raise ConfigTooLarge(f"nested deeper than {MAX_DEPTH} levels")
+    lines.setdefault(path, node.start_mark.line + 1)
+    if id(node) in seen:  # an alias: its lines are those of the anchor, walked once
+        return
+    seen.add(id(node))
+    if isinstance(node, yaml.MappingNode):
+        first: dict = {}
+        for key, value in node.value:
+            name = key.value
+            if isinstance(key, yaml.ScalarNode) and name in first:
+                raise yaml.MarkedYAMLError(
+                    problem=f"duplicate key {name!r} (first on line {first[name]})",
+                    problem_mark=key.start_mark,
+                )
+            first[name] = key.start_mark.line + 1
+            lines[(*path, name)] = key.start_mark.line + 1
+            _walk(value, (*path, name), lines, seen)
+    elif isinstance(node, yaml.SequenceNode):
+        for i, item in enumerate(node.value):
+            _walk(item, (*path, i), lines, seen)
 
 
 def line_map(text: str) -> dict[tuple, int]:
     """Map each dotted path of the document to its 1-based line."""
-    lines: dict[tuple, int] = {}
-
-    def walk(node, path):
-        lines.setdefault(path, node.start_mark.line + 1)
-        if isinstance(node, yaml.MappingNode):
-            for key, value in node.value:
-                lines[(*path, key.value)] = key.start_mark.line + 1
-                walk(value, (*path, key.value))
-        elif isinstance(node, yaml.SequenceNode):
-            for i, item in enumerate(node.value):
-                walk(item, (*path, i))
-
-    root = yaml.compose(text, Loader=_Loader)
-    if root is not None:
-        walk(root, ())
-    return lines
+    return parse_document(text)[1]
 
 
 def format_yaml(data: dict) -> str:

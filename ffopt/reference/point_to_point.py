@@ -38,6 +38,17 @@ class PointToPointSequence:
             out.append((sign * move.distance, move))
         return out
 
+    def n_samples(self, sample_time: float) -> float:
+        """How many samples :meth:`sample` would produce, computed without producing them (a
+        float: it may be astronomically large for a careless config)."""
+        per_move = []
+        for move in self.moves:
+            profile = fourth_order_profile(move.distance, move.limits, sample_time)
+            n = (profile.duration + move.dwell) / sample_time
+            per_move.append(max(n, 1.0) if n == n else float("inf"))
+        full, rest = divmod(self.tasks, len(self.moves))
+        return full * sum(per_move) + sum(per_move[:rest])
+
     def sample(self, sample_time: float) -> ReferenceSignal:
         pieces = []
         starts = [0]

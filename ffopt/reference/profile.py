@@ -122,8 +122,10 @@ def _continuous_timing(x: float, lim: Limits) -> tuple[float, float, float, floa
     def dist2(t2):
         return 2 * j * (t1 + t2) * (2 * t1 + t2) ** 2 - x
 
-    hi = max(t2_acc, t2_vel, 0.0)
-    if dist2(0.0) >= 0.0:  # t1 was already distance-limited
+    # x >= 2 j t2^3 bounds the distance-limited t2: keeps the bisection's bracket (and with it
+    # its resolution) in scale when j is tiny (short moves: t1 = (x / 8 s)^(1/4))
+    hi = min(max(t2_acc, t2_vel, 0.0), (x / (2 * j)) ** (1 / 3))
+    if dist2(0.0) >= -1e-12 * x:  # t1 was already distance-limited (up to round-off)
         t2_dist = 0.0
     elif dist2(hi) <= 0.0:  # the distance bound is not active before the others
         t2_dist = hi
@@ -162,7 +164,8 @@ def fourth_order_profile(
             t1, t2, t3, t4 = (round(n) * sample_time for n in samples)
         else:  # stretch the whole profile in time to the next whole number of samples
             total = 8 * t1 + 4 * t2 + 2 * t3 + t4
-            stretch = math.ceil(total / sample_time - 1e-9) * sample_time / total
+            samples = max(1, math.ceil(total / sample_time - 1e-9))  # at least one sample
+            stretch = samples * sample_time / total
             t1, t2, t3, t4 = (ti * stretch for ti in (t1, t2, t3, t4))
         snap = x / (t1 * (t1 + t2) * (2 * t1 + t2 + t3) * (4 * t1 + 2 * t2 + t3 + t4))
     return FourthOrderProfile(float(distance), t1, t2, t3, t4, snap)

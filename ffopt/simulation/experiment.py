@@ -88,6 +88,27 @@ def _shaper(experiment: Experiment, plant: DiscreteTF) -> tuple[np.ndarray, np.n
     return shaper, None
 
 
+def _budget_problem(experiment: Experiment) -> tuple[tuple, str] | None:
+    """The run's length and memory, before anything is allocated (ffopt.simulation.budget)."""
+    from ffopt.simulation.budget import gib, memory_limit, run_bytes
+
+    ts = experiment.sample_time
+    try:
+        n = experiment.reference.n_samples(ts)
+    except (ArithmeticError, ValueError):
+        return (("reference",), "the motion profile cannot be computed for these limits and "
+                "distances (overflow); use physical values")  # fmt: skip
+    need = run_bytes(n, len(experiment.basis))
+    limit, source = memory_limit()
+    if not need <= limit:
+        return (("tasks",), f"the run needs {n:.3g} samples, about {gib(need)} of memory, above "
+                f"the limit of {gib(limit)} ({source}; set FFOPT_MEMORY_LIMIT to change it): "
+                f"fewer tasks ({getattr(experiment.reference, 'tasks', '?')}), shorter moves or "
+                f"dwells (reference), or a "
+                f"longer sample_time ({ts:g} s)")  # fmt: skip
+    return None
+
+
 def input_problems(experiment: Experiment) -> list[tuple[tuple, str]]:
     """Everything that makes an experiment inconsistent, as (config path, message) pairs.
 
@@ -95,6 +116,9 @@ def input_problems(experiment: Experiment) -> list[tuple[tuple, str]]:
     reports them at their lines in the file.
     """
     problems: list[tuple[tuple, str]] = []
+    budget = _budget_problem(experiment)
+    if budget:
+        return [budget]
     n_basis, n_theta = len(experiment.basis), len(experiment.theta_init)
     if n_theta != n_basis:
         message = f"has {n_theta} values but feedforward.basis has {n_basis} functions"

@@ -8,6 +8,9 @@ import numpy as np
 
 from ffopt.errors import InputError
 
+#: More levels than this is a typo, not a sweep (the manifest lists every level).
+MAX_LEVELS = 100_000
+
 
 def _number(text: str) -> float:
     try:
@@ -35,11 +38,16 @@ def parse_levels(spec: str) -> np.ndarray:
             raise InputError(f"--levels: count {parts[2]!r} is not an integer") from None
         if count < 1:
             raise InputError("--levels: count must be at least 1")
+        if count > MAX_LEVELS:
+            raise InputError(f"--levels: {count} levels; at most {MAX_LEVELS} in one sweep")
         if start <= 0 or stop <= 0:
             raise InputError("--levels: log-spaced levels need start > 0 and stop > 0")
         levels = np.geomspace(start, stop, count)
     else:
-        levels = np.array([_number(p) for p in spec.split(",")])
+        items = spec.split(",")
+        if len(items) > MAX_LEVELS:
+            raise InputError(f"--levels: {len(items)} levels; at most {MAX_LEVELS} in one sweep")
+        levels = np.array([_number(p) for p in items])
     if np.unique(levels).size != levels.size:
         raise InputError("--levels: levels must be distinct")
     return levels
