@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import json
+import os
 import sys
 import time
 from datetime import datetime
@@ -36,11 +37,33 @@ SetOpt = Annotated[
 ]
 
 
+def _report_warnings(caught: list) -> None:
+    """Warnings of the numerics (overflow in a marginal loop, log axes without positive data)
+    become one-line notes on stderr, each once, instead of multi-line warnings."""
+    seen = set()
+    for w in caught:
+        text = str(w.message).splitlines()[0] if str(w.message) else w.category.__name__
+        if text not in seen:
+            seen.add(text)
+            typer.echo(f"note: {text}", err=True)
+
+
 def handles_errors(command):
-    """Translate the domain exception into its exit status, message lines on stderr."""
+    """Translate the domain exception into its exit status, message lines on stderr; anything
+    unexpected is one line and exit status 1, never a traceback (``FFOPT_DEBUG=1`` shows it)."""
 
     @functools.wraps(command)
     def wrapper(*args, **kwargs):
+        import warnings
+
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                return guarded(*args, **kwargs)
+            finally:
+                _report_warnings(caught)
+
+    def guarded(*args, **kwargs):
         try:
             return command(*args, **kwargs)
         except FfoptError as exc:
@@ -54,6 +77,18 @@ def handles_errors(command):
         except KeyboardInterrupt:
             typer.echo("interrupted (committed work is kept)", err=True)
             raise typer.Exit(130) from None
+        except (typer.Exit, typer.Abort, SystemExit):
+            raise
+        except MemoryError:
+            typer.echo("out of memory; lower FFOPT_MEMORY_LIMIT or the size of the run", err=True)
+            raise typer.Exit(1) from None
+        except Exception as exc:
+            if os.environ.get("FFOPT_DEBUG"):
+                raise
+            message = str(exc).splitlines()[0] if str(exc) else ""
+            hint = "the input may be numerically degenerate; FFOPT_DEBUG=1 shows the traceback"
+            typer.echo(f"internal error: {exc.__class__.__name__}: {message} ({hint})", err=True)
+            raise typer.Exit(1) from None
 
     return wrapper
 
@@ -263,6 +298,8 @@ def sweep_noise(
         raise InputError("--shard-size: must be at least 1")
     if executor not in ("local", "dask"):
         raise InputError(f"--executor: {executor!r} is not one of local, dask")
+    if scheduler is not None and executor != "dask":
+        raise InputError("--scheduler: only used with --executor dask")
     cfg = for_noise_sweep(load_config(config, set_ or []))
     experiment = build_experiment(cfg)
     loop, _ = prepared(experiment)  # cached: the runner and forked workers reuse it
@@ -297,6 +334,8 @@ def sweep_noise(
         outcome = run_sweep(plan, path, jobs=n_jobs, executor=executor, scheduler=scheduler,
                             force=force, on_start=on_start, on_progress=on_progress)  # fmt: skip
     elapsed = time.perf_counter() - start
+    for note in outcome.notes:
+        console.print(f"[yellow]note[/yellow]: {note}")
     if not quiet:
         print_sweep_tables(outcome)
         console.print(

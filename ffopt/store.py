@@ -187,8 +187,8 @@ def file_kind(path: Path) -> str:
     try:
         with h5py.File(path, "r") as f:
             kind = f.attrs.get("kind")
-    except OSError:
-        raise InputError(f"{path}: not an HDF5 file") from None
+    except (OSError, KeyError, RuntimeError, ValueError):
+        raise InputError(f"{path}: not a readable HDF5 file") from None
     if kind is None:
         raise InputError(f"{path}: not an ffopt result file (no 'kind' attribute)")
     return str(kind)
@@ -203,8 +203,12 @@ def read_groups(path: Path) -> dict:
             out[key] = load(item) if isinstance(item, h5py.Group) else item[()]
         return out
 
-    with h5py.File(path, "r") as f:
-        return load(f)
+    try:
+        with h5py.File(path, "r") as f:
+            return load(f)
+    except (OSError, KeyError, RuntimeError, ValueError) as exc:
+        message = str(exc).splitlines()[0] if str(exc) else exc.__class__.__name__
+        raise InputError(f"{path}: damaged HDF5 file ({message})") from None
 
 
 def _plain(value):
@@ -250,6 +254,10 @@ def atomic_write_bytes(path: Path, write, force: bool = True) -> None:
         raise
 
 
+#: Shards found damaged (and removed, to be recomputed) in this process.
+CORRUPT_SHARDS: list[Path] = []
+
+
 def shard_dir(output: Path) -> Path:
     """The folder of committed shards beside a sweep's output file."""
     return output.with_name(output.name + ".parts")
@@ -266,11 +274,12 @@ def read_manifest(folder: Path) -> dict | None:
     if not path.exists():
         return None
     try:
-        return json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        raise InputError(
-            f"{path}: unreadable sweep manifest; pass --force to start afresh"
-        ) from None
+        manifest = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError, OSError):
+        manifest = None
+    if not isinstance(manifest, dict) or not isinstance(manifest.get("key"), str):
+        raise InputError(f"{path}: not an ffopt sweep manifest; pass --force to start afresh")
+    return manifest
 
 
 def write_shard(folder: Path, name: str, key: str, arrays: dict[str, np.ndarray]) -> None:
@@ -283,10 +292,17 @@ def read_shard(folder: Path, name: str, key: str) -> dict[str, np.ndarray] | Non
     path = folder / f"{name}.npz"
     if not path.exists():
         return None
-    with np.load(path) as data:
-        if str(data["key"]) != key:
-            raise InputError(f"{path}: belongs to a different sweep; pass --force to start afresh")
-        return {k: data[k] for k in data.files if k != "key"}
+    try:
+        with np.load(path) as data:
+            stored = str(data["key"])
+            arrays = {k: data[k] for k in data.files if k != "key"}
+    except Exception:  # truncated, garbage, empty: not a shard we can use
+        CORRUPT_SHARDS.append(path)
+        path.unlink(missing_ok=True)
+        return None
+    if stored != key:
+        raise InputError(f"{path}: belongs to a different sweep; pass --force to start afresh")
+    return arrays
 
 
 def remove_shards(folder: Path) -> None:

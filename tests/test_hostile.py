@@ -231,3 +231,165 @@ def test_duplicate_keys_are_refused_with_both_lines(tmp_path):
     path.write_text(PAPER.read_text() + "tasks: 3\n")
     res = run_cli("validate", path)
     assert res.exit_code == 2 and "duplicate key 'tasks' (first on line 8)" in res.output
+
+
+# ---------------------------------------------------------------- degenerate numbers
+@pytest.mark.parametrize(
+    ("sets", "status", "message"),
+    [
+        (("feedback.num=[1e308, 1.0]",), 2, "above 1e100 in magnitude overflows"),
+        (("reference.distance=1e308",), 2, "motion profile cannot be computed"),
+        (("reference.limits.snap=1e308",), 2, "motion profile cannot be computed"),
+        (("feedforward.basis=[[0.0]]",), 2, "all coefficients are zero"),
+        (("estimator.initial_window=1e30",), 2, "estimator.initial_window"),
+        (("plant.mass=1e308",), 2, "numerically zero or not finite"),
+        (("tasks=true",), 2, "tasks: Input should be a valid integer"),
+        (('reference.alternate="yes"',), 2, "Input should be a valid boolean"),
+        (("feedforward.shaper=[0.0, 0.0]",), 2, "C_r = 0"),
+        (("name=" + "n" * 300,), 2, "at most 100 characters"),
+        (("feedforward.theta_init.5=2",), 2, "index 5 is out of range"),
+    ],
+)
+def test_degenerate_values_get_one_clear_line(tmp_path, sets, status, message):
+    args = [a for s in sets for a in ("--set", s)]
+    res = run_cli("run", PAPER, "-q", *SMALL, *args, "-o", tmp_path / "d.h5")
+    assert res.exit_code == status, res.output
+    assert message in res.output
+    assert len([ln for ln in res.output.splitlines() if not ln.startswith("note:")]) == 1
+
+
+@pytest.mark.parametrize("key", ["=1", ".noise=1"])
+def test_empty_set_keys_are_named(key):
+    res = run_cli("validate", PAPER, "--set", key)
+    assert res.exit_code == 2 and "empty key" in res.output
+
+
+def test_a_singular_theory_still_writes_the_sweep_with_a_note(tmp_path):
+    out = tmp_path / "sing.h5"
+    res = run_cli("sweep", "noise", PAPER, "--levels", "1e-13", "--realizations", "4",
+                  "--set", "tasks=2", "--set", "estimator.mode=batch",
+                  "--set", "feedforward.basis=[acceleration, acceleration]",
+                  "--set", "feedforward.theta_init=[0.0, 0.0]", "-q", "-o", out)  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "no prediction" in res.output and out.exists()
+
+
+def test_scheduler_without_dask_is_refused_and_dask_without_one_leaves_nothing(tmp_path):
+    out = tmp_path / "d.h5"
+    res = run_cli("sweep", "noise", PAPER, "--levels", "1e-13", "--realizations", "4",
+                  "--scheduler", "tcp://127.0.0.1:9", "-o", out)  # fmt: skip
+    assert res.exit_code == 2 and "only used with --executor dask" in res.output
+    res = run_cli("sweep", "noise", PAPER, "--levels", "1e-13", "--realizations", "4",
+                  "--executor", "dask", "-o", out)  # fmt: skip
+    assert res.exit_code == 2 and "needs --scheduler" in res.output
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_an_unreachable_dask_scheduler_is_a_message_not_a_hang(tmp_path, monkeypatch):
+    import socket
+
+    from ffopt.sweep import executors
+
+    monkeypatch.setattr(executors, "CONNECT_TIMEOUT", 2)
+    server = socket.socket()  # accepts TCP, speaks nothing
+    server.bind(("127.0.0.1", 0))
+    server.listen()
+    port = server.getsockname()[1]
+    try:
+        start = time.monotonic()
+        res = run_cli("sweep", "noise", PAPER, "--levels", "1e-13", "--realizations", "4",
+                      "--set", "tasks=1", "--executor", "dask", "--scheduler",
+                      f"tcp://127.0.0.1:{port}", "-o", tmp_path / "t.h5")  # fmt: skip
+        assert res.exit_code == 2 and "no dask scheduler answered" in res.output
+        assert time.monotonic() - start < 30
+        res = run_cli("sweep", "noise", PAPER, "--levels", "1e-13", "--realizations", "4",
+                      "--executor", "dask", "--scheduler", "not a url", "-o",
+                      tmp_path / "u.h5")  # fmt: skip
+        assert res.exit_code == 2 and "--scheduler not a url" in res.output
+    finally:
+        server.close()
+
+
+@pytest.mark.parametrize("damage", [b"", b"garbage", "truncate"])
+def test_damaged_shards_are_recomputed_with_a_note(tmp_path, damage):
+    out = tmp_path / "c.h5"
+    args = ("sweep", "noise", PAPER, "--levels", "1e-13,2e-13", "--realizations", "4",
+            "--set", "tasks=1", "-q", "-o", out)  # fmt: skip
+    assert run_cli(*args).exit_code == 0
+    import h5py
+
+    with h5py.File(out) as f:
+        theta = f["sweep/theta"][()]
+    out.unlink()
+    # commit the shards of the same sweep as an interrupted run would have, then damage one
+    import numpy as np
+
+    from ffopt import store as st
+
+    folder = st.shard_dir(out)
+
+    from ffopt.config import build_experiment, dump_config, for_noise_sweep, load_config
+    from ffopt.simulation import prepare
+    from ffopt.sweep import make_plan
+    from ffopt.sweep.worker import run_shard
+
+    cfg = for_noise_sweep(load_config(PAPER, ["tasks=1"]))
+    exp = build_experiment(cfg)
+    plan = make_plan(exp, dump_config(cfg), np.array([1e-13, 2e-13]), 4,
+                     prepare(exp).n_samples)  # fmt: skip
+    from ffopt.sweep.runner import _check_shards
+
+    _check_shards(plan, folder, False)
+    specs = plan.shards()
+    for spec in specs:
+        r = run_shard(exp, spec)
+        arrays = {"theta": r.theta, "rms_error": r.rms_error, "failed_at": r.failed_at}
+        st.write_shard(folder, spec.name, plan.key, arrays)
+    victim = folder / f"{specs[0].name}.npz"
+    if damage == "truncate":
+        victim.write_bytes(victim.read_bytes()[:50])
+    else:
+        victim.write_bytes(damage)
+    res = run_cli(*args[:-1], out)
+    assert res.exit_code == 0, res.output
+    assert "discarded a damaged shard" in res.output
+    with h5py.File(out) as f:
+        np.testing.assert_array_equal(f["sweep/theta"][()], theta)
+
+
+def test_a_manifest_that_is_not_an_object_is_refused(tmp_path):
+    out = tmp_path / "m.h5"
+    folder = store.shard_dir(out)
+    folder.mkdir()
+    (folder / "manifest.json").write_text("[1, 2, 3]")
+    res = run_cli("sweep", "noise", PAPER, "--levels", "1e-13", "--realizations", "4", "-q",
+                  "-o", out)  # fmt: skip
+    assert res.exit_code == 2 and "not an ffopt sweep manifest" in res.output
+
+
+def test_report_on_damaged_results_names_the_file_and_what_is_missing(tmp_path):
+    import h5py
+
+    good = tmp_path / "g.h5"
+    assert run_cli("run", PAPER, "-q", *SMALL, "-o", good).exit_code == 0
+    no_config = tmp_path / "nc.h5"
+    no_config.write_bytes(good.read_bytes())
+    with h5py.File(no_config, "a") as f:
+        del f.attrs["config"]
+    no_signal = tmp_path / "ns.h5"
+    no_signal.write_bytes(good.read_bytes())
+    with h5py.File(no_signal, "a") as f:
+        del f["signals/theta"]
+    bad_config = tmp_path / "bc.h5"
+    bad_config.write_bytes(good.read_bytes())
+    with h5py.File(bad_config, "a") as f:
+        f.attrs["config"] = "[unclosed"
+    scribbled = tmp_path / "sc.h5"
+    data = bytearray(good.read_bytes())
+    data[0:64] = b"\xff" * 64
+    scribbled.write_bytes(bytes(data))
+    for path, message in ((no_config, "'config' is missing"), (no_signal, "'theta' is missing"),
+                          (bad_config, "stored config"), (scribbled, "HDF5")):  # fmt: skip
+        res = run_cli("report", path, "--out", tmp_path / f"r-{path.stem}")
+        assert res.exit_code == 2, (path, res.output)
+        assert str(path) in res.output and message in res.output, res.output

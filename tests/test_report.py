@@ -139,7 +139,7 @@ def test_bad_report_inputs_exit_2(files, tmp_path):
     text = tmp_path / "x.h5"
     text.write_text("not hdf5")
     res = runner.invoke(app, ["report", str(text), "-o", str(tmp_path / "a")])
-    assert res.exit_code == 2 and "not an HDF5 file" in res.output
+    assert res.exit_code == 2 and "not a readable HDF5 file" in res.output
     foreign = tmp_path / "f.h5"
     with h5py.File(foreign, "w") as f:
         f["x"] = 1

@@ -166,8 +166,17 @@ def dump_config(cfg: Config) -> str:
 
 
 def parse_resolved(text: str) -> dict:
-    """A resolved config stored in a result file, as plain data (no validation)."""
-    return parse_yaml(text)
+    """A resolved config stored in a result file, as plain data (no validation); ValueError if
+    it is not a mapping or not YAML at all."""
+    try:
+        data = parse_yaml(text)
+    except (yaml.YAMLError, ConfigTooLarge, RecursionError) as exc:
+        raise ValueError(
+            f"the stored config is not readable YAML ({exc.__class__.__name__})"
+        ) from None
+    if not isinstance(data, dict):
+        raise ValueError("the stored config is not a mapping")
+    return data
 
 
 def json_schema() -> dict:

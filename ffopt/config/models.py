@@ -9,7 +9,16 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, WrapValidator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StrictBool,
+    StrictInt,
+    ValidationError,
+    WrapValidator,
+    model_validator,
+)
 
 from ffopt.estimators import (
     BatchInstrumentalVariables,
@@ -56,11 +65,19 @@ def _trim(c: list[float]) -> list[float]:
 
 
 # ---------------------------------------------------------------- plant and feedback
+def _huge(c: list[float]) -> bool:
+    """Coefficients beyond 1e100 overflow the loop's double arithmetic (products, margins)."""
+    return any(abs(x) > 1e100 for x in c)
+
+
 class _Continuous(_Model):
     num: Coefficients
     den: Coefficients
 
     def problems(self) -> Problems:
+        for key in ("num", "den"):
+            if _huge(getattr(self, key)):
+                return [((key,), "a coefficient above 1e100 in magnitude overflows the loop")]
         if not any(self.den):
             return [(("den",), "must have a non-zero coefficient")]
         if len(_trim(self.num)) > len(_trim(self.den)):
@@ -76,6 +93,9 @@ class _Discrete(_Model):
     den: Coefficients
 
     def problems(self) -> Problems:
+        for key in ("num", "den"):
+            if _huge(getattr(self, key)):
+                return [((key,), "a coefficient above 1e100 in magnitude overflows the loop")]
         if not any(self.den):
             return [(("den",), "must have a non-zero coefficient")]
         if self.den[0] == 0.0:
@@ -219,6 +239,15 @@ class FeedforwardConfig(_Model):
         description="initial parameter, one value per basis function"
     )
 
+    def problems(self) -> Problems:
+        out: Problems = []
+        for i, entry in enumerate(self.basis):
+            if not isinstance(entry, str) and not any(entry):
+                out.append((("basis", i), "all coefficients are zero: not a basis function"))
+        if not isinstance(self.shaper, str) and not any(self.shaper):
+            out.append((("shaper",), "all coefficients are zero: C_r = 0 gives no reference"))
+        return out
+
     def basis_functions(self) -> tuple:
         return tuple(
             DifferenceBasis(entry, DERIVATIVE_ORDERS[entry])
@@ -259,7 +288,7 @@ class PointToPointConfig(_Model):
     distance: FiniteFloat | None = Field(None, description="[m]; not with moves")
     limits: LimitsConfig | None = None
     dwell: Dwell | None = Field(None, description="settling time after each move [s]")
-    alternate: bool = Field(True, description="reverse every other move (back and forth)")
+    alternate: StrictBool = Field(True, description="reverse every other move (back and forth)")
     start: FiniteFloat = 0.0
     moves: list[MoveConfig] | None = Field(
         None, min_length=1, description="per-task moves, repeated cyclically over the tasks"
@@ -328,7 +357,9 @@ class DelayedInstrumentConfig(_Model):
     """``z(k) = Psi(q) y_m(k - delay)``; ``delay`` at least the basis length."""
 
     kind: Literal["delayed"]
-    delay: Annotated[int, Field(ge=1)] = Field(description="d [samples], at least the basis length")
+    delay: Annotated[StrictInt, Field(ge=1, le=10**6)] = Field(
+        description="d [samples], at least the basis length"
+    )
 
     def to_core(self) -> DelayedRegressor:
         return DelayedRegressor(self.delay)
@@ -377,7 +408,7 @@ class OnlineEstimatorConfig(_Estimating):
     mode: Literal["online"]
     forgetting: Annotated[float, Field(gt=0, le=1)] = Field(1.0, description="lambda")
     initial_covariance: PositiveFloat = Field(1e3, description="P0 = p0 I")
-    initial_window: Annotated[int, Field(ge=0)] = Field(
+    initial_window: Annotated[StrictInt, Field(ge=0, le=10**9)] = Field(
         0, description="ls: samples for P(t0) = (Phi^T Phi)^-1; 0 uses P0 = p0 I"
     )
     covariance_limit: PositiveFloat | None = Field(
@@ -423,10 +454,10 @@ EstimatorConfig = Annotated[
 class Config(_Model):
     """A complete ffopt experiment."""
 
-    name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.\-]+$")]
-    seed: Annotated[int, Field(ge=0)]
+    name: Annotated[str, Field(min_length=1, max_length=100, pattern=r"^[A-Za-z0-9_.\-]+$")]
+    seed: Annotated[StrictInt, Field(ge=0, lt=2**63)]
     sample_time: PositiveFloat = Field(description="Ts [s]")
-    tasks: Annotated[int, Field(ge=1)]
+    tasks: Annotated[StrictInt, Field(ge=1, le=10**7)]
     plant: PlantConfig
     feedback: FeedbackConfig
     feedforward: FeedforwardConfig

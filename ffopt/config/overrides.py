@@ -23,9 +23,13 @@ def apply_overrides(data: Any, overrides: list[str]) -> tuple[dict, set[tuple]]:
     touched: set[tuple] = set()
     for item in overrides:
         key, sep, raw = item.partition("=")
-        if not sep or not key.strip():
+        if not sep:
             raise InputError(f"--set {item}: expected dotted.key=value")
+        if not key.strip():
+            raise InputError(f"--set {item}: empty key (expected dotted.key=value)")
         parts = key.strip().split(".")
+        if any(not part for part in parts):
+            raise InputError(f"--set {item}: empty key segment in {key.strip()!r}")
         try:
             value = parse_yaml(raw)
         except yaml.MarkedYAMLError as exc:
@@ -47,7 +51,11 @@ def apply_overrides(data: Any, overrides: list[str]) -> tuple[dict, set[tuple]]:
             if cur is None:
                 raise InputError(f"--set {key}: {dotted(tuple(path))} is empty")
         last: Any = parts[-1]
-        if isinstance(cur, list) and last.isdigit() and int(last) < len(cur):
+        if isinstance(cur, list) and last.isdigit():
+            if int(last) >= len(cur):
+                where = dotted(tuple(path))
+                raise InputError(f"--set {key}: index {last} is out of range ({where} "
+                                 f"has {len(cur)} item{'s' if len(cur) != 1 else ''})")  # fmt: skip
             cur[int(last)] = value
             last = int(last)
         elif isinstance(cur, dict):

@@ -16,6 +16,11 @@ from ffopt.lti import DiscreteTF
 
 def normalized_plant(plant: DiscreteTF) -> tuple[np.ndarray, np.ndarray]:
     """``(B, A)`` with ``P = B/A`` and ``B(1) = sum(B) = 1`` (unit DC gain of the shaper)."""
+    if not np.any(plant.num) or not np.all(np.isfinite(plant.num)):
+        raise ValueError(
+            "the sampled plant is numerically zero or not finite (under- or overflow of its "
+            "coefficients): use physical values (e.g. the mass or gains)"
+        )
     dc = float(np.sum(plant.num))
     if abs(dc) <= 1e-14 * float(np.sum(np.abs(plant.num))):
         raise ValueError(

@@ -158,7 +158,20 @@ def _sweep_reference(s: dict) -> dict:
 
 
 def load(path: Path) -> RunData | SweepData:
-    """Load a result file; :class:`InputError` (exit 2) for a missing or foreign file."""
+    """Load a result file; :class:`InputError` (exit 2) for a missing, foreign or damaged file,
+    naming what is missing."""
+    try:
+        return _load(path)
+    except KeyError as exc:
+        raise InputError(
+            f"{path}: not a complete ffopt result: {exc.args[0]!r} is missing"
+        ) from None
+    except (TypeError, AttributeError, ValueError, IndexError) as exc:
+        raise InputError(f"{path}: damaged ffopt result ({exc.__class__.__name__}: "
+                         f"{str(exc).splitlines()[0] if str(exc) else ''})") from None  # fmt: skip
+
+
+def _load(path: Path) -> RunData | SweepData:
     path = Path(path)
     kind = store.file_kind(path)
     if kind not in ("run", "sweep"):

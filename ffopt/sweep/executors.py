@@ -20,6 +20,8 @@ from ffopt.errors import RunFailure
 
 #: Times a shard is resubmitted after its worker died before the sweep gives up.
 MAX_RETRIES = 3
+#: Seconds to wait for a dask scheduler before giving up.
+CONNECT_TIMEOUT = 10
 
 
 def _die_with_parent(parent: int) -> None:
@@ -99,6 +101,33 @@ def run_local(
                     on_retry(spec, attempts[spec])
 
 
+def _connect(client_type, address, error):
+    """A dask Client for ``address``, or ``error`` after :data:`CONNECT_TIMEOUT` seconds.
+
+    The connection is made in a helper thread and waited for here: a server that accepts TCP
+    but never speaks dask would hold ``Client()`` in its handshake for ever, whatever its own
+    timeout says.
+    """
+    box: dict = {}
+
+    def connect() -> None:
+        try:
+            box["client"] = client_type(address, timeout=CONNECT_TIMEOUT)
+        except Exception as exc:  # reported below, in the calling thread
+            box["error"] = exc
+
+    thread = threading.Thread(target=connect, daemon=True)
+    thread.start()
+    thread.join(CONNECT_TIMEOUT + 1)
+    if "client" in box:
+        return box["client"]
+    reason = box["error"].__class__.__name__ if "error" in box else "no answer"
+    raise error(
+        f"--scheduler {address}: no dask scheduler answered within {CONNECT_TIMEOUT} s "
+        f"({reason}); committed shards are kept, run again to resume"
+    )
+
+
 def run_dask(
     fn: Callable,
     experiment,
@@ -119,8 +148,10 @@ def run_dask(
         raise InputError(
             "--executor dask needs dask.distributed: pip install 'ffopt[dask]'"
         ) from None
+    from ffopt.errors import InputError
+
     own = not isinstance(scheduler, Client)
-    client = Client(scheduler) if own else scheduler
+    client = _connect(Client, scheduler, InputError) if own else scheduler
     try:
         remote = client.scatter(experiment, broadcast=True)
         futures = [
@@ -128,6 +159,11 @@ def run_dask(
         ]
         for future in as_completed(futures):
             on_result(future.result())
+    except (OSError, TimeoutError) as exc:
+        raise RunFailure(
+            f"the dask cluster was lost ({exc.__class__.__name__}); committed shards are kept, "
+            "run again to resume"
+        ) from None
     finally:
         if own:
             client.close()

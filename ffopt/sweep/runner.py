@@ -17,7 +17,7 @@ from ffopt.sweep.executors import run_dask, run_local
 from ffopt.sweep.plan import BIT_GENERATOR, SweepPlan
 from ffopt.sweep.statistics import LevelStatistics, level_statistics
 from ffopt.sweep.worker import ShardResult, prepared, run_shard, warm_up
-from ffopt.theory import predict
+from ffopt.theory import BiasPrediction, predict
 
 
 @dataclass(frozen=True)
@@ -33,6 +33,7 @@ class SweepOutcome:
     theory: np.ndarray  # (L, n_tasks, n_a), NaN where no prediction applies
     theory_std: np.ndarray  # (L, n_tasks, n_a) first-order standard deviation, NaN likewise
     theta_noise_free: np.ndarray  # (n_tasks, n_a) the estimates of one noise-free run
+    notes: tuple[str, ...]  # what the user should know (no prediction at some levels, ...)
     resumed_shards: int
     computed_shards: int
     output: Path
@@ -100,6 +101,8 @@ def run_sweep(
     """
     output = Path(output)
     store.check_writable(output, force)
+    if executor == "dask" and scheduler is None:  # before any file is written
+        raise InputError("--executor dask needs --scheduler ADDRESS")
     folder = store.shard_dir(output)
     _check_shards(plan, folder, force)
     specs = plan.shards()
@@ -109,6 +112,8 @@ def run_sweep(
         if arrays is not None:
             results[spec.name] = arrays
     resumed = len(results)
+    damaged = list(store.CORRUPT_SHARDS)
+    store.CORRUPT_SHARDS.clear()
     if on_start is not None:
         on_start(resumed, len(specs))
     missing = [spec for spec in specs if spec.name not in results]
@@ -124,8 +129,6 @@ def run_sweep(
     if missing and executor == "local":
         warm_up(plan.experiment)  # forked workers inherit the prepared loop and loaded kernel
     if executor == "dask":
-        if scheduler is None:
-            raise InputError("--executor dask needs --scheduler ADDRESS")
         run_dask(run_shard, plan.experiment, missing, scheduler, commit)
     else:
         run_local(run_shard, plan.experiment, missing, jobs, commit)
@@ -145,11 +148,20 @@ def run_sweep(
     stats = level_statistics(theta, rms, ok)
     clean = run_lanes(loop, np.zeros((loop.n_samples, 1)), 0.0, inputs=prepared(plan.experiment)[1])
     theta_noise_free = clean.tasks.theta[0]
-    predictions = [predict(loop, float(v)) for v in plan.levels]
+    predictions = []
+    notes = [f"discarded a damaged shard (recomputed): {p}" for p in damaged]
+    for v in plan.levels:
+        try:
+            predictions.append(predict(loop, float(v)))
+        except np.linalg.LinAlgError:  # e.g. a repeated basis function: no prediction there
+            nan = np.full((loop.reference.n_tasks, loop.n_params), np.nan)
+            predictions.append(BiasPrediction(nan, nan, nan[0]))
+            notes.append(f"no prediction at noise variance {v:g}: the theory's matrix is "
+                         "singular (a basis function repeated, or no excitation)")  # fmt: skip
     theory = np.stack([p.theta for p in predictions])
     theory_std = np.stack([p.std for p in predictions])
     outcome = SweepOutcome(plan, loop, theta, rms, failed, stats, theory, theory_std,
-                           theta_noise_free, resumed,
+                           theta_noise_free, tuple(notes), resumed,
                            len(missing), output)  # fmt: skip
     _write(outcome, force)
     store.remove_shards(folder)
