@@ -393,3 +393,82 @@ def test_report_on_damaged_results_names_the_file_and_what_is_missing(tmp_path):
         res = run_cli("report", path, "--out", tmp_path / f"r-{path.stem}")
         assert res.exit_code == 2, (path, res.output)
         assert str(path) in res.output and message in res.output, res.output
+
+
+# ---------------------------------------------------------------- random mutations
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+CONFIGS = sorted((ROOT / "configs").glob("*.yaml"))
+NASTY = st.one_of(
+    st.sampled_from([0, -1, 1e-300, 1e308, -1e308, float("nan"), float("inf"), "", [], {},
+                     True, "x" * 300, [[[[1.0]]]], {"kind": "mass"}, None, 2**70, "1e-13"]),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(-(2**40), 2**40),
+)  # fmt: skip
+
+
+def _leaves(data, path=()):
+    if isinstance(data, dict):
+        for key, value in data.items():
+            yield from _leaves(value, (*path, key))
+    elif isinstance(data, list) and data:
+        for i, value in enumerate(data):
+            yield from _leaves(value, (*path, i))
+    yield path
+
+
+@settings(
+    max_examples=int(os.environ.get("FFOPT_FUZZ_EXAMPLES", "60")),
+    deadline=None,
+    suppress_health_check=list(HealthCheck),
+)
+@given(config=st.sampled_from(CONFIGS), choice=st.integers(0, 10**6), value=NASTY)
+def test_random_mutations_of_the_shipped_configs_never_crash(tmp_path_factory, config, choice,
+                                                            value):  # fmt: skip
+    import json
+
+    from ffopt.config.yaml_source import parse_yaml
+
+    data = parse_yaml(config.read_text())
+    paths = [p for p in _leaves(data) if p]
+    path = paths[choice % len(paths)]
+    override = ".".join(map(str, path)) + "=" + json.dumps(value)
+    out = tmp_path_factory.mktemp("m") / "m.h5"
+    old = os.environ.get("FFOPT_MEMORY_LIMIT")
+    os.environ["FFOPT_MEMORY_LIMIT"] = "300M"  # keeps every accepted run small
+    try:
+        run = ["run", config, "-q", "--set", override, "--set", "tasks=1", "-o", out]
+        for args in (["validate", config, "--set", override], run):
+            start = time.monotonic()
+            res = runner.invoke(app, [str(a) for a in args])
+            assert res.exit_code in (0, 1, 2), (override, res.output)
+            assert "Traceback" not in res.output, (override, res.output)
+            assert res.exception is None or isinstance(res.exception, SystemExit), override
+            assert time.monotonic() - start < 30, override
+            if res.exit_code != 0:
+                break
+    finally:
+        if old is None:
+            os.environ.pop("FFOPT_MEMORY_LIMIT", None)
+        else:
+            os.environ["FFOPT_MEMORY_LIMIT"] = old
+
+
+def test_report_skips_figures_it_cannot_draw_with_a_note(tmp_path):
+    out = tmp_path / "ov.h5"
+    res = run_cli("sweep", "noise", PAPER, "--levels", "1e308,1e307", "--realizations", "2",
+                  "--set", "tasks=1", "--set", "estimator.mode=batch", "-q", "-o", out)  # fmt: skip
+    assert res.exit_code in (0, 1) and out.exists()
+    res = run_cli("report", out, "--out", tmp_path / "rep")
+    assert res.exit_code == 0, res.output
+    assert "not drawn" in res.output and (tmp_path / "rep" / "report.html").exists()
+
+
+def test_numerical_warnings_become_one_line_notes(tmp_path):
+    # a feedback gain that makes the loop marginal overflows inside numpy: a note, not a warning
+    res = run_cli("sweep", "noise", PAPER, "--levels", "1e300", "--realizations", "2",
+                  "--set", "tasks=1", "--set", "estimator.mode=batch", "-q",
+                  "-o", tmp_path / "w.h5")  # fmt: skip
+    assert "Warning" not in res.output and "warn(" not in res.output
+    assert all(len(line) < 300 for line in res.output.splitlines())

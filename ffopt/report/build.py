@@ -5,6 +5,7 @@ from __future__ import annotations
 import base64
 import html
 import io
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -121,21 +122,29 @@ def build_report(paths: list[Path], out_dir: Path, fmt: str = "png",
     figs = build_figures(runs, sweeps)
     for name in figs:  # every target checked before anything is written
         store.check_writable(out_dir / f"{name}.{fmt}", force)
+    rendered: dict[str, tuple[bytes, bytes]] = {}  # drawn before anything is written
+    for name, fig in figs.items():
+        try:
+            content = _figure_bytes(fig, fmt)
+            png = content if fmt in ("png", "svg") else _figure_bytes(fig, "png")
+        except (OverflowError, ValueError) as exc:  # values beyond what a plot can place
+            warnings.warn(f"figure {name} not drawn: {exc.__class__.__name__} (values too "
+                          "large to plot)", stacklevel=2)  # fmt: skip
+            continue
+        rendered[name] = (content, png)
     out_dir.mkdir(parents=True, exist_ok=True)
     tables = [run_table(r) for r in runs] + [sweep_summary(s) for s in sweeps]
     tables += [method_comparison(group) for group in comparison_groups(sweeps)]
     files = []
     sections = []
-    for name, fig in figs.items():
+    for name, (content, png) in rendered.items():
         path = out_dir / f"{name}.{fmt}"
-        content = _figure_bytes(fig, fmt)
         store.atomic_write_bytes(path, lambda fh, c=content: fh.write(c), force=force)
         files.append(path)
         if fmt == "svg":
             body = content.decode()
             body = body[body.index("<svg") :]
         else:
-            png = content if fmt == "png" else _figure_bytes(fig, "png")
             body = (
                 f"<img alt='{name}' src='data:image/png;base64,{base64.b64encode(png).decode()}'>"
             )

@@ -125,7 +125,10 @@ def _theory_curve(text: str, source: str, levels: np.ndarray, points: int = 25):
     if loop.feedforward.denominator is None:
         return None
     grid = np.geomspace(positive.min(), positive.max(), points)
-    return grid, np.stack([predict(loop, float(v)).theta for v in grid])
+    try:
+        return grid, np.stack([predict(loop, float(v)).theta for v in grid])
+    except (np.linalg.LinAlgError, ArithmeticError):  # singular or overflowing: no curve
+        return None
 
 
 def _covariance_band(g: dict) -> np.ndarray | None:

@@ -153,11 +153,13 @@ def run_sweep(
     for v in plan.levels:
         try:
             predictions.append(predict(loop, float(v)))
-        except np.linalg.LinAlgError:  # e.g. a repeated basis function: no prediction there
+        except (np.linalg.LinAlgError, ArithmeticError) as exc:  # no prediction there
             nan = np.full((loop.reference.n_tasks, loop.n_params), np.nan)
             predictions.append(BiasPrediction(nan, nan, nan[0]))
-            notes.append(f"no prediction at noise variance {v:g}: the theory's matrix is "
-                         "singular (a basis function repeated, or no excitation)")  # fmt: skip
+            why = ("the theory's matrix is singular (a basis function repeated, or no "
+                   "excitation)" if isinstance(exc, np.linalg.LinAlgError)
+                   else "the theory overflows at this variance")  # fmt: skip
+            notes.append(f"no prediction at noise variance {v:g}: {why}")
     theory = np.stack([p.theta for p in predictions])
     theory_std = np.stack([p.std for p in predictions])
     outcome = SweepOutcome(plan, loop, theta, rms, failed, stats, theory, theory_std,
