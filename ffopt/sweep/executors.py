@@ -38,6 +38,9 @@ def _die_with_parent(parent: int) -> None:
             pass
     if os.getppid() != parent:  # the parent died before the request took effect
         os._exit(1)
+    # Ctrl-C reaches the whole process group: the sweep's process handles it (exit 130,
+    # committed shards kept) and stops the pool; a worker dying of it would look like a crash
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     def watch() -> None:
         while True:
@@ -77,7 +80,11 @@ def run_local(
             futures = {pool.submit(fn, experiment, spec): spec for spec in pending}
             broken = False
             while futures:
-                done, _ = wait(futures, return_when=FIRST_COMPLETED)
+                try:
+                    done, _ = wait(futures, return_when=FIRST_COMPLETED)
+                except KeyboardInterrupt:  # stop at once: only the shards in flight are lost
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    raise
                 for future in done:
                     spec = futures.pop(future)
                     try:
