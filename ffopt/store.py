@@ -115,7 +115,7 @@ def atomic_h5(path: Path, force: bool = False) -> Iterator[h5py.File]:
     buffer = io.BytesIO()
     with h5py.File(buffer, "w") as f:
         yield f
-    atomic_write_bytes(path, lambda fh: fh.write(buffer.getbuffer()), force=force)
+    atomic_write_bytes(path, None, force=force, data=buffer.getbuffer())
 
 
 def _write_model(group: h5py.Group, loop) -> None:
@@ -220,8 +220,9 @@ def _plain(value):
 
 
 # ---------------------------------------------------------------- sweeps
-def atomic_write_bytes(path: Path, write, force: bool = True) -> None:
-    """Write through ``write(file)`` into a temporary file, fsync, rename over ``path``.
+def atomic_write_bytes(path: Path, write, force: bool = True, data=None) -> None:
+    """Write through ``write(file)`` (or the bytes ``data``) into a temporary file, fsync, rename
+    over ``path``.
 
     ``write`` gets a binary buffer; its bytes reach the disk in one loop that turns a full disk
     into :class:`InputError` ("no space left on device").  The temporary is removed on any
@@ -231,13 +232,15 @@ def atomic_write_bytes(path: Path, write, force: bool = True) -> None:
     check_writable(path, force)
     path.parent.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(path)
-    buffer = io.BytesIO()
-    write(buffer)
+    if data is None:
+        buffer = io.BytesIO()
+        write(buffer)
+        data = buffer.getbuffer()
     tmp = _temporary_name(path)
     try:
         fd = os.open(tmp, os.O_WRONLY | os.O_TRUNC)
         try:
-            _write_fully(fd, buffer.getbuffer(), path)
+            _write_fully(fd, data, path)
             os.fsync(fd)
         finally:
             os.close(fd)
