@@ -116,7 +116,7 @@ def test_sigkill_of_a_run_leaves_at_most_a_temporary_that_the_next_write_removes
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     out = tmp_path / "k.h5"
     cmd = [sys.executable, "-m", "ffopt", "run", str(PAPER), "-q", "-o", str(out)]
-    proc = subprocess.Popen([*cmd, "--set", "tasks=3000"], env=env, cwd=tmp_path)
+    proc = subprocess.Popen([*cmd, "--set", "tasks=1500"], env=env, cwd=tmp_path)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not list(tmp_path.glob(".k.h5.*.tmp")):
         assert proc.poll() is None, "the run finished before it could be killed"
