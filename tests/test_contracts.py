@@ -39,13 +39,13 @@ def test_estimator_contract(estimator):
     from types import SimpleNamespace
 
     for n_a in (1, 3):
-        loop = SimpleNamespace(n_params=n_a, r_shaped=np.ones(20),
+        loop = SimpleNamespace(n_params=n_a, r_shaped=np.ones(20), r_basis=np.ones((20, n_a)),
                                feedforward=SimpleNamespace(basis=np.ones((n_a, 3))))  # fmt: skip
         settings = estimator.kernel_settings(loop)
         assert isinstance(settings, tuple)
         for value in settings:
             if isinstance(value, np.ndarray):
-                assert value.shape in ((n_a, n_a), (20, n_a))
+                assert value.shape in ((n_a, n_a), (20, n_a), (20,), (1,))
     assert estimator.label and estimator.mode in ("none", "batch", "online")
     assert estimator.records <= {"phi", "ubar", "covariance_diagonal", "instrument"}
     assert estimator.estimates == (estimator.mode != "none")

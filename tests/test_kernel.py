@@ -40,7 +40,7 @@ def _lane_rls(theta, P, phi, ubar, forgetting, limit):
     PP = np.ascontiguousarray(np.moveaxis(P, 0, -1))
     ph = np.ascontiguousarray(phi.T)
     work = [np.zeros((n_a, n_lanes)), np.zeros(n_lanes), np.zeros(n_lanes), np.zeros(n_lanes)]
-    rls_step(n_lanes, th, PP, ph, np.asarray(ubar, float), np.ones(n_lanes), forgetting,
+    rls_step(n_lanes, th, PP, ph, np.asarray(ubar, float), np.ones(n_lanes), 1.0, forgetting,
              1.0 / forgetting, limit, *work)  # fmt: skip
     return th.T, np.moveaxis(PP, -1, 0)
 

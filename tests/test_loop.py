@@ -267,7 +267,7 @@ def test_divergence_is_reported_with_sample_index():
 
 def test_rls_estimator_defaults():
     est = RecursiveLeastSquares()
-    p0, lam, limit, window = est.settings(2)
+    p0, lam, limit, window, _ = est.settings(2)
     np.testing.assert_array_equal(p0, 1e3 * np.eye(2))
     assert (lam, limit, window) == (1.0, np.inf, 0)
     assert RecursiveLeastSquares(forgetting=0.99).settings(2).covariance_limit == 2e3
@@ -287,7 +287,7 @@ def test_kernel_rls_equals_plain_function_replayed_on_its_data(overrides):
 
     loop = prepare(paper_experiment(*overrides))
     res = simulate(loop)
-    p0, lam, limit, _ = loop.experiment.estimator.settings(loop.n_params)
+    p0, lam, limit, _, _ = loop.experiment.estimator.settings(loop.n_params)
     theta, P = loop.feedforward.theta_init.copy(), p0
     replay = np.empty_like(res.theta)
     phi, _ = _regressors_from_signals(loop, res)  # from y_m, not the kernel's traces
@@ -385,3 +385,23 @@ def test_a_nonzero_start_is_refused_where_resting_there_needs_an_input():
     with pytest.raises(InputError, match=r"reference\.start: must be 0 for a plant without"):
         paper_experiment("plant={kind: transfer_function, num: [1.0], den: [2.0, 5.0, 100.0]}",
                          "reference.start=0.3")  # fmt: skip
+
+
+def test_updating_only_while_moving_keeps_forgetting_from_collapsing_in_dwells():
+    # lambda = 0.99, sigma^2 = 1e-13: in a dwell phi is pure noise and ubar ~ 0, so RLS that
+    # updates everywhere drags theta to ~0.1 (-95 %); updating only where Psi(q) r != 0
+    # (estimator.update: moving) keeps it near theta0 and holds P through the dwells
+    sets = ("noise.variance=1e-13", "tasks=4", "estimator.forgetting=0.99")
+    always = simulate(prepare(paper_experiment(*sets)))
+    loop = prepare(paper_experiment(*sets, "estimator.update=moving"))
+    moving = simulate(loop)
+    assert np.all(always.tasks.theta[:, 0] < 0.3)
+    np.testing.assert_allclose(moving.tasks.theta[:, 0], 2.0, rtol=0.03)
+    assert moving.tasks.rms_error[-1] < 0.2 * always.tasks.rms_error[-1]
+    # held where the reference does not excite the regressor: theta and P frozen there
+    still = ~np.any(loop.r_basis != 0.0, axis=1)
+    still[0] = False  # the sample before which nothing is held
+    held = np.nonzero(still)[0]
+    np.testing.assert_array_equal(moving.theta[held], moving.theta[held - 1])
+    np.testing.assert_array_equal(moving.covariance_diagonal[held],
+                                  moving.covariance_diagonal[held - 1])  # fmt: skip

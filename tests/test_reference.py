@@ -72,7 +72,7 @@ def test_profile_respects_limits_and_reaches_distance(distance, limits, discrete
         n = p.duration / TS
         assert abs(n - round(n)) < 1e-9
         optimum = fourth_order_profile(distance, limits).duration
-        assert optimum - 1e-12 <= p.duration < optimum + TS
+        assert optimum - 1e-9 * TS - 1e-12 <= p.duration < optimum + TS
         # every limit holds for the finite differences of the sampled position too (their
         # rounding error, 2^k eps |x| / Ts^k, allowed for)
         bounds = (limits.velocity, limits.acceleration, limits.jerk, limits.snap)
@@ -137,7 +137,8 @@ def test_in_the_jerk_limited_limit_the_profile_is_ruckigs_optimum(distance, limi
                                  + 1e-9)  # fmt: skip
     # and within one sample of it in discrete time
     discrete = fourth_order_profile(distance, fast, TS).duration
-    assert ours - 1e-12 <= discrete < ours + TS
+    # (phases within 1e-9 of a whole sample are snapped there, so up to 1e-9 samples shorter)
+    assert ours - 1e-9 * TS - 1e-12 <= discrete < ours + TS
 
 
 def test_profile_positions_follow_from_integrating_the_snap_independently():

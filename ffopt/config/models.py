@@ -414,9 +414,14 @@ class OnlineEstimatorConfig(_Estimating):
     covariance_limit: PositiveFloat | None = Field(
         None, description="bound on trace(P) (default trace(P0)); needs forgetting < 1"
     )
+    update: Literal["always", "moving"] = Field(
+        "always", description="ls: update always, or only where Psi(q) r != 0 (not in dwells)"
+    )
 
     def problems(self) -> Problems:
         out = super().problems()
+        if self.method == "iv" and self.update != "always":
+            out.append((("update",), "is available with method ls only"))
         if self.covariance_limit is not None and self.forgetting == 1.0:
             out.append(
                 (
@@ -442,6 +447,7 @@ class OnlineEstimatorConfig(_Estimating):
             initial_covariance=self.initial_covariance,
             initial_window=self.initial_window,
             covariance_limit=self.covariance_limit,
+            update=self.update,
         )
 
 

@@ -49,6 +49,20 @@ class RLSSettings(NamedTuple):
     forgetting: float
     covariance_limit: float
     initial_window: int
+    gate: np.ndarray | None = None  # (N,) 1.0 where updates run, 0.0 where they are held
+
+
+def excitation_gate(r_basis: np.ndarray, update: str) -> np.ndarray:
+    """``1.0`` at the samples where the estimator updates, ``0.0`` where it holds: ``always``
+    updates everywhere (the paper); ``moving`` only where the reference excites the regressor,
+    ``Psi(q) r != 0`` (above 1e-9 of its peak), so that a dwell, where ``phi`` is pure noise
+    and ``ubar`` nearly zero, neither drags theta to zero nor winds up P (Astrom &
+    Wittenmark, Adaptive Control, 2nd ed., sec. 11.2: conditional updating)."""
+    if update == "always":
+        return np.ones(r_basis.shape[0])
+    peak = np.max(np.abs(r_basis), axis=0)
+    moving = np.any(np.abs(r_basis) > 1e-9 * np.where(peak > 0, peak, np.inf), axis=1)
+    return moving.astype(float)
 
 
 @dataclass(frozen=True)
@@ -65,6 +79,7 @@ class RecursiveLeastSquares:
     initial_covariance: float = 1e3
     initial_window: int = 0
     covariance_limit: float | None = None
+    update: str = "always"  # or "moving": see excitation_gate
 
     mode: ClassVar[str] = "online"
     method: ClassVar[str] = "ls"
@@ -76,7 +91,9 @@ class RecursiveLeastSquares:
         return drive_rls
 
     def kernel_settings(self, loop) -> RLSSettings:
-        return self.settings(loop.n_params)
+        return self.settings(loop.n_params)._replace(
+            gate=excitation_gate(loop.r_basis, self.update)
+        )
 
     def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
         return []
@@ -90,7 +107,8 @@ class RecursiveLeastSquares:
         limit = self.covariance_limit
         if limit is None:
             limit = np.inf if self.forgetting == 1.0 else float(np.trace(p0))
-        return RLSSettings(p0, float(self.forgetting), float(limit), int(self.initial_window))
+        return RLSSettings(p0, float(self.forgetting), float(limit), int(self.initial_window),
+                           np.ones(1))  # fmt: skip
 
 
 def rls_update(
@@ -155,13 +173,14 @@ class RLSFilter:
 
 
 @stage
-def rls_step(n_lanes, theta, P, phi, ubar, active, forgetting, inv_forgetting, covariance_limit,
-             p_phi, gain, error, inflation):  # fmt: skip
+def rls_step(n_lanes, theta, P, phi, ubar, active, gate, forgetting, inv_forgetting,
+             covariance_limit, p_phi, gain, error, inflation):  # fmt: skip
     """The step of :func:`rls_update` for every lane, in place; work arrays ``p_phi``
     (n_a, R), ``gain``, ``error``, ``inflation`` (R,); ``inv_forgetting = 1 / forgetting``.
 
-    ``active[r]`` is 1.0, or 0.0 while lane r's initial window is open: x * 1.0 is exact and
-    x * 0.0 leaves theta and P as they are, so no lane needs a branch of its own.
+    ``active[r]`` is 1.0, or 0.0 while lane r's initial window is open, and ``gate`` is this
+    sample's 1.0 or 0.0 from :func:`excitation_gate`: x * 1.0 is exact and x * 0.0 leaves theta
+    and P as they are (no inflation either), so no lane needs a branch of its own.
     """
     n_params = phi.shape[0]
     for i in range(n_params):
@@ -176,7 +195,7 @@ def rls_step(n_lanes, theta, P, phi, ubar, active, forgetting, inv_forgetting, c
         for i in range(n_params):
             q += phi[i, r] * p_phi[i, r]  # phi' P phi
             pred += phi[i, r] * theta[i, r]  # phi' theta
-        gain[r] = 1.0 / (forgetting + q) * active[r]  # K = P phi * gain, eqs. (22), (24)
+        gain[r] = 1.0 / (forgetting + q) * active[r] * gate  # K = P phi * gain, eqs. (22), (24)
         error[r] = ubar[r] - pred
     for i in range(n_params):
         for r in range(n_lanes):
@@ -187,7 +206,7 @@ def rls_step(n_lanes, theta, P, phi, ubar, active, forgetting, inv_forgetting, c
             for j in range(n_params):
                 P[i, j, r] -= p_phi[i, r] * p_phi[j, r] * gain[r]  # P - K phi' P
             trace += P[i, i, r]
-        inflate = active[r] > 0.0 and trace * inv_forgetting <= covariance_limit
+        inflate = active[r] * gate > 0.0 and trace * inv_forgetting <= covariance_limit
         inflation[r] = inv_forgetting if inflate else 1.0
     for i in range(n_params):
         for j in range(i, n_params):
@@ -262,8 +281,9 @@ def drive_rls(c, d, s, traces, tasks, settings):
         plant_and_measure(n_lanes, c, d, s, k, m, now)
         feedback(n_lanes, c, s, m, now, d.mask)
         regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s.y_m, s.u, m, d.mask, phi, ubar)
-        rls_step(n_lanes, theta, P, phi, ubar, active, settings.forgetting, inv_forgetting,
-                 settings.covariance_limit, p_phi, gain, error, inflation)  # fmt: skip
+        rls_step(n_lanes, theta, P, phi, ubar, active, settings.gate[k], settings.forgetting,
+                 inv_forgetting, settings.covariance_limit, p_phi, gain, error,
+                 inflation)  # fmt: skip
         if n_open:
             n_open = initial_window_step(theta, P, phi, ubar, normal, rhs, window_open, active,
                                          k, window, n_open)  # fmt: skip
