@@ -51,3 +51,18 @@ class Estimator(Protocol):
         """(path under ``estimator``, message) for settings that cannot work with a basis of
         ``basis_length`` taps; checked with the rest of the experiment's consistency."""
         ...
+
+
+class EstimatorDefaults:
+    """What most estimators share: no driver settings, no settings that can be invalid, and
+    signals read only as far back as the basis is long.  Estimators inherit it and override
+    what differs."""
+
+    def kernel_settings(self, loop) -> tuple:
+        return ()
+
+    def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
+        return []
+
+    def signal_history(self, n_taps: int) -> int:
+        return n_taps

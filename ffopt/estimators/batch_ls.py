@@ -16,6 +16,7 @@ from typing import ClassVar
 import numba as nb
 import numpy as np
 
+from ffopt.estimators.base import EstimatorDefaults
 from ffopt.kernel.layout import FLAG_SINGULAR
 from ffopt.kernel.linalg import SINGULAR_RCOND, solve_normal_equations
 from ffopt.kernel.stages import (
@@ -33,7 +34,7 @@ from ffopt.kernel.stages import (
 
 
 @dataclass(frozen=True)
-class BatchLeastSquares:
+class BatchLeastSquares(EstimatorDefaults):
     mode: ClassVar[str] = "batch"
     method: ClassVar[str] = "ls"
     label: ClassVar[str] = "batch-to-batch least squares (Procedure 1)"
@@ -43,14 +44,6 @@ class BatchLeastSquares:
     def driver(self):
         return drive_batch_ls
 
-    def kernel_settings(self, loop) -> tuple:
-        return ()
-
-    def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
-        return []
-
-    def signal_history(self, n_taps: int) -> int:
-        return n_taps
 
 
 def least_squares(phi: np.ndarray, ubar: np.ndarray) -> np.ndarray | None:

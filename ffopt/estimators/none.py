@@ -8,6 +8,7 @@ from typing import ClassVar
 import numba as nb
 import numpy as np
 
+from ffopt.estimators.base import EstimatorDefaults
 from ffopt.kernel.stages import (
     close_task,
     feedback,
@@ -20,7 +21,7 @@ from ffopt.kernel.stages import (
 
 
 @dataclass(frozen=True)
-class NoEstimator:
+class NoEstimator(EstimatorDefaults):
     mode: ClassVar[str] = "none"
     method: ClassVar[str] = "ls"
     label: ClassVar[str] = "none (fixed feedforward)"
@@ -30,14 +31,6 @@ class NoEstimator:
     def driver(self):
         return drive_fixed
 
-    def kernel_settings(self, loop) -> tuple:
-        return ()
-
-    def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
-        return []
-
-    def signal_history(self, n_taps: int) -> int:
-        return n_taps
 
 
 @nb.njit(cache=True, error_model="numpy")

@@ -25,6 +25,7 @@ from typing import ClassVar, NamedTuple
 import numba as nb
 import numpy as np
 
+from ffopt.estimators.base import EstimatorDefaults
 from ffopt.kernel.layout import FLAG_WINDOW_OPEN
 from ffopt.kernel.linalg import inverse_normal_matrix, solve_normal_equations
 from ffopt.kernel.stages import (
@@ -66,7 +67,7 @@ def excitation_gate(r_basis: np.ndarray, update: str) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class RecursiveLeastSquares:
+class RecursiveLeastSquares(EstimatorDefaults):
     """Settings of online RLS.
 
     ``initial_window > 0`` starts like the paper: ``theta`` stays at ``theta_init`` while
@@ -94,12 +95,6 @@ class RecursiveLeastSquares:
         return self.settings(loop.n_params)._replace(
             gate=excitation_gate(loop.r_basis, self.update)
         )
-
-    def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
-        return []
-
-    def signal_history(self, n_taps: int) -> int:
-        return n_taps
 
     def settings(self, n_params: int) -> RLSSettings:
         """The driver's numbers for ``n_params`` parameters."""
