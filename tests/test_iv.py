@@ -111,7 +111,7 @@ def test_compiled_riv_step_equals_its_plain_twin(seed, n_a, lanes, forgetting):
         phi = rng.standard_normal((n_a, lanes))
         z = phi + 0.3 * rng.standard_normal((n_a, lanes))
         ubar = rng.standard_normal(lanes)
-        riv_step(lanes, theta, P, phi, z, ubar, forgetting, 1.0 / forgetting, 50.0, *work,
+        riv_step(lanes, theta, P, phi, z, ubar, 1.0, forgetting, 1.0 / forgetting, 50.0, *work,
                  np.zeros(lanes), np.zeros(lanes), np.zeros(lanes))  # fmt: skip
         ref = [riv_update(*ref[r], phi[:, r], z[:, r], ubar[r], forgetting, 50.0)
                for r in range(lanes)]  # fmt: skip
@@ -256,3 +256,17 @@ def test_run_stores_the_instrument_and_the_method(tmp_path):
         cfg = yaml.safe_load(f.attrs["config"])
         assert cfg["estimator"]["method"] == "iv"
         assert cfg["estimator"]["instrument"] == {"kind": "reference"}
+
+
+def test_recursive_iv_can_hold_through_dwells_too():
+    # estimator.update: moving gates the RIV step like the RLS one (theta and P held where
+    # Psi(q) r = 0); with lambda = 0.99 both variants stay unbiased, the held one in dwells
+    loop = prepare(paper_experiment("estimator={mode: online, method: iv, update: moving}",
+                                    "noise.variance=1e-13", "tasks=3",
+                                    "estimator.forgetting=0.99"))  # fmt: skip
+    res = simulate(loop)
+    np.testing.assert_allclose(res.tasks.theta[:, 0], 2.0, rtol=1e-3)
+    still = ~np.any(loop.r_basis != 0.0, axis=1)
+    still[0] = False
+    held = np.nonzero(still)[0]
+    np.testing.assert_array_equal(res.theta[held], res.theta[held - 1])

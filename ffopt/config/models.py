@@ -415,13 +415,11 @@ class OnlineEstimatorConfig(_Estimating):
         None, description="bound on trace(P) (default trace(P0)); needs forgetting < 1"
     )
     update: Literal["always", "moving"] = Field(
-        "always", description="ls: update always, or only where Psi(q) r != 0 (not in dwells)"
+        "always", description="update always, or only where Psi(q) r != 0 (not in dwells)"
     )
 
     def problems(self) -> Problems:
         out = super().problems()
-        if self.method == "iv" and self.update != "always":
-            out.append((("update",), "is available with method ls only"))
         if self.covariance_limit is not None and self.forgetting == 1.0:
             out.append(
                 (
@@ -441,6 +439,7 @@ class OnlineEstimatorConfig(_Estimating):
                 initial_covariance=self.initial_covariance,
                 covariance_limit=self.covariance_limit,
                 instrument=self.instrument.to_core(),
+                update=self.update,
             )
         return RecursiveLeastSquares(
             forgetting=self.forgetting,

@@ -45,7 +45,6 @@ class BatchLeastSquares(EstimatorDefaults):
         return drive_batch_ls
 
 
-
 def least_squares(phi: np.ndarray, ubar: np.ndarray) -> np.ndarray | None:
     """Eq. (20) by a QR-based solve; ``None`` when ``Phi`` lacks full column rank.
 

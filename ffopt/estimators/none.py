@@ -32,7 +32,6 @@ class NoEstimator(EstimatorDefaults):
         return drive_fixed
 
 
-
 @nb.njit(cache=True, error_model="numpy")
 def drive_fixed(c, d, s, traces, tasks, settings):
     """The loop with a fixed feedforward: stages 1, 2, 4, 5 of Fig. 1 (no estimator)."""

@@ -22,6 +22,7 @@ import numba as nb
 import numpy as np
 
 from ffopt.estimators.batch_iv import instrument_settings
+from ffopt.estimators.rls import excitation_gate
 from ffopt.instruments import Instrument, ReferenceRegressor
 from ffopt.kernel.stages import (
     close_task,
@@ -47,6 +48,7 @@ class RIVSettings(NamedTuple):
     z_det: np.ndarray  # (N, n_a)
     delay: int
     weight: float  # 1.0 with a delayed part, 0.0 without
+    gate: np.ndarray  # (N,) 1.0 where updates run (ffopt.estimators.rls.excitation_gate)
 
 
 @dataclass(frozen=True)
@@ -57,6 +59,7 @@ class RecursiveInstrumentalVariables:
     initial_covariance: float = 1e3
     covariance_limit: float | None = None
     instrument: Instrument = field(default_factory=ReferenceRegressor)
+    update: str = "always"  # or "moving" (ffopt.estimators.rls.excitation_gate)
 
     mode: ClassVar[str] = "online"
     method: ClassVar[str] = "iv"
@@ -75,7 +78,8 @@ class RecursiveInstrumentalVariables:
         if limit is None:
             limit = np.inf if self.forgetting == 1.0 else float(np.trace(p0))
         return RIVSettings(p0, float(self.forgetting), float(limit),
-                           *instrument_settings(self.instrument, loop))  # fmt: skip
+                           *instrument_settings(self.instrument, loop),
+                           excitation_gate(loop.r_basis, self.update))  # fmt: skip
 
     def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
         return [(("instrument", *p), m) for p, m in self.instrument.problems(basis_length)]
@@ -118,7 +122,7 @@ def riv_update(
 
 
 @stage
-def riv_step(n_lanes, theta, P, phi, z, ubar, forgetting, inv_forgetting, covariance_limit,
+def riv_step(n_lanes, theta, P, phi, z, ubar, gate, forgetting, inv_forgetting, covariance_limit,
              p_z, phi_p, gain, error, inflation):  # fmt: skip
     """The step of :func:`riv_update` for every lane, in place; work arrays ``p_z``, ``phi_p``
     (n_a, R), ``gain``, ``error``, ``inflation`` (R,)."""
@@ -141,7 +145,7 @@ def riv_step(n_lanes, theta, P, phi, z, ubar, forgetting, inv_forgetting, covari
         for i in range(n_params):
             q += phi[i, r] * p_z[i, r]  # phi' P z
             pred += phi[i, r] * theta[i, r]  # phi' theta
-        gain[r] = 1.0 / (forgetting + q)
+        gain[r] = 1.0 / (forgetting + q) * gate  # gate 0.0: theta and P held (rls.py)
         error[r] = ubar[r] - pred
     for i in range(n_params):
         for r in range(n_lanes):
@@ -152,7 +156,8 @@ def riv_step(n_lanes, theta, P, phi, z, ubar, forgetting, inv_forgetting, covari
             for j in range(n_params):
                 P[i, j, r] -= p_z[i, r] * phi_p[j, r] * gain[r]  # P - K phi' P
             trace += P[i, i, r]
-        inflation[r] = inv_forgetting if trace * inv_forgetting <= covariance_limit else 1.0
+        inflate = gate > 0.0 and trace * inv_forgetting <= covariance_limit
+        inflation[r] = inv_forgetting if inflate else 1.0
     for i in range(n_params):
         for j in range(n_params):
             for r in range(n_lanes):
@@ -195,7 +200,8 @@ def drive_riv(c, d, s, traces, tasks, settings):
                    ubar)  # fmt: skip
         instrument(n_lanes, n_taps, k, settings.z_det, settings.delay, settings.weight,
                    d.basis, s.y_m, m, d.mask, z)  # fmt: skip
-        riv_step(n_lanes, theta, P, phi, z, ubar, settings.forgetting, inv_forgetting,
+        riv_step(n_lanes, theta, P, phi, z, ubar, settings.gate[k], settings.forgetting,
+                 inv_forgetting,
                  settings.covariance_limit, p_z, phi_p, gain, error, inflation)  # fmt: skip
         if record:
             record_regressors(n_params, n_lanes, traces, k, phi, ubar)
