@@ -257,10 +257,6 @@ def atomic_write_bytes(path: Path, write, force: bool = True, data=None) -> None
         raise
 
 
-#: Shards found damaged (and removed, to be recomputed) in this process.
-CORRUPT_SHARDS: list[Path] = []
-
-
 def shard_dir(output: Path) -> Path:
     """The folder of committed shards beside a sweep's output file."""
     return output.with_name(output.name + ".parts")
@@ -290,8 +286,11 @@ def write_shard(folder: Path, name: str, key: str, arrays: dict[str, np.ndarray]
     atomic_write_bytes(folder / f"{name}.npz", lambda fh: np.savez(fh, key=np.array(key), **arrays))
 
 
-def read_shard(folder: Path, name: str, key: str) -> dict[str, np.ndarray] | None:
-    """A committed shard with this key, or None when absent."""
+def read_shard(
+    folder: Path, name: str, key: str, damaged: list[Path] | None = None
+) -> dict[str, np.ndarray] | None:
+    """A committed shard with this key, or None when absent; a damaged one (truncated,
+    garbage, empty) is removed, appended to ``damaged`` and reads as absent (recomputed)."""
     path = folder / f"{name}.npz"
     if not path.exists():
         return None
@@ -300,7 +299,8 @@ def read_shard(folder: Path, name: str, key: str) -> dict[str, np.ndarray] | Non
             stored = str(data["key"])
             arrays = {k: data[k] for k in data.files if k != "key"}
     except Exception:  # truncated, garbage, empty: not a shard we can use
-        CORRUPT_SHARDS.append(path)
+        if damaged is not None:
+            damaged.append(path)
         path.unlink(missing_ok=True)
         return None
     if stored != key:

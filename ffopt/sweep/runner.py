@@ -107,13 +107,12 @@ def run_sweep(
     _check_shards(plan, folder, force)
     specs = plan.shards()
     results: dict[str, ShardResult | dict] = {}
+    damaged: list[Path] = []  # shards found broken: removed, recomputed, noted
     for spec in specs:
-        arrays = store.read_shard(folder, spec.name, plan.key)
+        arrays = store.read_shard(folder, spec.name, plan.key, damaged)
         if arrays is not None:
             results[spec.name] = arrays
     resumed = len(results)
-    damaged = list(store.CORRUPT_SHARDS)
-    store.CORRUPT_SHARDS.clear()
     if on_start is not None:
         on_start(resumed, len(specs))
     missing = [spec for spec in specs if spec.name not in results]
