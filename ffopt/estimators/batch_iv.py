@@ -50,8 +50,21 @@ def instrument_settings(instr: Instrument, loop) -> tuple[np.ndarray, int, float
     return kernel.deterministic, delay, weight
 
 
+class InstrumentDefaults:
+    """What every IV estimator takes from its instrument: its problems (under
+    ``estimator.instrument``) and how far back it reads the measured output."""
+
+    instrument: Instrument
+
+    def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
+        return [(("instrument", *p), m) for p, m in self.instrument.problems(basis_length)]
+
+    def signal_history(self, n_taps: int) -> int:
+        return n_taps + self.instrument.lookback
+
+
 @dataclass(frozen=True)
-class BatchInstrumentalVariables:
+class BatchInstrumentalVariables(InstrumentDefaults):
     instrument: Instrument = field(default_factory=ReferenceRegressor)
 
     mode: ClassVar[str] = "batch"
@@ -65,12 +78,6 @@ class BatchInstrumentalVariables:
 
     def kernel_settings(self, loop) -> IVSettings:
         return IVSettings(*instrument_settings(self.instrument, loop))
-
-    def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
-        return [(("instrument", *p), m) for p, m in self.instrument.problems(basis_length)]
-
-    def signal_history(self, n_taps: int) -> int:
-        return n_taps + self.instrument.lookback
 
 
 def instrumental_variables(z: np.ndarray, phi: np.ndarray, ubar: np.ndarray) -> np.ndarray:

@@ -21,7 +21,7 @@ from typing import ClassVar, NamedTuple
 import numba as nb
 import numpy as np
 
-from ffopt.estimators.batch_iv import instrument_settings
+from ffopt.estimators.batch_iv import InstrumentDefaults, instrument_settings
 from ffopt.estimators.rls import excitation_gate
 from ffopt.instruments import Instrument, ReferenceRegressor
 from ffopt.kernel.stages import (
@@ -52,7 +52,7 @@ class RIVSettings(NamedTuple):
 
 
 @dataclass(frozen=True)
-class RecursiveInstrumentalVariables:
+class RecursiveInstrumentalVariables(InstrumentDefaults):
     """Settings of online RIV (``P0 = initial_covariance * I``)."""
 
     forgetting: float = 1.0
@@ -80,12 +80,6 @@ class RecursiveInstrumentalVariables:
         return RIVSettings(p0, float(self.forgetting), float(limit),
                            *instrument_settings(self.instrument, loop),
                            excitation_gate(loop.r_basis, self.update))  # fmt: skip
-
-    def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
-        return [(("instrument", *p), m) for p, m in self.instrument.problems(basis_length)]
-
-    def signal_history(self, n_taps: int) -> int:
-        return n_taps + self.instrument.lookback
 
 
 def riv_update(
