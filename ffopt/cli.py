@@ -214,21 +214,30 @@ sweep_app = typer.Typer(no_args_is_help=True, help="Monte Carlo sweeps.")
 app.add_typer(sweep_app, name="sweep")
 
 
+def point_label(plan, i: int) -> str:
+    """``noise variance 1e-13`` or ``estimator.forgetting = 0.99``: what point i of a sweep is."""
+    if plan.parameter == "noise.variance" and not plan.values:
+        return f"noise variance {plan.levels[i]:.3g}"
+    value = plan.swept_values[i]
+    text = f"{value:.6g}" if isinstance(value, float) else str(value)
+    return f"{plan.parameter} = {text}"
+
+
 def print_sweep_tables(outcome) -> None:
-    """Per level: MC mean +- half-width of its 99.7 % interval, theory, biases, RMS error."""
+    """Per point: MC mean +- half-width of its 99.7 % interval, theory, biases, RMS error."""
     from ffopt.result_tables import level_table
 
-    stats, plan, loop = outcome.statistics, outcome.plan, outcome.loop
-    truth = outcome.reference
+    stats, plan = outcome.statistics, outcome.plan
     if outcome.reference_name != "theta0":
         console.print("biases are against the noise-free estimate of each task (the basis "
                       "does not span the plant: no theta0)")  # fmt: skip
-    for i, level in enumerate(plan.levels):
-        title = (f"noise variance {level:.3g}: {int(stats.count[i])} realizations, "
+    for i, loop in enumerate(outcome.loops):
+        title = (f"{point_label(plan, i)}: {int(stats.count[i])} realizations, "
                  f"{loop.experiment.estimator.label}")  # fmt: skip
         print_table(level_table(title, stats.mean[i], stats.mean_interval[i], outcome.theory[i],
-                                truth, stats.rms_error_mean[i], list(loop.feedforward.basis_names),
-                                stats.std[i], outcome.theory_std[i]))  # fmt: skip
+                                outcome.reference[i], stats.rms_error_mean[i],
+                                list(loop.feedforward.basis_names), stats.std[i],
+                                outcome.theory_std[i]))  # fmt: skip
 
 
 def _check_sweep_budget(loop, plan, jobs: int) -> None:
@@ -237,59 +246,22 @@ def _check_sweep_budget(loop, plan, jobs: int) -> None:
     from ffopt.simulation.budget import gib, memory_limit, sweep_bytes
     from ffopt.sweep.plan import LANES
 
-    need = sweep_bytes(loop.n_samples, loop.n_params, plan.levels.size, plan.realizations,
+    need = sweep_bytes(plan.n_samples, loop.n_params, plan.levels.size, plan.realizations,
                        loop.reference.n_tasks, jobs, LANES)  # fmt: skip
     limit, source = memory_limit()
     if need > limit:
-        steps = float(plan.levels.size) * plan.realizations * loop.n_samples
+        steps = float(plan.levels.size) * plan.realizations * plan.n_samples
         raise InputError(
-            f"--realizations: {plan.levels.size} levels x {plan.realizations} realizations x "
-            f"{loop.n_samples} samples ({steps:.3g} sample-steps) need about {gib(need)} of "
+            f"--realizations: {plan.levels.size} points x {plan.realizations} realizations x "
+            f"{plan.n_samples} samples ({steps:.3g} sample-steps) need about {gib(need)} of "
             f"memory (and about as much disk for the result), above the limit of {gib(limit)} "
             f"({source}; set FFOPT_MEMORY_LIMIT to change it)"
         )
 
 
-@sweep_app.command("noise")
-@handles_errors
-def sweep_noise(
-    config: ConfigArg,
-    levels: Annotated[
-        str,
-        typer.Option(help="noise variances: 1e-15,1e-14,1e-13 or start:stop:count (log-spaced)"),
-    ],
-    realizations: Annotated[int, typer.Option(help="noise realizations per level (>= 2)")],
-    jobs: Annotated[int | None, typer.Option(help="worker processes (default: all cores)")] = None,
-    set_: SetOpt = None,
-    out: Annotated[
-        str | None, typer.Option("--out", "-o", help="output HDF5 (default runs/NAME-sweep.h5)")
-    ] = None,
-    force: Annotated[bool, typer.Option(help="overwrite the output, discard old shards")] = False,
-    executor: Annotated[str, typer.Option(help="local or dask")] = "local",
-    scheduler: Annotated[
-        str | None, typer.Option(help="dask scheduler address (with --executor dask)")
-    ] = None,
-    shard_size: Annotated[
-        int | None, typer.Option(help="realizations per committed shard (default: automatic)")
-    ] = None,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar or tables")] = False,
-) -> None:
-    """Monte Carlo bias sweep over noise levels, against the bias theory (docs/theory.md §3).
-
-    Each realization is the full configured experiment with its own noise stream, keyed by
-    (level, realization) from the config's seed.  Interrupted sweeps resume when the same
-    command is run again.
-    """
-    import os
-
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
-
-    from ffopt.config import build_experiment, dump_config, for_noise_sweep, load_config
+def _check_sweep_options(realizations, jobs, shard_size, executor, scheduler) -> None:
     from ffopt.errors import InputError
-    from ffopt.sweep import make_plan, parse_levels, run_sweep
-    from ffopt.sweep.worker import prepared
 
-    level_values = parse_levels(levels)
     if realizations < 2:
         raise InputError("--realizations: at least 2 are needed for a standard deviation")
     if jobs is not None and jobs < 1:
@@ -300,16 +272,26 @@ def sweep_noise(
         raise InputError(f"--executor: {executor!r} is not one of local, dask")
     if scheduler is not None and executor != "dask":
         raise InputError("--scheduler: only used with --executor dask")
-    cfg = for_noise_sweep(load_config(config, set_ or []))
-    experiment = build_experiment(cfg)
-    loop, _ = prepared(experiment)  # cached: the runner and forked workers reuse it
+
+
+def _checked_output(out: str | None, default: Path) -> Path:
     if out is not None:
         from ffopt.store import check_writable
 
         check_writable(out, True)  # a folder, device or link is refused even before --force
-    path = Path(out) if out is not None else Path("runs") / f"{cfg.name}-sweep.h5"
-    plan = make_plan(experiment, dump_config(cfg), level_values, realizations, loop.n_samples,
-                     shard_size)  # fmt: skip
+    return Path(out) if out is not None else default
+
+
+def _execute_sweep(plan, path: Path, jobs, executor, scheduler, force, quiet) -> None:
+    """Budget, progress bar, the sweep, its tables and divergences: every sweep command."""
+    import os
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    from ffopt.sweep import run_sweep
+    from ffopt.sweep.worker import prepared
+
+    loop, _ = prepared(plan.experiment)  # cached: the runner and forked workers reuse it
     n_jobs = jobs or os.cpu_count() or 1
     _check_sweep_budget(loop, plan, n_jobs)
     if not quiet:
@@ -339,14 +321,131 @@ def sweep_noise(
     if not quiet:
         print_sweep_tables(outcome)
         console.print(
-            f"{plan.levels.size} levels x {realizations} realizations x {loop.n_samples} samples "
-            f"in {elapsed:.2f} s; wrote {path}"
+            f"{plan.levels.size} points x {plan.realizations} realizations x {plan.n_samples} "
+            f"samples in {elapsed:.2f} s; wrote {path}"
         )
     diverged = outcome.diverged
     if diverged:
         lines = [f"{len(diverged)} realization(s) diverged (excluded from the statistics):"]
-        lines += [f"  level {lv:.3g}, realization {r}, sample {k}" for lv, r, k in diverged]
+        index = {v: i for i, v in enumerate(plan.swept_values.tolist())}
+        lines += [f"  {point_label(plan, index[v])}, realization {r}, sample {k}"
+                  for v, r, k in diverged]  # fmt: skip
         raise RunFailure(lines[0], lines=lines)
+
+
+Realizations = Annotated[int, typer.Option(help="noise realizations per point (>= 2)")]
+Jobs = Annotated[int | None, typer.Option(help="worker processes (default: all cores)")]
+Force = Annotated[bool, typer.Option(help="overwrite the output, discard old shards")]
+Executor = Annotated[str, typer.Option(help="local or dask")]
+Scheduler = Annotated[
+    str | None, typer.Option(help="dask scheduler address (with --executor dask)")
+]
+ShardSize = Annotated[
+    int | None, typer.Option(help="realizations per committed shard (default: automatic)")
+]
+Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar or tables")]
+
+
+@sweep_app.command("noise")
+@handles_errors
+def sweep_noise(
+    config: ConfigArg,
+    levels: Annotated[
+        str,
+        typer.Option(help="noise variances: 1e-15,1e-14,1e-13 or start:stop:count (log-spaced)"),
+    ],
+    realizations: Realizations,
+    jobs: Jobs = None,
+    set_: SetOpt = None,
+    out: Annotated[
+        str | None, typer.Option("--out", "-o", help="output HDF5 (default runs/NAME-sweep.h5)")
+    ] = None,
+    force: Force = False,
+    executor: Executor = "local",
+    scheduler: Scheduler = None,
+    shard_size: ShardSize = None,
+    quiet: Quiet = False,
+) -> None:
+    """Monte Carlo bias sweep over noise levels, against the bias theory (docs/theory.md §3).
+
+    Each realization is the full configured experiment with its own noise stream, keyed by
+    (level, realization) from the config's seed.  Interrupted sweeps resume when the same
+    command is run again.
+    """
+    from ffopt.config import build_experiment, dump_config, for_noise_sweep, load_config
+    from ffopt.sweep import make_plan, parse_levels
+    from ffopt.sweep.worker import prepared
+
+    level_values = parse_levels(levels)
+    _check_sweep_options(realizations, jobs, shard_size, executor, scheduler)
+    cfg = for_noise_sweep(load_config(config, set_ or []))
+    experiment = build_experiment(cfg)
+    loop, _ = prepared(experiment)
+    path = _checked_output(out, Path("runs") / f"{cfg.name}-sweep.h5")
+    plan = make_plan(experiment, dump_config(cfg), level_values, realizations, loop.n_samples,
+                     shard_size)  # fmt: skip
+    _execute_sweep(plan, path, jobs, executor, scheduler, force, quiet)
+
+
+@sweep_app.command("param")
+@handles_errors
+def sweep_param(
+    key: Annotated[
+        str,
+        typer.Argument(
+            help="config key, dotted as in --set (e.g. estimator.forgetting)", show_default=False
+        ),
+    ],
+    config: ConfigArg,
+    values: Annotated[
+        str,
+        typer.Option(help="the values: a,b,c (YAML scalars) or lo:hi:n (with --log log-spaced)"),
+    ],
+    realizations: Realizations,
+    log: Annotated[bool, typer.Option("--log", help="lo:hi:n log-spaced")] = False,
+    jobs: Jobs = None,
+    set_: SetOpt = None,
+    out: Annotated[
+        str | None,
+        typer.Option("--out", "-o", help="output HDF5 (default runs/NAME-sweep-KEY.h5)"),
+    ] = None,
+    force: Force = False,
+    executor: Executor = "local",
+    scheduler: Scheduler = None,
+    shard_size: ShardSize = None,
+    quiet: Quiet = False,
+) -> None:
+    """Monte Carlo sweep over the values of any config KEY, at the config's noise variance.
+
+    Realization r sees the same noise stream at every value (common random numbers, keyed by
+    the noise variance and r as in ``sweep noise``), so differences between values are not
+    noise; the entry of a value equals ``sweep noise`` at that variance bit for bit.
+    Interrupted sweeps resume when the same command is run again.
+    """
+    from ffopt.config import build_experiment, configs_for_values, dump_config, load_config
+    from ffopt.errors import InputError
+    from ffopt.sweep import make_plan, parse_values
+    from ffopt.sweep.worker import prepared
+
+    if not Path(config).exists() and Path(key).exists():  # written CONFIG KEY: take it so
+        key, config = str(config), Path(key)
+    texts = parse_values(values, log)
+    _check_sweep_options(realizations, jobs, shard_size, executor, scheduler)
+    base = load_config(config, set_ or [])
+    points = configs_for_values(config, set_ or [], key, texts)
+    experiments = tuple(build_experiment(cfg) for cfg, _ in points)
+    loops = [prepared(e)[0] for e in experiments]
+    shape = {(lp.reference.n_tasks, lp.n_params) for lp in loops}
+    if len(shape) > 1:
+        raise InputError(f"{key}: its values give runs with different numbers of tasks or "
+                         "parameters, which one sweep cannot hold side by side")  # fmt: skip
+    safe_key = "".join(ch if ch.isalnum() or ch in "._-" else "_" for ch in key)
+    path = _checked_output(out, Path("runs") / f"{base.name}-sweep-{safe_key}.h5")
+    levels = [e.noise_variance for e in experiments]
+    plan = make_plan(experiments, dump_config(base), levels, realizations,
+                     max(lp.n_samples for lp in loops), shard_size, parameter=key,
+                     values=tuple(value for _, value in points))  # fmt: skip
+    _execute_sweep(plan, path, jobs, executor, scheduler, force, quiet)
 
 
 @app.command()

@@ -137,15 +137,38 @@ def _write_model(group: h5py.Group, loop) -> None:
         group.attrs["basis_spans_plant"] = ff.theta_projection.exact
         group.attrs["projection_relative_residual"] = ff.theta_projection.relative_residual
     if loop.margins is not None:
-        m = loop.margins
-        for name in (
-            "crossover_hz",
-            "phase_margin_deg",
-            "gain_margin",
-            "phase_crossover_hz",
-            "max_pole_magnitude",
-        ):
-            group.attrs[name] = getattr(m, name)
+        for name in MARGINS:
+            group.attrs[name] = getattr(loop.margins, name)
+    if loop.changes:
+        _write_changes(group.create_group("changes"), loop)
+
+
+#: The loop analysis stored per plant (attributes of /model, datasets of /model/changes).
+MARGINS = ("crossover_hz", "phase_margin_deg", "gain_margin", "phase_crossover_hz",
+           "max_pole_magnitude")  # fmt: skip
+
+
+def _padded(rows: list[np.ndarray]) -> np.ndarray:
+    out = np.zeros((len(rows), max(r.size for r in rows)))
+    for i, r in enumerate(rows):
+        out[i, : r.size] = r
+    return out
+
+
+def _write_changes(group: h5py.Group, loop) -> None:
+    """The plants after each change: first sample, task, coefficients (zero-padded rows),
+    theta0 (NaN where the basis does not span that plant) and the loop's margins with it."""
+    changes = loop.changes
+    group["start"] = np.array([c.start for c in changes], dtype=np.int64)
+    group["task"] = np.array([c.task for c in changes], dtype=np.int64)
+    group["plant_num"] = _padded([c.plant.num for c in changes])
+    group["plant_den"] = _padded([c.plant.den for c in changes])
+    nan = np.full(loop.n_params, np.nan)
+    group["theta_true"] = np.stack([nan if c.theta_true is None else c.theta_true
+                                    for c in changes])  # fmt: skip
+    if not loop.open_loop:
+        for name in MARGINS:
+            group[name] = np.array([getattr(c.margins, name) for c in changes], dtype=float)
 
 
 def write_run(path: Path, result: RunResult, config_yaml: str, force: bool = False) -> None:
@@ -176,6 +199,9 @@ def write_run(path: Path, result: RunResult, config_yaml: str, force: bool = Fal
         tasks["flags"] = result.tasks.flags
         if result.theta_noise_free is not None:
             tasks["theta_noise_free"] = result.theta_noise_free
+        truth = result.loop.theta_true_per_task()
+        if truth is not None and result.loop.changes:  # theta0 of the plant at each task's end
+            tasks["theta_true"] = truth
         tasks["start"] = result.loop.reference.task_starts[:-1]
 
 
@@ -324,5 +350,7 @@ def write_sweep(path: Path, attrs: dict, datasets: dict[str, np.ndarray], loop,
             f.attrs[name] = value
         group = f.create_group("sweep")
         for name, value in datasets.items():
+            if isinstance(value, np.ndarray) and value.dtype == object:  # strings
+                value = np.array(value, dtype=h5py.string_dtype())
             group[name] = value
         _write_model(f.create_group("model"), loop)

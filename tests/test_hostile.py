@@ -342,7 +342,7 @@ def test_damaged_shards_are_recomputed_with_a_note(tmp_path, damage):
     _check_shards(plan, folder, False)
     specs = plan.shards()
     for spec in specs:
-        r = run_shard(exp, spec)
+        r = run_shard(plan.experiments, spec)
         arrays = {"theta": r.theta, "rms_error": r.rms_error, "failed_at": r.failed_at}
         st.write_shard(folder, spec.name, plan.key, arrays)
     victim = folder / f"{specs[0].name}.npz"

@@ -34,6 +34,7 @@ __all__ = [
     "Config",
     "build_experiment",
     "config_from_text",
+    "configs_for_values",
     "dump_config",
     "for_noise_sweep",
     "format_yaml",
@@ -147,6 +148,46 @@ def config_from_text(text: str, source: str, overrides: list[str] | None = None)
     if problems:
         fail([where(p, m) for p, m in problems])
     return cfg
+
+
+def _value_at(cfg: Config, key: str, text: str):
+    """The validated value at dotted ``key`` of ``cfg`` (as dumped), else ``text`` parsed."""
+    cur: Any = cfg.model_dump(mode="json")
+    for part in key.split("."):
+        if isinstance(cur, list) and part.isdigit() and int(part) < len(cur):
+            cur = cur[int(part)]
+        elif isinstance(cur, dict) and part in cur:
+            cur = cur[part]
+        else:
+            return parse_yaml(text)
+    return cur
+
+
+def configs_for_values(
+    path: str | Path, overrides: list[str], key: str, texts: list[str]
+) -> list[tuple[Config, Any]]:
+    """The config of each point of a parameter sweep: ``path`` with ``overrides`` and then
+    ``key=text``; returns (config, the validated value at ``key``) per text.
+
+    Every problem names the key and the value (exit status 2); values that validate to the
+    same setting (``1`` and ``1.0``) are refused.
+    """
+    key = key.strip()
+    if not key or any(not part for part in key.split(".")):
+        raise InputError(f"KEY: {key!r} is not a dotted config key (e.g. estimator.forgetting)")
+    out = []
+    for text in texts:
+        try:
+            cfg = load_config(path, [*overrides, f"{key}={text}"])
+        except InputError as exc:
+            here = f"{key} = {text} (--values)"
+            lines = [line.replace(f"--set {key}", here) for line in exc.lines]
+            raise InputError(lines[0], lines=lines) from None
+        out.append((cfg, _value_at(cfg, key, text)))
+    seen = [repr(value) for _, value in out]
+    if len(set(seen)) != len(seen):
+        raise InputError(f"--values: two values of {key} are the same setting ({', '.join(texts)})")
+    return out
 
 
 def build_experiment(cfg: Config) -> Experiment:

@@ -30,7 +30,7 @@ from ffopt.estimators import (
 from ffopt.feedforward.basis import DERIVATIVE_ORDERS, DifferenceBasis, PolynomialBasis
 from ffopt.instruments import DelayedRegressor, ReferenceRegressor
 from ffopt.reference import Limits, Move, PointToPointSequence
-from ffopt.simulation.experiment import PLANT_NUMERATOR, Experiment
+from ffopt.simulation.experiment import PLANT_NUMERATOR, Experiment, PlantChange
 from ffopt.systems import (
     ContinuousTransferFunction,
     DiscreteTransferFunction,
@@ -106,7 +106,82 @@ class _Discrete(_Model):
         return DiscreteTransferFunction(tuple(self.num), tuple(self.den))
 
 
-class MassPlantConfig(_Model):
+class PlantChangeConfig(BaseModel):
+    """From a task or time on, the listed plant fields take new values (``plant.changes``)."""
+
+    model_config = ConfigDict(extra="allow", frozen=True)
+
+    from_task: Annotated[StrictInt, Field(ge=1)] | None = Field(
+        None, description="the first task with the new plant, counted from 1"
+    )
+    at_time: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = Field(
+        None, description="the time of the change [s] from the start of the run"
+    )
+
+    def problems(self) -> Problems:
+        if (self.from_task is None) == (self.at_time is None):
+            return [((), "give exactly one of from_task and at_time")]
+        return []
+
+    @property
+    def fields(self) -> dict:
+        """The plant fields this change sets."""
+        return dict(self.model_extra or {})
+
+
+class _Changing(_Model):
+    """A plant that may change during the run: ``changes`` lists, in order, when and which of
+    its fields take new values (the rest stay); the loop's memory carries over."""
+
+    changes: list[PlantChangeConfig] | None = Field(
+        None, min_length=1, description="plant changes during the run, in order"
+    )
+
+    def _changed(self, change: PlantChangeConfig):
+        """The plant after ``change``: validated, or the ValidationError."""
+        merged = {**self.model_dump(exclude={"changes"}, exclude_none=True), **change.fields}
+        try:
+            return type(self).model_validate(merged)
+        except ValidationError as exc:
+            return exc
+
+    def problems(self) -> Problems:
+        out = super().problems()
+        for i, change in enumerate(self.changes or []):
+            here = ("changes", i)
+            out += [((*here, *p), m) for p, m in change.problems()]
+            for key in ("kind", "changes"):
+                if key in change.fields:
+                    out.append(((*here, key), "a change keeps the plant's kind and lists no "
+                                "changes of its own"))  # fmt: skip
+            if not change.fields:
+                out.append((here, "lists no plant field to change (e.g. mass, num, modes)"))
+            if any(p[:2] == here for p, _ in out):
+                continue
+            plant = self._changed(change)
+            if isinstance(plant, ValidationError):
+                for err in plant.errors():
+                    where = tuple(err["loc"])
+                    message = err["msg"].removeprefix("Value error, ")
+                    if err["type"] == "extra_forbidden":
+                        message = f"is not a setting of kind {self.kind!r}"
+                    out.append(((*here, *where), message))
+            else:
+                out += [((*here, *p), m) for p, m in plant.problems()]
+        return out
+
+    def changed_plants(self) -> list:
+        """The plant models after each change, in order (call on a valid config only)."""
+        return [self._changed(change) for change in self.changes or []]
+
+    def core_changes(self) -> tuple[PlantChange, ...]:
+        return tuple(
+            PlantChange(plant.to_core(), change.from_task, change.at_time)
+            for change, plant in zip(self.changes or [], self.changed_plants(), strict=True)
+        )
+
+
+class MassPlantConfig(_Changing):
     """Rigid body ``1/(m s^2)``, sampled ZOH-exactly (eq. 37)."""
 
     kind: Literal["mass"]
@@ -130,7 +205,7 @@ class ModeConfig(_Model):
         return FlexibleMode(self.frequency, self.damping, self.gain, self.velocity_gain)
 
 
-class FlexiblePlantConfig(_Model):
+class FlexiblePlantConfig(_Changing):
     """A rigid body plus flexible modes, eq. (36), sampled ZOH-exactly."""
 
     kind: Literal["flexible"]
@@ -150,7 +225,7 @@ class FlexiblePlantConfig(_Model):
         return FlexiblePlant(self.mass, tuple(m.to_core() for m in self.modes))
 
 
-class TransferFunctionPlantConfig(_Continuous):
+class TransferFunctionPlantConfig(_Changing, _Continuous):
     """Continuous ``num(s)/den(s)``, descending powers of s, sampled by ZOH."""
 
     kind: Literal["transfer_function"]
@@ -170,7 +245,7 @@ class TransferFunctionPlantConfig(_Continuous):
         return super().problems()
 
 
-class DiscretePlantConfig(_Discrete):
+class DiscretePlantConfig(_Changing, _Discrete):
     """Discrete ``num/den`` in powers of q^-1 (must be strictly proper: num[0] == 0)."""
 
     kind: Literal["discrete"]
@@ -478,6 +553,10 @@ class Config(_Model):
         ]
         if isinstance(self.plant, FlexiblePlantConfig):
             out += [(("plant", *p), m) for p, m in self.plant.nyquist_problems(self.sample_time)]
+            if not out:
+                out += [(("plant", "changes", i, *p), m)
+                        for i, plant in enumerate(self.plant.changed_plants())
+                        for p, m in plant.nyquist_problems(self.sample_time)]  # fmt: skip
         return out
 
     def to_core(self) -> Experiment:
@@ -494,4 +573,5 @@ class Config(_Model):
             reference=self.reference.to_core(self.tasks),
             noise_variance=self.noise.variance,
             estimator=self.estimator.to_core(),
+            plant_changes=self.plant.core_changes(),
         )

@@ -1,7 +1,8 @@
 """The stages of the loop at sample k, in the order of Fig. 1 (conventions in docs/theory.md).
 
 1. :func:`plant_and_measure`  ``y0(k)`` from ``P = B/A`` (strictly proper), ``y_m = y0 + v``
-   (eq. 25), feedback error ``e_fb = r_s - y_m``
+   (eq. 25), feedback error ``e_fb = r_s - y_m`` (:mod:`ffopt.kernel.plant`: a fixed plant, or
+   one whose coefficients switch at given samples)
 2. :func:`feedback`           ``u_fb = C_fb(q) e_fb``
 3. :func:`regressors`         ``phi = Psi(q) y_m`` (eq. 27), ``ubar = B(q) u`` (eq. 13, past
    inputs only); then the estimator's own step (``ffopt/estimators/``)
@@ -25,25 +26,9 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from ffopt.kernel.plant import plant_and_measure as plant_and_measure  # stage 1, two plant kinds
+
 stage = nb.njit(cache=True, error_model="numpy", inline="always")
-
-
-@stage
-def plant_and_measure(n_lanes, c, d, s, k, m, now):
-    """Stage 1: plant output, measurement (eq. 25) and feedback error, every lane."""
-    mask = d.mask
-    rs = d.r_shaped[k]
-    scale = d.noise_scale
-    for r in range(n_lanes):
-        acc = 0.0
-        for i in range(1, len(c.plant_num)):  # strictly proper: u(k) is not used
-            acc += c.plant_num[i] * s.u[(m - i) & mask, r]
-        for i in range(1, len(c.plant_den)):
-            acc -= c.plant_den[i] * s.y0[(m - i) & mask, r]
-        s.y0[now, r] = acc
-        ym = acc + scale * d.noise[k, r]
-        s.y_m[now, r] = ym
-        s.e_fb[now, r] = rs - ym
 
 
 @stage

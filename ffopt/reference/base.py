@@ -41,6 +41,8 @@ class Reference(Protocol):
 
     #: The position where the loop rests before the first task [m].
     start: float
+    #: The number of tasks.
+    tasks: int
 
     def n_samples(self, sample_time: float) -> float:
         """The length of :meth:`sample`, computed without sampling (may be huge)."""

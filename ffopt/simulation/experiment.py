@@ -11,6 +11,7 @@ from ffopt.estimators.base import Estimator
 from ffopt.feedforward import (
     BasisFunction,
     FeedforwardDesign,
+    TrueParameter,
     basis_matrix,
     normalized_plant,
     true_parameter,
@@ -21,6 +22,23 @@ from ffopt.systems.base import LinearSystem
 
 #: ``shaper`` value meaning C_r = B, the normalised plant numerator (Definition 2).
 PLANT_NUMERATOR = "plant_numerator"
+
+
+@dataclass(frozen=True)
+class PlantChange:
+    """The plant in force from task ``from_task`` (counted from 1) or from ``at_time`` seconds
+    after the start on (config ``plant.changes``); the loop's memory carries over."""
+
+    plant: LinearSystem
+    from_task: int | None = None
+    at_time: float | None = None
+
+    def start(self, sample_time: float, task_starts: np.ndarray) -> int:
+        """The first sample of this plant: the task's first sample, or the first sample at or
+        after ``at_time`` (a time within 1e-9 of a sample instant is that sample)."""
+        if self.from_task is not None:
+            return int(task_starts[self.from_task - 1])
+        return int(np.ceil(self.at_time / sample_time - 1e-9))
 
 
 @dataclass(frozen=True)
@@ -38,6 +56,27 @@ class Experiment:
     reference: Reference
     noise_variance: float
     estimator: Estimator
+    plant_changes: tuple[PlantChange, ...] = ()
+
+
+@dataclass(frozen=True)
+class PlantSegment:
+    """One plant of a run whose plant changes: from sample ``start`` (in task ``task``,
+    0-based) until the next change."""
+
+    start: int
+    task: int
+    plant: DiscreteTF
+    #: ``a``: A normalised to the run's shaper, None when the shaper is not a multiple of B
+    denominator: np.ndarray | None
+    #: the basis' fit to ``a`` (None without ``a``); theta0 where it is exact
+    theta_projection: TrueParameter | None
+    margins: LoopMargins | None  # None in open loop
+
+    @property
+    def theta_true(self) -> np.ndarray | None:
+        proj = self.theta_projection
+        return proj.theta if proj is not None and proj.exact else None
 
 
 @dataclass(frozen=True)
@@ -53,14 +92,52 @@ class PreparedLoop:
     r_basis: np.ndarray  # (N, n_a): Psi(q) r
     margins: LoopMargins | None  # None in open loop
     open_loop: bool
+    #: the plants after each change (``plant.changes``), in order; empty for a fixed plant
+    changes: tuple[PlantSegment, ...] = ()
 
     @property
     def n_samples(self) -> int:
         return self.reference.r.size
 
     @property
+    def segments(self) -> tuple[PlantSegment, ...]:
+        """Every plant of the run, the configured one first (start 0)."""
+        ff = self.feedforward
+        first = PlantSegment(0, 0, self.discrete_plant, ff.denominator, ff.theta_projection,
+                             self.margins)  # fmt: skip
+        return (first, *self.changes)
+
+    def theta_true_per_task(self) -> np.ndarray | None:
+        """(n_tasks, n_a): theta0 of the plant in force at each task's last sample, or None
+        where some plant of the run has no theta0 (the basis does not span it)."""
+        segments = self.segments
+        if any(seg.theta_true is None for seg in segments):
+            return None
+        last = self.reference.task_starts[1:] - 1
+        starts = np.array([seg.start for seg in segments])
+        which = np.searchsorted(starts, last, side="right") - 1
+        return np.stack([segments[i].theta_true for i in which])
+
+    @property
     def n_params(self) -> int:
         return self.feedforward.basis.shape[0]
+
+
+def matching_denominator(shaper: np.ndarray, plant: DiscreteTF) -> np.ndarray | None:
+    """``c A`` when the shaper is ``c B`` for the plant ``B/A`` (then ``C_ff = c A`` inverts
+    the plant exactly, and ``ubar = c A(q) y0``); None when it is not, or B cannot be
+    normalised."""
+    try:
+        b_norm, a_norm = normalized_plant(plant)
+    except ValueError:
+        return None
+    # C_ff C_r^-1 = P^-1 has a polynomial solution iff C_r = c B; then C_ff = c A.
+    n = max(shaper.size, b_norm.size)
+    s, b = np.pad(shaper, (0, n - shaper.size)), np.pad(b_norm, (0, n - b_norm.size))
+    c = float(s @ b / (b @ b))
+    if np.allclose(s, c * b, rtol=1e-10, atol=1e-14 * np.max(np.abs(s))):
+        return c * a_norm
+    return None
 
 
 def _shaper(experiment: Experiment, plant: DiscreteTF) -> tuple[np.ndarray, np.ndarray | None]:
@@ -79,13 +156,7 @@ def _shaper(experiment: Experiment, plant: DiscreteTF) -> tuple[np.ndarray, np.n
     shaper = np.asarray(experiment.shaper, dtype=float)
     if b_norm is None:
         return shaper, None
-    # C_ff C_r^-1 = P^-1 has a polynomial solution iff C_r = c B; then C_ff = c A.
-    n = max(shaper.size, b_norm.size)
-    s, b = np.pad(shaper, (0, n - shaper.size)), np.pad(b_norm, (0, n - b_norm.size))
-    c = float(s @ b / (b @ b))
-    if np.allclose(s, c * b, rtol=1e-10, atol=1e-14 * np.max(np.abs(s))):
-        return shaper, c * a_norm
-    return shaper, None
+    return shaper, matching_denominator(shaper, plant)
 
 
 def _budget_problem(experiment: Experiment) -> tuple[tuple, str] | None:
@@ -107,6 +178,52 @@ def _budget_problem(experiment: Experiment) -> tuple[tuple, str] | None:
                 f"dwells (reference), or a "
                 f"longer sample_time ({ts:g} s)")  # fmt: skip
     return None
+
+
+def _rests_without_input(plant: DiscreteTF) -> bool:
+    """An integrator (A(1) = 0): resting anywhere takes no input."""
+    return abs(float(np.sum(plant.den))) <= 1e-12 * float(np.sum(np.abs(plant.den)))
+
+
+def _change_problems(experiment: Experiment) -> list[tuple[tuple, str]]:
+    """Plant changes: when each starts (in order, inside the run) and whether its plant can be
+    simulated in this loop."""
+    problems: list[tuple[tuple, str]] = []
+    if not experiment.plant_changes:
+        return problems
+    ts = experiment.sample_time
+    n_tasks = experiment.reference.tasks
+    task_starts = experiment.reference.sample(ts).task_starts  # within the budget: checked
+    n_samples = int(task_starts[-1])
+    previous, previous_name = 0, "the start"
+    for i, change in enumerate(experiment.plant_changes):
+        path = ("plant", "changes", i)
+        if change.from_task is not None:
+            if not 2 <= change.from_task <= n_tasks:
+                problems.append(((*path, "from_task"), f"must be between 2 and tasks ({n_tasks}) "
+                                 "(task 1 runs the plant itself)"))  # fmt: skip
+                continue
+            name = f"task {change.from_task}"
+        else:
+            name = f"t = {change.at_time:g} s"
+        first = change.start(ts, task_starts)
+        if change.at_time is not None:
+            if not 0 < first < n_samples:
+                problems.append(((*path, "at_time"), f"must lie inside the run (0 < at_time < "
+                                 f"{n_samples * ts:g} s) and after its first sample"))  # fmt: skip
+                continue
+        if first <= previous:
+            key = "from_task" if change.from_task is not None else "at_time"
+            problems.append(((*path, key), f"{name} is not after {previous_name}: list the "
+                             "changes in the order they happen"))  # fmt: skip
+        previous, previous_name = first, name
+        plant = change.plant.discretize(ts)
+        if not plant.strictly_proper:
+            problems.append((path, "the discrete plant must be strictly proper (num[0] == 0)"))
+        elif float(experiment.reference.start) != 0.0 and not _rests_without_input(plant):
+            message = "reference.start is not 0, so every plant needs an integrator (A(1) = 0)"
+            problems.append((path, message + ": resting there would need an input"))
+    return problems
 
 
 def input_problems(experiment: Experiment) -> list[tuple[tuple, str]]:
@@ -138,8 +255,7 @@ def input_problems(experiment: Experiment) -> list[tuple[tuple, str]]:
     # the loop runs relative to reference.start, which is exact when resting there takes no
     # input (an integrator, A(1) = 0) and r_s rests there too (C_r(1) = 1)
     start = float(experiment.reference.start)
-    integrator = abs(float(np.sum(plant.den))) <= 1e-12 * float(np.sum(np.abs(plant.den)))
-    if start != 0.0 and not integrator:
+    if start != 0.0 and not _rests_without_input(plant):
         message = "must be 0 for a plant without an integrator (A(1) != 0): resting at "
         problems.append((("reference", "start"), message + "another position needs an input"))
     elif start != 0.0 and abs(float(np.sum(shaper)) - 1.0) > 1e-12:
@@ -148,7 +264,7 @@ def input_problems(experiment: Experiment) -> list[tuple[tuple, str]]:
     if experiment.estimator.estimates and shaper[0] != 0.0:
         message = "the first coefficient must be 0 when estimating, since ubar(k) = B(q) u(k)"
         problems.append((("feedforward", "shaper"), message + " may use past inputs only"))
-    return problems
+    return problems + _change_problems(experiment)
 
 
 def prepare(experiment: Experiment) -> PreparedLoop:
@@ -183,14 +299,20 @@ def prepare(experiment: Experiment) -> PreparedLoop:
     r = reference.r
     r_shaped = np.convolve(r, shaper)[: r.size]  # C_r r, FIR with zero initial conditions
     r_basis = np.stack([np.convolve(r, row)[: r.size] for row in basis], axis=1)  # Psi(q) r
-    margins = None
-    if not open_loop:
-        margins = loop_margins(plant, feedback)
-        if not margins.closed_loop_stable:
-            raise RunFailure(
-                "the closed loop is unstable: largest closed-loop pole magnitude "
-                f"{margins.max_pole_magnitude:.6g} >= 1 (check plant and feedback)"
-            )
+    margins = _checked_margins(plant, feedback, open_loop, "")
+    changes = []
+    for i, change in enumerate(experiment.plant_changes):
+        changed = change.plant.discretize(ts)
+        start = change.start(ts, reference.task_starts)
+        a = matching_denominator(shaper, changed)
+        changes.append(PlantSegment(
+            start=start,
+            task=int(np.searchsorted(reference.task_starts, start, side="right")) - 1,
+            plant=changed,
+            denominator=a,
+            theta_projection=None if a is None else true_parameter(a, basis),
+            margins=_checked_margins(changed, feedback, open_loop, f"plant.changes.{i}: "),
+        ))  # fmt: skip
     return PreparedLoop(
         experiment=experiment,
         discrete_plant=plant,
@@ -201,4 +323,19 @@ def prepare(experiment: Experiment) -> PreparedLoop:
         r_basis=np.ascontiguousarray(r_basis),
         margins=margins,
         open_loop=open_loop,
+        changes=tuple(changes),
     )
+
+
+def _checked_margins(plant: DiscreteTF, feedback: DiscreteTF, open_loop: bool,
+                     where: str) -> LoopMargins | None:  # fmt: skip
+    """The loop's margins with this plant (None in open loop); RunFailure if it is unstable."""
+    if open_loop:
+        return None
+    margins = loop_margins(plant, feedback)
+    if not margins.closed_loop_stable:
+        raise RunFailure(
+            f"{where}the closed loop is unstable: largest closed-loop pole magnitude "
+            f"{margins.max_pole_magnitude:.6g} >= 1 (check plant and feedback)"
+        )
+    return margins

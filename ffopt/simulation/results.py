@@ -56,10 +56,11 @@ class RunResult:
 
     @property
     def bias_reference(self) -> tuple[np.ndarray | None, str]:
-        """What biases are measured against, (n_tasks, n_a), and its name."""
-        tt = self.loop.feedforward.theta_true
-        if tt is not None:
-            return np.broadcast_to(tt.theta, self.tasks.theta.shape), "theta0"
+        """What biases are measured against, (n_tasks, n_a), and its name: theta0 of the
+        plant in force at each task's end, else the noise-free estimates."""
+        truth = self.loop.theta_true_per_task()  # the plant in force at each task's end
+        if truth is not None:
+            return truth, "theta0"
         if self.theta_noise_free is not None:
             return self.theta_noise_free, "noise-free"
         return None, "theta0"

@@ -22,6 +22,14 @@ class KernelInputs:
     settings: tuple
 
 
+def _padded(rows: list[np.ndarray]) -> np.ndarray:
+    """Polynomials as the rows of one array, zero-padded to the longest."""
+    out = np.zeros((len(rows), max(r.size for r in rows)))
+    for i, r in enumerate(rows):
+        out[i, : r.size] = r
+    return out
+
+
 def kernel_inputs(loop: PreparedLoop) -> KernelInputs:
     ff = loop.feedforward
     polys = (loop.discrete_plant.num, loop.discrete_plant.den, loop.discrete_feedback.num,
@@ -31,6 +39,14 @@ def kernel_inputs(loop: PreparedLoop) -> KernelInputs:
         basis=tuple(tuple(float(c) for c in row) for row in ff.basis),
         theta_init=tuple(float(t) for t in ff.theta_init),
     )
+    if loop.changes:  # switching coefficients (ffopt.kernel.plant)
+        plants = [seg.plant for seg in loop.segments]
+        coefficients = coefficients._replace(
+            plant_num=_padded([p.num for p in plants]),
+            plant_den=_padded([p.den for p in plants]),
+            plant_starts=np.array([seg.start for seg in loop.segments], dtype=np.int64),
+        )
+        polys = (*polys, *(p.num for p in plants), *(p.den for p in plants))
     estimator = loop.experiment.estimator
     history = max(max(p.size for p in polys), estimator.signal_history(ff.basis.shape[1]))
     settings = estimator.kernel_settings(loop)
@@ -121,7 +137,7 @@ def simulate(loop: PreparedLoop, noise: np.ndarray | None = None) -> RunResult:
     )
     failed = int(out.tasks.failed_at[0])
     theta_noise_free = None
-    if loop.feedforward.theta_true is None:  # no theta0: the noise-free run is the reference
+    if loop.theta_true_per_task() is None:  # no theta0: the noise-free run is the reference
         if np.any(noise):
             clean = run_lanes(loop, np.zeros((n, 1)), 0.0)
             theta_noise_free = clean.tasks.theta[0]

@@ -53,13 +53,13 @@ def _die_with_parent(parent: int) -> None:
 
 def run_local(
     fn: Callable,
-    experiment,
+    shared,
     specs: Sequence,
     jobs: int,
     on_result: Callable,
     on_retry: Callable[[object, int], None] | None = None,
 ) -> None:
-    """Run ``fn(experiment, spec)`` for every spec on ``jobs`` processes.
+    """Run ``fn(shared, spec)`` for every spec on ``jobs`` processes.
 
     A worker that dies (segfault, OOM kill, SIGKILL) breaks a ProcessPoolExecutor; the pool is
     then rebuilt and every unfinished shard resubmitted, up to :data:`MAX_RETRIES` times each.
@@ -68,7 +68,7 @@ def run_local(
     """
     if jobs == 1:
         for spec in specs:
-            on_result(fn(experiment, spec))
+            on_result(fn(shared, spec))
         return
     pending = list(specs)
     attempts = {spec: 0 for spec in specs}
@@ -77,7 +77,7 @@ def run_local(
         with ProcessPoolExecutor(max_workers=jobs, mp_context=context,
                                  initializer=_die_with_parent,
                                  initargs=(os.getpid(),)) as pool:  # fmt: skip
-            futures = {pool.submit(fn, experiment, spec): spec for spec in pending}
+            futures = {pool.submit(fn, shared, spec): spec for spec in pending}
             broken = False
             while futures:
                 try:
@@ -137,7 +137,7 @@ def _connect(client_type, address, error):
 
 def run_dask(
     fn: Callable,
-    experiment,
+    shared,
     specs: Sequence,
     scheduler: str | object,
     on_result: Callable,
@@ -160,7 +160,7 @@ def run_dask(
     own = not isinstance(scheduler, Client)
     client = _connect(Client, scheduler, InputError) if own else scheduler
     try:
-        remote = client.scatter(experiment, broadcast=True)
+        remote = client.scatter([shared], broadcast=True)[0]  # one object, even a tuple
         futures = [
             client.submit(fn, remote, spec, pure=False, retries=MAX_RETRIES) for spec in specs
         ]

@@ -1,4 +1,5 @@
-"""Noise levels from the command line: ``a,b,c`` or ``start:stop:count`` (log-spaced)."""
+"""Swept values from the command line: noise levels (``a,b,c`` or ``start:stop:count``,
+log-spaced) and the values of any config key (``a,b,c`` or ``lo:hi:n``, ``--log``)."""
 
 from __future__ import annotations
 
@@ -51,3 +52,53 @@ def parse_levels(spec: str) -> np.ndarray:
     if np.unique(levels).size != levels.size:
         raise InputError("--levels: levels must be distinct")
     return levels
+
+
+def _range_number(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise InputError(f"--values: {text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise InputError(f"--values: {text!r} must be finite")
+    return value
+
+
+def parse_values(spec: str, log: bool = False) -> list[str]:
+    """The values of a parameter sweep as YAML texts, one per point: ``0.99,0.995,1`` (each
+    item as written: numbers, or words such as ``always,moving``) or ``lo:hi:n`` (n values
+    from lo to hi, ends included, evenly spaced or with ``log`` log-spaced; integers where
+    lo and hi are written as integers and every value is whole)."""
+    spec = spec.strip()
+    if not spec:
+        raise InputError("--values: empty")
+    if ":" in spec and "," not in spec and not spec.startswith(("{", "[")):
+        parts = spec.split(":")
+        if len(parts) != 3:
+            raise InputError(f"--values: {spec!r}: expected lo:hi:n or a list a,b,c")
+        lo, hi = _range_number(parts[0]), _range_number(parts[1])
+        try:
+            count = int(parts[2])
+        except ValueError:
+            raise InputError(f"--values: count {parts[2]!r} is not an integer") from None
+        if not 1 <= count <= MAX_LEVELS:
+            raise InputError(f"--values: count must be between 1 and {MAX_LEVELS}")
+        if log and (lo <= 0 or hi <= 0):
+            raise InputError("--values: --log needs lo > 0 and hi > 0")
+        values = np.geomspace(lo, hi, count) if log else np.linspace(lo, hi, count)
+        whole = all(p.strip().lstrip("+-").isdigit() for p in parts[:2])
+        if whole and np.all(values == np.round(values)):
+            texts = [str(int(v)) for v in values]
+        else:
+            texts = [repr(float(v)) for v in values]
+    else:
+        if log:
+            raise InputError("--log: only with a range lo:hi:n")
+        texts = [t.strip() for t in spec.split(",")]
+        if len(texts) > MAX_LEVELS:
+            raise InputError(f"--values: {len(texts)} values; at most {MAX_LEVELS} in one sweep")
+        if any(not t for t in texts):
+            raise InputError(f"--values: {spec!r} has an empty item")
+    if len(set(texts)) != len(texts):
+        raise InputError("--values: values must be distinct")
+    return texts

@@ -33,16 +33,40 @@ class ShardSpec:
 
 @dataclass(frozen=True)
 class SweepPlan:
-    experiment: Experiment
+    """What a sweep computes: one experiment and one noise variance per point.
+
+    A noise sweep has the same experiment at every point and the variances as its values; a
+    parameter sweep (``sweep param``) has one experiment per value of ``parameter`` and the
+    config's variance at every point.  Realization r of a point sees the noise stream keyed
+    by (its variance, r), whatever is swept: common random numbers across the values.
+    """
+
+    experiments: tuple[Experiment, ...]
     config_yaml: str
-    levels: np.ndarray
+    levels: np.ndarray  # (points,) the noise variance of each point
     realizations: int
     shard_size: int
-    n_samples: int
+    n_samples: int  # the longest point's
+    parameter: str = "noise.variance"
+    values: tuple = ()  # the swept values as given (numbers or strings); default: the levels
+
+    @property
+    def experiment(self) -> Experiment:
+        """The first point's experiment (name, seed and estimator are those of every point
+        unless they are what is swept)."""
+        return self.experiments[0]
+
+    @property
+    def swept_values(self) -> np.ndarray:
+        """The values of ``parameter``: floats where every value is a number, else strings."""
+        values = self.values or tuple(float(x) for x in self.levels)
+        if all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
+            return np.asarray(values, dtype=float)
+        return np.asarray([str(v) for v in values], dtype=object)
 
     @property
     def key(self) -> str:
-        """Hash of everything the results depend on (config, levels, counts, versions)."""
+        """Hash of everything the results depend on (config, points, counts, versions)."""
         payload = {
             "config": self.config_yaml,
             "levels": [float(x).hex() for x in self.levels],
@@ -52,6 +76,9 @@ class SweepPlan:
             "numpy": np.__version__,
             "bit_generator": BIT_GENERATOR,
         }
+        if self.parameter != "noise.variance" or self.values:
+            payload["parameter"] = self.parameter
+            payload["values"] = [repr(v) for v in self.values]
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 
     def shards(self) -> list[ShardSpec]:
@@ -69,13 +96,21 @@ def default_shard_size(n_samples: int, realizations: int) -> int:
 
 
 def make_plan(
-    experiment: Experiment,
+    experiment: Experiment | tuple[Experiment, ...],
     config_yaml: str,
     levels: np.ndarray,
     realizations: int,
     n_samples: int,
     shard_size: int | None = None,
+    parameter: str = "noise.variance",
+    values: tuple = (),
 ) -> SweepPlan:
+    """A plan; ``experiment`` is one experiment for every level (noise sweep) or one per
+    level (parameter sweep)."""
+    levels = np.asarray(levels, float)
+    experiments = experiment if isinstance(experiment, tuple) else (experiment,) * levels.size
+    if len(experiments) != levels.size:
+        raise ValueError("one experiment per level")
     size = shard_size or default_shard_size(n_samples, realizations)
-    return SweepPlan(experiment, config_yaml, np.asarray(levels, float), realizations, size,
-                     n_samples)  # fmt: skip
+    return SweepPlan(experiments, config_yaml, levels, realizations, size, n_samples,
+                     parameter, tuple(values))  # fmt: skip

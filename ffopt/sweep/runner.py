@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,41 +23,53 @@ from ffopt.theory import BiasPrediction, predict
 
 @dataclass(frozen=True)
 class SweepOutcome:
-    """Everything a sweep produced; arrays as stored under ``/sweep``."""
+    """Everything a sweep produced; arrays as stored under ``/sweep`` (L points)."""
 
     plan: SweepPlan
-    loop: PreparedLoop
+    loops: tuple[PreparedLoop, ...]  # the prepared loop of each point
     theta: np.ndarray  # (L, R, n_tasks, n_a)
     rms_error: np.ndarray  # (L, R, n_tasks)
     failed_at: np.ndarray  # (L, R), -1 where finite
     statistics: LevelStatistics
     theory: np.ndarray  # (L, n_tasks, n_a), NaN where no prediction applies
     theory_std: np.ndarray  # (L, n_tasks, n_a) first-order standard deviation, NaN likewise
-    theta_noise_free: np.ndarray  # (n_tasks, n_a) the estimates of one noise-free run
+    theta_noise_free: np.ndarray  # (L, n_tasks, n_a) the estimates of one noise-free run
     notes: tuple[str, ...]  # what the user should know (no prediction at some levels, ...)
     resumed_shards: int
     computed_shards: int
     output: Path
 
     @property
+    def loop(self) -> PreparedLoop:
+        """The first point's loop (every point's, in a noise sweep)."""
+        return self.loops[0]
+
+    @property
+    def truths(self) -> list[np.ndarray | None]:
+        """Per point: theta0 of the plant in force at each task's end (n_tasks, n_a), or None
+        where the basis does not span some plant of the run."""
+        return [loop.theta_true_per_task() for loop in self.loops]
+
+    @property
     def reference_name(self) -> str:
-        """``theta0`` where the basis spans the plant, else ``noise-free``."""
-        return "theta0" if self.loop.feedforward.theta_true is not None else "noise-free"
+        """``theta0`` where the basis spans the plant at every point, else ``noise-free``."""
+        return "theta0" if all(t is not None for t in self.truths) else "noise-free"
 
     @property
     def reference(self) -> np.ndarray:
-        """What biases are measured against, (n_tasks, n_a): theta0 where it exists, else the
-        noise-free estimate of each task (the basis does not span the plant)."""
-        tt = self.loop.feedforward.theta_true
-        if tt is not None:
-            return np.broadcast_to(tt.theta, self.theta_noise_free.shape)
-        return self.theta_noise_free
+        """What biases are measured against, (L, n_tasks, n_a): theta0 where it exists at every
+        point, else the noise-free estimate of each task (the basis does not span the plant)."""
+        truths = self.truths
+        if any(t is None for t in truths):
+            return self.theta_noise_free
+        return np.stack(truths)
 
     @property
     def diverged(self) -> list[tuple[float, int, int]]:
-        """(noise variance, realization, sample index) of every diverged realization."""
+        """(swept value, realization, sample index) of every diverged realization."""
+        values = self.plan.swept_values
         rows = np.argwhere(self.failed_at >= 0)
-        return [(float(self.plan.levels[i]), int(r), int(self.failed_at[i, r])) for i, r in rows]
+        return [(values[i], int(r), int(self.failed_at[i, r])) for i, r in rows]
 
 
 def _check_shards(plan: SweepPlan, folder: Path, force: bool) -> None:
@@ -126,15 +139,16 @@ def run_sweep(
             on_progress(len(results))
 
     if missing and executor == "local":
-        warm_up(plan.experiment)  # forked workers inherit the prepared loop and loaded kernel
+        for experiment in dict.fromkeys(plan.experiments[:WARM_UP_POINTS]):
+            warm_up(experiment)  # forked workers inherit the prepared loops and loaded kernels
     if executor == "dask":
-        run_dask(run_shard, plan.experiment, missing, scheduler, commit)
+        run_dask(run_shard, plan.experiments, missing, scheduler, commit)
     else:
-        run_local(run_shard, plan.experiment, missing, jobs, commit)
+        run_local(run_shard, plan.experiments, missing, jobs, commit)
 
-    loop, _ = prepared(plan.experiment)
+    loops = tuple(prepared(e)[0] for e in plan.experiments)
     n_levels, n_real = plan.levels.size, plan.realizations
-    n_tasks, n_a = loop.reference.n_tasks, loop.n_params
+    n_tasks, n_a = loops[0].reference.n_tasks, loops[0].n_params
     theta = np.empty((n_levels, n_real, n_tasks, n_a))
     rms = np.empty((n_levels, n_real, n_tasks))
     failed = np.empty((n_levels, n_real), dtype=np.int64)
@@ -145,23 +159,16 @@ def run_sweep(
         failed[spec.level_index, spec.start : spec.stop] = arrays["failed_at"]
     ok = failed < 0
     stats = level_statistics(theta, rms, ok)
-    clean = run_lanes(loop, np.zeros((loop.n_samples, 1)), 0.0, inputs=prepared(plan.experiment)[1])
-    theta_noise_free = clean.tasks.theta[0]
-    predictions = []
+    theta_noise_free = np.stack([_noise_free(e) for e in plan.experiments])
     notes = [f"discarded a damaged shard (recomputed): {p}" for p in damaged]
-    for v in plan.levels:
-        try:
-            predictions.append(predict(loop, float(v)))
-        except (np.linalg.LinAlgError, ArithmeticError) as exc:  # no prediction there
-            nan = np.full((loop.reference.n_tasks, loop.n_params), np.nan)
-            predictions.append(BiasPrediction(nan, nan, nan[0]))
-            why = ("the theory's matrix is singular (a basis function repeated, or no "
-                   "excitation)" if isinstance(exc, np.linalg.LinAlgError)
-                   else "the theory overflows at this variance")  # fmt: skip
-            notes.append(f"no prediction at noise variance {v:g}: {why}")
+    predictions = [_prediction(loop, float(v), notes) for loop, v in zip(loops, plan.levels,
+                                                                        strict=True)]  # fmt: skip
+    if any(loop.changes for loop in loops) and loops[0].experiment.estimator.mode == "batch":
+        notes.append("no theory: the plant changes during the run (the theory is for a "
+                     "time-invariant loop)")  # fmt: skip
     theory = np.stack([p.theta for p in predictions])
     theory_std = np.stack([p.std for p in predictions])
-    outcome = SweepOutcome(plan, loop, theta, rms, failed, stats, theory, theory_std,
+    outcome = SweepOutcome(plan, loops, theta, rms, failed, stats, theory, theory_std,
                            theta_noise_free, tuple(notes), resumed,
                            len(missing), output)  # fmt: skip
     _write(outcome, force)
@@ -169,9 +176,34 @@ def run_sweep(
     return outcome
 
 
+#: Points whose loops are prepared and kernels loaded before forking (the rest in the workers).
+WARM_UP_POINTS = 64
+
+
+@functools.lru_cache(maxsize=64)
+def _noise_free(experiment) -> np.ndarray:
+    """(n_tasks, n_a): the per-task estimates of the experiment without noise."""
+    loop, inputs = prepared(experiment)
+    return run_lanes(loop, np.zeros((loop.n_samples, 1)), 0.0, inputs=inputs).tasks.theta[0]
+
+
+def _prediction(loop: PreparedLoop, variance: float, notes: list[str]) -> BiasPrediction:
+    """The theory at one point, or NaN with a note where it is singular or overflows."""
+    try:
+        return predict(loop, variance)
+    except (np.linalg.LinAlgError, ArithmeticError) as exc:  # no prediction there
+        nan = np.full((loop.reference.n_tasks, loop.n_params), np.nan)
+        why = ("the theory's matrix is singular (a basis function repeated, or no "
+               "excitation)" if isinstance(exc, np.linalg.LinAlgError)
+               else "the theory overflows at this variance")  # fmt: skip
+        notes.append(f"no prediction at noise variance {variance:g}: {why}")
+        return BiasPrediction(nan, nan, nan[0])
+
+
 def _write(outcome: SweepOutcome, force: bool) -> None:
     plan, stats = outcome.plan, outcome.statistics
-    reference = np.asarray(outcome.reference)[None]  # theta0, or the noise-free estimates
+    reference = np.asarray(outcome.reference)  # (L, tasks, n_a) theta0, or noise-free estimates
+    noise_sweep = plan.parameter == "noise.variance" and not plan.values
     bias = relative_bias(stats.mean, reference)  # NaN where the reference is exactly zero
     theory_bias = relative_bias(outcome.theory, reference)
     datasets = {
@@ -181,7 +213,13 @@ def _write(outcome: SweepOutcome, force: bool) -> None:
         "failed_at": outcome.failed_at,
         "theory": outcome.theory,
         "theory_std": outcome.theory_std,
-        "theta_noise_free": outcome.theta_noise_free,
+        "parameter": plan.parameter,
+        "values": plan.swept_values,
+        # a noise sweep has one noise-free run; a parameter sweep one per value
+        "theta_noise_free": outcome.theta_noise_free[0]
+        if noise_sweep
+        else outcome.theta_noise_free,
+        "reference": reference,
         "theta_mean": stats.mean,
         "theta_std": stats.std,
         "theta_standard_error": stats.standard_error,
@@ -194,9 +232,11 @@ def _write(outcome: SweepOutcome, force: bool) -> None:
         "rms_error_mean": stats.rms_error_mean,
         "count": stats.count,
     }
-    tt = outcome.loop.feedforward.theta_true
-    if tt is not None:  # theta0 only where Corollary 1 applies
-        datasets["theta_true"] = tt.theta
+    truths = [loop.feedforward.theta_true for loop in outcome.loops]
+    if all(t is not None for t in truths) and not any(loop.changes for loop in outcome.loops):
+        # theta0 only where Corollary 1 applies; per value in a parameter sweep
+        datasets["theta_true"] = truths[0].theta if noise_sweep else np.stack(
+            [t.theta for t in truths])  # fmt: skip
     attrs = {
         "config": plan.config_yaml,
         "name": plan.experiment.name,

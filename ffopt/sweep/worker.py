@@ -28,7 +28,7 @@ def realization_key(level: float, realization: int) -> tuple[int, int]:
     return int(np.float64(level).view(np.uint64)), int(realization)
 
 
-@functools.lru_cache(maxsize=4)
+@functools.lru_cache(maxsize=64)
 def prepared(experiment: Experiment) -> tuple[PreparedLoop, KernelInputs]:
     """The prepared loop and kernel inputs, once per experiment in this process (forked
     workers inherit the parent's)."""
@@ -43,8 +43,10 @@ def warm_up(experiment: Experiment) -> None:
     keyed_normals(experiment.seed, (0,), 0, np.empty((1, 8)))
 
 
-def run_shard(experiment: Experiment, spec: ShardSpec) -> ShardResult:
-    """Simulate realizations ``spec.start .. spec.stop - 1`` at noise variance ``spec.level``."""
+def run_shard(experiments: tuple[Experiment, ...], spec: ShardSpec) -> ShardResult:
+    """Simulate realizations ``spec.start .. spec.stop - 1`` of point ``spec.level_index``
+    (its experiment, at noise variance ``spec.level``)."""
+    experiment = experiments[spec.level_index]
     loop, inputs = prepared(experiment)
     n, n_tasks, n_a = loop.n_samples, loop.reference.n_tasks, loop.n_params
     count = spec.stop - spec.start

@@ -168,15 +168,16 @@ def predict_batch_iv(loop: PreparedLoop, variance: float) -> BiasPrediction:
 
 def predict(loop: PreparedLoop, variance: float) -> BiasPrediction:
     """The first-order prediction for the loop's estimator: batch LS and batch IV; NaN for
-    online estimation (the controller changes every sample) and where the plant denominator
-    is unknown (a shaper that is not a multiple of the plant numerator)."""
+    online estimation (the controller changes every sample), where the plant denominator
+    is unknown (a shaper that is not a multiple of the plant numerator) and where the plant
+    changes during the run (the theory is for a time-invariant loop)."""
     from ffopt.theory.bias import predict_batch_ls
 
     est = loop.experiment.estimator
     n_tasks, n_a = loop.reference.n_tasks, loop.n_params
     tt = loop.feedforward.theta_true
     nan = np.full((n_tasks, n_a), np.nan)
-    if loop.feedforward.denominator is None or est.mode != "batch":
+    if loop.feedforward.denominator is None or est.mode != "batch" or loop.changes:
         return BiasPrediction(nan, nan, tt.theta if tt is not None else np.full(n_a, np.nan))
     if est.method == "iv":
         return predict_batch_iv(loop, variance)
