@@ -444,7 +444,7 @@ def sweep_param(
     levels = [e.noise_variance for e in experiments]
     plan = make_plan(experiments, dump_config(base), levels, realizations,
                      max(lp.n_samples for lp in loops), shard_size, parameter=key,
-                     values=tuple(value for _, value in points))  # fmt: skip
+                     values=tuple(value for _, value in points), log_values=log)  # fmt: skip
     _execute_sweep(plan, path, jobs, executor, scheduler, force, quiet)
 
 

@@ -100,19 +100,19 @@ def level_table(title: str, mean: np.ndarray, mean_interval: np.ndarray, theory:
     return TableData(title, ["task", *(["parameter"] if many else []), *STAT_COLUMNS], rows)
 
 
-def sweep_table(title: str, levels: np.ndarray, count: np.ndarray, mean: np.ndarray,
+def sweep_table(title: str, labels: list[str], count: np.ndarray, mean: np.ndarray,
                 mean_interval: np.ndarray, theory: np.ndarray, reference: np.ndarray,
-                rms_error: np.ndarray, std: np.ndarray,
-                theory_std: np.ndarray) -> TableData:  # fmt: skip
-    """One task, a row per noise level (and parameter): arrays (L, n_a[, 2]) and (L,); biases
-    against ``reference`` (n_a,)."""
+                rms_error: np.ndarray, std: np.ndarray, theory_std: np.ndarray,
+                column: str = "noise variance [m²]") -> TableData:  # fmt: skip
+    """One task, a row per swept point (and parameter): arrays (L, n_a[, 2]) and (L,); biases
+    against ``reference`` (L, n_a); ``labels`` the points' values, headed ``column``."""
     rows = []
-    for i, level in enumerate(levels):
+    for i, label in enumerate(labels):
         for p in range(mean.shape[1]):
             cells = _statistic_cells(mean[i, p], mean_interval[i, p], theory[i, p],
-                                     reference[p], rms_error[i], std[i, p],
+                                     reference[i, p], rms_error[i], std[i, p],
                                      theory_std[i, p])  # fmt: skip
             first = p == 0
-            rows.append([f"{level:.3g}" if first else "", str(int(count[i])) if first else "",
+            rows.append([label if first else "", str(int(count[i])) if first else "",
                          *cells])  # fmt: skip
-    return TableData(title, ["noise variance [m²]", "n", *STAT_COLUMNS], rows)
+    return TableData(title, [column, "n", *STAT_COLUMNS], rows)

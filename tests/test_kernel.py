@@ -106,7 +106,7 @@ def nlms_step(n_lanes, theta, phi, ubar, step_size):
 
 
 @nb.njit(error_model="numpy")
-def drive_nlms(c, d, s, traces, tasks, settings):
+def drive_nlms(c, d, s, traces, tasks, settings, changes):
     n_samples, n_lanes = d.noise.shape
     n_params = len(c.theta_init)
     n_taps = len(c.basis[0])
@@ -122,7 +122,7 @@ def drive_nlms(c, d, s, traces, tasks, settings):
     for k in range(n_samples):
         m = d.history + k
         now = m & d.mask
-        plant_and_measure(n_lanes, c, d, s, k, m, now)
+        plant_and_measure(n_lanes, c, d, s, k, m, now, changes)
         feedback(n_lanes, c, s, m, now, d.mask)
         regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s.y_m, s.u, m, d.mask, phi,
                    ubar)  # fmt: skip

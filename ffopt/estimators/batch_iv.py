@@ -120,7 +120,7 @@ def iv_solve(theta, cross, rhs, flags, task):
 
 
 @nb.njit(cache=True, error_model="numpy")
-def drive_batch_iv(c, d, s, traces, tasks, settings):
+def drive_batch_iv(c, d, s, traces, tasks, settings, changes):
     """Procedure 1 with IV: the loop of Fig. 1, IV sums per sample, a solve after each task."""
     n_samples, n_lanes = d.noise.shape
     n_params = len(c.theta_init)
@@ -141,7 +141,7 @@ def drive_batch_iv(c, d, s, traces, tasks, settings):
     for k in range(n_samples):
         m = d.history + k
         now = m & d.mask
-        plant_and_measure(n_lanes, c, d, s, k, m, now)
+        plant_and_measure(n_lanes, c, d, s, k, m, now, changes)
         feedback(n_lanes, c, s, m, now, d.mask)
         regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s.y_m, s.u, m, d.mask, phi,
                    ubar)  # fmt: skip

@@ -96,7 +96,7 @@ def batch_solve(theta, normal, rhs, flags, task):
 
 
 @nb.njit(cache=True, error_model="numpy")
-def drive_batch_ls(c, d, s, traces, tasks, settings):
+def drive_batch_ls(c, d, s, traces, tasks, settings, changes):
     """Procedure 1: the loop of Fig. 1 with LS sums per sample and eq. (20) after each task."""
     n_samples, n_lanes = d.noise.shape
     n_params = len(c.theta_init)
@@ -116,7 +116,7 @@ def drive_batch_ls(c, d, s, traces, tasks, settings):
     for k in range(n_samples):
         m = d.history + k
         now = m & d.mask
-        plant_and_measure(n_lanes, c, d, s, k, m, now)
+        plant_and_measure(n_lanes, c, d, s, k, m, now, changes)
         feedback(n_lanes, c, s, m, now, d.mask)
         regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s.y_m, s.u, m, d.mask, phi, ubar)
         batch_accumulate(n_lanes, normal, rhs, phi, ubar)

@@ -33,7 +33,7 @@ class NoEstimator(EstimatorDefaults):
 
 
 @nb.njit(cache=True, error_model="numpy")
-def drive_fixed(c, d, s, traces, tasks, settings):
+def drive_fixed(c, d, s, traces, tasks, settings, changes):
     """The loop with a fixed feedforward: stages 1, 2, 4, 5 of Fig. 1 (no estimator)."""
     n_samples, n_lanes = d.noise.shape
     n_params = len(c.theta_init)
@@ -48,7 +48,7 @@ def drive_fixed(c, d, s, traces, tasks, settings):
     for k in range(n_samples):
         m = d.history + k
         now = m & d.mask
-        plant_and_measure(n_lanes, c, d, s, k, m, now)
+        plant_and_measure(n_lanes, c, d, s, k, m, now, changes)
         feedback(n_lanes, c, s, m, now, d.mask)
         bad = feedforward_and_error(n_params, n_lanes, theta, d, s, k, now, sse, emax)
         if record:

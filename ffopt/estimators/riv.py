@@ -159,7 +159,7 @@ def riv_step(n_lanes, theta, P, phi, z, ubar, gate, forgetting, inv_forgetting, 
 
 
 @nb.njit(cache=True, error_model="numpy")
-def drive_riv(c, d, s, traces, tasks, settings):
+def drive_riv(c, d, s, traces, tasks, settings, changes):
     """Online RIV: the loop of Fig. 1 with an IV step at every sample."""
     n_samples, n_lanes = d.noise.shape
     n_params = len(c.theta_init)
@@ -188,7 +188,7 @@ def drive_riv(c, d, s, traces, tasks, settings):
     for k in range(n_samples):
         m = d.history + k
         now = m & d.mask
-        plant_and_measure(n_lanes, c, d, s, k, m, now)
+        plant_and_measure(n_lanes, c, d, s, k, m, now, changes)
         feedback(n_lanes, c, s, m, now, d.mask)
         regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s.y_m, s.u, m, d.mask, phi,
                    ubar)  # fmt: skip

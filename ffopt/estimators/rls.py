@@ -240,7 +240,7 @@ def initial_window_step(theta, P, phi, ubar, normal, rhs, window_open, active, k
 
 
 @nb.njit(cache=True, error_model="numpy")
-def drive_rls(c, d, s, traces, tasks, settings):
+def drive_rls(c, d, s, traces, tasks, settings, changes):
     """Procedure 2: the loop of Fig. 1 with an RLS step at every sample."""
     n_samples, n_lanes = d.noise.shape
     n_params = len(c.theta_init)
@@ -273,7 +273,7 @@ def drive_rls(c, d, s, traces, tasks, settings):
     for k in range(n_samples):
         m = d.history + k
         now = m & d.mask
-        plant_and_measure(n_lanes, c, d, s, k, m, now)
+        plant_and_measure(n_lanes, c, d, s, k, m, now, changes)
         feedback(n_lanes, c, s, m, now, d.mask)
         regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s.y_m, s.u, m, d.mask, phi, ubar)
         rls_step(n_lanes, theta, P, phi, ubar, active, settings.gate[k], settings.forgetting,

@@ -17,22 +17,17 @@ import numpy as np
 
 class LoopCoefficients(NamedTuple):
     """Polynomials in q^-1 as tuples of floats (one compiled specialisation per set of orders,
-    every filter loop of fixed length); ``den[0] == 1``, ``plant_num[0] == 0``.
-
-    A plant that changes during the run comes as arrays instead (:mod:`ffopt.kernel.plant`):
-    ``plant_num`` (n_plants, n_b), ``plant_den`` (n_plants, n_a), zero-padded, and
-    ``plant_starts`` (n_plants,) int64, the first sample of each; a fixed plant has
-    ``plant_starts == ()``.
+    every filter loop of fixed length); ``den[0] == 1``, ``plant_num[0] == 0``.  A plant that
+    changes during the run adds the drivers' ``changes`` argument (:mod:`ffopt.kernel.plant`).
     """
 
-    plant_num: tuple | np.ndarray
-    plant_den: tuple | np.ndarray
+    plant_num: tuple
+    plant_den: tuple
     feedback_num: tuple
     feedback_den: tuple
     shaper: tuple  # C_r = B, eq. (39)
     basis: tuple  # n_a rows of equal length: psi_i(q), eq. (6)
     theta_init: tuple  # n_a
-    plant_starts: tuple | np.ndarray = ()
 
 
 class Drive(NamedTuple):

@@ -38,17 +38,28 @@ class ReportResult:
     tables: list[TableData] = field(default_factory=list)
 
 
+def _safe(key: str) -> str:
+    return "".join(ch if ch.isalnum() else "_" for ch in key)
+
+
 def build_figures(runs: list[RunData], sweeps: list[SweepData]) -> dict[str, Figure]:
     out: dict[str, Figure] = {}
     if runs:
         out["parameter"] = figures.parameter_figure(runs)
         out["error"] = figures.error_figure(runs)
         out["control"] = figures.control_figure(runs)
+    by_parameter: dict[str, list[SweepData]] = {}
+    for sw in sweeps:  # one set of figures per swept key, noise first
+        by_parameter.setdefault(sw.parameter, []).append(sw)
+    for parameter, group in sorted(by_parameter.items(), key=lambda kv: kv[0] != "noise.variance"):
+        prefix = "sweep" if parameter == "noise.variance" else f"sweep_{_safe(parameter)}"
+        out[f"{prefix}_mean"] = figures.sweep_mean_figure(group)
+        out[f"{prefix}_bias"] = figures.sweep_bias_figure(group)
+        out[f"{prefix}_spread"] = figures.sweep_spread_figure(group)
+        if parameter != "noise.variance":
+            out[f"{prefix}_std"] = figures.sweep_std_figure(group)
+        out[f"{prefix}_rms"] = figures.sweep_rms_figure(group)
     if sweeps:
-        out["sweep_mean"] = figures.sweep_mean_figure(sweeps)
-        out["sweep_bias"] = figures.sweep_bias_figure(sweeps)
-        out["sweep_spread"] = figures.sweep_spread_figure(sweeps)
-        out["sweep_rms"] = figures.sweep_rms_figure(sweeps)
         for i, group in enumerate(comparison_groups(sweeps)):
             out[f"methods_{i + 1}"] = figures.method_comparison_figure(group)
     return out
@@ -106,6 +117,26 @@ CAPTIONS = {
 }
 
 
+def _caption(name: str, sweeps: list[SweepData]) -> str:
+    """The caption of figure ``name``; sweeps over a config key say which key."""
+    if name.startswith("methods"):
+        return CAPTIONS["methods"]
+    if name in CAPTIONS:
+        return CAPTIONS[name]
+    kind = name.rsplit("_", 1)[-1]
+    key = next((sw.parameter for sw in sweeps if name == f"sweep_{_safe(sw.parameter)}_{kind}"),
+               "the swept key")  # fmt: skip
+    texts = {
+        "mean": "Monte Carlo mean of the estimate with the 99.7 % interval of the mean, the "
+        "theory where it applies, and the bias reference",
+        "bias": "Relative bias of the estimate",
+        "spread": "Every estimate per value, and their central 99.7 %",
+        "std": "Monte Carlo standard deviation of the estimate (theory where it applies)",
+        "rms": "Mean RMS positioning error of the last task",
+    }
+    return f"{texts.get(kind, kind)}, against {key} (the same noise streams at every value)."
+
+
 def build_report(paths: list[Path], out_dir: Path, fmt: str = "png",
                  force: bool = False) -> ReportResult:  # fmt: skip
     """Load ``paths`` (runs and/or sweeps), draw the figures, write them and ``report.html``."""
@@ -150,7 +181,7 @@ def build_report(paths: list[Path], out_dir: Path, fmt: str = "png",
             )
             if fmt == "pdf":
                 body += f"<p><a href='{path.name}'>{path.name}</a></p>"
-        caption = CAPTIONS["methods" if name.startswith("methods") else name]
+        caption = _caption(name, sweeps)
         sections.append(f"<figure>{body}<figcaption>{html.escape(caption)}"
                         f"</figcaption></figure>")  # fmt: skip
     document = (

@@ -69,12 +69,42 @@ class SweepData:
     theory: np.ndarray
     theory_std: np.ndarray  # (L, n_tasks, n_a), NaN where no prediction applies
     std: np.ndarray  # (L, n_tasks, n_a) Monte Carlo standard deviation
-    reference: np.ndarray  # (n_tasks, n_a): theta0, or the noise-free estimate of each task
+    reference: np.ndarray  # (L, n_tasks, n_a): theta0, or the noise-free estimate of each task
     reference_label: str  # "θ0 (true)" or "noise-free estimate"
     rms_error_mean: np.ndarray  # (L, n_tasks)
     count: np.ndarray
     basis_names: list[str]
     theory_curve: tuple[np.ndarray, np.ndarray] | None = None  # (M,), (M, n_tasks, n_a)
+    parameter: str = "noise.variance"  # the swept config key
+    values: np.ndarray | None = None  # (L,) its values: floats, or strings (default: variances)
+    log_values: bool = True  # the values were log-spaced (drawn on a log axis)
+
+    @property
+    def noise_sweep(self) -> bool:
+        return self.parameter == "noise.variance"
+
+    @property
+    def numeric(self) -> bool:
+        """The swept values are numbers (else words, drawn as categories)."""
+        return self.values is None or self.values.dtype.kind == "f"
+
+    @property
+    def x(self) -> np.ndarray:
+        """Where each point is drawn: its value, or its index for words."""
+        if self.values is None:
+            return self.noise_variance
+        return self.values if self.numeric else np.arange(self.values.size, dtype=float)
+
+    @property
+    def labels(self) -> list[str]:
+        """The swept values as text (table rows, category ticks)."""
+        if self.values is None or self.numeric:
+            return [f"{v:.6g}" for v in self.x]
+        return [str(v) for v in self.values]
+
+    @property
+    def x_label(self) -> str:
+        return "noise variance σ_v² [m²]" if self.noise_sweep else self.parameter
 
     @property
     def mode(self) -> str:
@@ -87,7 +117,7 @@ class SweepData:
     def experiment_key(self) -> str:
         """The config without name and estimation method: sweeps with equal keys ran the same
         experiment with different estimators (compared side by side in the report)."""
-        config = dict(self.config, name=None)
+        config = dict(self.config, name=None, swept=(self.parameter, self.labels))
         est = dict(config["estimator"])
         est.pop("method", None)
         est.pop("instrument", None)
@@ -150,14 +180,35 @@ def _covariance_band(g: dict) -> np.ndarray | None:
     return np.stack([theta - half, theta + half], axis=-1)
 
 
-def _sweep_reference(s: dict) -> dict:
-    """theta0 where stored (the basis spans the plant), else the noise-free estimates."""
-    n_tasks, n_a = s["theta_mean"].shape[1:]
+def _sweep_reference(s: dict, attrs: dict) -> dict:
+    """(L, n_tasks, n_a): what the sweep measured biases against (``/sweep/reference``), in
+    files without it theta0 where stored, else the noise-free estimates."""
+    shape = s["theta_mean"].shape
+    theta0 = attrs.get("bias_reference", "theta0") == "theta0"
+    label = "θ0 (true)" if theta0 else "noise-free estimate"
+    if "reference" in s:
+        return {"reference": s["reference"], "reference_label": label}
     if "theta_true" in s and np.all(np.isfinite(s["theta_true"])):
-        return {"reference": np.broadcast_to(s["theta_true"], (n_tasks, n_a)),
+        return {"reference": np.broadcast_to(s["theta_true"], shape),
                 "reference_label": "θ0 (true)"}  # fmt: skip
-    free = s.get("theta_noise_free", np.full((n_tasks, n_a), np.nan))
-    return {"reference": free, "reference_label": "noise-free estimate"}
+    free = s.get("theta_noise_free", np.full(shape[1:], np.nan))
+    return {"reference": np.broadcast_to(free, shape), "reference_label": "noise-free estimate"}
+
+
+def _swept(s: dict, attrs: dict) -> dict:
+    """The swept key and its values (files of noise sweeps before ``sweep param``: none)."""
+    if "parameter" not in s:
+        return {}
+    parameter = s["parameter"]
+    parameter = parameter.decode() if isinstance(parameter, bytes) else str(parameter)
+    values = np.asarray(s["values"])
+    if values.dtype.kind in "OSU":
+        values = np.array([v.decode() if isinstance(v, bytes) else str(v) for v in values],
+                          dtype=object)  # fmt: skip
+    else:
+        values = values.astype(float)
+    log = bool(attrs.get("log_values", parameter == "noise.variance"))
+    return {"parameter": parameter, "values": values, "log_values": log}
 
 
 def load(path: Path) -> RunData | SweepData:
@@ -213,6 +264,7 @@ def _load(path: Path) -> RunData | SweepData:
             basis_names=names,
         )
     s = g["sweep"]
+    swept = _swept(s, attrs)
     return SweepData(
         path=path,
         name=str(attrs["name"]),
@@ -225,9 +277,12 @@ def _load(path: Path) -> RunData | SweepData:
         theory=s["theory"],
         theory_std=s.get("theory_std", np.full(s["theory"].shape, np.nan)),
         std=s["theta_std"],
-        **_sweep_reference(s),
+        **_sweep_reference(s, attrs),
         rms_error_mean=s["rms_error_mean"],
         count=s["count"],
         basis_names=names,
-        theory_curve=_theory_curve(attrs["config"], str(path), s["noise_variance"]),
+        theory_curve=_theory_curve(attrs["config"], str(path), s["noise_variance"])
+        if swept.get("parameter", "noise.variance") == "noise.variance"
+        else None,
+        **swept,
     )

@@ -130,13 +130,21 @@ def _task_label(task: int) -> str:
     return f"after task {task + 1}"
 
 
-def _noise_axes():
-    """A figure with one axes over the noise variance (log scale)."""
-    fig = Figure(figsize=(WIDTH, 3.6), layout="constrained")
+def _sweep_axes(sweeps: list[SweepData], height: float = 3.6):
+    """A figure with one axes over the swept value: log-scaled where the values were
+    log-spaced (noise levels), words as categories."""
+    fig = Figure(figsize=(WIDTH, height), layout="constrained")
     ax = fig.subplots()
-    ax.set_xscale("log")
-    ax.set_xlabel("noise variance σ_v² [m²]")
+    _swept_axis(ax, sweeps[0])
     return fig, ax
+
+
+def _swept_axis(ax, sw: SweepData) -> None:
+    if sw.numeric and sw.log_values and np.all(sw.x > 0):
+        ax.set_xscale("log")
+    if not sw.numeric:
+        ax.set_xticks(sw.x, sw.labels)
+    ax.set_xlabel(sw.x_label)
 
 
 def _finish(ax, ylabel: str, title: str) -> None:
@@ -146,43 +154,56 @@ def _finish(ax, ylabel: str, title: str) -> None:
     ax.grid(alpha=0.3, which="both")
 
 
+def _reference_line(ax, sw: SweepData, task: int, p: int) -> None:
+    """The bias reference: a level line where it is the same at every point (a noise sweep),
+    else a dashed curve over the points (theta0 moves with the swept value)."""
+    ref = sw.reference[:, task, p]
+    if np.all(ref == ref[0]):
+        ax.axhline(ref[0], color="k", ls="--", lw=1.0, label=sw.reference_label)
+    else:
+        ax.plot(sw.x, ref, "k--", lw=1.0, label=sw.reference_label)
+
+
 def _theory_lines(ax, sw: SweepData, task: int, p: int, relative: bool) -> None:
-    """The theory as a dense curve (when it could be rebuilt) and at the swept levels."""
-    scale = sw.reference[task, p] if relative else 1.0
+    """The theory as a dense curve (noise sweeps, when it could be rebuilt) and at the
+    points."""
+    scale = sw.reference[:, task, p] if relative else 1.0
     offset = 1.0 if relative else 0.0
     if sw.theory_curve is not None:
         grid, values = sw.theory_curve
-        ax.plot(grid, values[:, task, p] / scale - offset, "-",
+        curve_scale = sw.reference[0, task, p] if relative else 1.0
+        ax.plot(grid, values[:, task, p] / curve_scale - offset, "-",
                 label=f"{sw.name}: theory (first order)")  # fmt: skip
     if np.any(np.isfinite(sw.theory[:, task, p])):
-        ax.plot(sw.noise_variance, sw.theory[:, task, p] / scale - offset, "x", color="k",
-                label=f"{sw.name}: theory at the levels")  # fmt: skip
+        ax.plot(sw.x, sw.theory[:, task, p] / scale - offset, "x", color="k",
+                label=f"{sw.name}: theory at the points")  # fmt: skip
+
+
+def _against(sw: SweepData) -> str:
+    return "noise" if sw.noise_sweep else sw.parameter
 
 
 def sweep_mean_figure(sweeps: list[SweepData], task: int = -1, p: int = 0) -> Figure:
-    """Mean estimate with the 99.7 % interval of the mean against noise variance, theory."""
-    fig, ax = _noise_axes()
+    """Mean estimate with the 99.7 % interval of the mean against the swept value, theory."""
+    fig, ax = _sweep_axes(sweeps)
     for sw in sweeps:
-        x = sw.noise_variance
         mean = sw.mean[:, task, p]
         lo, hi = sw.mean_interval[:, task, p, 0], sw.mean_interval[:, task, p, 1]
-        ax.errorbar(x, mean, yerr=[mean - lo, hi - mean], fmt="o", capsize=3,
+        ax.errorbar(sw.x, mean, yerr=[mean - lo, hi - mean], fmt="o", capsize=3,
                     label=f"{sw.name}: Monte Carlo mean, 99.7 %")  # fmt: skip
         _theory_lines(ax, sw, task, p, relative=False)
-    ax.axhline(sweeps[0].reference[task, p], color="k", ls="--", lw=1.0,
-               label=sweeps[0].reference_label)  # fmt: skip
-    title = f"Estimate {_task_label(task % sweeps[0].mean.shape[1])} against noise"
+    _reference_line(ax, sweeps[0], task, p)
+    title = f"Estimate {_task_label(task % sweeps[0].mean.shape[1])} against {_against(sweeps[0])}"
     _finish(ax, _theta_label(sweeps[0].basis_names, p), title)
     return fig
 
 
 def sweep_bias_figure(sweeps: list[SweepData], task: int = -1, p: int = 0) -> Figure:
-    """Relative bias (mean / theta0 - 1) against noise variance, Monte Carlo and theory."""
-    fig, ax = _noise_axes()
+    """Relative bias (mean / reference - 1) against the swept value, Monte Carlo and theory."""
+    fig, ax = _sweep_axes(sweeps)
     for sw in sweeps:
-        truth = sw.reference[task, p]
-        ax.plot(sw.noise_variance, sw.mean[:, task, p] / truth - 1, "o",
-                label=f"{sw.name}: Monte Carlo")  # fmt: skip
+        truth = sw.reference[:, task, p]
+        ax.plot(sw.x, sw.mean[:, task, p] / truth - 1, "o", label=f"{sw.name}: Monte Carlo")
         _theory_lines(ax, sw, task, p, relative=True)
     ax.axhline(0.0, color="k", ls="--", lw=1.0)
     symbol = "θ0" if sweeps[0].reference_label.startswith("θ0") else "θ(noise-free)"
@@ -191,29 +212,45 @@ def sweep_bias_figure(sweeps: list[SweepData], task: int = -1, p: int = 0) -> Fi
 
 
 def sweep_spread_figure(sweeps: list[SweepData], task: int = -1, p: int = 0) -> Figure:
-    """Every estimate per level (dots) and the central 99.7 % of them (band)."""
-    fig, ax = _noise_axes()
+    """Every estimate per point (dots) and the central 99.7 % of them (band)."""
+    fig, ax = _sweep_axes(sweeps)
     for sw in sweeps:
-        x = sw.noise_variance
         values = sw.theta[:, :, task, p]
-        xs = np.repeat(x[:, None], values.shape[1], axis=1)
+        xs = np.repeat(sw.x[:, None], values.shape[1], axis=1)
         points = ax.scatter(xs.ravel(), values.ravel(), s=4, alpha=0.25,
                             label=f"{sw.name}: estimates")  # fmt: skip
-        ax.fill_between(x, sw.interval[:, task, p, 0], sw.interval[:, task, p, 1],
+        ax.fill_between(sw.x, sw.interval[:, task, p, 0], sw.interval[:, task, p, 1],
                         color=points.get_facecolor()[0], alpha=0.15,
                         label=f"{sw.name}: central 99.7 %")  # fmt: skip
-    ax.axhline(sweeps[0].reference[task, p], color="k", ls="--", lw=1.0,
-               label=sweeps[0].reference_label)  # fmt: skip
-    _finish(ax, _theta_label(sweeps[0].basis_names, p), "Spread of the estimates per noise level")
+    _reference_line(ax, sweeps[0], task, p)
+    title = f"Spread of the estimates against {_against(sweeps[0])}"
+    _finish(ax, _theta_label(sweeps[0].basis_names, p), title)
+    return fig
+
+
+def sweep_std_figure(sweeps: list[SweepData], task: int = -1, p: int = 0) -> Figure:
+    """Monte Carlo standard deviation of the estimate against the swept value (theory where
+    it applies)."""
+    fig, ax = _sweep_axes(sweeps)
+    for sw in sweeps:
+        (line,) = ax.plot(sw.x, sw.std[:, task, p], "o-", label=f"{sw.name}: Monte Carlo")
+        if np.any(np.isfinite(sw.theory_std[:, task, p])):
+            ax.plot(sw.x, sw.theory_std[:, task, p], "x--", color=line.get_color(),
+                    label=f"{sw.name}: theory")  # fmt: skip
+    if np.all(np.concatenate([sw.std[:, task, p] for sw in sweeps]) > 0):
+        ax.set_yscale("log")
+    title = f"Standard deviation {_task_label(task % sweeps[0].mean.shape[1])}"
+    _finish(ax, f"sd of {_theta_label(sweeps[0].basis_names, p)}", title)
     return fig
 
 
 def sweep_rms_figure(sweeps: list[SweepData], task: int = -1) -> Figure:
-    """Mean RMS positioning error of a task against noise variance."""
-    fig, ax = _noise_axes()
+    """Mean RMS positioning error of a task against the swept value."""
+    fig, ax = _sweep_axes(sweeps)
     for sw in sweeps:
-        ax.plot(sw.noise_variance, sw.rms_error_mean[:, task], "o-", label=sw.name)
-    ax.set_yscale("log")
+        ax.plot(sw.x, sw.rms_error_mean[:, task], "o-", label=sw.name)
+    if np.all(np.concatenate([sw.rms_error_mean[:, task] for sw in sweeps]) > 0):
+        ax.set_yscale("log")
     title = f"RMS error in task {task % sweeps[0].rms_error_mean.shape[1] + 1}"
     _finish(ax, "RMS positioning error [m]", title)
     return fig
@@ -225,13 +262,12 @@ def method_comparison_figure(group: list[SweepData], task: int = -1, p: int = 0)
     fig = Figure(figsize=(WIDTH, 3.4), layout="constrained")
     axes = fig.subplots(1, 3)
     for ax in axes:
-        ax.set_xscale("log")
+        _swept_axis(ax, group[0])
         ax.set_yscale("log")
-        ax.set_xlabel("noise variance σ_v² [m²]")
         ax.grid(alpha=0.3, which="both")
     for sw in group:
-        x = sw.noise_variance
-        bias = np.abs(sw.mean[:, task, p] / sw.reference[task, p] - 1)
+        x = sw.x
+        bias = np.abs(sw.mean[:, task, p] / sw.reference[:, task, p] - 1)
         (line,) = axes[0].plot(x, bias, "o-", label=sw.method)
         axes[1].plot(x, sw.std[:, task, p], "o-", color=line.get_color(), label=sw.method)
         if np.any(np.isfinite(sw.theory_std[:, task, p])):

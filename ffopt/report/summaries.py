@@ -19,11 +19,12 @@ def run_table(run: RunData) -> TableData:
 def sweep_summary(sweep: SweepData, task: int = -1) -> TableData:
     n_tasks = sweep.mean.shape[1]
     title = f"{sweep.name}: {sweep.mode} {sweep.method}, estimate after task {task % n_tasks + 1}"
-    return sweep_table(title, sweep.noise_variance, sweep.count, sweep.mean[:, task],
+    column = "noise variance [m²]" if sweep.noise_sweep else sweep.parameter
+    return sweep_table(title, sweep.labels, sweep.count, sweep.mean[:, task],
                        sweep.mean_interval[:, task], sweep.theory[:, task],
-                       sweep.reference[task],
+                       sweep.reference[:, task],
                        sweep.rms_error_mean[:, task], sweep.std[:, task],
-                       sweep.theory_std[:, task])  # fmt: skip
+                       sweep.theory_std[:, task], column)  # fmt: skip
 
 
 def config_summary(data: RunData | SweepData) -> list[tuple[str, str]]:
@@ -67,15 +68,20 @@ def config_summary(data: RunData | SweepData) -> list[tuple[str, str]]:
             f"basis {ff['basis']}, shaper {ff['shaper']}, theta_init {ff['theta_init']}",
         ),
         ("reference", ("moves " if len(moves) > 1 else "moves of ") + ref_text),
-        (
-            "noise variance",
-            str(c["noise"]["variance"])
-            if isinstance(data, RunData)
-            else f"{data.noise_variance.size} levels {data.noise_variance.min():.3g} .. "
-            f"{data.noise_variance.max():.3g}, {data.theta.shape[1]} realizations each",
-        ),
+        ("noise variance", _noise_text(data)),
         ("estimator", est_text),
     ]
+
+
+def _noise_text(data: RunData | SweepData) -> str:
+    if isinstance(data, RunData):
+        return str(data.config["noise"]["variance"])
+    count = f"{data.theta.shape[1]} realizations each"
+    if data.noise_sweep:
+        v = data.noise_variance
+        return f"{v.size} levels {v.min():.3g} .. {v.max():.3g}, {count}"
+    return (f"{data.noise_variance[0]:.3g}; swept {data.parameter} over "
+            f"{', '.join(data.labels)}, {count}")  # fmt: skip
 
 
 def comparison_groups(sweeps: list[SweepData]) -> list[list[SweepData]]:
@@ -94,14 +100,14 @@ def method_comparison(group: list[SweepData], task: int = -1, p: int = 0) -> Tab
              f"{task % n_tasks + 1}")  # fmt: skip
     rows = []
     for sw in group:
-        truth = sw.reference[task, p]
-        for i, level in enumerate(sw.noise_variance):
-            bias = bias_text(sw.mean[i, task, p], truth)
+        for i, label in enumerate(sw.labels):
+            bias = bias_text(sw.mean[i, task, p], sw.reference[i, task, p])
             theory_sd = sw.theory_std[i, task, p]
-            rows.append([f"{level:.3g}", sw.method, bias, f"{sw.std[i, task, p]:.3e}",
+            rows.append([label, sw.method, bias, f"{sw.std[i, task, p]:.3e}",
                          f"{theory_sd:.3e}" if np.isfinite(theory_sd) else "n/a",
-                         f"{sw.rms_error_mean[i, task]:.3e}"])  # fmt: skip
-    rows.sort(key=lambda r: (float(r[0]), r[1]))
-    columns = ["noise variance [m²]", "method", "relative bias", "sd", "sd (theory)",
-               "RMS error [m]"]  # fmt: skip
+                         f"{sw.rms_error_mean[i, task]:.3e}", sw.x[i]])  # fmt: skip
+    rows.sort(key=lambda r: (r[-1], r[1]))
+    rows = [r[:-1] for r in rows]
+    column = "noise variance [m²]" if group[0].noise_sweep else group[0].parameter
+    columns = [column, "method", "relative bias", "sd", "sd (theory)", "RMS error [m]"]
     return TableData(title, columns, rows)

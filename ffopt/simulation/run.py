@@ -14,12 +14,14 @@ from ffopt.simulation.results import RunResult, TaskSummary
 
 @dataclass(frozen=True)
 class KernelInputs:
-    """What a loop gives every kernel call: coefficients as tuples, the history length and
-    the estimator's settings."""
+    """What a loop gives every kernel call: coefficients as tuples, the history length, the
+    estimator's settings and the plant's changes (None, or ``(num, den, starts)`` arrays:
+    :mod:`ffopt.kernel.plant`)."""
 
     coefficients: LoopCoefficients
     history: int
     settings: tuple
+    changes: tuple | None = None
 
 
 def _padded(rows: list[np.ndarray]) -> np.ndarray:
@@ -39,18 +41,16 @@ def kernel_inputs(loop: PreparedLoop) -> KernelInputs:
         basis=tuple(tuple(float(c) for c in row) for row in ff.basis),
         theta_init=tuple(float(t) for t in ff.theta_init),
     )
+    changes = None
     if loop.changes:  # switching coefficients (ffopt.kernel.plant)
         plants = [seg.plant for seg in loop.segments]
-        coefficients = coefficients._replace(
-            plant_num=_padded([p.num for p in plants]),
-            plant_den=_padded([p.den for p in plants]),
-            plant_starts=np.array([seg.start for seg in loop.segments], dtype=np.int64),
-        )
+        changes = (_padded([p.num for p in plants]), _padded([p.den for p in plants]),
+                   np.array([seg.start for seg in loop.segments], dtype=np.int64))  # fmt: skip
         polys = (*polys, *(p.num for p in plants), *(p.den for p in plants))
     estimator = loop.experiment.estimator
     history = max(max(p.size for p in polys), estimator.signal_history(ff.basis.shape[1]))
     settings = estimator.kernel_settings(loop)
-    return KernelInputs(coefficients, history, settings)
+    return KernelInputs(coefficients, history, settings, changes)
 
 
 @dataclass(frozen=True)
@@ -106,7 +106,7 @@ def run_lanes(
         failed_at=np.full(n_lanes, -1, dtype=np.int64),
     )
     driver = loop.experiment.estimator.driver()
-    driver(inputs.coefficients, drive, signals, traces, tasks, inputs.settings)
+    driver(inputs.coefficients, drive, signals, traces, tasks, inputs.settings, inputs.changes)
     return LaneOutput(signals, traces, tasks, history)
 
 

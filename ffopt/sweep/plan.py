@@ -49,6 +49,7 @@ class SweepPlan:
     n_samples: int  # the longest point's
     parameter: str = "noise.variance"
     values: tuple = ()  # the swept values as given (numbers or strings); default: the levels
+    log_values: bool = True  # drawn on a log axis (noise levels; sweep param with --log)
 
     @property
     def experiment(self) -> Experiment:
@@ -104,6 +105,7 @@ def make_plan(
     shard_size: int | None = None,
     parameter: str = "noise.variance",
     values: tuple = (),
+    log_values: bool = True,
 ) -> SweepPlan:
     """A plan; ``experiment`` is one experiment for every level (noise sweep) or one per
     level (parameter sweep)."""
@@ -113,4 +115,4 @@ def make_plan(
         raise ValueError("one experiment per level")
     size = shard_size or default_shard_size(n_samples, realizations)
     return SweepPlan(experiments, config_yaml, levels, realizations, size, n_samples,
-                     parameter, tuple(values))  # fmt: skip
+                     parameter, tuple(values), log_values)  # fmt: skip

@@ -248,5 +248,7 @@ def _write(outcome: SweepOutcome, force: bool) -> None:
         "sweep_key": plan.key,
         "diverged": len(outcome.diverged),
         "bias_reference": outcome.reference_name,
+        "parameter": plan.parameter,
+        "log_values": plan.log_values,
     }
     store.write_sweep(outcome.output, attrs, datasets, outcome.loop, force=force)
