@@ -175,8 +175,13 @@ def _theory_lines(ax, sw: SweepData, task: int, p: int, relative: bool) -> None:
         ax.plot(grid, values[:, task, p] / curve_scale - offset, "-",
                 label=f"{sw.name}: theory (first order)")  # fmt: skip
     if np.any(np.isfinite(sw.theory[:, task, p])):
-        ax.plot(sw.x, sw.theory[:, task, p] / scale - offset, "x", color="k",
-                label=f"{sw.name}: theory at the points")  # fmt: skip
+        ax.plot(
+            sw.x,
+            sw.theory[:, task, p] / scale - offset,
+            "x",
+            color="k",
+            label=f"{sw.name}: theory at the {'levels' if sw.noise_sweep else 'values'}",
+        )
 
 
 def _against(sw: SweepData) -> str:
