@@ -120,6 +120,17 @@ def print_loop_summary(loop) -> None:
             f"gain margin {m.gain_margin_db:.1f} dB, closed loop stable "
             f"(max |pole| {m.max_pole_magnitude:.6f})"
         )
+    for change, seg in zip(exp.plant_changes, loop.changes, strict=True):
+        when = (f"from task {change.from_task}" if change.from_task is not None
+                else f"at t = {change.at_time:g} s")  # fmt: skip
+        m = seg.margins
+        loop_text = ("open loop" if m is None else f"crossover {m.crossover_hz:.3f} Hz, phase "
+                     f"margin {m.phase_margin_deg:.1f} deg, gain margin {m.gain_margin_db:.1f} "
+                     f"dB, max |pole| {m.max_pole_magnitude:.6f}")  # fmt: skip
+        truth = seg.theta_true
+        theta_text = ("no theta0" if truth is None
+                      else "theta0 " + ", ".join(f"{t:.6g}" for t in truth))  # fmt: skip
+        console.print(f"plant change {when} (sample {seg.start}): {loop_text}; {theta_text}")
     ff = loop.feedforward
     if ff.theta_projection is None:
         console.print("theta0: undefined (the shaper is not a multiple of the plant numerator)")

@@ -190,7 +190,10 @@ def test_diverging_realizations_are_listed_excluded_and_exit_1(tmp_path):
     res = _cli("--levels", "1e-13,1e300", "--realizations", "3", "--set", "tasks=1",
                "-o", out, "--jobs", "1")  # fmt: skip
     assert res.exit_code == 1, res.output
-    assert "3 realization(s) diverged" in res.output and "noise variance 1e+300, realization 0" in res.output
+    assert (
+        "3 realization(s) diverged" in res.output
+        and "noise variance 1e+300, realization 0" in res.output
+    )
     with h5py.File(out) as f:
         assert f.attrs["kind"] == "sweep" and f.attrs["diverged"] == 3
         assert np.all(f["sweep/failed_at"][1] >= 0) and np.all(f["sweep/failed_at"][0] == -1)
