@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install run test lint bench paper clean clean-cache
+.PHONY: install run test lint bench paper paper-varying clean clean-cache
 
 install: $(STAMP)
 
@@ -59,6 +59,27 @@ paper: $(STAMP)
 	    -q --force -o $(PAPER_DIR)/sweep-flexible.h5 --set name=sweep-flexible
 	$(BIN)/ffopt report $(PAPER_DIR)/flexible.h5 $(PAPER_DIR)/sweep-flexible.h5 \
 	    --out $(PAPER_DIR)/flexible --force
+	$(MAKE) paper-varying
+
+# A parameter-varying plant (the paper's last claim): the mass goes from 2 to 2.5 kg at task 5;
+# online vs batch, forgetting through dwells with and without conditional updating, and a
+# sweep over lambda (tracking after the change against noise-induced spread).
+VARYING_DIR := $(PAPER_DIR)/varying
+paper-varying: $(STAMP)
+	mkdir -p $(VARYING_DIR)
+	$(BIN)/ffopt run configs/paper_mass_change.yaml -q --force -o $(VARYING_DIR)/online.h5 \
+	    --set name=online-moving
+	$(BIN)/ffopt run configs/paper_mass_change.yaml -q --force -o $(VARYING_DIR)/batch.h5 \
+	    --set name=batch --set 'estimator={mode: batch}'
+	$(BIN)/ffopt run configs/paper_mass_change.yaml -q --force -o $(VARYING_DIR)/online-always.h5 \
+	    --set name=online-always --set estimator.update=always
+	$(BIN)/ffopt sweep param estimator.forgetting configs/paper_mass_change.yaml \
+	    --values 0.95,0.97,0.98,0.99,0.995,0.999 --realizations 200 -q --force \
+	    -o $(VARYING_DIR)/sweep-forgetting.h5
+	$(BIN)/ffopt report $(VARYING_DIR)/online.h5 $(VARYING_DIR)/batch.h5 \
+	    $(VARYING_DIR)/sweep-forgetting.h5 --out $(VARYING_DIR) --force
+	$(BIN)/ffopt report $(VARYING_DIR)/online.h5 $(VARYING_DIR)/online-always.h5 \
+	    --out $(VARYING_DIR)/dwell --force
 
 clean-cache:
 	find ffopt benchmarks -name '*.nbi' -delete -o -name '*.nbc' -delete

@@ -34,6 +34,8 @@ class RunData:
     tasks: dict[str, np.ndarray]
     interval: np.ndarray | None  # (N, n_a, 2): 99.7 % band from the RLS covariance
     basis_names: list[str]
+    #: where the plant changes: (times of the changes [s], theta0 after each (n_changes, n_a))
+    changes: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def mode(self) -> str:
@@ -44,9 +46,17 @@ class RunData:
         return method_label(self.config)
 
     @property
+    def theta_true_tasks(self) -> np.ndarray | None:
+        """(n_tasks, n_a) theta0 of the plant in force at each task's end, where the plant
+        changes during the run (``/tasks/theta_true``); None otherwise."""
+        return self.tasks.get("theta_true")
+
+    @property
     def reference(self) -> tuple[np.ndarray | None, str]:
         """The bias reference per task (n_tasks, n_a) and the name of its column."""
         n_tasks = self.tasks["theta"].shape
+        if self.theta_true_tasks is not None:
+            return self.theta_true_tasks, "theta0"
         if self.theta_true is not None:
             return np.broadcast_to(self.theta_true, n_tasks), "theta0"
         return self.theta_noise_free, "theta (noise-free)"
@@ -262,6 +272,9 @@ def _load(path: Path) -> RunData | SweepData:
             # RLS only: recursive IV's P is not a covariance (not even symmetric)
             interval=_covariance_band(g) if method_label(config) == "LS" else None,
             basis_names=names,
+            changes=(model["changes"]["start"] * dt, model["changes"]["theta_true"])
+            if "changes" in model
+            else None,
         )
     s = g["sweep"]
     swept = _swept(s, attrs)

@@ -59,7 +59,14 @@ def parameter_figure(runs: list[RunData]) -> Figure:
                                         color=line.get_color(), alpha=0.2, lw=0,
                                         label=f"{run.name}: 99.7 % (RLS covariance)")  # fmt: skip
             truth = runs[0].theta_true
-            if truth is not None:
+            steps = runs[0].theta_true_tasks
+            if steps is not None:  # the plant changes: theta0 of the plant in force
+                at, after = runs[0].changes
+                edges = np.concatenate([[runs[0].t[0]], at, [runs[0].t[-1]]])
+                values = np.concatenate([[truth[p]], after[:, p]])
+                target.stairs(values, edges, color="k", ls="--", lw=1.0, baseline=None,
+                              label="θ0 (true)" if target is ax else None)  # fmt: skip
+            elif truth is not None:
                 target.axhline(truth[p], color="k", ls="--", lw=1.0,
                                label="θ0 (true)" if target is ax else None)  # fmt: skip
             elif runs[0].theta_noise_free is not None:  # no theta0: the noise-free estimate
@@ -79,6 +86,8 @@ def parameter_figure(runs: list[RunData]) -> Figure:
         values = np.concatenate([r.theta[:, p] for r in runs])
         if runs[0].theta_true is not None:
             values = np.append(values, runs[0].theta_true[p])
+        if runs[0].theta_true_tasks is not None:
+            values = np.append(values, runs[0].theta_true_tasks[:, p])
         values = values[np.isfinite(values)]
         if values.size:
             lo, hi = float(values.min()), float(values.max())
