@@ -435,6 +435,7 @@ def sweep_param(
     """
     from ffopt.config import build_experiment, configs_for_values, dump_config, load_config
     from ffopt.errors import InputError
+    from ffopt.simulation.budget import gib, memory_limit, prepared_bytes
     from ffopt.sweep import make_plan, parse_values
     from ffopt.sweep.worker import prepared
 
@@ -443,6 +444,13 @@ def sweep_param(
     texts = parse_values(values, log)
     _check_sweep_options(realizations, jobs, shard_size, executor, scheduler)
     base = load_config(config, set_ or [])
+    first = prepared(build_experiment(base))[0]  # refuse what cannot fit before preparing all
+    need = prepared_bytes(first.n_samples, first.n_params, len(texts))
+    limit, source = memory_limit()
+    if need > limit:
+        raise InputError(f"--values: {len(texts)} values of {first.n_samples} samples each need "
+                         f"about {gib(need)} of memory, above the limit of {gib(limit)} "
+                         f"({source}); sweep fewer values")  # fmt: skip
     points = configs_for_values(config, set_ or [], key, texts)
     experiments = tuple(build_experiment(cfg) for cfg, _ in points)
     loops = [prepared(e)[0] for e in experiments]

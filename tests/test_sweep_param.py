@@ -123,6 +123,7 @@ def test_a_lambda_sweep_on_the_mass_change_shows_tracking_against_spread(tmp_pat
         (["estimator.forgetting", "--values", "-1:1:3", "--log"], "--log needs lo > 0"),
         (["tasks", "--values", "2,3"], "tasks: its values give runs with different numbers"),
         (["plant..mass", "--values", "2"], "is not a dotted config key"),
+        (["plant.mass", "--values", "1:2:100000"], "--values: count must be between 1 and 1000"),
     ],
 )
 def test_bad_keys_and_values_exit_2_naming_the_key(tmp_path, args, message):
@@ -132,6 +133,13 @@ def test_bad_keys_and_values_exit_2_naming_the_key(tmp_path, args, message):
     assert res.exit_code == 2, res.output
     assert message in res.output
     assert not (tmp_path / "x.h5").exists()
+
+
+def test_values_beyond_the_memory_limit_are_refused_before_any_loop_is_prepared(tmp_path):
+    res = runner.invoke(app, ["sweep", "param", "plant.mass", str(PAPER), "--values", "1:2:1000",
+                              "--realizations", "2", "-o", str(tmp_path / "x.h5"), "-q"],
+                        env={"FFOPT_MEMORY_LIMIT": "100000000"})  # fmt: skip
+    assert res.exit_code == 2 and "1000 values of 7840 samples" in res.output, res.output
 
 
 def test_parse_values():

@@ -56,5 +56,11 @@ def sweep_bytes(n_samples: float, n_params: int, levels: int, realizations: int,
     return results + jobs * per_worker
 
 
+def prepared_bytes(n_samples: float, n_params: int, points: int) -> float:
+    """The prepared loops a parameter sweep holds, one per value (reference, shaped reference
+    and the basis-filtered reference, each (N,) or (N, n_a), twice for the noise-free runs)."""
+    return 2 * 8.0 * points * n_samples * (3 + n_params)
+
+
 def gib(value: float) -> str:
     return f"{value / 2**30:.3g} GiB"

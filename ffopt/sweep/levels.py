@@ -11,6 +11,8 @@ from ffopt.errors import InputError
 
 #: More levels than this is a typo, not a sweep (the manifest lists every level).
 MAX_LEVELS = 100_000
+#: A parameter sweep prepares (discretises, analyses) one loop per value: at most this many.
+MAX_VALUES = 1000
 
 
 def _number(text: str) -> float:
@@ -81,8 +83,8 @@ def parse_values(spec: str, log: bool = False) -> list[str]:
             count = int(parts[2])
         except ValueError:
             raise InputError(f"--values: count {parts[2]!r} is not an integer") from None
-        if not 1 <= count <= MAX_LEVELS:
-            raise InputError(f"--values: count must be between 1 and {MAX_LEVELS}")
+        if not 1 <= count <= MAX_VALUES:
+            raise InputError(f"--values: count must be between 1 and {MAX_VALUES}")
         if log and (lo <= 0 or hi <= 0):
             raise InputError("--values: --log needs lo > 0 and hi > 0")
         values = np.geomspace(lo, hi, count) if log else np.linspace(lo, hi, count)
@@ -95,8 +97,9 @@ def parse_values(spec: str, log: bool = False) -> list[str]:
         if log:
             raise InputError("--log: only with a range lo:hi:n")
         texts = [t.strip() for t in spec.split(",")]
-        if len(texts) > MAX_LEVELS:
-            raise InputError(f"--values: {len(texts)} values; at most {MAX_LEVELS} in one sweep")
+        if len(texts) > MAX_VALUES:
+            raise InputError(f"--values: {len(texts)} values; at most {MAX_VALUES} in one sweep "
+                             "(each value is a loop of its own)")  # fmt: skip
         if any(not t for t in texts):
             raise InputError(f"--values: {spec!r} has an empty item")
     if len(set(texts)) != len(texts):
