@@ -405,3 +405,16 @@ def test_updating_only_while_moving_keeps_forgetting_from_collapsing_in_dwells()
     np.testing.assert_array_equal(moving.theta[held], moving.theta[held - 1])
     np.testing.assert_array_equal(moving.covariance_diagonal[held],
                                   moving.covariance_diagonal[held - 1])  # fmt: skip
+
+
+def test_a_tight_covariance_bound_keeps_forgetting_from_collapsing_in_dwells():
+    # the bounded-covariance remedy (estimator.covariance_limit): with lambda = 0.99 at 1e-13
+    # and updates everywhere, trace(P) <= 1e-4 (about P while moving) stops the wind-up that
+    # lets the dwell's noise-only samples drag theta to ~0.1; the loose default does not
+    sets = ("noise.variance=1e-13", "tasks=4", "estimator.forgetting=0.99")
+    loose = simulate(prepare(paper_experiment(*sets)))
+    bounded = simulate(prepare(paper_experiment(*sets, "estimator.covariance_limit=1e-4")))
+    assert np.all(loose.tasks.theta[:, 0] < 0.3)
+    np.testing.assert_allclose(bounded.tasks.theta[:, 0], 2.0, rtol=0.12)
+    later = bounded.task_index >= 1  # P starts at P0 = 1e3 I and only shrinks to the bound
+    assert np.all(bounded.covariance_diagonal[later] <= 1e-4 * (1 + 1e-12))
