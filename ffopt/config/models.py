@@ -134,7 +134,7 @@ class _Changing(_Model):
     its fields take new values (the rest stay); the loop's memory carries over."""
 
     changes: list[PlantChangeConfig] | None = Field(
-        None, min_length=1, description="plant changes during the run, in order"
+        None, min_length=1, max_length=1000, description="plant changes during the run, in order"
     )
 
     def _changed(self, change: PlantChangeConfig):
