@@ -23,7 +23,7 @@ from ffopt import __version__
 from ffopt.errors import FfoptError, RunFailure
 
 app = typer.Typer(
-    add_completion=False,
+    add_completion=True,
     no_args_is_help=True,
     help="ffopt: automatic feedforward tuning experiments (batch-to-batch and online LS).",
 )

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import h5py
@@ -249,3 +251,12 @@ def test_outputs_respect_the_umask(tmp_path, umask):
     expected = 0o666 & ~umask
     for path in [out, rep / "report.html", *rep.glob("*.png")]:
         assert (path.stat().st_mode & 0o777) == expected, path
+
+
+def test_shell_completion_script_is_printed_for_the_installed_command():
+    # typer's completion (--install-completion / --show-completion), keyed on the program name
+    exe = Path(sys.executable).with_name("ffopt")
+    if not exe.exists():
+        pytest.skip("the ffopt entry point is not installed beside this interpreter")
+    out = subprocess.run([str(exe), "--show-completion", "bash"], capture_output=True, text=True)
+    assert out.returncode == 0 and "_FFOPT_COMPLETE=complete_bash" in out.stdout
