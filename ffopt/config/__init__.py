@@ -203,7 +203,11 @@ def for_noise_sweep(cfg: Config) -> Config:
 
 def dump_config(cfg: Config) -> str:
     """The resolved config as YAML: loading it back reproduces the same run."""
-    return yaml.safe_dump(cfg.model_dump(mode="json", exclude_none=True), sort_keys=False)
+    data = cfg.model_dump(mode="json", exclude_none=True)
+    plant = data["plant"]
+    if "changes" in plant:  # after the plant's own fields, as written
+        plant["changes"] = plant.pop("changes")
+    return yaml.safe_dump(data, sort_keys=False)
 
 
 def parse_resolved(text: str) -> dict:
