@@ -175,3 +175,19 @@ def test_sequence_alternates_and_returns():
     ).sample(TS)
     np.testing.assert_allclose(varying.r[varying.task_starts[1:] - 1], [0.1, 0.15, 0.25])
     assert varying.task_index()[-1] == 2
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    distances=st.lists(st.floats(1e-4, 0.5), min_size=1, max_size=3),
+    limits=limits_strategy,
+    dwell=st.floats(0.0, 0.05),
+    tasks=st.integers(1, 5),
+    sample_time=st.sampled_from([1e-3, 3.7e-4, 2.5e-4]),
+)
+def test_task_starts_without_sampling_equal_those_of_the_sampled_signal(
+    distances, limits, dwell, tasks, sample_time
+):
+    seq = PointToPointSequence(tuple(Move(d, limits, dwell) for d in distances), tasks)
+    np.testing.assert_array_equal(seq.task_starts(sample_time),
+                                  seq.sample(sample_time).task_starts)  # fmt: skip

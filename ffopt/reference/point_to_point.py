@@ -49,14 +49,24 @@ class PointToPointSequence:
         full, rest = divmod(self.tasks, len(self.moves))
         return full * sum(per_move) + sum(per_move[:rest])
 
+    @staticmethod
+    def _task_length(profile, move: Move, sample_time: float) -> int:
+        return max(round(profile.duration / sample_time) + round(move.dwell / sample_time), 1)
+
+    def task_starts(self, sample_time: float) -> np.ndarray:
+        """(tasks + 1,) the first sample of each task, then N: what :meth:`sample` gives as
+        ``task_starts``, without sampling the signal."""
+        lengths = [self._task_length(fourth_order_profile(d, m.limits, sample_time), m,
+                                     sample_time) for d, m in self.task_moves()]  # fmt: skip
+        return np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+
     def sample(self, sample_time: float) -> ReferenceSignal:
         pieces = []
         starts = [0]
         position = 0.0  # relative to start (ReferenceSignal)
         for distance, move in self.task_moves():
             profile = fourth_order_profile(distance, move.limits, sample_time)
-            n = round(profile.duration / sample_time) + round(move.dwell / sample_time)
-            n = max(n, 1)
+            n = self._task_length(profile, move, sample_time)
             t = np.arange(n) * sample_time
             pieces.append(position + profile.evaluate(t)[0])
             position += distance

@@ -193,7 +193,7 @@ def _change_problems(experiment: Experiment) -> list[tuple[tuple, str]]:
         return problems
     ts = experiment.sample_time
     n_tasks = experiment.reference.tasks
-    task_starts = experiment.reference.sample(ts).task_starts  # within the budget: checked
+    task_starts = experiment.reference.task_starts(ts)
     n_samples = int(task_starts[-1])
     previous, previous_name = 0, "the start"
     for i, change in enumerate(experiment.plant_changes):
