@@ -227,7 +227,7 @@ app.add_typer(sweep_app, name="sweep")
 
 def point_label(plan, i: int) -> str:
     """``noise variance 1e-13`` or ``estimator.forgetting = 0.99``: what point i of a sweep is."""
-    if plan.parameter == "noise.variance" and not plan.values:
+    if plan.noise_sweep:
         return f"noise variance {plan.levels[i]:.3g}"
     value = plan.swept_values[i]
     text = f"{value:.6g}" if isinstance(value, float) else str(value)
@@ -338,9 +338,8 @@ def _execute_sweep(plan, path: Path, jobs, executor, scheduler, force, quiet) ->
     diverged = outcome.diverged
     if diverged:
         lines = [f"{len(diverged)} realization(s) diverged (excluded from the statistics):"]
-        index = {v: i for i, v in enumerate(plan.swept_values.tolist())}
-        lines += [f"  {point_label(plan, index[v])}, realization {r}, sample {k}"
-                  for v, r, k in diverged]  # fmt: skip
+        lines += [f"  {point_label(plan, i)}, realization {r}, sample {k}"
+                  for i, r, k in diverged]  # fmt: skip
         raise RunFailure(lines[0], lines=lines)
 
 

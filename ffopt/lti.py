@@ -34,6 +34,14 @@ def poly_add(a, b) -> np.ndarray:
     return np.pad(a, (0, n - a.size)) + np.pad(b, (0, n - b.size))
 
 
+def padded_rows(polys) -> np.ndarray:
+    """Polynomials as the rows of one array, zero-padded to the longest (n_polys, max length)."""
+    out = np.zeros((len(polys), max(np.size(p) for p in polys)))
+    for i, p in enumerate(polys):
+        out[i, : np.size(p)] = p
+    return out
+
+
 @dataclass(frozen=True)
 class DiscreteTF:
     """``num(q^-1) / den(q^-1)`` with ``den[0] == 1`` after normalisation."""

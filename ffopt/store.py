@@ -25,6 +25,7 @@ import numpy as np
 
 from ffopt import __version__
 from ffopt.errors import InputError
+from ffopt.lti import padded_rows
 from ffopt.simulation.results import RunResult
 
 
@@ -148,21 +149,14 @@ MARGINS = ("crossover_hz", "phase_margin_deg", "gain_margin", "phase_crossover_h
            "max_pole_magnitude")  # fmt: skip
 
 
-def _padded(rows: list[np.ndarray]) -> np.ndarray:
-    out = np.zeros((len(rows), max(r.size for r in rows)))
-    for i, r in enumerate(rows):
-        out[i, : r.size] = r
-    return out
-
-
 def _write_changes(group: h5py.Group, loop) -> None:
     """The plants after each change: first sample, task, coefficients (zero-padded rows),
     theta0 (NaN where the basis does not span that plant) and the loop's margins with it."""
     changes = loop.changes
     group["start"] = np.array([c.start for c in changes], dtype=np.int64)
     group["task"] = np.array([c.task for c in changes], dtype=np.int64)
-    group["plant_num"] = _padded([c.plant.num for c in changes])
-    group["plant_den"] = _padded([c.plant.den for c in changes])
+    group["plant_num"] = padded_rows([c.plant.num for c in changes])
+    group["plant_den"] = padded_rows([c.plant.den for c in changes])
     nan = np.full(loop.n_params, np.nan)
     group["theta_true"] = np.stack([nan if c.theta_true is None else c.theta_true
                                     for c in changes])  # fmt: skip

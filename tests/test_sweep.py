@@ -21,7 +21,7 @@ from ffopt.simulation import prepare
 from ffopt.sweep import make_plan, parse_levels, run_sweep
 from ffopt.sweep.executors import run_local
 from ffopt.theory import predict_batch_ls
-from tests.conftest import PAPER
+from tests.conftest import PAPER, kill_mid_sweep_then_resume
 
 runner = CliRunner()
 ROOT = Path(__file__).resolve().parents[1]
@@ -229,28 +229,7 @@ def test_resume_after_sigkill_is_bit_identical(tmp_path):
     # 40 shards of 16 x 39,200 samples: ~0.5 s of work left when the third shard lands
     args = ["sweep", "noise", str(PAPER), "--levels", "1e-13,2e-13", "--realizations", "320",
             "--set", "tasks=40", "--shard-size", "16", "--jobs", "2", "-q"]  # fmt: skip
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    killed = tmp_path / "killed.h5"
-    parts = Path(str(killed) + ".parts")
-    proc = subprocess.Popen([sys.executable, "-m", "ffopt", *args, "-o", str(killed)], env=env,
-                            cwd=tmp_path, start_new_session=True)  # fmt: skip
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and len(list(parts.glob("*.npz"))) < 3:
-        if proc.poll() is not None:
-            break
-        time.sleep(0.005)
-    assert proc.poll() is None, "the sweep finished before it could be killed"
-    os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its workers, at an arbitrary instant
-    proc.wait()
-    committed = len(list(parts.glob("*.npz")))
-    assert 3 <= committed < 40 and not killed.exists()
-    resumed = subprocess.run([sys.executable, "-m", "ffopt", *args[:-1], "-o", str(killed)],
-                             env=env, cwd=tmp_path, capture_output=True, text=True)  # fmt: skip
-    assert resumed.returncode == 0, resumed.stderr
-    assert "resuming" in resumed.stdout
-    whole = tmp_path / "whole.h5"
-    assert subprocess.run([sys.executable, "-m", "ffopt", *args, "-o", str(whole)], env=env,
-                          cwd=tmp_path).returncode == 0  # fmt: skip
+    killed, whole = kill_mid_sweep_then_resume(args, tmp_path, total=40)
     with h5py.File(killed) as a, h5py.File(whole) as b:
         for name in ("theta", "rms_error", "failed_at", "theta_mean", "theory"):
             np.testing.assert_array_equal(a[f"sweep/{name}"][()], b[f"sweep/{name}"][()])

@@ -7,11 +7,6 @@ interrupted-then-resumed sweep against an uninterrupted one.
 
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import h5py
@@ -22,7 +17,7 @@ from typer.testing import CliRunner
 from ffopt.cli import app
 from ffopt.report import build_report
 from ffopt.sweep import parse_values
-from tests.conftest import PAPER, ROOT
+from tests.conftest import PAPER, ROOT, kill_mid_sweep_then_resume
 
 runner = CliRunner()
 SMALL = ["--set", "tasks=2", "--set", "noise.variance=1e-13"]
@@ -164,28 +159,7 @@ def test_param_sweep_resumes_after_sigkill_bit_identically(tmp_path):
             "--realizations", "256", "--set", "tasks=30", "--set", "noise.variance=1e-13",
             "--set", "estimator={mode: batch}", "--shard-size", "16", "--jobs", "2",
             "-q"]  # fmt: skip
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    killed = tmp_path / "killed.h5"
-    parts = Path(str(killed) + ".parts")
-    proc = subprocess.Popen([sys.executable, "-m", "ffopt", *args, "-o", str(killed)], env=env,
-                            cwd=tmp_path, start_new_session=True)  # fmt: skip
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and len(list(parts.glob("*.npz"))) < 3:
-        if proc.poll() is not None:
-            break
-        time.sleep(0.005)
-    assert proc.poll() is None, "the sweep finished before it could be killed"
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
-    committed = len(list(parts.glob("*.npz")))
-    assert 3 <= committed < 48 and not killed.exists()
-    resumed = subprocess.run([sys.executable, "-m", "ffopt", *args[:-1], "-o", str(killed)],
-                             env=env, cwd=tmp_path, capture_output=True, text=True)  # fmt: skip
-    assert resumed.returncode == 0, resumed.stderr
-    assert "resuming" in resumed.stdout
-    whole = tmp_path / "whole.h5"
-    assert subprocess.run([sys.executable, "-m", "ffopt", *args, "-o", str(whole)], env=env,
-                          cwd=tmp_path).returncode == 0  # fmt: skip
+    killed, whole = kill_mid_sweep_then_resume(args, tmp_path, total=48)
     with h5py.File(killed) as a, h5py.File(whole) as b:
         for name in ("theta", "rms_error", "failed_at", "theta_mean", "theory", "values"):
             np.testing.assert_array_equal(a[f"sweep/{name}"][()], b[f"sweep/{name}"][()])

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ffopt.kernel.layout import Drive, LoopCoefficients, Signals, TaskRecord, Traces
+from ffopt.lti import padded_rows
 from ffopt.simulation.experiment import PreparedLoop
 from ffopt.simulation.noise import noise_signal
 from ffopt.simulation.results import RunResult, TaskSummary
@@ -24,14 +25,6 @@ class KernelInputs:
     changes: tuple | None = None
 
 
-def _padded(rows: list[np.ndarray]) -> np.ndarray:
-    """Polynomials as the rows of one array, zero-padded to the longest."""
-    out = np.zeros((len(rows), max(r.size for r in rows)))
-    for i, r in enumerate(rows):
-        out[i, : r.size] = r
-    return out
-
-
 def kernel_inputs(loop: PreparedLoop) -> KernelInputs:
     ff = loop.feedforward
     polys = (loop.discrete_plant.num, loop.discrete_plant.den, loop.discrete_feedback.num,
@@ -44,7 +37,7 @@ def kernel_inputs(loop: PreparedLoop) -> KernelInputs:
     changes = None
     if loop.changes:  # switching coefficients (ffopt.kernel.plant)
         plants = [seg.plant for seg in loop.segments]
-        changes = (_padded([p.num for p in plants]), _padded([p.den for p in plants]),
+        changes = (padded_rows([p.num for p in plants]), padded_rows([p.den for p in plants]),
                    np.array([seg.start for seg in loop.segments], dtype=np.int64))  # fmt: skip
         polys = (*polys, *(p.num for p in plants), *(p.den for p in plants))
     estimator = loop.experiment.estimator

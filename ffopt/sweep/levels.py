@@ -15,13 +15,15 @@ MAX_LEVELS = 100_000
 MAX_VALUES = 1000
 
 
-def _number(text: str) -> float:
+def _number(text: str, option: str = "--levels", variance: bool = True) -> float:
+    """A finite number from ``option`` (a variance: also >= 0); InputError naming it."""
     try:
         value = float(text)
     except ValueError:
-        raise InputError(f"--levels: {text!r} is not a number") from None
-    if not math.isfinite(value) or value < 0:
-        raise InputError(f"--levels: {text!r} must be a finite variance >= 0")
+        raise InputError(f"{option}: {text!r} is not a number") from None
+    if not math.isfinite(value) or (variance and value < 0):
+        raise InputError(f"{option}: {text!r} must be " +
+                         ("a finite variance >= 0" if variance else "finite"))  # fmt: skip
     return value
 
 
@@ -56,16 +58,6 @@ def parse_levels(spec: str) -> np.ndarray:
     return levels
 
 
-def _range_number(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise InputError(f"--values: {text!r} is not a number") from None
-    if not math.isfinite(value):
-        raise InputError(f"--values: {text!r} must be finite")
-    return value
-
-
 def parse_values(spec: str, log: bool = False) -> list[str]:
     """The values of a parameter sweep as YAML texts, one per point: ``0.99,0.995,1`` (each
     item as written: numbers, or words such as ``always,moving``) or ``lo:hi:n`` (n values
@@ -78,7 +70,7 @@ def parse_values(spec: str, log: bool = False) -> list[str]:
         parts = spec.split(":")
         if len(parts) != 3:
             raise InputError(f"--values: {spec!r}: expected lo:hi:n or a list a,b,c")
-        lo, hi = _range_number(parts[0]), _range_number(parts[1])
+        lo, hi = (_number(p, "--values", variance=False) for p in parts[:2])
         try:
             count = int(parts[2])
         except ValueError:

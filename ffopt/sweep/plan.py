@@ -58,6 +58,12 @@ class SweepPlan:
         return self.experiments[0]
 
     @property
+    def noise_sweep(self) -> bool:
+        """The noise variance is what is swept (``sweep noise``, or ``sweep param
+        noise.variance``): one experiment at every point, stored as ``sweep noise`` stores it."""
+        return self.parameter == "noise.variance"
+
+    @property
     def swept_values(self) -> np.ndarray:
         """The values of ``parameter``: floats where every value is a number, else strings."""
         values = self.values or tuple(float(x) for x in self.levels)

@@ -44,7 +44,7 @@ class SweepOutcome:
         """The first point's loop (every point's, in a noise sweep)."""
         return self.loops[0]
 
-    @property
+    @functools.cached_property
     def truths(self) -> list[np.ndarray | None]:
         """Per point: theta0 of the plant in force at each task's end (n_tasks, n_a), or None
         where the basis does not span some plant of the run."""
@@ -55,7 +55,7 @@ class SweepOutcome:
         """``theta0`` where the basis spans the plant at every point, else ``noise-free``."""
         return "theta0" if all(t is not None for t in self.truths) else "noise-free"
 
-    @property
+    @functools.cached_property
     def reference(self) -> np.ndarray:
         """What biases are measured against, (L, n_tasks, n_a): theta0 where it exists at every
         point, else the noise-free estimate of each task (the basis does not span the plant)."""
@@ -65,11 +65,10 @@ class SweepOutcome:
         return np.stack(truths)
 
     @property
-    def diverged(self) -> list[tuple[float, int, int]]:
-        """(swept value, realization, sample index) of every diverged realization."""
-        values = self.plan.swept_values
+    def diverged(self) -> list[tuple[int, int, int]]:
+        """(point index, realization, sample index) of every diverged realization."""
         rows = np.argwhere(self.failed_at >= 0)
-        return [(values[i], int(r), int(self.failed_at[i, r])) for i, r in rows]
+        return [(int(i), int(r), int(self.failed_at[i, r])) for i, r in rows]
 
 
 def _check_shards(plan: SweepPlan, folder: Path, force: bool) -> None:
@@ -203,7 +202,6 @@ def _prediction(loop: PreparedLoop, variance: float, notes: list[str]) -> BiasPr
 def _write(outcome: SweepOutcome, force: bool) -> None:
     plan, stats = outcome.plan, outcome.statistics
     reference = np.asarray(outcome.reference)  # (L, tasks, n_a) theta0, or noise-free estimates
-    noise_sweep = plan.parameter == "noise.variance" and not plan.values
     bias = relative_bias(stats.mean, reference)  # NaN where the reference is exactly zero
     theory_bias = relative_bias(outcome.theory, reference)
     datasets = {
@@ -217,7 +215,7 @@ def _write(outcome: SweepOutcome, force: bool) -> None:
         "values": plan.swept_values,
         # a noise sweep has one noise-free run; a parameter sweep one per value
         "theta_noise_free": outcome.theta_noise_free[0]
-        if noise_sweep
+        if plan.noise_sweep
         else outcome.theta_noise_free,
         "reference": reference,
         "theta_mean": stats.mean,
@@ -235,7 +233,7 @@ def _write(outcome: SweepOutcome, force: bool) -> None:
     truths = [loop.feedforward.theta_true for loop in outcome.loops]
     if all(t is not None for t in truths) and not any(loop.changes for loop in outcome.loops):
         # theta0 only where Corollary 1 applies; per value in a parameter sweep
-        datasets["theta_true"] = truths[0].theta if noise_sweep else np.stack(
+        datasets["theta_true"] = truths[0].theta if plan.noise_sweep else np.stack(
             [t.theta for t in truths])  # fmt: skip
     attrs = {
         "config": plan.config_yaml,
