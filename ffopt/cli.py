@@ -20,7 +20,7 @@ from rich.console import Console
 from rich.table import Table
 
 from ffopt import __version__
-from ffopt.errors import FfoptError, RunFailure
+from ffopt.errors import FfoptError, InputError, RunFailure
 
 app = typer.Typer(
     add_completion=True,
@@ -155,15 +155,15 @@ def print_table(data) -> None:
         console.print(f"[yellow]note[/yellow]: {note}")
 
 
-def print_task_table(result) -> None:
+def print_task_table(run) -> None:
+    """The per-task table of a :class:`ffopt.Run`."""
     from ffopt.result_tables import task_table
 
-    t = result.tasks
-    label = result.loop.experiment.estimator.label
-    reference, name = result.bias_reference
-    name = "theta (noise-free)" if name == "noise-free" else name
-    print_table(task_table(f"per task: {label}", t.theta, reference, t.rms_error, t.max_error,
-                           t.flags, name))  # fmt: skip
+    t = run.tasks
+    name = {"noise-free": "theta (noise-free)", "none": "theta0"}.get(run.reference_name,
+                                                                      run.reference_name)
+    print_table(task_table(f"per task: {run.estimator}", t.theta, run.reference, t.rms_error,
+                           t.max_error, t.flags, name))  # fmt: skip
 
 
 @app.command()
@@ -178,24 +178,18 @@ def run(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no tables")] = False,
 ) -> None:
     """Simulate the closed loop of CONFIG and write every signal to HDF5."""
-    from ffopt.config import build_experiment, dump_config, load_config
-    from ffopt.simulation import prepare, simulate
-    from ffopt.store import check_writable, write_run
+    import ffopt
 
-    cfg = load_config(config, set_ or [])
-    target = out if out is not None else default_output(cfg.name)
-    check_writable(target, force)
+    cfg = ffopt.load_config(config, set_ or [])
+    target = out if out is not None else default_output(cfg.name)  # as given: "dir/" refused
     path = Path(target)
-    loop = prepare(build_experiment(cfg))
-    if not quiet:
-        print_loop_summary(loop)
     start = time.perf_counter()
-    result = simulate(loop)
+    result = ffopt.simulate(cfg, out=target, force=force)
     elapsed = time.perf_counter() - start
-    write_run(path, result, dump_config(cfg), force=force)
     if not quiet:
+        print_loop_summary(result.loop)
         print_task_table(result)
-        driver = loop.experiment.estimator.driver()
+        driver = result.loop.experiment.estimator.driver()
         compiled = sum(driver.stats.cache_misses.values())
         note = " (including compiling the kernel once; it is cached now)" if compiled else ""
         console.print(f"simulated in {elapsed:.3f} s{note}; wrote {path}")
@@ -203,7 +197,7 @@ def run(
         k = result.failed_at
         raise RunFailure(
             f"the run diverged: non-finite u or y0 at sample {k} (t = "
-            f"{k * cfg.sample_time:.6g} s, task {int(result.task_index[k]) + 1}); "
+            f"{k * cfg.sample_time:.6g} s, task {int(result.signals.task[k]) + 1}); "
             f"signals up to there are in {path}"
         )
 
@@ -212,11 +206,12 @@ def run(
 @handles_errors
 def validate(config: ConfigArg, set_: SetOpt = None) -> None:
     """Check CONFIG (and its overrides) and print the resolved config."""
-    from ffopt.config import build_experiment, dump_config, load_config
+    import ffopt
+    from ffopt.config import build_experiment, dump_config
     from ffopt.simulation import prepare
 
-    cfg = load_config(config, set_ or [])
-    prepare(build_experiment(cfg))
+    cfg = ffopt.load_config(config, set_ or [])
+    prepare(build_experiment(cfg))  # stability of the loop: what a run would refuse
     typer.echo(dump_config(cfg), nl=False)
     typer.echo(f"# {config}: valid", err=True)
 
@@ -225,93 +220,44 @@ sweep_app = typer.Typer(no_args_is_help=True, help="Monte Carlo sweeps.")
 app.add_typer(sweep_app, name="sweep")
 
 
-def point_label(plan, i: int) -> str:
+def point_label(sweep, i: int) -> str:
     """``noise variance 1e-13`` or ``estimator.forgetting = 0.99``: what point i of a sweep is."""
-    if plan.noise_sweep:
-        return f"noise variance {plan.levels[i]:.3g}"
-    value = plan.swept_values[i]
+    if sweep.noise_sweep:
+        return f"noise variance {sweep.noise_variance[i]:.3g}"
+    value = sweep.values[i]
     text = f"{value:.6g}" if isinstance(value, float) else str(value)
-    return f"{plan.parameter} = {text}"
+    return f"{sweep.parameter} = {text}"
 
 
-def print_sweep_tables(outcome) -> None:
+def print_sweep_tables(sweep) -> None:
     """Per point: MC mean +- half-width of its 99.7 % interval, theory, biases, RMS error."""
     from ffopt.result_tables import level_table
 
-    stats, plan = outcome.statistics, outcome.plan
-    if outcome.reference_name != "theta0":
+    if sweep.reference_name != "theta0":
         console.print("biases are against the noise-free estimate of each task (the basis "
                       "does not span the plant: no theta0)")  # fmt: skip
-    for i, loop in enumerate(outcome.loops):
-        title = (f"{point_label(plan, i)}: {int(stats.count[i])} realizations, "
-                 f"{loop.experiment.estimator.label}")  # fmt: skip
-        print_table(level_table(title, stats.mean[i], stats.mean_interval[i], outcome.theory[i],
-                                outcome.reference[i], stats.rms_error_mean[i],
-                                list(loop.feedforward.basis_names), stats.std[i],
-                                outcome.theory_std[i]))  # fmt: skip
+    for i in range(sweep.values.size):
+        title = (f"{point_label(sweep, i)}: {int(sweep.count[i])} realizations, "
+                 f"{sweep.estimator}")  # fmt: skip
+        print_table(level_table(title, sweep.mean[i], sweep.mean_interval[i], sweep.theory[i],
+                                sweep.reference[i], sweep.rms_error_mean[i],
+                                list(sweep.basis_names), sweep.std[i],
+                                sweep.theory_std[i]))  # fmt: skip
 
 
-def _check_sweep_budget(loop, plan, jobs: int) -> None:
-    """Refuse, before any work, a sweep whose results or workers would not fit in memory."""
-    from ffopt.errors import InputError
-    from ffopt.simulation.budget import gib, memory_limit, sweep_bytes
-    from ffopt.sweep.plan import LANES
-
-    need = sweep_bytes(plan.n_samples, loop.n_params, plan.levels.size, plan.realizations,
-                       loop.reference.n_tasks, jobs, LANES)  # fmt: skip
-    limit, source = memory_limit()
-    if need > limit:
-        steps = float(plan.levels.size) * plan.realizations * plan.n_samples
-        raise InputError(
-            f"--realizations: {plan.levels.size} points x {plan.realizations} realizations x "
-            f"{plan.n_samples} samples ({steps:.3g} sample-steps) need about {gib(need)} of "
-            f"memory (and about as much disk for the result), above the limit of {gib(limit)} "
-            f"({source}; set FFOPT_MEMORY_LIMIT to change it)"
-        )
-
-
-def _check_sweep_options(realizations, jobs, shard_size, executor, scheduler) -> None:
-    from ffopt.errors import InputError
-
-    if realizations < 2:
-        raise InputError("--realizations: at least 2 are needed for a standard deviation")
-    if jobs is not None and jobs < 1:
-        raise InputError("--jobs: must be at least 1")
-    if shard_size is not None and shard_size < 1:
-        raise InputError("--shard-size: must be at least 1")
-    if executor not in ("local", "dask"):
-        raise InputError(f"--executor: {executor!r} is not one of local, dask")
-    if scheduler is not None and executor != "dask":
-        raise InputError("--scheduler: only used with --executor dask")
-
-
-def _checked_output(out: str | None, default: Path) -> Path:
-    if out is not None:
-        from ffopt.store import check_writable
-
-        check_writable(out, True)  # a folder, device or link is refused even before --force
-    return Path(out) if out is not None else default
-
-
-def _execute_sweep(plan, path: Path, jobs, executor, scheduler, force, quiet) -> None:
-    """Budget, progress bar, the sweep, its tables and divergences: every sweep command."""
-    import os
-
+def _sweep_callbacks(path: Path, quiet: bool):
+    """The progress bar, the loop summary and the resume note of every sweep command."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
-    from ffopt.sweep import run_sweep
-    from ffopt.sweep.worker import prepared
-
-    loop, _ = prepared(plan.experiment)  # cached: the runner and forked workers reuse it
-    n_jobs = jobs or os.cpu_count() or 1
-    _check_sweep_budget(loop, plan, n_jobs)
-    if not quiet:
-        print_loop_summary(loop)
     progress = Progress(
         "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
         TimeRemainingColumn(), console=console, disable=quiet,
     )  # fmt: skip
     state = {}
+
+    def on_loop(loop) -> None:
+        if not quiet:
+            print_loop_summary(loop)
 
     def on_start(done: int, total: int) -> None:
         if done and not quiet:
@@ -322,23 +268,21 @@ def _execute_sweep(plan, path: Path, jobs, executor, scheduler, force, quiet) ->
     def on_progress(done: int) -> None:
         progress.update(state["task"], completed=done)
 
-    start = time.perf_counter()
-    with progress:
-        outcome = run_sweep(plan, path, jobs=n_jobs, executor=executor, scheduler=scheduler,
-                            force=force, on_start=on_start, on_progress=on_progress)  # fmt: skip
-    elapsed = time.perf_counter() - start
-    for note in outcome.notes:
-        console.print(f"[yellow]note[/yellow]: {note}")
+    return progress, {"on_loop": on_loop, "on_start": on_start, "on_progress": on_progress}
+
+
+def _finish_sweep(sweep, path: Path, elapsed: float, quiet: bool) -> None:
+    """Notes, tables and divergences of a finished sweep."""
     if not quiet:
-        print_sweep_tables(outcome)
+        print_sweep_tables(sweep)
         console.print(
-            f"{plan.levels.size} points x {plan.realizations} realizations x {plan.n_samples} "
-            f"samples in {elapsed:.2f} s; wrote {path}"
+            f"{sweep.values.size} points x {sweep.realizations} realizations in "
+            f"{elapsed:.2f} s; wrote {path}"
         )
-    diverged = outcome.diverged
+    diverged = sweep.diverged
     if diverged:
         lines = [f"{len(diverged)} realization(s) diverged (excluded from the statistics):"]
-        lines += [f"  {point_label(plan, i)}, realization {r}, sample {k}"
+        lines += [f"  {point_label(sweep, i)}, realization {r}, sample {k}"
                   for i, r, k in diverged]  # fmt: skip
         raise RunFailure(lines[0], lines=lines)
 
@@ -382,19 +326,18 @@ def sweep_noise(
     (level, realization) from the config's seed.  Interrupted sweeps resume when the same
     command is run again.
     """
-    from ffopt.config import build_experiment, dump_config, for_noise_sweep, load_config
-    from ffopt.sweep import make_plan, parse_levels
-    from ffopt.sweep.worker import prepared
+    import ffopt
 
-    level_values = parse_levels(levels)
-    _check_sweep_options(realizations, jobs, shard_size, executor, scheduler)
-    cfg = for_noise_sweep(load_config(config, set_ or []))
-    experiment = build_experiment(cfg)
-    loop, _ = prepared(experiment)
-    path = _checked_output(out, Path("runs") / f"{cfg.name}-sweep.h5")
-    plan = make_plan(experiment, dump_config(cfg), level_values, realizations, loop.n_samples,
-                     shard_size)  # fmt: skip
-    _execute_sweep(plan, path, jobs, executor, scheduler, force, quiet)
+    cfg = ffopt.load_config(config, set_ or [])
+    target = out if out is not None else Path("runs") / f"{cfg.name}-sweep.h5"
+    path = Path(target)
+    progress, callbacks = _sweep_callbacks(path, quiet)
+    start = time.perf_counter()
+    with progress:
+        sweep = ffopt.sweep_noise(cfg, levels, realizations, out=target, jobs=jobs, force=force,
+                                  executor=executor, scheduler=scheduler,
+                                  shard_size=shard_size, **callbacks)  # fmt: skip
+    _finish_sweep(sweep, path, time.perf_counter() - start, quiet)
 
 
 @sweep_app.command("param")
@@ -432,38 +375,22 @@ def sweep_param(
     noise; the entry of a value equals ``sweep noise`` at that variance bit for bit.
     Interrupted sweeps resume when the same command is run again.
     """
-    from ffopt.config import build_experiment, configs_for_values, dump_config, load_config
-    from ffopt.errors import InputError
-    from ffopt.simulation.budget import gib, memory_limit, prepared_bytes
-    from ffopt.sweep import make_plan, parse_values
-    from ffopt.sweep.worker import prepared
+    import ffopt
 
     if not Path(config).exists() and Path(key).exists():  # written CONFIG KEY: take it so
         key, config = str(config), Path(key)
-    texts = parse_values(values, log)
-    _check_sweep_options(realizations, jobs, shard_size, executor, scheduler)
-    base = load_config(config, set_ or [])
-    first = prepared(build_experiment(base))[0]  # refuse what cannot fit before preparing all
-    need = prepared_bytes(first.n_samples, first.n_params, len(texts))
-    limit, source = memory_limit()
-    if need > limit:
-        raise InputError(f"--values: {len(texts)} values of {first.n_samples} samples each need "
-                         f"about {gib(need)} of memory, above the limit of {gib(limit)} "
-                         f"({source}); sweep fewer values")  # fmt: skip
-    points = configs_for_values(config, set_ or [], key, texts)
-    experiments = tuple(build_experiment(cfg) for cfg, _ in points)
-    loops = [prepared(e)[0] for e in experiments]
-    shape = {(lp.reference.n_tasks, lp.n_params) for lp in loops}
-    if len(shape) > 1:
-        raise InputError(f"{key}: its values give runs with different numbers of tasks or "
-                         "parameters, which one sweep cannot hold side by side")  # fmt: skip
-    safe_key = "".join(ch if ch.isalnum() or ch in "._-" else "_" for ch in key)
-    path = _checked_output(out, Path("runs") / f"{base.name}-sweep-{safe_key}.h5")
-    levels = [e.noise_variance for e in experiments]
-    plan = make_plan(experiments, dump_config(base), levels, realizations,
-                     max(lp.n_samples for lp in loops), shard_size, parameter=key,
-                     values=tuple(value for _, value in points), log_values=log)  # fmt: skip
-    _execute_sweep(plan, path, jobs, executor, scheduler, force, quiet)
+    base = ffopt.load_config(config, set_ or [])
+    safe_key = "".join(ch if ch.isalnum() or ch in "._-" else "_" for ch in key.strip())
+    target = out if out is not None else Path("runs") / f"{base.name}-sweep-{safe_key}.h5"
+    path = Path(target)
+    progress, callbacks = _sweep_callbacks(path, quiet)
+    start = time.perf_counter()
+    with progress:
+        sweep = ffopt.sweep_param(config, key, values, realizations, set_ or [], log=log,
+                                  out=target, jobs=jobs, force=force, executor=executor,
+                                  scheduler=scheduler, shard_size=shard_size,
+                                  **callbacks)  # fmt: skip
+    _finish_sweep(sweep, path, time.perf_counter() - start, quiet)
 
 
 @app.command()
@@ -479,12 +406,14 @@ def report(
     force: Annotated[bool, typer.Option(help="overwrite an existing report.html")] = False,
 ) -> None:
     """Draw the figures of runs and sweeps and write a readable report.html."""
-    from ffopt.report import build_report
+    import ffopt
 
     folder = out if out is not None else Path("runs") / (
         "report-" + datetime.now().strftime("%Y%m%d-%H%M%S")
     )  # fmt: skip
-    result = build_report(files, folder, fmt, force)
+    if not files:
+        raise InputError("no result files given")
+    result = ffopt.report(files, folder, fmt=fmt, force=force)
     for data in result.tables:
         print_table(data)
     console.print(f"wrote {len(result.files) - 1} figures and {result.html}")

@@ -119,29 +119,32 @@ def atomic_h5(path: Path, force: bool = False) -> Iterator[h5py.File]:
     atomic_write_bytes(path, None, force=force, data=buffer.getbuffer())
 
 
-def _write_model(group: h5py.Group, loop) -> None:
-    """The discrete coefficients actually simulated, and the loop analysis."""
+def model_group(loop) -> dict:
+    """``/model``: the discrete coefficients actually simulated, and the loop analysis."""
     ff = loop.feedforward
-    group["plant_num"] = loop.discrete_plant.num
-    group["plant_den"] = loop.discrete_plant.den
-    group["feedback_num"] = loop.discrete_feedback.num
-    group["feedback_den"] = loop.discrete_feedback.den
-    group["shaper"] = ff.shaper
-    group["basis"] = ff.basis
-    group.attrs["basis_names"] = list(ff.basis_names)
-    group.attrs["sample_time"] = loop.experiment.sample_time
-    group.attrs["open_loop"] = loop.open_loop
+    group: dict = {
+        "plant_num": loop.discrete_plant.num,
+        "plant_den": loop.discrete_plant.den,
+        "feedback_num": loop.discrete_feedback.num,
+        "feedback_den": loop.discrete_feedback.den,
+        "shaper": ff.shaper,
+        "basis": ff.basis,
+    }
+    attrs: dict = {"basis_names": list(ff.basis_names),
+                   "sample_time": loop.experiment.sample_time, "open_loop": loop.open_loop}
     if ff.theta_true is not None:
         group["theta_true"] = ff.theta_true.theta
     if ff.theta_projection is not None:  # never called theta0 when the basis does not span A
         group["theta_projection"] = ff.theta_projection.theta
-        group.attrs["basis_spans_plant"] = ff.theta_projection.exact
-        group.attrs["projection_relative_residual"] = ff.theta_projection.relative_residual
+        attrs["basis_spans_plant"] = ff.theta_projection.exact
+        attrs["projection_relative_residual"] = ff.theta_projection.relative_residual
     if loop.margins is not None:
         for name in MARGINS:
-            group.attrs[name] = getattr(loop.margins, name)
+            attrs[name] = getattr(loop.margins, name)
     if loop.changes:
-        _write_changes(group.create_group("changes"), loop)
+        group["changes"] = _changes_group(loop)
+    group["attrs"] = attrs
+    return group
 
 
 #: The loop analysis stored per plant (attributes of /model, datasets of /model/changes).
@@ -149,54 +152,92 @@ MARGINS = ("crossover_hz", "phase_margin_deg", "gain_margin", "phase_crossover_h
            "max_pole_magnitude")  # fmt: skip
 
 
-def _write_changes(group: h5py.Group, loop) -> None:
+def _changes_group(loop) -> dict:
     """The plants after each change: first sample, task, coefficients (zero-padded rows),
     theta0 (NaN where the basis does not span that plant) and the loop's margins with it."""
     changes = loop.changes
-    group["start"] = np.array([c.start for c in changes], dtype=np.int64)
-    group["task"] = np.array([c.task for c in changes], dtype=np.int64)
-    group["plant_num"] = padded_rows([c.plant.num for c in changes])
-    group["plant_den"] = padded_rows([c.plant.den for c in changes])
     nan = np.full(loop.n_params, np.nan)
-    group["theta_true"] = np.stack([nan if c.theta_true is None else c.theta_true
-                                    for c in changes])  # fmt: skip
+    group = {
+        "start": np.array([c.start for c in changes], dtype=np.int64),
+        "task": np.array([c.task for c in changes], dtype=np.int64),
+        "plant_num": padded_rows([c.plant.num for c in changes]),
+        "plant_den": padded_rows([c.plant.den for c in changes]),
+        "theta_true": np.stack([nan if c.theta_true is None else c.theta_true
+                                for c in changes]),  # fmt: skip
+    }
     if not loop.open_loop:
         for name in MARGINS:
             group[name] = np.array([getattr(c.margins, name) for c in changes], dtype=float)
+    return group
+
+
+#: The per-sample signals of a run file, in the order stored under ``/signals``.
+SIGNALS = ("t", "r", "r_shaped", "u", "u_ff", "u_fb", "y0", "y_m", "v", "error")
+#: Per-sample estimator traces, stored where the estimator records them.
+TRACES = ("phi", "ubar", "covariance_diagonal", "instrument")
+
+
+def run_groups(result: RunResult, config_yaml: str) -> dict:
+    """Everything a run file holds, as nested dicts (``"attrs"`` the attributes of each group):
+    the same structure :func:`read_groups` returns, and :func:`write_groups` writes."""
+    sig = {name: getattr(result, name) for name in SIGNALS}
+    sig["theta"] = result.theta
+    sig["task"] = result.task_index
+    for name in TRACES:
+        trace = getattr(result, name)
+        if trace is not None:  # what the estimator records
+            sig[name] = trace
+    tasks = {"theta": result.tasks.theta, "rms_error": result.tasks.rms_error,
+             "max_error": result.tasks.max_error, "flags": result.tasks.flags}  # fmt: skip
+    if result.theta_noise_free is not None:
+        tasks["theta_noise_free"] = result.theta_noise_free
+    truth = result.loop.theta_true_per_task()
+    if truth is not None and result.loop.changes:  # theta0 of the plant at each task's end
+        tasks["theta_true"] = truth
+    tasks["start"] = result.loop.reference.task_starts[:-1]
+    attrs = {
+        "kind": "run",
+        "config": config_yaml,
+        "ffopt_version": __version__,
+        "numpy_version": np.__version__,
+        "name": result.loop.experiment.name,
+        "estimator": result.loop.experiment.estimator.label,
+        "status": "ok" if result.failed_at is None else "diverged",
+        "failed_at": -1 if result.failed_at is None else result.failed_at,
+    }
+    return {"attrs": attrs, "signals": sig, "model": model_group(result.loop), "tasks": tasks}
+
+
+def sweep_groups(attrs: dict, datasets: dict[str, np.ndarray], loop) -> dict:
+    """Everything a sweep file holds, as :func:`run_groups` does for a run."""
+    head = {"kind": "sweep", "ffopt_version": __version__, "numpy_version": np.__version__}
+    return {"attrs": {**head, **attrs}, "sweep": dict(datasets), "model": model_group(loop)}
+
+
+def _write_group(group: h5py.Group, content: dict) -> None:
+    for name, value in content.get("attrs", {}).items():
+        group.attrs[name] = value
+    for name, value in content.items():
+        if name == "attrs":
+            continue
+        if isinstance(value, dict):
+            _write_group(group.create_group(name), value)
+            continue
+        if isinstance(value, np.ndarray) and value.dtype == object:  # strings
+            value = np.array(value, dtype=h5py.string_dtype())
+        group[name] = value
+
+
+def write_groups(path: Path, groups: dict, force: bool = False) -> None:
+    """Write :func:`run_groups` or :func:`sweep_groups` content atomically (layout in the
+    README)."""
+    with atomic_h5(path, force) as f:
+        _write_group(f, groups)
 
 
 def write_run(path: Path, result: RunResult, config_yaml: str, force: bool = False) -> None:
     """Write every signal of a run (layout in the README)."""
-    with atomic_h5(path, force) as f:
-        f.attrs["kind"] = "run"
-        f.attrs["config"] = config_yaml
-        f.attrs["ffopt_version"] = __version__
-        f.attrs["numpy_version"] = np.__version__
-        f.attrs["name"] = result.loop.experiment.name
-        f.attrs["estimator"] = result.loop.experiment.estimator.label
-        f.attrs["status"] = "ok" if result.failed_at is None else "diverged"
-        f.attrs["failed_at"] = -1 if result.failed_at is None else result.failed_at
-        sig = f.create_group("signals")
-        for name in ("t", "r", "r_shaped", "u", "u_ff", "u_fb", "y0", "y_m", "v", "error"):
-            sig[name] = getattr(result, name)
-        sig["theta"] = result.theta
-        sig["task"] = result.task_index
-        for name in ("phi", "ubar", "covariance_diagonal", "instrument"):
-            trace = getattr(result, name)
-            if trace is not None:  # what the estimator records
-                sig[name] = trace
-        _write_model(f.create_group("model"), result.loop)
-        tasks = f.create_group("tasks")
-        tasks["theta"] = result.tasks.theta
-        tasks["rms_error"] = result.tasks.rms_error
-        tasks["max_error"] = result.tasks.max_error
-        tasks["flags"] = result.tasks.flags
-        if result.theta_noise_free is not None:
-            tasks["theta_noise_free"] = result.theta_noise_free
-        truth = result.loop.theta_true_per_task()
-        if truth is not None and result.loop.changes:  # theta0 of the plant at each task's end
-            tasks["theta_true"] = truth
-        tasks["start"] = result.loop.reference.task_starts[:-1]
+    write_groups(path, run_groups(result, config_yaml), force)
 
 
 def file_kind(path: Path) -> str:
@@ -220,7 +261,7 @@ def read_groups(path: Path) -> dict:
     def load(group):
         out = {"attrs": {k: _plain(v) for k, v in group.attrs.items()}}
         for key, item in group.items():
-            out[key] = load(item) if isinstance(item, h5py.Group) else item[()]
+            out[key] = load(item) if isinstance(item, h5py.Group) else _text(item[()])
         return out
 
     try:
@@ -229,6 +270,17 @@ def read_groups(path: Path) -> dict:
     except (OSError, KeyError, RuntimeError, ValueError) as exc:
         message = str(exc).splitlines()[0] if str(exc) else exc.__class__.__name__
         raise InputError(f"{path}: damaged HDF5 file ({message})") from None
+
+
+def _text(value):
+    """Datasets of text read back as ``str`` (scalars) or object arrays of ``str``: as
+    written by :func:`write_groups`."""
+    if isinstance(value, bytes):
+        return value.decode()
+    if isinstance(value, np.ndarray) and value.dtype.kind in "OS":
+        return np.array([v.decode() if isinstance(v, bytes) else v for v in value.ravel()],
+                        dtype=object).reshape(value.shape)  # fmt: skip
+    return value
 
 
 def _plain(value):
@@ -336,15 +388,4 @@ def remove_shards(folder: Path) -> None:
 def write_sweep(path: Path, attrs: dict, datasets: dict[str, np.ndarray], loop,
                 force: bool = False) -> None:  # fmt: skip
     """Write a sweep result (layout in the README) atomically."""
-    with atomic_h5(path, force) as f:
-        f.attrs["kind"] = "sweep"
-        f.attrs["ffopt_version"] = __version__
-        f.attrs["numpy_version"] = np.__version__
-        for name, value in attrs.items():
-            f.attrs[name] = value
-        group = f.create_group("sweep")
-        for name, value in datasets.items():
-            if isinstance(value, np.ndarray) and value.dtype == object:  # strings
-                value = np.array(value, dtype=h5py.string_dtype())
-            group[name] = value
-        _write_model(f.create_group("model"), loop)
+    write_groups(path, sweep_groups(attrs, datasets, loop), force)

@@ -245,7 +245,8 @@ def test_outputs_respect_the_umask(tmp_path, umask):
         out = tmp_path / "u.h5"
         assert invoke("run", PAPER, "-q", "-o", out, "--set", "tasks=1").exit_code == 0
         rep = tmp_path / "rep"
-        assert invoke("report", out, "--out", rep).exit_code == 0
+        res = invoke("report", out, "--out", rep)
+        assert res.exit_code == 0, res.output
     finally:
         os.umask(old)
     expected = 0o666 & ~umask

@@ -9,7 +9,7 @@ from matplotlib.collections import PathCollection, PolyCollection
 from typer.testing import CliRunner
 
 from ffopt.cli import app
-from ffopt.report import build_report
+from ffopt.reporting import build_report
 from tests.conftest import PAPER
 
 runner = CliRunner()
@@ -168,8 +168,8 @@ def test_report_of_a_diverged_run(tmp_path):
 
 def test_config_summary_of_a_run_with_moves(tmp_path):
     # per-task moves: the reference has no distance of its own; the summary lists the moves
-    from ffopt.report.data import load
-    from ffopt.report.summaries import config_summary
+    from ffopt.reporting.data import load
+    from ffopt.reporting.summaries import config_summary
 
     out = _run(tmp_path / "moves.h5",
                "reference={kind: point_to_point, dwell: 0.1, limits: {velocity: 0.5, "

@@ -15,7 +15,7 @@ import pytest
 from typer.testing import CliRunner
 
 from ffopt.cli import app
-from ffopt.report import build_report
+from ffopt.reporting import build_report
 from ffopt.sweep import parse_values
 from tests.conftest import PAPER, ROOT, kill_mid_sweep_then_resume
 

@@ -12,9 +12,11 @@ overrides) and raised as a single :class:`~ffopt.errors.InputError` (exit status
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 from pydantic import ValidationError
 
@@ -33,6 +35,7 @@ from ffopt.simulation.experiment import Experiment, input_problems
 __all__ = [
     "Config",
     "build_experiment",
+    "config_from_mapping",
     "config_from_text",
     "configs_for_values",
     "dump_config",
@@ -107,8 +110,13 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:
 
 def config_from_text(text: str, source: str, overrides: list[str] | None = None) -> Config:
     """Validate YAML ``text`` (``source`` names it in messages)."""
+    data, lines = _parsed(text, source)
+    return _validated(data, lines, source, overrides or [])
+
+
+def _parsed(text: str, source: str) -> tuple[Any, dict]:
     try:
-        data, lines = parse_document(text)
+        return parse_document(text)
     except ConfigTooLarge as exc:
         raise InputError(f"{source}: {exc}") from None
     except RecursionError:
@@ -119,7 +127,38 @@ def config_from_text(text: str, source: str, overrides: list[str] | None = None)
         raise InputError(f"{source}:{line}: (yaml): {exc.problem or exc}") from None
     except yaml.YAMLError as exc:
         raise InputError(f"{source}: (yaml): {exc}") from None
-    data, touched = apply_overrides(data, overrides or [])
+
+
+def _plain_data(value: Any) -> Any:
+    """numpy scalars and arrays (as a notebook hands them over) as plain numbers and lists."""
+    if isinstance(value, np.generic | np.ndarray):
+        return value.tolist()
+    if isinstance(value, dict):
+        return {k: _plain_data(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain_data(v) for v in value]
+    return value
+
+
+def config_from_mapping(data: Any, source: str = "<mapping>",
+                        overrides: list[str] | None = None) -> Config:  # fmt: skip
+    """Validate a config given as plain data (a dict as YAML would load it, e.g. a notebook's
+    own or ``Config.model_dump()``); problems are named ``source: dotted.path: message``."""
+    if not isinstance(data, dict):
+        raise InputError(f"{source}: a config is a mapping, not {type(data).__name__}")
+    try:
+        text = yaml.safe_dump(_plain_data(data), sort_keys=False)
+    except (yaml.YAMLError, RecursionError) as exc:
+        first = str(exc).splitlines()[0] if str(exc) else exc.__class__.__name__
+        raise InputError(f"{source}: not plain data (numbers, text, lists, mappings): "
+                         f"{first}") from None  # fmt: skip
+    data, _ = _parsed(text, source)  # the same bounds as a file (size, depth)
+    return _validated(data, {}, source, overrides or [])
+
+
+def _validated(data: Any, lines: dict, source: str, overrides: list[str]) -> Config:
+    """Apply ``overrides``, validate; every problem located at its line (or ``--set``)."""
+    data, touched = apply_overrides(data, overrides)
 
     def where(path: tuple, message: str) -> str:
         set_here = any(t[: len(path)] == path for t in touched) if path else False
@@ -164,10 +203,11 @@ def _value_at(cfg: Config, key: str, text: str):
 
 
 def configs_for_values(
-    path: str | Path, overrides: list[str], key: str, texts: list[str]
+    load: Callable[[list[str]], Config], key: str, texts: list[str]
 ) -> list[tuple[Config, Any]]:
-    """The config of each point of a parameter sweep: ``path`` with ``overrides`` and then
-    ``key=text``; returns (config, the validated value at ``key``) per text.
+    """The config of each point of a parameter sweep: ``load([f"{key}={text}"])``, i.e. the
+    base config with its overrides and then ``key=text``; returns (config, the validated value
+    at ``key``) per text.
 
     Every problem names the key and the value (exit status 2); values that validate to the
     same setting (``1`` and ``1.0``) are refused.
@@ -178,7 +218,7 @@ def configs_for_values(
     out = []
     for text in texts:
         try:
-            cfg = load_config(path, [*overrides, f"{key}={text}"])
+            cfg = load([f"{key}={text}"])
         except InputError as exc:
             here = f"{key} = {text} (--values)"
             lines = [line.replace(f"--set {key}", here) for line in exc.lines]

@@ -248,5 +248,6 @@ def _write(outcome: SweepOutcome, force: bool) -> None:
         "bias_reference": outcome.reference_name,
         "parameter": plan.parameter,
         "log_values": plan.log_values,
+        "notes": "\n".join(outcome.notes),  # what the user should know, one per line
     }
     store.write_sweep(outcome.output, attrs, datasets, outcome.loop, force=force)

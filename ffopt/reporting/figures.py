@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
-from ffopt.report.data import RunData, SweepData
+from ffopt.reporting.data import RunData, SweepData
 
 WIDTH = 7.0  # inches: a journal column and a half
 THETA_UNITS = {"acceleration": "kg", "velocity": "N s/m", "position": "N/m", "jerk": "kg s",

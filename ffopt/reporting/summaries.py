@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ffopt.report.data import RunData, SweepData, method_label
+from ffopt.reporting.data import RunData, SweepData, method_label
 from ffopt.result_tables import TableData, bias_text, sweep_table, task_table
 
 
@@ -59,7 +59,7 @@ def config_summary(data: RunData | SweepData) -> list[tuple[str, str]]:
     ref_text = "; ".join(move_text(m) for m in moves)
     ff = c["feedforward"]
     return [
-        ("file", str(data.path)),
+        ("file", str(data.path) if data.path is not None else "(not saved)"),
         ("sample time", f"{c['sample_time']} s, {c['tasks']} tasks, seed {c['seed']}"),
         ("plant", plant_text),
         ("feedback", fb_text),

@@ -1,5 +1,5 @@
 """Figures and a readable report from run and sweep files (matplotlib, no display needed)."""
 
-from ffopt.report.build import ReportResult, build_report
+from ffopt.reporting.build import ReportResult, build_report
 
 __all__ = ["ReportResult", "build_report"]

@@ -14,9 +14,10 @@ from matplotlib.figure import Figure
 from ffopt import store
 from ffopt.config import format_yaml
 from ffopt.errors import InputError
-from ffopt.report import figures
-from ffopt.report.data import RunData, SweepData, load
-from ffopt.report.summaries import (
+from ffopt.reporting import figures
+from ffopt.reporting.data import RunData, SweepData, from_result, load
+from ffopt.reporting.findings import Finding, findings
+from ffopt.reporting.summaries import (
     comparison_groups,
     config_summary,
     method_comparison,
@@ -36,6 +37,7 @@ class ReportResult:
     files: list[Path]
     html: Path
     tables: list[TableData] = field(default_factory=list)
+    findings: list[Finding] = field(default_factory=list)
 
 
 def _safe(key: str) -> str:
@@ -80,6 +82,15 @@ def _table_html(table: TableData) -> str:
             f"<tbody>{body}</tbody></table>")  # fmt: skip
 
 
+def _findings_html(items: list[Finding]) -> str:
+    parts = []
+    for f in items:
+        sentences = "".join(f"<li>{html.escape(t)}</li>" for t in f.sentences)
+        parts.append(f"<section class='finding'><h3>{html.escape(f.subject)} ({f.kind})</h3>"
+                     f"<ul>{sentences}</ul></section>")  # fmt: skip
+    return "".join(parts)
+
+
 def _inputs_html(data: list[RunData | SweepData]) -> str:
     parts = []
     for d in data:
@@ -99,7 +110,9 @@ def _inputs_html(data: list[RunData | SweepData]) -> str:
 CSS = """body{font-family:sans-serif;max-width:980px;margin:2em auto;color:#222}
 table{border-collapse:collapse;margin:0.5em 0 1.5em}td,th{border:1px solid #ccc;
 padding:3px 8px;text-align:right;font-size:90%}table.kv td,table.kv th{text-align:left}
-img,svg{max-width:100%;height:auto}figure{margin:1em 0}figcaption{font-size:90%;color:#555}"""
+img,svg{max-width:100%;height:auto}figure{margin:1em 0}figcaption{font-size:90%;color:#555}
+section.finding ul{margin:0.2em 0 1em}details.inputs>summary{font-size:1.5em;font-weight:bold;
+margin:0.8em 0;cursor:pointer}"""
 
 CAPTIONS = {
     "parameter": "Parameter estimate against time; θ0 dashed; shaded: 99.7 % band from the RLS "
@@ -137,14 +150,15 @@ def _caption(name: str, sweeps: list[SweepData]) -> str:
     return f"{texts.get(kind, kind)}, against {key} (the same noise streams at every value)."
 
 
-def build_report(paths: list[Path], out_dir: Path, fmt: str = "png",
+def build_report(results: list, out_dir: Path, fmt: str = "png",
                  force: bool = False) -> ReportResult:  # fmt: skip
-    """Load ``paths`` (runs and/or sweeps), draw the figures, write them and ``report.html``."""
+    """Draw the figures of ``results`` (:class:`ffopt.Run` / :class:`ffopt.Sweep` objects or
+    result file paths), write them and ``report.html``: findings, figures, tables, inputs."""
     if fmt not in FORMATS:
         raise InputError(f"--format: {fmt!r} is not one of {', '.join(FORMATS)}")
-    if not paths:
+    if not results:
         raise InputError("no result files given")
-    data = [load(Path(p)) for p in paths]
+    data = [load(Path(r)) if isinstance(r, str | Path) else from_result(r) for r in results]
     runs = [d for d in data if isinstance(d, RunData)]
     sweeps = [d for d in data if isinstance(d, SweepData)]
     out_dir = Path(out_dir)
@@ -184,14 +198,16 @@ def build_report(paths: list[Path], out_dir: Path, fmt: str = "png",
         caption = _caption(name, sweeps)
         sections.append(f"<figure>{body}<figcaption>{html.escape(caption)}"
                         f"</figcaption></figure>")  # fmt: skip
+    found = findings(runs, sweeps)
     document = (
-        "<!DOCTYPE html><html><head><meta charset='utf-8'><title>ffopt report</title>"
+        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>ffopt report</title>"
         f"<style>{CSS}</style></head><body><h1>ffopt report</h1>"
-        f"<h2>Inputs</h2>{_inputs_html(data)}"
-        f"<h2>Figures</h2>{''.join(sections)}"
-        f"<h2>Tables</h2>{''.join(_table_html(t) for t in tables)}"
-        "</body></html>"
+        f"<h2 id='findings'>Findings</h2>{_findings_html(found)}"
+        f"<h2 id='figures'>Figures</h2>{''.join(sections)}"
+        f"<h2 id='tables'>Tables</h2>{''.join(_table_html(t) for t in tables)}"
+        f"<details class='inputs' id='inputs'><summary>Inputs</summary>{_inputs_html(data)}"
+        "</details></body></html>"
     )
     store.atomic_write_bytes(page, lambda fh: fh.write(document.encode()), force=force)
     files.append(page)
-    return ReportResult(figs, files, page, tables)
+    return ReportResult(figs, files, page, tables, found)

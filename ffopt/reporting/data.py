@@ -7,8 +7,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ffopt import store
-from ffopt.config import parse_resolved
 from ffopt.errors import InputError
 from ffopt.sweep.statistics import Z_997
 
@@ -18,7 +16,7 @@ PLOT_LIMIT = 1e150
 
 @dataclass(frozen=True)
 class RunData:
-    path: Path
+    path: Path | None  # None: not saved
     name: str
     config: dict
     t: np.ndarray
@@ -36,6 +34,8 @@ class RunData:
     basis_names: list[str]
     #: where the plant changes: (times of the changes [s], theta0 after each (n_changes, n_a))
     changes: tuple[np.ndarray, np.ndarray] | None = None
+    #: the :class:`ffopt.Run` drawn
+    result: object = None
 
     @property
     def mode(self) -> str:
@@ -68,7 +68,7 @@ class RunData:
 
 @dataclass(frozen=True)
 class SweepData:
-    path: Path
+    path: Path | None  # None: not saved
     name: str
     config: dict
     noise_variance: np.ndarray
@@ -88,6 +88,7 @@ class SweepData:
     parameter: str = "noise.variance"  # the swept config key
     values: np.ndarray | None = None  # (L,) its values: floats, or strings (default: variances)
     log_values: bool = True  # the values were log-spaced (drawn on a log axis)
+    result: object = None  # the ffopt.Sweep drawn
 
     @property
     def noise_sweep(self) -> bool:
@@ -171,131 +172,107 @@ def _theory_curve(text: str, source: str, levels: np.ndarray, points: int = 25):
         return None
 
 
-def _covariance_band(g: dict) -> np.ndarray | None:
+def _covariance_band(sig) -> np.ndarray | None:
     """theta +- z sqrt(s2 diag P): P scaled by the residual variance of ubar - phi' theta.
 
     RLS's P is the inverse information without the noise scale; the equation-error variance
     ``s2`` is estimated from the a-priori residuals after the first task (where the estimate
     has settled).  Online mode only.
     """
-    sig = g["signals"]
-    if "covariance_diagonal" not in sig or "phi" not in sig:
+    if sig.covariance_diagonal is None or sig.phi is None:
         return None
-    theta, phi, ubar = sig["theta"], sig["phi"], sig["ubar"]
+    theta, phi, ubar = sig.theta, sig.phi, sig.ubar
     prior = np.vstack([theta[:1], theta[:-1]])
     resid = ubar - np.einsum("kj,kj->k", phi, prior)
-    later = sig["task"] >= min(1, int(sig["task"].max()))
+    later = sig.task >= min(1, int(sig.task.max()))
     s2 = float(np.mean(resid[later] ** 2))
-    half = Z_997 * np.sqrt(np.maximum(s2 * sig["covariance_diagonal"], 0.0))
+    half = Z_997 * np.sqrt(np.maximum(s2 * sig.covariance_diagonal, 0.0))
     return np.stack([theta - half, theta + half], axis=-1)
 
 
-def _sweep_reference(s: dict, attrs: dict) -> dict:
-    """(L, n_tasks, n_a): what the sweep measured biases against (``/sweep/reference``), in
-    files without it theta0 where stored, else the noise-free estimates."""
-    shape = s["theta_mean"].shape
-    theta0 = attrs.get("bias_reference", "theta0") == "theta0"
-    label = "θ0 (true)" if theta0 else "noise-free estimate"
-    if "reference" in s:
-        return {"reference": s["reference"], "reference_label": label}
-    if "theta_true" in s and np.all(np.isfinite(s["theta_true"])):
-        return {"reference": np.broadcast_to(s["theta_true"], shape),
-                "reference_label": "θ0 (true)"}  # fmt: skip
-    free = s.get("theta_noise_free", np.full(shape[1:], np.nan))
-    return {"reference": np.broadcast_to(free, shape), "reference_label": "noise-free estimate"}
-
-
-def _swept(s: dict, attrs: dict) -> dict:
-    """The swept key and its values (files of noise sweeps before ``sweep param``: none)."""
-    if "parameter" not in s:
-        return {}
-    parameter = s["parameter"]
-    parameter = parameter.decode() if isinstance(parameter, bytes) else str(parameter)
-    values = np.asarray(s["values"])
-    if values.dtype.kind in "OSU":
-        values = np.array([v.decode() if isinstance(v, bytes) else str(v) for v in values],
-                          dtype=object)  # fmt: skip
-    else:
-        values = values.astype(float)
-    log = bool(attrs.get("log_values", parameter == "noise.variance"))
-    return {"parameter": parameter, "values": values, "log_values": log}
+def _plottable(value: np.ndarray) -> np.ndarray:
+    """A diverged run ends in inf or values near the float limit, on which matplotlib cannot
+    place ticks: those samples are drawn as gaps."""
+    return np.where(np.abs(value) < PLOT_LIMIT, value, np.nan)
 
 
 def load(path: Path) -> RunData | SweepData:
     """Load a result file; :class:`InputError` (exit 2) for a missing, foreign or damaged file,
     naming what is missing."""
+    from ffopt.api import read
+
+    return from_result(read(path))
+
+
+def from_result(result) -> RunData | SweepData:
+    """The report's view of a :class:`ffopt.Run` or :class:`ffopt.Sweep`."""
+    from ffopt.api import Run
+
     try:
-        return _load(path)
+        return _run_data(result) if isinstance(result, Run) else _sweep_data(result)
     except KeyError as exc:
-        raise InputError(
-            f"{path}: not a complete ffopt result: {exc.args[0]!r} is missing"
-        ) from None
+        raise InputError(f"{result.path}: not a complete ffopt result: {exc.args[0]!r} is "
+                         "missing") from None  # fmt: skip
     except (TypeError, AttributeError, ValueError, IndexError) as exc:
-        raise InputError(f"{path}: damaged ffopt result ({exc.__class__.__name__}: "
+        raise InputError(f"{result.path}: damaged ffopt result ({exc.__class__.__name__}: "
                          f"{str(exc).splitlines()[0] if str(exc) else ''})") from None  # fmt: skip
 
 
-def _load(path: Path) -> RunData | SweepData:
-    path = Path(path)
-    kind = store.file_kind(path)
-    if kind not in ("run", "sweep"):
-        raise InputError(f"{path}: unsupported result kind {kind!r} (expected run or sweep)")
-    g = store.read_groups(path)
-    attrs = g["attrs"]
-    config = parse_resolved(attrs["config"])
-    model = g["model"]
-    names = list(model["attrs"].get("basis_names", []))
-    theta_true = model.get("theta_true")
-    if kind == "run":
-        sig, tasks = g["signals"], g["tasks"]
-        for name, value in sig.items():
-            # a diverged run ends in inf or values near the float limit, on which matplotlib
-            # cannot place ticks: plot those samples as gaps
-            if isinstance(value, np.ndarray) and value.dtype.kind == "f":
-                sig[name] = np.where(np.abs(value) < PLOT_LIMIT, value, np.nan)
-        dt = float(model["attrs"]["sample_time"])
-        return RunData(
-            path=path,
-            name=str(attrs["name"]),
-            config=config,
-            t=sig["t"],
-            r=sig["r"],
-            error=sig["error"],
-            u=sig["u"],
-            u_ff=sig["u_ff"],
-            u_fb=sig["u_fb"],
-            theta=sig["theta"],
-            theta_true=theta_true,
-            theta_noise_free=tasks.get("theta_noise_free"),
-            task_start_times=tasks["start"] * dt,
-            tasks={k: v for k, v in tasks.items() if k != "attrs"},
-            # RLS only: recursive IV's P is not a covariance (not even symmetric)
-            interval=_covariance_band(g) if method_label(config) == "LS" else None,
-            basis_names=names,
-            changes=(model["changes"]["start"] * dt, model["changes"]["theta_true"])
-            if "changes" in model
-            else None,
-        )
-    s = g["sweep"]
-    swept = _swept(s, attrs)
-    return SweepData(
-        path=path,
-        name=str(attrs["name"]),
-        config=config,
-        noise_variance=s["noise_variance"],
-        theta=s["theta"],
-        mean=s["theta_mean"],
-        mean_interval=s["theta_mean_interval"],
-        interval=s["theta_interval"],
-        theory=s["theory"],
-        theory_std=s.get("theory_std", np.full(s["theory"].shape, np.nan)),
-        std=s["theta_std"],
-        **_sweep_reference(s, attrs),
-        rms_error_mean=s["rms_error_mean"],
-        count=s["count"],
-        basis_names=names,
-        theory_curve=_theory_curve(attrs["config"], str(path), s["noise_variance"])
-        if swept.get("parameter", "noise.variance") == "noise.variance"
+def _run_data(run) -> RunData:
+    sig, tasks, model = run.signals, run.tasks, run.model
+    dt = model.sample_time
+    task_arrays = {name: getattr(tasks, name) for name in ("theta", "rms_error", "max_error",
+                                                           "flags", "start", "theta_noise_free",
+                                                           "theta_true")}  # fmt: skip
+    return RunData(
+        path=run.path,
+        name=run.name,
+        config=run.config,
+        t=sig.t,
+        r=_plottable(sig.r),
+        error=_plottable(sig.error),
+        u=_plottable(sig.u),
+        u_ff=_plottable(sig.u_ff),
+        u_fb=_plottable(sig.u_fb),
+        theta=_plottable(sig.theta),
+        theta_true=model.theta_true,
+        theta_noise_free=tasks.theta_noise_free,
+        task_start_times=tasks.start * dt,
+        tasks={k: v for k, v in task_arrays.items() if v is not None},
+        # RLS only: recursive IV's P is not a covariance (not even symmetric)
+        interval=_covariance_band(sig) if method_label(run.config) == "LS" else None,
+        basis_names=list(model.basis_names),
+        changes=(model.changes["start"] * dt, model.changes["theta_true"])
+        if model.changes is not None
         else None,
-        **swept,
+        result=run,
+    )
+
+
+def _sweep_data(sweep) -> SweepData:
+    return SweepData(
+        path=sweep.path,
+        name=sweep.name,
+        config=sweep.config,
+        noise_variance=sweep.noise_variance,
+        theta=sweep.theta,
+        mean=sweep.mean,
+        mean_interval=sweep.mean_interval,
+        interval=sweep.interval,
+        theory=sweep.theory,
+        theory_std=sweep.theory_std,
+        std=sweep.std,
+        reference=sweep.reference,
+        reference_label="θ0 (true)" if sweep.reference_name == "theta0"
+        else "noise-free estimate",
+        rms_error_mean=sweep.rms_error_mean,
+        count=sweep.count,
+        basis_names=list(sweep.basis_names),
+        theory_curve=_theory_curve(sweep.config_yaml, str(sweep.path), sweep.noise_variance)
+        if sweep.noise_sweep
+        else None,
+        parameter=sweep.parameter,
+        values=sweep.values,
+        log_values=sweep.log_values,
+        result=sweep,
     )

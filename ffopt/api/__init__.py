@@ -1,0 +1,465 @@
+"""The public Python API: what the command line does, as functions for scripts and notebooks.
+
+The CLI is a thin layer over exactly these functions (``ffopt run`` is :func:`simulate`,
+``ffopt sweep noise`` :func:`sweep_noise`, ``ffopt sweep param`` :func:`sweep_param`,
+``ffopt report`` :func:`report`), so both give the same numbers and write the same files.
+
+>>> import ffopt
+>>> cfg = ffopt.load_config("configs/paper.yaml", overrides={"tasks": 3})
+>>> run = ffopt.simulate(cfg)
+>>> run.tasks.count, run.model.basis_names
+(3, ('acceleration',))
+>>> round(float(run.tasks.theta[-1, 0]), 6)   # the paper's m0 = 2 kg, noise-free
+2.0
+>>> run.signals.theta.shape == (run.signals.t.size, 1)
+True
+
+Errors are :class:`ffopt.errors.InputError` (bad input; the CLI's exit status 2) and
+:class:`ffopt.errors.RunFailure` (a run that fails, exit status 1); both carry every problem in
+``.lines``, each naming the file, line and key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import tempfile
+import warnings
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from ffopt.api.results import Model, Run, Signals, Sweep, Tasks
+from ffopt.errors import InputError
+
+__all__ = ["Model", "Run", "Signals", "Sweep", "Tasks", "load_config", "read", "report",
+           "simulate", "sweep_noise", "sweep_param"]  # fmt: skip
+
+
+
+class SweepNote(UserWarning):
+    """Something a sweep's user should know (no prediction at some point, a damaged shard
+    recomputed); also stored in the file (``Sweep.notes``)."""
+
+Overrides = Mapping[str, Any] | Sequence[str] | None
+
+
+def _override_texts(overrides: Overrides) -> list[str]:
+    """``{"estimator.forgetting": 0.99}`` or ``["estimator.forgetting=0.99"]`` as ``--set``
+    texts (values of a mapping are written as JSON, which is YAML)."""
+    if overrides is None:
+        return []
+    if isinstance(overrides, Mapping):
+        return [f"{key}={_yaml_text(value)}" for key, value in overrides.items()]
+    if isinstance(overrides, str):
+        return [overrides]
+    return [str(item) for item in overrides]
+
+
+def _yaml_text(value: Any) -> str:
+    if isinstance(value, str):
+        return value
+    if hasattr(value, "tolist"):  # numpy scalars and arrays
+        value = value.tolist()
+    try:
+        return json.dumps(value)
+    except (TypeError, ValueError):
+        raise InputError(f"override value {value!r}: not a number, text or list") from None
+
+
+def _loader(config, overrides: Overrides) -> Callable[[list[str]], Any]:
+    """A function of extra ``--set`` texts that validates ``config`` with ``overrides`` and
+    them: the file read again (messages keep its lines), or the mapping validated."""
+    from ffopt.config import Config, config_from_mapping
+    from ffopt.config import load_config as load_file
+
+    texts = _override_texts(overrides)
+    if isinstance(config, Config):
+        data = config.model_dump(mode="json", exclude_none=True)
+        return lambda extra: config_from_mapping(data, f"<config {config.name}>",
+                                                 [*texts, *extra])  # fmt: skip
+    if isinstance(config, Mapping):
+        return lambda extra: config_from_mapping(dict(config), "<mapping>", [*texts, *extra])
+    if isinstance(config, str | os.PathLike):
+        return lambda extra: load_file(Path(config), [*texts, *extra])
+    raise InputError(f"config: expected a file path, a mapping or a Config, not "
+                     f"{type(config).__name__}")  # fmt: skip
+
+
+def load_config(config, overrides: Overrides = None):
+    """Read and validate a config.
+
+    Parameters
+    ----------
+    config : str, os.PathLike, Mapping or Config
+        A YAML file, the same content as a mapping (e.g. ``run.config`` of an earlier run), or
+        a validated config.
+    overrides : Mapping or sequence of str, optional
+        Dotted keys and values, as ``--set`` on the command line:
+        ``{"estimator.forgetting": 0.99}`` or ``["estimator.forgetting=0.99"]``.
+
+    Returns
+    -------
+    ffopt.config.Config
+        The validated config (a pydantic model; ``cfg.model_dump()`` gives plain data).
+
+    Raises
+    ------
+    ffopt.errors.InputError
+        Every problem, one per line in ``.lines``, naming file, line and key.
+
+    Examples
+    --------
+    >>> import ffopt
+    >>> cfg = ffopt.load_config("configs/paper.yaml", overrides={"noise.variance": 1e-13})
+    >>> cfg.name, cfg.noise.variance, cfg.estimator.mode
+    ('paper', 1e-13, 'online')
+    >>> ffopt.load_config({"name": "x"})
+    Traceback (most recent call last):
+    ...
+    ffopt.errors.InputError: <mapping>: sample_time: Field required
+    """
+    return _loader(config, overrides)([])
+
+
+def simulate(config, overrides: Overrides = None, *, out: str | os.PathLike | None = None,
+             force: bool = False) -> Run:  # fmt: skip
+    """Simulate the closed loop of a config (paper Figs. 1-2): what ``ffopt run`` does.
+
+    Parameters
+    ----------
+    config : str, os.PathLike, Mapping or Config
+        As for :func:`load_config`.
+    overrides : Mapping or sequence of str, optional
+        As for :func:`load_config`.
+    out : str or os.PathLike, optional
+        Also write the run's HDF5 file there (atomically; checked before simulating).
+    force : bool
+        Replace an existing ``out`` (never a folder, device or link).
+
+    Returns
+    -------
+    Run
+        Every signal (``run.signals``), the per-task results (``run.tasks``), the simulated
+        model (``run.model``) and the resolved config.  A run whose signals became non-finite
+        is returned with ``status == "diverged"`` and ``failed_at`` set (its signals up to
+        there are kept); check it.
+
+    Raises
+    ------
+    ffopt.errors.InputError
+        A bad config or output path.
+    ffopt.errors.RunFailure
+        An unstable closed loop (refused before simulating).
+
+    Examples
+    --------
+    >>> import ffopt
+    >>> run = ffopt.simulate("configs/paper.yaml", {"tasks": 2, "noise.variance": 1e-13})
+    >>> run.status, run.tasks.theta.shape, run.reference_name
+    ('ok', (2, 1), 'theta0')
+    >>> bool(abs(run.relative_bias[-1, 0]) < 0.05)   # within 5 % of m0 = 2 kg
+    True
+    """
+    from ffopt.config import build_experiment, dump_config
+    from ffopt.simulation import prepare
+    from ffopt.simulation import simulate as simulate_loop
+    from ffopt.store import check_writable, run_groups, write_groups
+
+    cfg = load_config(config, overrides)
+    if out is not None:
+        check_writable(out, force)
+    loop = prepare(build_experiment(cfg))
+    groups = run_groups(simulate_loop(loop), dump_config(cfg))
+    if out is not None:
+        write_groups(Path(out), groups, force)
+    return Run.from_groups(groups, path=None if out is None else Path(out), loop=loop)
+
+
+def read(path: str | os.PathLike) -> Run | Sweep:
+    """Read a run or sweep file written by ffopt (any version with this layout).
+
+    Examples
+    --------
+    >>> import ffopt, tempfile, pathlib
+    >>> folder = pathlib.Path(tempfile.mkdtemp())
+    >>> run = ffopt.simulate("configs/paper.yaml", {"tasks": 2}, out=folder / "paper.h5")
+    >>> again = ffopt.read(folder / "paper.h5")
+    >>> again == run   # every field, array by array
+    True
+    """
+    from ffopt import store
+
+    path = Path(path)
+    kind = store.file_kind(path)
+    if kind not in ("run", "sweep"):
+        raise InputError(f"{path}: unsupported result kind {kind!r} (expected run or sweep)")
+    groups = store.read_groups(path)
+    try:
+        if kind == "run":
+            return Run.from_groups(groups, path=path)
+        return Sweep.from_groups(groups, path=path)
+    except KeyError as exc:
+        raise InputError(f"{path}: not a complete ffopt result: {exc.args[0]!r} is "
+                         "missing") from None  # fmt: skip
+    except (TypeError, AttributeError, ValueError, IndexError) as exc:
+        first = str(exc).splitlines()[0] if str(exc) else ""
+        raise InputError(f"{path}: damaged ffopt result ({exc.__class__.__name__}: "
+                         f"{first})") from None  # fmt: skip
+
+
+def _check_sweep_options(realizations, jobs, shard_size, executor, scheduler) -> None:
+    if realizations < 2:
+        raise InputError("--realizations: at least 2 are needed for a standard deviation")
+    if jobs is not None and jobs < 1:
+        raise InputError("--jobs: must be at least 1")
+    if shard_size is not None and shard_size < 1:
+        raise InputError("--shard-size: must be at least 1")
+    if executor not in ("local", "dask"):
+        raise InputError(f"--executor: {executor!r} is not one of local, dask")
+    if scheduler is not None and executor != "dask":
+        raise InputError("--scheduler: only used with --executor dask")
+
+
+def _check_sweep_budget(loop, plan, jobs: int) -> None:
+    """Refuse, before any work, a sweep whose results or workers would not fit in memory."""
+    from ffopt.simulation.budget import gib, memory_limit, sweep_bytes
+    from ffopt.sweep.plan import LANES
+
+    need = sweep_bytes(plan.n_samples, loop.n_params, plan.levels.size, plan.realizations,
+                       loop.reference.n_tasks, jobs, LANES)  # fmt: skip
+    limit, source = memory_limit()
+    if need > limit:
+        steps = float(plan.levels.size) * plan.realizations * plan.n_samples
+        raise InputError(
+            f"--realizations: {plan.levels.size} points x {plan.realizations} realizations x "
+            f"{plan.n_samples} samples ({steps:.3g} sample-steps) need about {gib(need)} of "
+            f"memory (and about as much disk for the result), above the limit of {gib(limit)} "
+            f"({source}; set FFOPT_MEMORY_LIMIT to change it)"
+        )
+
+
+def _run_plan(plan, out, jobs, executor, scheduler, force, on_loop, on_start,
+              on_progress) -> Sweep:  # fmt: skip
+    """Budget, the sweep into ``out`` (a temporary file if None), read back."""
+    from ffopt.store import check_writable
+    from ffopt.sweep import run_sweep
+    from ffopt.sweep.worker import prepared
+
+    loop, _ = prepared(plan.experiment)  # cached: the runner and forked workers reuse it
+    n_jobs = jobs or os.cpu_count() or 1
+    _check_sweep_budget(loop, plan, n_jobs)
+    if out is not None:
+        check_writable(out, True)  # a folder, device or link is refused even before force
+    if on_loop is not None:
+        on_loop(loop)
+    kwargs = {"jobs": n_jobs, "executor": executor, "scheduler": scheduler,
+              "on_start": on_start, "on_progress": on_progress}  # fmt: skip
+    if out is not None:
+        run_sweep(plan, Path(out), force=force, **kwargs)
+        sweep = read(out)
+    else:
+        with tempfile.TemporaryDirectory(prefix="ffopt-sweep-") as folder:
+            run_sweep(plan, Path(folder) / "sweep.h5", **kwargs)
+            sweep = dataclasses.replace(read(Path(folder) / "sweep.h5"), path=None)
+    for note in sweep.notes:  # the CLI prints each as "note: ..."
+        warnings.warn(note, SweepNote, stacklevel=3)
+    return sweep
+
+
+def _levels(levels) -> Any:
+    from ffopt.sweep import parse_levels
+
+    if isinstance(levels, str):
+        return parse_levels(levels)
+    items = list(levels)
+    return parse_levels(",".join(repr(float(v)) for v in items) if items else "")
+
+
+def sweep_noise(config, levels: str | Iterable[float], realizations: int,
+                overrides: Overrides = None, *, out: str | os.PathLike | None = None,
+                jobs: int | None = None, force: bool = False, executor: str = "local",
+                scheduler: str | None = None, shard_size: int | None = None,
+                on_loop: Callable | None = None, on_start: Callable | None = None,
+                on_progress: Callable | None = None) -> Sweep:  # fmt: skip
+    """Monte Carlo sweep over noise variances, against the bias theory (``ffopt sweep noise``).
+
+    Realization r at level s gets its own noise stream keyed by (s, r) from the config's seed,
+    so a sweep is reproducible bit for bit whatever ``jobs`` and ``shard_size``.
+
+    Parameters
+    ----------
+    config, overrides
+        As for :func:`load_config`; ``noise.variance`` is replaced by each level.
+    levels : str or iterable of float
+        Noise variances [m^2]: ``[1e-15, 1e-13]``, ``"1e-15,1e-13"`` or ``"1e-15:1e-12:7"``
+        (7 log-spaced values, ends included).
+    realizations : int
+        Noise realizations per level (at least 2).
+    out : path, optional
+        Write the sweep there; committed shards beside it (``OUT.parts/``) let an interrupted
+        sweep resume when called again.  Without it the sweep is computed in a temporary
+        folder and returned (``path`` None).
+    jobs : int, optional
+        Worker processes (default: all cores).
+    force : bool
+        Replace an existing ``out`` and discard old shards.
+    executor, scheduler
+        ``"local"`` processes, or ``"dask"`` with the address of a dask.distributed scheduler.
+    shard_size : int, optional
+        Realizations per committed shard (default: automatic).
+    on_loop, on_start, on_progress : callable, optional
+        ``on_loop(prepared_loop)`` before any work; ``on_start(done, total)`` with the shards
+        already committed; ``on_progress(done)`` after each shard.
+
+    Returns
+    -------
+    Sweep
+
+    Examples
+    --------
+    >>> import ffopt
+    >>> cfg = ffopt.load_config("configs/paper_bias_sweep.yaml", {"tasks": 2})
+    >>> sweep = ffopt.sweep_noise(cfg, [1e-14, 1e-12], realizations=4, jobs=1)
+    >>> sweep.theta.shape, sweep.parameter
+    ((2, 4, 2, 1), 'noise.variance')
+    >>> bool(sweep.relative_bias[1, -1, 0] < sweep.relative_bias[0, -1, 0] < 0)   # eq. (33)
+    True
+    """
+    from ffopt.config import build_experiment, dump_config, for_noise_sweep
+    from ffopt.sweep import make_plan
+    from ffopt.sweep.worker import prepared
+
+    level_values = _levels(levels)
+    _check_sweep_options(realizations, jobs, shard_size, executor, scheduler)
+    cfg = for_noise_sweep(load_config(config, overrides))
+    experiment = build_experiment(cfg)
+    loop, _ = prepared(experiment)
+    plan = make_plan(experiment, dump_config(cfg), level_values, realizations, loop.n_samples,
+                     shard_size)  # fmt: skip
+    return _run_plan(plan, out, jobs, executor, scheduler, force, on_loop, on_start,
+                     on_progress)  # fmt: skip
+
+
+def _value_texts(values, log: bool) -> list[str]:
+    """The swept values as YAML texts: parsed from a string as on the command line, or each
+    item of a sequence (numbers, words, lists) written as YAML."""
+    from ffopt.sweep.levels import MAX_VALUES, parse_values
+
+    if isinstance(values, str):
+        return parse_values(values, log)
+    if log:
+        raise InputError("log: only with a range 'lo:hi:n'")
+    texts = [_yaml_text(v) for v in values]
+    if not texts or len(texts) > MAX_VALUES:
+        raise InputError(f"values: between 1 and {MAX_VALUES} values, not {len(texts)}")
+    if len(set(texts)) != len(texts):
+        raise InputError("values: values must be distinct")
+    return texts
+
+
+def sweep_param(config, key: str, values: str | Iterable, realizations: int,
+                overrides: Overrides = None, *, log: bool = False,
+                out: str | os.PathLike | None = None, jobs: int | None = None,
+                force: bool = False, executor: str = "local", scheduler: str | None = None,
+                shard_size: int | None = None, on_loop: Callable | None = None,
+                on_start: Callable | None = None,
+                on_progress: Callable | None = None) -> Sweep:  # fmt: skip
+    """Monte Carlo sweep over the values of any config key (``ffopt sweep param``).
+
+    Each value is set as ``overrides`` would set it; realization r sees the same noise at every
+    value (common random numbers), so differences between values are not noise.
+
+    Parameters
+    ----------
+    config, overrides
+        As for :func:`load_config`.
+    key : str
+        A dotted config key, e.g. ``"estimator.forgetting"``.
+    values : str or iterable
+        ``[0.98, 0.99, 0.995]``, ``"0.98,0.99"``, ``"lo:hi:n"`` (evenly spaced; log-spaced
+        with ``log``), or words (``["always", "moving"]``).
+    realizations, out, jobs, force, executor, scheduler, shard_size, on_loop, on_start, \
+on_progress
+        As for :func:`sweep_noise`.
+
+    Returns
+    -------
+    Sweep
+        ``sweep.values`` the validated values, ``sweep.parameter`` the key.
+
+    Examples
+    --------
+    >>> import ffopt
+    >>> sweep = ffopt.sweep_param("configs/paper_online_noisy.yaml", "estimator.forgetting",
+    ...                           [0.99, 1.0], realizations=3, overrides={"tasks": 2}, jobs=1)
+    >>> sweep.parameter, sweep.values.tolist(), sweep.theta.shape
+    ('estimator.forgetting', [0.99, 1.0], (2, 3, 2, 1))
+    """
+    from ffopt.config import build_experiment, configs_for_values, dump_config
+    from ffopt.simulation.budget import gib, memory_limit, prepared_bytes
+    from ffopt.sweep import make_plan
+    from ffopt.sweep.worker import prepared
+
+    texts = _value_texts(values, log)
+    _check_sweep_options(realizations, jobs, shard_size, executor, scheduler)
+    load = _loader(config, overrides)
+    base = load([])
+    first = prepared(build_experiment(base))[0]  # refuse what cannot fit before preparing all
+    need = prepared_bytes(first.n_samples, first.n_params, len(texts))
+    limit, source = memory_limit()
+    if need > limit:
+        raise InputError(f"--values: {len(texts)} values of {first.n_samples} samples each need "
+                         f"about {gib(need)} of memory, above the limit of {gib(limit)} "
+                         f"({source}); sweep fewer values")  # fmt: skip
+    points = configs_for_values(load, key, texts)
+    experiments = tuple(build_experiment(cfg) for cfg, _ in points)
+    loops = [prepared(e)[0] for e in experiments]
+    if len({(lp.reference.n_tasks, lp.n_params) for lp in loops}) > 1:
+        raise InputError(f"{key}: its values give runs with different numbers of tasks or "
+                         "parameters, which one sweep cannot hold side by side")  # fmt: skip
+    plan = make_plan(experiments, dump_config(base), [e.noise_variance for e in experiments],
+                     realizations, max(lp.n_samples for lp in loops), shard_size,
+                     parameter=key.strip(), values=tuple(value for _, value in points),
+                     log_values=log)  # fmt: skip
+    return _run_plan(plan, out, jobs, executor, scheduler, force, on_loop, on_start,
+                     on_progress)  # fmt: skip
+
+
+def report(results: Run | Sweep | str | os.PathLike | Iterable, out: str | os.PathLike, *,
+           fmt: str = "png", force: bool = False):  # fmt: skip
+    """Draw the figures of runs and sweeps and write a readable ``report.html`` into ``out``
+    (``ffopt report``): findings first, then figures, tables and the inputs.
+
+    Parameters
+    ----------
+    results : Run, Sweep, path, or an iterable of them
+        What to report; objects need not have been saved.
+    out : path
+        The report's folder (created).
+    fmt : {"png", "svg", "pdf"}
+        Figure format.
+    force : bool
+        Replace an existing report and figures.
+
+    Returns
+    -------
+    ffopt.reporting.ReportResult
+        ``figures`` (matplotlib figures by name), ``files`` written, ``html``, ``tables``,
+        ``findings`` (the opening sentences).
+
+    Examples
+    --------
+    >>> import ffopt, tempfile
+    >>> run = ffopt.simulate("configs/paper.yaml", {"tasks": 2})
+    >>> result = ffopt.report(run, tempfile.mkdtemp())
+    >>> result.html.name, sorted(result.figures)
+    ('report.html', ['control', 'error', 'parameter'])
+    """
+    from ffopt.reporting import build_report
+
+    if isinstance(results, Run | Sweep | str | os.PathLike):
+        results = [results]
+    items = [r if isinstance(r, Run | Sweep) else read(r) for r in results]
+    return build_report(items, Path(out), fmt, force)

@@ -1,0 +1,141 @@
+"""What the results show, in sentences generated from the data: the report's opening section.
+
+Every number is formatted exactly as in the report's tables (:mod:`ffopt.result_tables`), so
+a reader can find it there: estimates to 8 significant digits, relative biases and RMS errors
+to 4.  Pure numpy: no I/O, no rendering.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ffopt.reporting.data import RunData, SweepData
+from ffopt.result_tables import bias_text, format_values, relative_bias
+
+#: A run has converged when every parameter stays within this relative distance of the final
+#: reference until the end of the run.
+CONVERGENCE_TOLERANCE = 0.01
+
+
+@dataclass(frozen=True)
+class Finding:
+    """One input's findings: its name, what it is, and the sentences."""
+
+    subject: str
+    kind: str  # "run" or "sweep"
+    sentences: tuple[str, ...]
+
+
+def _parameter(names: list[str], p: int) -> str:
+    return names[p] if p < len(names) else f"theta{p + 1}"
+
+
+def _reference_word(name: str) -> str:
+    return {"theta0": "θ0", "theta (noise-free)": "the noise-free estimate"}.get(name, name)
+
+
+def run_findings(run: RunData) -> Finding:
+    """Final estimate against theta0 (or the noise-free estimate), its relative bias, the RMS
+    error of the last task, and the convergence time."""
+    result = run.result
+    theta = run.tasks["theta"]
+    n_tasks = theta.shape[0]
+    reference, name = run.reference
+    word = _reference_word(name)
+    sentences = []
+    if result.status != "ok":
+        k = result.failed_at
+        sentences.append(f"The run diverged at sample {k} (t = {run.t[k]:.6g} s); the numbers "
+                         "below are of the samples before.")  # fmt: skip
+    final = theta[-1]
+    if reference is None:
+        sentences.append(f"Final estimate after task {n_tasks}: {format_values(final)} (no θ0 "
+                         "and no noise-free reference for a bias).")  # fmt: skip
+    else:
+        ref = np.broadcast_to(reference, theta.shape)[-1]
+        parts = [f"{_parameter(run.basis_names, p)} {format_values(final[p])} against "
+                 f"{word} {format_values(ref[p])} (relative bias {bias_text(final[p], ref[p])})"
+                 for p in range(final.size)]  # fmt: skip
+        sentences.append(f"Final estimate after task {n_tasks}: {'; '.join(parts)}.")
+    sentences.append(f"RMS positioning error of the last task: {run.tasks['rms_error'][-1]:.3e}"
+                     f" m (task 1: {run.tasks['rms_error'][0]:.3e} m).")  # fmt: skip
+    times = result.convergence_time(CONVERGENCE_TOLERANCE)
+    if times is not None:
+        sentences.append(_convergence_sentence(run, times, word))
+    return Finding(run.name, "run", tuple(sentences))
+
+
+def _convergence_sentence(run: RunData, times: np.ndarray, word: str) -> str:
+    pct = f"{CONVERGENCE_TOLERANCE:.0%}"
+    parts = []
+    for p, t in enumerate(times):
+        who = _parameter(run.basis_names, p) + ": " if times.size > 1 else ""
+        if np.isnan(t):
+            parts.append(f"{who}not within {pct} of the final {word} at the end of the run")
+        elif t == 0.0:
+            parts.append(f"{who}within {pct} of the final {word} from the start")
+        else:
+            task = int(np.searchsorted(run.task_start_times, t, side="right"))
+            parts.append(f"{who}within {pct} of the final {word} from t = {t:.4g} s on "
+                         f"(task {task})")  # fmt: skip
+    return "Convergence: " + "; ".join(parts) + "."
+
+
+def sweep_findings(sweep: SweepData, task: int = -1) -> Finding:
+    """The range of the Monte Carlo relative bias over the swept points (the estimate after the
+    last task, as in the report's table), and where the theory lies outside the 99.7 %
+    interval of the Monte Carlo mean."""
+    n_points, n_real, n_tasks, n_a = sweep.theta.shape
+    what = "noise levels" if sweep.noise_sweep else f"values of {sweep.parameter}"
+    labels = sweep.labels
+    after = f"after task {task % n_tasks + 1}"
+    sentences = [f"{n_points} {what} × {n_real} realizations, {sweep.mode} {sweep.method}; "
+                 f"biases against {sweep.reference_label}."]  # fmt: skip
+    bias = relative_bias(sweep.mean[:, task], sweep.reference[:, task])  # (L, n_a)
+    for p in range(n_a):
+        who = _parameter(sweep.basis_names, p)
+        column = bias[:, p]
+        finite = np.flatnonzero(np.isfinite(column))
+        if finite.size == 0:
+            sentences.append(f"{who}: no relative bias (the reference is zero).")
+            continue
+        lo = finite[np.argmin(column[finite])]
+        hi = finite[np.argmax(column[finite])]
+        text = lambda i: bias_text(sweep.mean[i, task, p], sweep.reference[i, task, p])  # noqa: E731
+        sentences.append(f"Relative bias of {who} {after} (MC mean): from {text(lo)} "
+                         f"({labels[lo]}) to {text(hi)} ({labels[hi]}).")  # fmt: skip
+    sentences.append(_theory_sentence(sweep, task, after))
+    diverged = int(np.sum(sweep.count < n_real)) if sweep.count.size else 0
+    if diverged:
+        lost = int(n_points * n_real - np.sum(sweep.count))
+        sentences.append(f"{lost} realization(s) diverged at {diverged} point(s) and are "
+                         "excluded.")  # fmt: skip
+    return Finding(sweep.name, "sweep", tuple(sentences))
+
+
+def _theory_sentence(sweep: SweepData, task: int, after: str) -> str:
+    theory = sweep.theory[:, task]  # (L, n_a)
+    if not np.any(np.isfinite(theory)):
+        return ("No bias theory applies to this sweep (it exists for batch estimation of a "
+                "fixed plant).")  # fmt: skip
+    lo, hi = sweep.mean_interval[:, task, :, 0], sweep.mean_interval[:, task, :, 1]
+    outside = np.isfinite(theory) & ((theory < lo) | (theory > hi))
+    compared = int(np.sum(np.isfinite(theory)))
+    if not outside.any():
+        return (f"The theory lies within the 99.7 % interval of the Monte Carlo mean {after} "
+                f"at every point where it applies ({compared} of {theory.size}).")  # fmt: skip
+    parts = []
+    for i, p in np.argwhere(outside):
+        mean = sweep.mean[i, task, p]
+        half = (sweep.mean_interval[i, task, p, 1] - sweep.mean_interval[i, task, p, 0]) / 2
+        parts.append(f"{sweep.labels[i]} ({_parameter(sweep.basis_names, p)}: theory "
+                     f"{theory[i, p]:.7g}, MC {mean:.7g} ± {half:.1e})")  # fmt: skip
+    return (f"The theory lies outside the 99.7 % interval of the Monte Carlo mean {after} at "
+            f"{len(parts)} of {compared} points: " + "; ".join(parts) + ".")
+
+
+def findings(runs: list[RunData], sweeps: list[SweepData]) -> list[Finding]:
+    """Every input's findings, runs first, in the order given."""
+    return [run_findings(r) for r in runs] + [sweep_findings(s) for s in sweeps]
