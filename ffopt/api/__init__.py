@@ -115,10 +115,11 @@ def load_config(config, overrides: Overrides = None):
     >>> cfg = ffopt.load_config("configs/paper.yaml", overrides={"noise.variance": 1e-13})
     >>> cfg.name, cfg.noise.variance, cfg.estimator.mode
     ('paper', 1e-13, 'online')
-    >>> ffopt.load_config({"name": "x"})
-    Traceback (most recent call last):
-    ...
-    ffopt.errors.InputError: <mapping>: sample_time: Field required
+    >>> try:
+    ...     ffopt.load_config({"name": "x", "sample_time": -1})
+    ... except ffopt.errors.InputError as exc:
+    ...     print(exc.lines[0])
+    <mapping>: seed: Field required
     """
     return _loader(config, overrides)([])
 
@@ -159,7 +160,7 @@ def simulate(config, overrides: Overrides = None, *, out: str | os.PathLike | No
     >>> run = ffopt.simulate("configs/paper.yaml", {"tasks": 2, "noise.variance": 1e-13})
     >>> run.status, run.tasks.theta.shape, run.reference_name
     ('ok', (2, 1), 'theta0')
-    >>> bool(abs(run.relative_bias[-1, 0]) < 0.05)   # within 5 % of m0 = 2 kg
+    >>> bool(run.relative_bias[-1, 0] < -0.01)   # noise biases least squares low (eq. 33)
     True
     """
     from ffopt.config import build_experiment, dump_config

@@ -12,7 +12,7 @@ tables and coordinates, indexed from 0 in arrays.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -35,13 +35,40 @@ def parameter_unit(name: str) -> str:
     return {0: "N/m", 1: "N s/m", 2: "kg"}.get(n, f"kg s^{n - 2}")
 
 
+def equal(a: Any, b: Any) -> bool:
+    """Equality of results: arrays element by element (NaN equal to NaN, same shape and
+    kind), mappings and records field by field."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a, b = np.asarray(a), np.asarray(b)
+        if a.shape != b.shape or (a.dtype.kind in "OUS") != (b.dtype.kind in "OUS"):
+            return False
+        if a.dtype.kind in "fc":
+            return bool(np.array_equal(a, b, equal_nan=True))
+        return bool(np.array_equal(a, b))
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(equal(a[k], b[k]) for k in a)
+    if isinstance(a, _Record) and type(a) is type(b):
+        return all(equal(getattr(a, f.name), getattr(b, f.name))
+                   for f in fields(a) if f.compare)  # fmt: skip
+    return a == b
+
+
+class _Record:
+    """Records compare with :func:`equal` (a dataclass's ``==`` cannot compare arrays)."""
+
+    def __eq__(self, other: object) -> bool:
+        return type(self) is type(other) and equal(self, other)
+
+    __hash__ = None  # holds arrays: not hashable
+
+
 def _optional(group: dict, name: str) -> np.ndarray | None:
     value = group.get(name)
     return None if value is None else np.asarray(value)
 
 
-@dataclass(frozen=True)
-class Signals:
+@dataclass(frozen=True, eq=False)
+class Signals(_Record):
     """Every per-sample signal of a run (``/signals``), names as in docs/theory.md.
 
     ``t`` [s]; ``r`` reference and ``r_shaped`` its shaped version ``C_r r`` [m]; ``u`` = ``u_ff``
@@ -70,8 +97,8 @@ class Signals:
     instrument: np.ndarray | None = None
 
 
-@dataclass(frozen=True)
-class Tasks:
+@dataclass(frozen=True, eq=False)
+class Tasks(_Record):
     """Per-task results (``/tasks``), arrays over tasks.
 
     ``start`` first sample of each task; ``theta`` (n_tasks, n_a): online, theta at the task's
@@ -96,8 +123,8 @@ class Tasks:
         return int(self.theta.shape[0])
 
 
-@dataclass(frozen=True)
-class Model:
+@dataclass(frozen=True, eq=False)
+class Model(_Record):
     """The loop actually simulated (``/model``): discrete coefficients in the backward shift
     operator (``c[i]`` multiplies ``x(k - i)``), the feedforward basis and the loop analysis.
 
@@ -143,8 +170,8 @@ class Model:
         )  # fmt: skip
 
 
-@dataclass(frozen=True)
-class Run:
+@dataclass(frozen=True, eq=False)
+class Run(_Record):
     """One simulated closed-loop experiment: what ``ffopt run`` writes, in memory.
 
     Build one with :func:`ffopt.simulate` or :func:`ffopt.read`.  ``config`` is the resolved
@@ -297,8 +324,8 @@ SWEEP_ARRAYS = ("noise_variance", "theta", "rms_error", "failed_at", "theory", "
                 "count")  # fmt: skip
 
 
-@dataclass(frozen=True)
-class Sweep:
+@dataclass(frozen=True, eq=False)
+class Sweep(_Record):
     """A Monte Carlo sweep: what ``ffopt sweep noise`` / ``sweep param`` write, in memory.
 
     L points (noise levels, or the values of ``parameter``), R realizations each.  Arrays:

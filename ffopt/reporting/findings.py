@@ -44,7 +44,9 @@ def run_findings(run: RunData) -> Finding:
     n_tasks = theta.shape[0]
     reference, name = run.reference
     word = _reference_word(name)
-    sentences = []
+    changes = "" if run.changes is None else f", the plant changes {len(run.changes[0])} time(s)"
+    sentences = [f"{run.mode} {run.method}, noise variance {run.noise_variance:g}, {n_tasks} "
+                 f"tasks{changes}."]  # fmt: skip
     if result.status != "ok":
         k = result.failed_at
         sentences.append(f"The run diverged at sample {k} (t = {run.t[k]:.6g} s); the numbers "
@@ -89,7 +91,8 @@ def sweep_findings(sweep: SweepData, task: int = -1) -> Finding:
     interval of the Monte Carlo mean."""
     n_points, n_real, n_tasks, n_a = sweep.theta.shape
     what = "noise levels" if sweep.noise_sweep else f"values of {sweep.parameter}"
-    labels = sweep.labels
+    labels = [f"noise variance {v}" if sweep.noise_sweep else f"{sweep.parameter} = {v}"
+              for v in sweep.labels]  # fmt: skip
     after = f"after task {task % n_tasks + 1}"
     sentences = [f"{n_points} {what} × {n_real} realizations, {sweep.mode} {sweep.method}; "
                  f"biases against {sweep.reference_label}."]  # fmt: skip
@@ -106,7 +109,7 @@ def sweep_findings(sweep: SweepData, task: int = -1) -> Finding:
         text = lambda i: bias_text(sweep.mean[i, task, p], sweep.reference[i, task, p])  # noqa: E731
         sentences.append(f"Relative bias of {who} {after} (MC mean): from {text(lo)} "
                          f"({labels[lo]}) to {text(hi)} ({labels[hi]}).")  # fmt: skip
-    sentences.append(_theory_sentence(sweep, task, after))
+    sentences.append(_theory_sentence(sweep, task, after, labels))
     diverged = int(np.sum(sweep.count < n_real)) if sweep.count.size else 0
     if diverged:
         lost = int(n_points * n_real - np.sum(sweep.count))
@@ -115,7 +118,7 @@ def sweep_findings(sweep: SweepData, task: int = -1) -> Finding:
     return Finding(sweep.name, "sweep", tuple(sentences))
 
 
-def _theory_sentence(sweep: SweepData, task: int, after: str) -> str:
+def _theory_sentence(sweep: SweepData, task: int, after: str, labels: list[str]) -> str:
     theory = sweep.theory[:, task]  # (L, n_a)
     if not np.any(np.isfinite(theory)):
         return ("No bias theory applies to this sweep (it exists for batch estimation of a "
@@ -130,7 +133,7 @@ def _theory_sentence(sweep: SweepData, task: int, after: str) -> str:
     for i, p in np.argwhere(outside):
         mean = sweep.mean[i, task, p]
         half = (sweep.mean_interval[i, task, p, 1] - sweep.mean_interval[i, task, p, 0]) / 2
-        parts.append(f"{sweep.labels[i]} ({_parameter(sweep.basis_names, p)}: theory "
+        parts.append(f"{labels[i]} ({_parameter(sweep.basis_names, p)}: theory "
                      f"{theory[i, p]:.7g}, MC {mean:.7g} ± {half:.1e})")  # fmt: skip
     return (f"The theory lies outside the 99.7 % interval of the Monte Carlo mean {after} at "
             f"{len(parts)} of {compared} points: " + "; ".join(parts) + ".")

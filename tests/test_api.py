@@ -1,0 +1,298 @@
+"""The public Python API: one code path with the CLI, results that round-trip through their
+files, labelled arrays equal to the HDF5 datasets, and the example script.
+
+References: the HDF5 files themselves, read here with plain h5py (the layout the README
+documents), and the CLI's own output files; no value in this file is hard-coded beyond the
+paper's m0 = 2 kg (configs/paper.yaml).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+from conftest import PAPER, ROOT
+from typer.testing import CliRunner
+
+import ffopt
+import ffopt.api
+from ffopt.api.results import Run, Sweep
+from ffopt.cli import app
+from ffopt.errors import InputError
+
+runner = CliRunner()
+SMALL = {"tasks": 2, "noise.variance": 1e-13}
+CONFIGS = ROOT / "configs"
+
+
+def invoke(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+# ------------------------------------------------------------------ one code path
+def test_every_api_function_is_what_the_cli_calls(tmp_path, monkeypatch):
+    calls: dict[str, int] = {}
+    for name in ("load_config", "simulate", "sweep_noise", "sweep_param", "read", "report"):
+        original = getattr(ffopt.api, name)
+
+        def spy(*args, __name=name, __original=original, **kwargs):
+            calls[__name] = calls.get(__name, 0) + 1
+            return __original(*args, **kwargs)
+
+        monkeypatch.setattr(ffopt.api, name, spy)
+    run = tmp_path / "run.h5"
+    assert invoke("run", PAPER, "-q", "-o", run, "--set", "tasks=2").exit_code == 0
+    assert calls.get("simulate") == 1 and calls.get("load_config", 0) >= 1
+    noise = tmp_path / "noise.h5"
+    res = invoke("sweep", "noise", PAPER, "--levels", "1e-14,1e-13", "--realizations", "2",
+                 "--jobs", "1", "--set", "tasks=2", "-q", "-o", noise)  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert calls.get("sweep_noise") == 1
+    param = tmp_path / "param.h5"
+    res = invoke("sweep", "param", "estimator.forgetting", PAPER, "--values", "0.99,1",
+                 "--realizations", "2", "--jobs", "1", "--set", "tasks=2", "-q",
+                 "-o", param)  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert calls.get("sweep_param") == 1
+    res = invoke("report", run, noise, param, "--out", tmp_path / "rep")
+    assert res.exit_code == 0, res.output
+    assert calls.get("report") == 1 and calls.get("read", 0) >= 3
+
+
+def test_the_cli_and_the_api_write_the_same_run(tmp_path):
+    cli = tmp_path / "cli.h5"
+    assert invoke("run", PAPER, "-q", "-o", cli, "--set", "tasks=2",
+                  "--set", "noise.variance=1e-13").exit_code == 0  # fmt: skip
+    api = ffopt.simulate(PAPER, SMALL)
+    assert ffopt.read(cli) == dataclasses.replace(api, path=cli)
+
+
+# ------------------------------------------------------------------ load_config
+def test_load_config_takes_a_path_a_mapping_or_a_config_with_overrides():
+    from_path = ffopt.load_config(PAPER, {"estimator.forgetting": 0.99, "tasks": 3})
+    from_list = ffopt.load_config(str(PAPER), ["estimator.forgetting=0.99", "tasks=3"])
+    from_mapping = ffopt.load_config(from_path.model_dump(mode="json", exclude_none=True))
+    from_config = ffopt.load_config(from_path)
+    assert from_path == from_list == from_mapping == from_config
+    assert from_path.estimator.forgetting == 0.99 and from_path.tasks == 3
+    # a notebook's numpy numbers are plain numbers
+    assert ffopt.load_config(PAPER, {"tasks": np.int64(3)}).tasks == 3
+    run = ffopt.simulate(PAPER, {"tasks": 2})
+    assert ffopt.load_config(run.config) == ffopt.load_config(PAPER, {"tasks": 2})
+
+
+@pytest.mark.parametrize(
+    ("config", "overrides", "message"),
+    [
+        ({"name": "x"}, None, "<mapping>: seed: Field required"),
+        (PAPER, {"estimator.forgetting": 1.5}, "--set estimator.forgetting"),
+        (ROOT / "nowhere.yaml", None, "nowhere.yaml: file not found"),
+        ([1, 2], None, "config: expected a file path, a mapping or a Config"),
+        ({"name": object()}, None, "<mapping>: not plain data"),
+    ],
+)
+def test_bad_configs_raise_input_error_naming_the_key(config, overrides, message):
+    with pytest.raises(InputError) as info:
+        ffopt.load_config(config, overrides)
+    assert message in "\n".join(info.value.lines)
+
+
+# ------------------------------------------------------------------ round trips
+RUN_KINDS = {
+    "online RLS": ("paper.yaml", SMALL),
+    "batch LS": ("paper_batch_noisy.yaml", {"tasks": 2}),
+    "no estimation": ("paper.yaml", {"tasks": 2, "estimator": {"mode": "none"}}),
+    "online IV": ("paper_online_iv.yaml", {"tasks": 2}),
+    "flexible (no theta0)": ("flexible.yaml", {"tasks": 2}),
+    "plant change": ("paper_mass_change.yaml", {"tasks": 6}),
+    "diverged": ("paper.yaml", {"tasks": 1, "feedforward.theta_init": [1.0e308],
+                                "estimator.mode": "none"}),
+}
+
+
+@pytest.mark.parametrize("kind", list(RUN_KINDS))
+def test_read_round_trips_every_run_kind(tmp_path, kind):
+    name, overrides = RUN_KINDS[kind]
+    path = tmp_path / "run.h5"
+    run = ffopt.simulate(CONFIGS / name, overrides, out=path)
+    again = ffopt.read(path)
+    assert isinstance(again, Run) and again == run and again.path == path
+    assert again.loop is None and run.loop is not None  # the loop lives in memory only
+    if kind == "diverged":
+        assert run.status == "diverged" and run.failed_at is not None
+    # save() of a run read back writes the same datasets
+    copy = again.save(tmp_path / "copy.h5")
+    assert ffopt.read(copy.path) == dataclasses.replace(run, path=copy.path)
+    with pytest.raises(InputError, match="already exists"):
+        run.save(path)
+
+
+def test_runs_carry_what_their_kind_records():
+    online = ffopt.simulate(CONFIGS / "paper_online_iv.yaml", {"tasks": 2})
+    assert online.signals.instrument is not None and online.signals.covariance_diagonal is not None
+    batch = ffopt.simulate(CONFIGS / "paper_batch_noisy.yaml", {"tasks": 2})
+    assert batch.signals.covariance_diagonal is None and batch.signals.phi is not None
+    flexible = ffopt.simulate(CONFIGS / "flexible.yaml", {"tasks": 2})
+    assert flexible.model.theta_true is None and flexible.reference_name == "noise-free"
+    np.testing.assert_array_equal(flexible.reference, flexible.tasks.theta_noise_free)
+    change = ffopt.simulate(CONFIGS / "paper_mass_change.yaml", {"tasks": 6})
+    assert change.model.changes is not None and change.tasks.theta_true is not None
+    np.testing.assert_array_equal(change.reference, change.tasks.theta_true)
+
+
+def _small_noise_sweep(tmp_path, **kwargs):
+    return ffopt.sweep_noise(PAPER, [1e-14, 1e-13], 3, {"tasks": 2}, jobs=1,
+                             out=tmp_path / "noise.h5", **kwargs)  # fmt: skip
+
+
+def test_read_round_trips_noise_and_param_sweeps(tmp_path):
+    noise = _small_noise_sweep(tmp_path)
+    assert isinstance(noise, Sweep) and ffopt.read(noise.path) == noise
+    numbers = ffopt.sweep_param(PAPER, "estimator.forgetting", [0.99, 1.0], 3, {"tasks": 2},
+                                jobs=1, out=tmp_path / "numbers.h5")  # fmt: skip
+    assert ffopt.read(numbers.path) == numbers and numbers.values.tolist() == [0.99, 1.0]
+    words = ffopt.sweep_param(PAPER, "estimator.update", "always,moving", 3,
+                              {"tasks": 2, "noise.variance": 1e-13, "estimator.forgetting": 0.99},
+                              jobs=1, out=tmp_path / "words.h5")  # fmt: skip
+    assert ffopt.read(words.path) == words and words.values.tolist() == ["always", "moving"]
+    # without out, the same sweep is computed in a temporary folder: equal but for the path
+    unsaved = ffopt.sweep_noise(PAPER, "1e-14,1e-13", 3, {"tasks": 2}, jobs=1)
+    assert unsaved.path is None and unsaved == dataclasses.replace(noise, path=None)
+
+
+def test_the_api_sweep_equals_the_cli_sweep_bit_for_bit(tmp_path):
+    api = _small_noise_sweep(tmp_path)
+    cli = tmp_path / "cli.h5"
+    res = invoke("sweep", "noise", PAPER, "--levels", "1e-14,1e-13", "--realizations", "3",
+                 "--jobs", "1", "--set", "tasks=2", "-q", "-o", cli)  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert ffopt.read(cli) == dataclasses.replace(api, path=cli)
+
+
+def test_read_refuses_what_is_not_a_result(tmp_path):
+    text = tmp_path / "x.h5"
+    text.write_text("not hdf5")
+    with pytest.raises(InputError, match="not a readable HDF5 file"):
+        ffopt.read(text)
+    with pytest.raises(InputError, match="file not found"):
+        ffopt.read(tmp_path / "none.h5")
+
+
+def test_sweep_notes_are_warnings_and_stored(tmp_path):
+    # two identical basis functions: the theory's matrix is singular at every level
+    with pytest.warns(ffopt.api.SweepNote, match="no prediction"):
+        sweep = ffopt.sweep_noise(CONFIGS / "paper_bias_sweep.yaml", [1e-14], 2,
+                                  {"tasks": 2, "feedforward.basis": "[acceleration, acceleration]",
+                                   "feedforward.theta_init": "[0, 0]"}, jobs=1,
+                                  out=tmp_path / "s.h5")  # fmt: skip
+    assert any("no prediction" in n for n in sweep.notes)
+    assert ffopt.read(sweep.path).notes == sweep.notes
+
+
+# ------------------------------------------------------------------ labelled arrays
+def _h5(path, name):
+    with h5py.File(path, "r") as f:
+        return f[name][()]
+
+
+def test_run_to_xarray_equals_the_hdf5_datasets(tmp_path):
+    path = tmp_path / "run.h5"
+    run = ffopt.simulate(CONFIGS / "paper_online_iv.yaml", {"tasks": 3}, out=path)
+    ds = run.to_xarray()
+    assert ds.sizes == {"time": run.signals.t.size, "parameter": 1, "task": 3}
+    np.testing.assert_array_equal(ds["time"].values, _h5(path, "signals/t"))
+    assert ds["time"].attrs["units"] == "s" and ds["y0"].attrs["units"] == "m"
+    assert ds["u"].attrs["units"] == "N" and ds["theta"].attrs["units"] == "acceleration: kg"
+    np.testing.assert_array_equal(ds["sample"].values, np.arange(run.signals.t.size))
+    assert list(ds["parameter"].values) == ["acceleration"]
+    np.testing.assert_array_equal(ds["task"].values, [1, 2, 3])
+    for var, dataset in [("r", "r"), ("r_shaped", "r_shaped"), ("u", "u"), ("u_ff", "u_ff"),
+                         ("u_fb", "u_fb"), ("y0", "y0"), ("y_m", "y_m"), ("v", "v"),
+                         ("error", "error"), ("theta", "theta"), ("task_index", "task"),
+                         ("phi", "phi"), ("ubar", "ubar"), ("instrument", "instrument"),
+                         ("covariance_diagonal", "covariance_diagonal")]:  # fmt: skip
+        np.testing.assert_array_equal(ds[var].values, _h5(path, f"signals/{dataset}"), var)
+    for var, dataset in [("task_theta", "theta"), ("task_rms_error", "rms_error"),
+                         ("task_max_error", "max_error"), ("task_flags", "flags"),
+                         ("task_start", "start")]:  # fmt: skip
+        np.testing.assert_array_equal(ds[var].values, _h5(path, f"tasks/{dataset}"), var)
+    theta0 = _h5(path, "model/theta_true")
+    np.testing.assert_array_equal(ds["task_reference"].values, np.broadcast_to(theta0, (3, 1)))
+    np.testing.assert_array_equal(ds["task_relative_bias"].values,
+                                  _h5(path, "tasks/theta") / theta0 - 1)  # fmt: skip
+
+
+def test_run_to_dataframe_is_the_task_table(tmp_path):
+    path = tmp_path / "run.h5"
+    run = ffopt.simulate(PAPER, SMALL, out=path)
+    df = run.to_dataframe()
+    assert list(df.index) == [1, 2] and df.index.name == "task"
+    np.testing.assert_array_equal(df["theta[acceleration]"], _h5(path, "tasks/theta")[:, 0])
+    np.testing.assert_array_equal(df["rms_error"], _h5(path, "tasks/rms_error"))
+    theta0 = _h5(path, "model/theta_true")
+    np.testing.assert_array_equal(df["theta0[acceleration]"], np.repeat(theta0, 2))
+    np.testing.assert_allclose(theta0, [2.0], rtol=1e-12)  # m0 of paper.yaml (Corollary 1)
+
+
+def test_sweep_to_xarray_equals_the_hdf5_datasets(tmp_path):
+    sweep = ffopt.sweep_param(PAPER, "estimator.forgetting", [0.98, 0.99, 1.0], 4, SMALL,
+                              jobs=1, out=tmp_path / "s.h5")  # fmt: skip
+    path = sweep.path
+    ds = sweep.to_xarray()
+    assert ds.sizes == {"level": 3, "realization": 4, "task": 2, "parameter": 1, "bound": 2}
+    np.testing.assert_array_equal(ds["level"].values, _h5(path, "sweep/values"))
+    assert ds["level"].attrs["long_name"] == "estimator.forgetting"
+    np.testing.assert_array_equal(ds["noise_variance"].values, _h5(path, "sweep/noise_variance"))
+    np.testing.assert_array_equal(ds["realization"].values, np.arange(4))
+    pairs = {"theta": "theta", "rms_error": "rms_error", "failed_at": "failed_at",
+             "mean": "theta_mean", "std": "theta_std",
+             "standard_error": "theta_standard_error", "mean_interval": "theta_mean_interval",
+             "interval": "theta_interval", "theory": "theory", "theory_std": "theory_std",
+             "reference": "reference", "relative_bias": "relative_bias",
+             "theory_relative_bias": "theory_relative_bias", "rms_error_mean": "rms_error_mean",
+             "count": "count"}  # fmt: skip
+    for var, dataset in pairs.items():
+        np.testing.assert_array_equal(ds[var].values, _h5(path, f"sweep/{dataset}"), var)
+    # selecting by label gives the realizations of that value
+    np.testing.assert_array_equal(ds["theta"].sel(level=0.99).values,
+                                  _h5(path, "sweep/theta")[1])  # fmt: skip
+
+
+def test_sweep_to_dataframe_is_the_level_table(tmp_path):
+    sweep = _small_noise_sweep(tmp_path)
+    df = sweep.to_dataframe()
+    assert df.index.names == ["noise.variance", "task", "parameter"] and len(df) == 2 * 2 * 1
+    row = df.loc[(1e-13, 2, "acceleration")]
+    assert row["mean"] == sweep.mean[1, 1, 0] and row["count"] == sweep.count[1]
+    assert row["mean_lower"] == _h5(sweep.path, "sweep/theta_mean_interval")[1, 1, 0, 0]
+    assert row["rms_error_mean"] == _h5(sweep.path, "sweep/rms_error_mean")[1, 1]
+
+
+# ------------------------------------------------------------------ report and example
+def test_report_takes_unsaved_results_and_paths(tmp_path):
+    run = ffopt.simulate(PAPER, SMALL)
+    saved = ffopt.simulate(PAPER, {"tasks": 2}, out=tmp_path / "saved.h5")
+    result = ffopt.report([run, saved.path], tmp_path / "rep")
+    assert result.html.exists() and {"parameter", "error", "control"} <= set(result.figures)
+    assert [f.subject for f in result.findings] == ["paper", "paper"]
+    with pytest.raises(InputError, match="already exists"):
+        ffopt.report(run, tmp_path / "rep")
+
+
+def test_the_example_runs_and_draws_its_figure(tmp_path):
+    script = ROOT / "examples" / "paper_study.py"
+    source = script.read_text()
+    assert "from ffopt." not in source and "import ffopt." not in source  # the public API only
+    res = subprocess.run([sys.executable, str(script), "--out", str(tmp_path), "--realizations",
+                          "4"], cwd=ROOT, capture_output=True, text=True)  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    from matplotlib.image import imread
+
+    image = imread(tmp_path / "paper_study.png")
+    assert image.shape[0] > 100 and image.shape[1] > 100 and image.std() > 0
+    assert (tmp_path / "report" / "report.html").exists()
+    assert "relative_bias" in res.stdout  # the pandas tables it prints
