@@ -21,8 +21,8 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)
-	$(BIN)/ruff check ffopt tests benchmarks
-	$(BIN)/ruff format --check ffopt tests benchmarks
+	$(BIN)/ruff check ffopt tests benchmarks examples
+	$(BIN)/ruff format --check ffopt tests benchmarks examples
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_run.py

@@ -19,9 +19,9 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
-import ffopt  # noqa: E402
+import ffopt
 
 LEVELS = [1e-15, 1e-14, 1e-13, 1e-12]  # noise variances [m^2]
 

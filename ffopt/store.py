@@ -130,8 +130,11 @@ def model_group(loop) -> dict:
         "shaper": ff.shaper,
         "basis": ff.basis,
     }
-    attrs: dict = {"basis_names": list(ff.basis_names),
-                   "sample_time": loop.experiment.sample_time, "open_loop": loop.open_loop}
+    attrs: dict = {
+        "basis_names": list(ff.basis_names),
+        "sample_time": loop.experiment.sample_time,
+        "open_loop": loop.open_loop,
+    }
     if ff.theta_true is not None:
         group["theta_true"] = ff.theta_true.theta
     if ff.theta_projection is not None:  # never called theta0 when the basis does not span A
@@ -162,8 +165,7 @@ def _changes_group(loop) -> dict:
         "task": np.array([c.task for c in changes], dtype=np.int64),
         "plant_num": padded_rows([c.plant.num for c in changes]),
         "plant_den": padded_rows([c.plant.den for c in changes]),
-        "theta_true": np.stack([nan if c.theta_true is None else c.theta_true
-                                for c in changes]),  # fmt: skip
+        "theta_true": np.stack([nan if c.theta_true is None else c.theta_true for c in changes]),
     }
     if not loop.open_loop:
         for name in MARGINS:

@@ -15,7 +15,6 @@ import sys
 import h5py
 import numpy as np
 import pytest
-from conftest import PAPER, ROOT
 from typer.testing import CliRunner
 
 import ffopt
@@ -23,6 +22,7 @@ import ffopt.api
 from ffopt.api.results import Run, Sweep
 from ffopt.cli import app
 from ffopt.errors import InputError
+from tests.conftest import PAPER, ROOT
 
 runner = CliRunner()
 SMALL = {"tasks": 2, "noise.variance": 1e-13}
@@ -109,8 +109,10 @@ RUN_KINDS = {
     "online IV": ("paper_online_iv.yaml", {"tasks": 2}),
     "flexible (no theta0)": ("flexible.yaml", {"tasks": 2}),
     "plant change": ("paper_mass_change.yaml", {"tasks": 6}),
-    "diverged": ("paper.yaml", {"tasks": 1, "feedforward.theta_init": [1.0e308],
-                                "estimator.mode": "none"}),
+    "diverged": (
+        "paper.yaml",
+        {"tasks": 1, "feedforward.theta_init": [1.0e308], "estimator.mode": "none"},
+    ),
 }
 
 

@@ -37,10 +37,10 @@ __all__ = ["Model", "Run", "Signals", "Sweep", "Tasks", "load_config", "read", "
            "simulate", "sweep_noise", "sweep_param"]  # fmt: skip
 
 
-
 class SweepNote(UserWarning):
     """Something a sweep's user should know (no prediction at some point, a damaged shard
     recomputed); also stored in the file (``Sweep.notes``)."""
+
 
 Overrides = Mapping[str, Any] | Sequence[str] | None
 

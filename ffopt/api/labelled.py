@@ -53,8 +53,11 @@ def run_dataset(run: Run):
     data["task_max_error"] = (task, tasks.max_error, {"units": "m"})
     data["task_flags"] = (task, tasks.flags, {})
     if run.reference is not None:
-        data["task_reference"] = (per_task, np.asarray(run.reference),
-                                  {"units": theta_units, "long_name": run.reference_name})
+        data["task_reference"] = (
+            per_task,
+            np.asarray(run.reference),
+            {"units": theta_units, "long_name": run.reference_name},
+        )
         data["task_relative_bias"] = (per_task, run.relative_bias, {"units": "1"})
     coords = {
         "time": ("time", sig.t, {"units": "s"}),

@@ -203,6 +203,8 @@ class Run(_Record):
 
         attrs, tasks = groups["attrs"], groups["tasks"]
         failed = int(attrs["failed_at"])
+        per_task = {n: np.asarray(tasks[n]) for n in ("start", "theta", "rms_error",
+                                                      "max_error", "flags")}  # fmt: skip
         return cls(
             name=str(attrs["name"]),
             estimator=str(attrs["estimator"]),
@@ -211,10 +213,11 @@ class Run(_Record):
             config=parse_resolved(str(attrs["config"])),
             config_yaml=str(attrs["config"]),
             signals=_signals(groups["signals"]),
-            tasks=Tasks(**{n: np.asarray(tasks[n]) for n in ("start", "theta", "rms_error",
-                                                              "max_error", "flags")},
-                        theta_noise_free=_optional(tasks, "theta_noise_free"),
-                        theta_true=_optional(tasks, "theta_true")),  # fmt: skip
+            tasks=Tasks(
+                **per_task,
+                theta_noise_free=_optional(tasks, "theta_noise_free"),
+                theta_true=_optional(tasks, "theta_true"),
+            ),
             model=Model.from_group(groups["model"]),
             path=None if path is None else Path(path),
             ffopt_version=str(attrs.get("ffopt_version", "")),

@@ -263,8 +263,7 @@ def _sweep_data(sweep) -> SweepData:
         theory_std=sweep.theory_std,
         std=sweep.std,
         reference=sweep.reference,
-        reference_label="θ0 (true)" if sweep.reference_name == "theta0"
-        else "noise-free estimate",
+        reference_label="θ0 (true)" if sweep.reference_name == "theta0" else "noise-free estimate",
         rms_error_mean=sweep.rms_error_mean,
         count=sweep.count,
         basis_names=list(sweep.basis_names),

@@ -106,9 +106,10 @@ def sweep_findings(sweep: SweepData, task: int = -1) -> Finding:
             continue
         lo = finite[np.argmin(column[finite])]
         hi = finite[np.argmax(column[finite])]
-        text = lambda i: bias_text(sweep.mean[i, task, p], sweep.reference[i, task, p])  # noqa: E731
-        sentences.append(f"Relative bias of {who} {after} (MC mean): from {text(lo)} "
-                         f"({labels[lo]}) to {text(hi)} ({labels[hi]}).")  # fmt: skip
+        low = bias_text(sweep.mean[lo, task, p], sweep.reference[lo, task, p])
+        high = bias_text(sweep.mean[hi, task, p], sweep.reference[hi, task, p])
+        sentences.append(f"Relative bias of {who} {after} (MC mean): from {low} "
+                         f"({labels[lo]}) to {high} ({labels[hi]}).")  # fmt: skip
     sentences.append(_theory_sentence(sweep, task, after, labels))
     diverged = int(np.sum(sweep.count < n_real)) if sweep.count.size else 0
     if diverged:
@@ -135,8 +136,10 @@ def _theory_sentence(sweep: SweepData, task: int, after: str, labels: list[str])
         half = (sweep.mean_interval[i, task, p, 1] - sweep.mean_interval[i, task, p, 0]) / 2
         parts.append(f"{labels[i]} ({_parameter(sweep.basis_names, p)}: theory "
                      f"{theory[i, p]:.7g}, MC {mean:.7g} ± {half:.1e})")  # fmt: skip
-    return (f"The theory lies outside the 99.7 % interval of the Monte Carlo mean {after} at "
-            f"{len(parts)} of {compared} points: " + "; ".join(parts) + ".")
+    return (
+        f"The theory lies outside the 99.7 % interval of the Monte Carlo mean {after} at "
+        f"{len(parts)} of {compared} points: " + "; ".join(parts) + "."
+    )
 
 
 def findings(runs: list[RunData], sweeps: list[SweepData]) -> list[Finding]:

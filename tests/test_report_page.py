@@ -1,0 +1,214 @@
+"""The report page: findings first with the numbers the tables hold, figures that render, the
+inputs collapsed; checked in headless Chromium where the machine has it (``.ci/run`` installs
+Debian's), and always with an HTML parser.
+
+References: the report's own tables (the numbers the findings must repeat) and the run's
+signals (the convergence time, recomputed here from theta and theta0 directly).
+"""
+
+from __future__ import annotations
+
+import base64
+import dataclasses
+import re
+import shutil
+import struct
+from html.parser import HTMLParser
+
+import numpy as np
+import pytest
+
+import ffopt
+from ffopt.reporting.data import from_result
+from ffopt.reporting.findings import CONVERGENCE_TOLERANCE, sweep_findings
+from tests.conftest import PAPER, ROOT
+
+CONFIGS = ROOT / "configs"
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("page")
+    clean = ffopt.simulate(PAPER, {"tasks": 3, "name": "online-noise-free"}, out=d / "c.h5")
+    noisy = ffopt.simulate(PAPER, {"tasks": 3, "name": "online-noisy", "noise.variance": 1e-13},
+                           out=d / "n.h5")  # fmt: skip
+    batch = ffopt.sweep_noise(CONFIGS / "paper_bias_sweep.yaml", [1e-14, 1e-13, 1e-12], 8,
+                              {"tasks": 2}, jobs=1, out=d / "s.h5")  # fmt: skip
+    param = ffopt.sweep_param(PAPER, "estimator.forgetting", [0.99, 1.0], 4,
+                              {"tasks": 2, "noise.variance": 1e-13}, jobs=1,
+                              out=d / "p.h5")  # fmt: skip
+    return {"clean": clean, "noisy": noisy, "batch": batch, "param": param, "dir": d}
+
+
+@pytest.fixture(scope="module")
+def report(inputs):
+    items = [inputs[k] for k in ("clean", "noisy", "batch", "param")]
+    return ffopt.report(items, inputs["dir"] / "report")
+
+
+def _convergence_time(run) -> float:
+    """Independent of Run.convergence_time: the first sample after the last one outside."""
+    theta, truth = run.signals.theta[:, 0], run.model.theta_true[0]
+    outside = np.flatnonzero(np.abs(theta - truth) > CONVERGENCE_TOLERANCE * abs(truth))
+    if outside.size and outside[-1] == theta.size - 1:
+        return np.nan
+    return 0.0 if outside.size == 0 else float(run.signals.t[outside[-1] + 1])
+
+
+def test_run_findings_state_the_numbers_of_the_task_tables(inputs, report):
+    tables = {t.title.split(":")[0]: t for t in report.tables}
+    for key in ("clean", "noisy"):
+        run = inputs[key]
+        finding = next(f for f in report.findings if f.subject == run.name)
+        text = " ".join(finding.sentences)
+        rows = tables[run.name].rows
+        task, theta, theta0, bias, rms, _ = rows[-1]
+        assert f"after task {task}:" in text
+        assert f"acceleration {theta} against θ0 {theta0} (relative bias {bias})" in text
+        assert f"last task: {rms} m (task 1: {rows[0][4]} m)" in text
+        expected = _convergence_time(run)
+        if np.isnan(expected):
+            assert "not within 1% of the final θ0 at the end of the run" in text
+        else:
+            assert f"from t = {expected:.4g} s on" in text
+    # the noise-free run converges within its first task, the noisy one never does (biased)
+    assert not np.isnan(_convergence_time(inputs["clean"]))
+    assert np.isnan(_convergence_time(inputs["noisy"]))
+
+
+def _number(cell: str) -> float:
+    return float(cell.split()[0])
+
+
+def test_sweep_findings_state_the_bias_range_of_the_sweep_table(inputs, report):
+    for key, prefix in (("batch", "noise variance "), ("param", "estimator.forgetting = ")):
+        sweep = inputs[key]
+        finding = next(f for f in report.findings if f.subject == sweep.name and
+                       f.kind == "sweep" and prefix.strip() in " ".join(f.sentences))  # fmt: skip
+        text = " ".join(finding.sentences)
+        table = next(t for t in report.tables if t.title.startswith(f"{sweep.name}:") and
+                     t.columns[0] in ("noise variance [m²]", sweep.parameter))  # fmt: skip
+        bias_cells = [(row[0], row[4]) for row in table.rows]  # (point, MC bias)
+        low = min(bias_cells, key=lambda c: _number(c[1]))
+        high = max(bias_cells, key=lambda c: _number(c[1]))
+        assert f"from {low[1]} ({prefix}{low[0]}) to {high[1]} ({prefix}{high[0]})" in text
+        assert f"{sweep.values.size} " in finding.sentences[0]
+        assert f"× {sweep.realizations} realizations" in finding.sentences[0]
+
+
+def test_the_theory_is_reported_where_it_applies_and_where_it_disagrees(inputs, report):
+    batch, param = inputs["batch"], inputs["param"]
+    text = " ".join(next(f for f in report.findings if f.subject == batch.name).sentences)
+    lo, hi = batch.mean_interval[:, -1, 0, 0], batch.mean_interval[:, -1, 0, 1]
+    theory = batch.theory[:, -1, 0]
+    assert np.all((lo <= theory) & (theory <= hi))  # the data: theory inside at every level
+    assert "within the 99.7 % interval of the Monte Carlo mean after task 2 at every point" in text
+    online = " ".join(next(f for f in report.findings if f.subject == param.name).sentences)
+    assert "No bias theory applies" in online  # online RLS: no theory
+    # a theory moved out of the interval at the second level is named with its numbers
+    moved = batch.theory.copy()
+    moved[1, -1, 0] = batch.mean_interval[1, -1, 0, 1] + 1e-3
+    wrong = from_result(dataclasses.replace(batch, theory=moved))
+    sentence = sweep_findings(wrong).sentences[-1]
+    assert "outside the 99.7 % interval" in sentence and "at 1 of 3 points" in sentence
+    assert f"noise variance 1e-13 (acceleration: theory {moved[1, -1, 0]:.7g}" in sentence
+
+
+class _Page(HTMLParser):
+    """Collects headings in order, images, details elements, and checks tags balance."""
+
+    VOID = {"img", "meta", "br", "hr", "link", "input", "path", "use", "rect", "stop"}
+
+    def __init__(self):
+        super().__init__()
+        self.stack, self.h2, self.images, self.details, self.errors = [], [], [], [], []
+
+    def handle_starttag(self, tag, attrs):
+        attrs = dict(attrs)
+        if tag == "h2":
+            self.h2.append(attrs.get("id"))
+        if tag == "img":
+            self.images.append(attrs.get("src", ""))
+        if tag == "details":
+            self.details.append(attrs)
+        if tag not in self.VOID:
+            self.stack.append(tag)
+
+    def handle_startendtag(self, tag, attrs):
+        if tag == "img":
+            self.images.append(dict(attrs).get("src", ""))
+
+    def handle_endtag(self, tag):
+        if tag in self.VOID:
+            return
+        if not self.stack or self.stack[-1] != tag:
+            self.errors.append(f"</{tag}> closes <{self.stack[-1] if self.stack else None}>")
+            return
+        self.stack.pop()
+
+
+def _png_size(src: str) -> tuple[int, int]:
+    head, _, data = src.partition(",")
+    assert head == "data:image/png;base64"
+    raw = base64.b64decode(data)
+    assert raw[:8] == b"\x89PNG\r\n\x1a\n" and raw[12:16] == b"IHDR"
+    return struct.unpack(">II", raw[16:24])
+
+
+def test_the_page_is_well_formed_findings_first_inputs_collapsed(report):
+    page = _Page()
+    page.feed(report.html.read_text())
+    assert page.errors == [] and page.stack == []
+    assert page.h2 == ["findings", "figures", "tables"]  # the inputs are a <details> below
+    text = report.html.read_text()
+    assert text.index("id='findings'") < text.index("id='figures'") < text.index("id='inputs'")
+    inputs = next(d for d in page.details if d.get("id") == "inputs")
+    assert "open" not in inputs  # collapsed
+    assert len(page.images) == len(report.figures)
+    for src in page.images:
+        width, height = _png_size(src)
+        assert width > 100 and height > 100
+
+
+def _chromium() -> str | None:
+    return next((p for p in map(shutil.which, ("chromium", "chromium-browser",
+                                                "google-chrome")) if p), None)  # fmt: skip
+
+
+@pytest.mark.parametrize("fmt", ["png", "svg"])
+def test_the_page_renders_in_headless_chromium(inputs, report, fmt, tmp_path):
+    executable = _chromium()
+    if executable is None:
+        pytest.skip("no Chromium on this machine (.ci/run installs Debian's chromium); the page "
+                    "is validated with an HTML parser only")  # fmt: skip
+    sync_api = pytest.importorskip("playwright.sync_api")
+    if fmt == "png":
+        html = report.html
+    else:
+        html = ffopt.report([inputs["clean"], inputs["batch"]], tmp_path / "svg", fmt="svg").html
+    args = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+            "--disable-component-update", "--disable-sync", "--no-first-run"]  # fmt: skip
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=executable, args=args)
+        try:
+            page = browser.new_page()
+            problems = []
+            page.on("console", lambda m: problems.append(m.text) if m.type == "error" else None)
+            page.on("pageerror", lambda e: problems.append(str(e)))
+            page.goto(html.as_uri(), wait_until="load")
+            images = page.evaluate("Array.from(document.images).map(i => [i.complete, "
+                                   "i.naturalWidth, i.naturalHeight])")  # fmt: skip
+            svgs = page.evaluate("Array.from(document.querySelectorAll('figure > svg'))"
+                                 ".map(s => s.getBoundingClientRect().width)")  # fmt: skip
+            first_h2 = page.evaluate("document.querySelector('h2').id")
+            collapsed = page.evaluate("!document.querySelector('details.inputs').open")
+            findings = page.inner_text("h2#findings + section")
+        finally:
+            browser.close()
+    assert problems == []
+    assert first_h2 == "findings" and collapsed
+    if fmt == "png":
+        assert images and all(done and w > 0 and h > 0 for done, w, h in images)
+    else:
+        assert svgs and all(w > 0 for w in svgs)
+    assert re.search(r"Final estimate after task \d+", findings)
