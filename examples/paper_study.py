@@ -44,10 +44,11 @@ def main(out: Path, realizations: int) -> Path:
 
     fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4), layout="constrained")
     truth = float(clean.model.theta_true[0])
+    left.axhline(truth, color="k", ls=":", lw=1, label="θ0 = m0")
     for run, label in ((clean, "noise-free"), (noisy, "σ_v² = 1e-13 m²")):
         left.plot(run.signals.t, run.signals.theta[:, 0], label=label)
-    left.axhline(truth, color="k", ls="--", lw=1, label="θ0 = m0")
-    left.set(xlabel="time [s]", ylabel="θ (acceleration) [kg]", title="online RLS (Fig. 4)")
+    left.set(xlabel="time [s]", ylabel="θ (acceleration) [kg]", ylim=(1.6, 2.1),
+             title="online RLS from θ = 0 (Fig. 4)")  # fmt: skip
     left.legend()
     last = -1
     for sweep, label in ((ls, "least squares"), (iv, "instrumental variables")):
