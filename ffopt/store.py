@@ -247,6 +247,11 @@ def file_kind(path: Path) -> str:
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: file not found")
+    mode = os.stat(path).st_mode
+    if stat.S_ISDIR(mode):
+        raise InputError(f"{path}: is a folder, not a result file")
+    if not stat.S_ISREG(mode):  # a FIFO would block the reader forever, a device is no file
+        raise InputError(f"{path}: is not a regular file (a device, FIFO or socket)")
     try:
         with h5py.File(path, "r") as f:
             kind = f.attrs.get("kind")

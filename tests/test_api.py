@@ -298,3 +298,17 @@ def test_the_example_runs_and_draws_its_figure(tmp_path):
     assert image.shape[0] > 100 and image.shape[1] > 100 and image.std() > 0
     assert (tmp_path / "report" / "report.html").exists()
     assert "relative_bias" in res.stdout  # the pandas tables it prints
+
+
+def test_sweep_files_from_before_the_stored_reference_and_theory_std_still_read(tmp_path):
+    sweep = _small_noise_sweep(tmp_path)
+    old = tmp_path / "old.h5"
+    import shutil
+
+    shutil.copy(sweep.path, old)
+    with h5py.File(old, "a") as f:  # what files of the first releases lacked
+        del f["sweep/reference"], f["sweep/theory_std"]
+    again = ffopt.read(old)
+    np.testing.assert_array_equal(again.reference, sweep.reference)  # theta0, broadcast
+    assert np.all(np.isnan(again.theory_std))
+    np.testing.assert_array_equal(again.mean, sweep.mean)

@@ -26,6 +26,21 @@ def run_cli(*args):
     return res
 
 
+def test_reading_a_fifo_device_or_folder_as_a_result_is_refused_at_once(tmp_path):
+    # a FIFO would block h5py (and a notebook calling ffopt.read) forever
+    import ffopt
+    from ffopt.errors import InputError
+
+    fifo = tmp_path / "pipe.h5"
+    os.mkfifo(fifo)
+    for path, message in ((fifo, "is not a regular file"), ("/dev/null", "is not a regular file"),
+                          (tmp_path, "is a folder")):  # fmt: skip
+        with pytest.raises(InputError, match=message):
+            ffopt.read(path)
+        res = run_cli("report", path, "--out", tmp_path / "rep")
+        assert res.exit_code == 2 and message in res.output
+
+
 # ---------------------------------------------------------------- never destroy a target
 def test_a_fifo_or_device_at_the_target_is_refused_even_with_force(tmp_path):
     fifo = tmp_path / "pipe"

@@ -117,7 +117,7 @@ def test_the_theory_is_reported_where_it_applies_and_where_it_disagrees(inputs, 
 class _Page(HTMLParser):
     """Collects headings in order, images, details elements, and checks tags balance."""
 
-    VOID = {"img", "meta", "br", "hr", "link", "input", "path", "use", "rect", "stop"}
+    VOID = frozenset({"img", "meta", "br", "hr", "link", "input", "path", "use", "rect", "stop"})
 
     def __init__(self):
         super().__init__()

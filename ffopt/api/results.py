@@ -327,6 +327,17 @@ SWEEP_ARRAYS = ("noise_variance", "theta", "rms_error", "failed_at", "theory", "
                 "count")  # fmt: skip
 
 
+def _sweep_reference(s: dict) -> np.ndarray:
+    """(L, n_tasks, n_a) what the sweep measured biases against (``/sweep/reference``); in
+    files written before it was stored, theta0 where stored, else the noise-free estimates."""
+    if "reference" in s:
+        return np.asarray(s["reference"])
+    shape = np.shape(s["theta_mean"])
+    if "theta_true" in s and np.all(np.isfinite(s["theta_true"])):
+        return np.broadcast_to(s["theta_true"], shape).copy()
+    return np.broadcast_to(s.get("theta_noise_free", np.nan), shape).copy()
+
+
 @dataclass(frozen=True, eq=False)
 class Sweep(_Record):
     """A Monte Carlo sweep: what ``ffopt sweep noise`` / ``sweep param`` write, in memory.
@@ -411,8 +422,8 @@ class Sweep(_Record):
             mean_interval=np.asarray(s["theta_mean_interval"]),
             interval=np.asarray(s["theta_interval"]),
             theory=np.asarray(s["theory"]),
-            theory_std=np.asarray(s["theory_std"]),
-            reference=np.asarray(s["reference"]),
+            theory_std=np.asarray(s.get("theory_std", np.full(np.shape(s["theory"]), np.nan))),
+            reference=_sweep_reference(s),
             reference_name=str(attrs.get("bias_reference", "theta0")),
             relative_bias=np.asarray(s["relative_bias"]),
             theory_relative_bias=np.asarray(s["theory_relative_bias"]),
