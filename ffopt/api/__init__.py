@@ -7,6 +7,9 @@ The CLI is a thin layer over exactly these functions (``ffopt run`` is :func:`si
 >>> import ffopt
 >>> cfg = ffopt.load_config("configs/paper.yaml", overrides={"tasks": 3})
 >>> run = ffopt.simulate(cfg)
+>>> run
+Run(name='paper', estimator='online recursive least squares (Procedure 2)', status='ok',
+    tasks=3, samples=2940, parameters=('acceleration',), path=None)
 >>> run.tasks.count, run.model.basis_names
 (3, ('acceleration',))
 >>> round(float(run.tasks.theta[-1, 0]), 6)   # the paper's m0 = 2 kg, noise-free

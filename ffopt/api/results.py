@@ -225,6 +225,11 @@ class Run(_Record):
             loop=loop,
         )
 
+    def __repr__(self) -> str:  # a notebook shows this, not every array
+        return (f"Run(name={self.name!r}, estimator={self.estimator!r}, status={self.status!r}, "
+                f"tasks={self.tasks.count}, samples={self.signals.t.size}, "
+                f"parameters={self.model.basis_names}, path={self.path})")  # fmt: skip
+
     # ------------------------------------------------------------ derived results
     @property
     def noise_variance(self) -> float:
@@ -437,6 +442,13 @@ class Sweep(_Record):
             ffopt_version=str(attrs.get("ffopt_version", "")),
             groups=groups,
         )
+
+    def __repr__(self) -> str:  # a notebook shows this, not every array
+        n_points, n_real, n_tasks, _ = self.theta.shape
+        return (f"Sweep(name={self.name!r}, estimator={self.estimator!r}, "
+                f"parameter={self.parameter!r}, points={n_points}, realizations={n_real}, "
+                f"tasks={n_tasks}, parameters={self.model.basis_names}, "
+                f"path={self.path})")  # fmt: skip
 
     @property
     def noise_sweep(self) -> bool:
