@@ -415,6 +415,10 @@ def report(
     if not files:
         raise InputError("no result files given")
     result = ffopt.report(files, folder, fmt=fmt, force=force)
+    for finding in result.findings:  # what the page opens with
+        console.print(f"[bold]{finding.subject}[/bold] ({finding.kind})")
+        for sentence in finding.sentences:
+            console.print(f"  {sentence}")
     for data in result.tables:
         print_table(data)
     console.print(f"wrote {len(result.files) - 1} figures and {result.html}")

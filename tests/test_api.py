@@ -61,6 +61,8 @@ def test_every_api_function_is_what_the_cli_calls(tmp_path, monkeypatch):
     res = invoke("report", run, noise, param, "--out", tmp_path / "rep")
     assert res.exit_code == 0, res.output
     assert calls.get("report") == 1 and calls.get("read", 0) >= 3
+    assert "Final estimate after task 2" in res.output  # the findings, printed first
+    assert res.output.index("Final estimate") < res.output.index("┏")  # before the tables
 
 
 def test_the_cli_and_the_api_write_the_same_run(tmp_path):
