@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install run test lint bench paper paper-varying clean clean-cache
+.PHONY: install run test lint bench paper paper-varying browser clean clean-cache
 
 install: $(STAMP)
 
@@ -19,6 +19,17 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+# Debian's Chromium, for the test that opens report.html in a real headless browser (driven by
+# Playwright from the dev extra); needs root and apt.  Without it that test is skipped and the
+# page is validated with an HTML parser only.  .ci/run calls this.
+browser:
+	@if command -v chromium >/dev/null 2>&1; then echo "chromium: $$(command -v chromium)"; \
+	elif command -v apt-get >/dev/null 2>&1 && [ "$$(id -u)" = 0 ]; then \
+	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium \
+	        >/dev/null && echo "chromium installed") \
+	    || echo "chromium not installed: the report page is parsed, not rendered"; \
+	else echo "no apt-get as root: the report page is parsed, not rendered"; fi
 
 lint: $(STAMP)
 	$(BIN)/ruff check ffopt tests benchmarks examples
