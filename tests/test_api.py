@@ -87,6 +87,12 @@ def test_load_config_takes_a_path_a_mapping_or_a_config_with_overrides():
     assert ffopt.load_config(run.config) == ffopt.load_config(PAPER, {"tasks": 2})
 
 
+def _cyclic() -> dict:
+    data: dict = {"name": "x"}
+    data["self"] = data  # a mapping containing itself
+    return data
+
+
 @pytest.mark.parametrize(
     ("config", "overrides", "message"),
     [
@@ -95,6 +101,8 @@ def test_load_config_takes_a_path_a_mapping_or_a_config_with_overrides():
         (ROOT / "nowhere.yaml", None, "nowhere.yaml: file not found"),
         ([1, 2], None, "config: expected a file path, a mapping or a Config"),
         ({"name": object()}, None, "<mapping>: not plain data"),
+        (_cyclic(), None, "<mapping>: not plain data"),
+        (PAPER, {"tasks": object()}, "override value"),
     ],
 )
 def test_bad_configs_raise_input_error_naming_the_key(config, overrides, message):

@@ -146,7 +146,7 @@ def config_from_mapping(data: Any, source: str = "<mapping>",
     own or ``Config.model_dump()``); problems are named ``source: dotted.path: message``."""
     if not isinstance(data, dict):
         raise InputError(f"{source}: a config is a mapping, not {type(data).__name__}")
-    try:
+    try:  # a mapping nested too deeply or containing itself ends in RecursionError
         text = yaml.safe_dump(_plain_data(data), sort_keys=False)
     except (yaml.YAMLError, RecursionError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else exc.__class__.__name__
