@@ -34,15 +34,18 @@ def inputs(tmp_path_factory):
                            out=d / "n.h5")  # fmt: skip
     batch = ffopt.sweep_noise(CONFIGS / "paper_bias_sweep.yaml", [1e-14, 1e-13, 1e-12], 8,
                               {"tasks": 2}, jobs=1, out=d / "s.h5")  # fmt: skip
+    iv = ffopt.sweep_noise(CONFIGS / "paper_bias_sweep.yaml", [1e-14, 1e-13, 1e-12], 8,
+                           {"tasks": 2, "estimator.method": "iv", "name": "bias-sweep-iv"},
+                           jobs=1, out=d / "iv.h5")  # fmt: skip
     param = ffopt.sweep_param(PAPER, "estimator.forgetting", [0.99, 1.0], 4,
                               {"tasks": 2, "noise.variance": 1e-13}, jobs=1,
                               out=d / "p.h5")  # fmt: skip
-    return {"clean": clean, "noisy": noisy, "batch": batch, "param": param, "dir": d}
+    return {"clean": clean, "noisy": noisy, "batch": batch, "iv": iv, "param": param, "dir": d}
 
 
 @pytest.fixture(scope="module")
 def report(inputs):
-    items = [inputs[k] for k in ("clean", "noisy", "batch", "param")]
+    items = [inputs[k] for k in ("clean", "noisy", "batch", "iv", "param")]
     return ffopt.report(items, inputs["dir"] / "report")
 
 
@@ -112,6 +115,19 @@ def test_the_theory_is_reported_where_it_applies_and_where_it_disagrees(inputs, 
     sentence = sweep_findings(wrong).sentences[-1]
     assert "outside the 99.7 % interval" in sentence and "at 1 of 3 points" in sentence
     assert f"noise variance 1e-13 (acceleration: theory {moved[1, -1, 0]:.7g}" in sentence
+
+
+def test_the_comparison_of_methods_states_the_cells_of_its_table(inputs, report):
+    finding = next(f for f in report.findings if f.kind == "comparison")
+    assert finding.subject == f"{inputs['batch'].name} vs {inputs['iv'].name}"
+    table = next(t for t in report.tables if t.columns[:2] == ["noise variance [m²]", "method"])
+    text = " ".join(finding.sentences)
+    for label, method, bias, sd, *_ in table.rows:
+        if label in ("1e-14", "1e-12"):  # the smallest and the largest level
+            assert f"{method} relative bias {bias}, sd {sd}" in text
+    # the data behind it: LS is biased far beyond IV at the largest level
+    ls, iv = inputs["batch"], inputs["iv"]
+    assert abs(ls.relative_bias[-1, -1, 0]) > 100 * abs(iv.relative_bias[-1, -1, 0])
 
 
 class _Page(HTMLParser):

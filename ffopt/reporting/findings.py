@@ -24,7 +24,7 @@ class Finding:
     """One input's findings: its name, what it is, and the sentences."""
 
     subject: str
-    kind: str  # "run" or "sweep"
+    kind: str  # "run", "sweep" or "comparison"
     sentences: tuple[str, ...]
 
 
@@ -142,6 +142,28 @@ def _theory_sentence(sweep: SweepData, task: int, after: str, labels: list[str])
     )
 
 
+def comparison_findings(group: list[SweepData]) -> Finding:
+    """Sweeps of one experiment by different methods (e.g. LS and IV): relative bias and
+    standard deviation of each at the smallest and the largest swept value, the cells of the
+    report's comparison table."""
+    from ffopt.reporting.summaries import method_comparison
+
+    table = method_comparison(group)
+    first, last = group[0].labels[0], group[0].labels[-1]
+    sentences = [f"The same experiment estimated by {' and '.join(sw.method for sw in group)} "
+                 f"({table.title.split(': ', 1)[1]})."]  # fmt: skip
+    column = "noise variance" if group[0].noise_sweep else group[0].parameter
+    for label in dict.fromkeys((last, first)):
+        rows = [r for r in table.rows if r[0] == label]
+        parts = [f"{r[1]} relative bias {r[2]}, sd {r[3]}" for r in rows]
+        sentences.append(f"At {column} {label}: " + "; ".join(parts) + ".")
+    return Finding(" vs ".join(sw.name for sw in group), "comparison", tuple(sentences))
+
+
 def findings(runs: list[RunData], sweeps: list[SweepData]) -> list[Finding]:
-    """Every input's findings, runs first, in the order given."""
-    return [run_findings(r) for r in runs] + [sweep_findings(s) for s in sweeps]
+    """Every input's findings, runs first, in the order given, then the comparisons of
+    methods."""
+    from ffopt.reporting.summaries import comparison_groups
+
+    out = [run_findings(r) for r in runs] + [sweep_findings(s) for s in sweeps]
+    return out + [comparison_findings(g) for g in comparison_groups(sweeps)]
