@@ -36,8 +36,8 @@ from typing import Any
 from ffopt.api.results import Model, Run, Signals, Sweep, Tasks
 from ffopt.errors import InputError
 
-__all__ = ["Model", "Run", "Signals", "Sweep", "Tasks", "load_config", "read", "report",
-           "simulate", "sweep_noise", "sweep_param"]  # fmt: skip
+__all__ = ["Model", "Run", "Signals", "Sweep", "SweepNote", "Tasks", "load_config", "read",
+           "report", "simulate", "sweep_noise", "sweep_param"]  # fmt: skip
 
 
 class SweepNote(UserWarning):
