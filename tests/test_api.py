@@ -171,6 +171,9 @@ def test_read_round_trips_noise_and_param_sweeps(tmp_path):
                               {"tasks": 2, "noise.variance": 1e-13, "estimator.forgetting": 0.99},
                               jobs=1, out=tmp_path / "words.h5")  # fmt: skip
     assert ffopt.read(words.path) == words and words.values.tolist() == ["always", "moving"]
+    stored = [v.decode() for v in _h5(words.path, "sweep/values")]
+    assert list(words.to_xarray()["level"].values) == stored == ["always", "moving"]
+    assert list(words.to_dataframe().index.get_level_values(0).unique()) == stored
     # without out, the same sweep is computed in a temporary folder: equal but for the path
     unsaved = ffopt.sweep_noise(PAPER, "1e-14,1e-13", 3, {"tasks": 2}, jobs=1)
     assert unsaved.path is None and unsaved == dataclasses.replace(noise, path=None)
