@@ -32,8 +32,8 @@ browser:
 	else echo "no apt-get as root: the report page is parsed, not rendered"; fi
 
 lint: $(STAMP)
-	$(BIN)/ruff check ffopt tests benchmarks examples
-	$(BIN)/ruff format --check ffopt tests benchmarks examples
+	$(BIN)/ruff check ffopt tests benchmarks examples conftest.py
+	$(BIN)/ruff format --check ffopt tests benchmarks examples conftest.py
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_run.py
