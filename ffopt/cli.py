@@ -208,11 +208,9 @@ def run(
 def validate(config: ConfigArg, set_: SetOpt = None) -> None:
     """Check CONFIG (and its overrides) and print the resolved config."""
     import ffopt
-    from ffopt.config import build_experiment, dump_config
-    from ffopt.simulation import prepare
+    from ffopt.config import dump_config
 
-    cfg = ffopt.load_config(config, set_ or [])
-    prepare(build_experiment(cfg))  # stability of the loop: what a run would refuse
+    cfg = ffopt.load_config(config, set_ or [], check_loop=True)  # what a run would refuse
     typer.echo(dump_config(cfg), nl=False)
     typer.echo(f"# {config}: valid", err=True)
 

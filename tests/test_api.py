@@ -61,6 +61,10 @@ def test_every_api_function_is_what_the_cli_calls(tmp_path, monkeypatch):
     res = invoke("report", run, noise, param, "--out", tmp_path / "rep")
     assert res.exit_code == 0, res.output
     assert calls.get("report") == 1 and calls.get("read", 0) >= 3
+    before = calls["load_config"]
+    assert invoke("validate", PAPER).exit_code == 0 and calls["load_config"] == before + 1
+    unstable = invoke("validate", PAPER, "--set", "feedback.num=[1.9e12, 2.9849e13]")
+    assert unstable.exit_code == 1 and "unstable" in unstable.output
     assert "Final estimate after task 2" in res.output  # the findings, printed first
     assert res.output.index("Final estimate") < res.output.index("┏")  # before the tables
 
@@ -74,6 +78,15 @@ def test_the_cli_and_the_api_write_the_same_run(tmp_path):
 
 
 # ------------------------------------------------------------------ load_config
+def test_check_loop_refuses_an_unstable_loop():
+    from ffopt.errors import RunFailure
+
+    unstable = {"feedback.num": "[1.9e12, 2.9849e13]"}
+    assert ffopt.load_config(PAPER, unstable).name == "paper"  # valid as a config
+    with pytest.raises(RunFailure, match="closed loop is unstable"):
+        ffopt.load_config(PAPER, unstable, check_loop=True)
+
+
 def test_load_config_takes_a_path_a_mapping_or_a_config_with_overrides():
     from_path = ffopt.load_config(PAPER, {"estimator.forgetting": 0.99, "tasks": 3})
     from_list = ffopt.load_config(str(PAPER), ["estimator.forgetting=0.99", "tasks=3"])

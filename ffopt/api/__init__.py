@@ -90,8 +90,8 @@ def _loader(config, overrides: Overrides) -> Callable[[list[str]], Any]:
                      f"{type(config).__name__}")  # fmt: skip
 
 
-def load_config(config, overrides: Overrides = None):
-    """Read and validate a config.
+def load_config(config, overrides: Overrides = None, *, check_loop: bool = False):
+    """Read and validate a config (``ffopt validate``).
 
     Parameters
     ----------
@@ -101,6 +101,9 @@ def load_config(config, overrides: Overrides = None):
     overrides : Mapping or sequence of str, optional
         Dotted keys and values, as ``--set`` on the command line:
         ``{"estimator.forgetting": 0.99}`` or ``["estimator.forgetting=0.99"]``.
+    check_loop : bool
+        Also discretise the loop and check that it is stable with every plant (what a run
+        checks before simulating).
 
     Returns
     -------
@@ -111,6 +114,8 @@ def load_config(config, overrides: Overrides = None):
     ------
     ffopt.errors.InputError
         Every problem, one per line in ``.lines``, naming file, line and key.
+    ffopt.errors.RunFailure
+        With ``check_loop``: the closed loop is unstable.
 
     Examples
     --------
@@ -124,7 +129,13 @@ def load_config(config, overrides: Overrides = None):
     ...     print(exc.lines[0])
     <mapping>: seed: Field required
     """
-    return _loader(config, overrides)([])
+    cfg = _loader(config, overrides)([])
+    if check_loop:
+        from ffopt.config import build_experiment
+        from ffopt.simulation import prepare
+
+        prepare(build_experiment(cfg))  # RunFailure for an unstable loop
+    return cfg
 
 
 def simulate(config, overrides: Overrides = None, *, out: str | os.PathLike | None = None,
