@@ -254,6 +254,20 @@ def test_run_to_xarray_equals_the_hdf5_datasets(tmp_path):
                                   _h5(path, "tasks/theta") / theta0 - 1)  # fmt: skip
 
 
+def test_plant_changes_and_theta0_are_in_the_dataset_as_stored(tmp_path):
+    path = tmp_path / "change.h5"
+    run = ffopt.simulate(CONFIGS / "paper_mass_change.yaml", {"tasks": 6}, out=path)
+    ds = run.to_xarray()
+    with h5py.File(path, "r") as f:
+        stored = {name: f[f"model/changes/{name}"][()] for name in f["model/changes"]}
+        theta0 = f["model/theta_true"][()]
+    assert stored and ds.sizes["change"] == stored["start"].size
+    for name, value in stored.items():
+        np.testing.assert_array_equal(ds[f"change_{name}"].values, value, name)
+    np.testing.assert_array_equal(ds["theta_true"].values, theta0)
+    np.testing.assert_array_equal(ds["task_reference"].values, _h5(path, "tasks/theta_true"))
+
+
 def test_run_to_dataframe_is_the_task_table(tmp_path):
     path = tmp_path / "run.h5"
     run = ffopt.simulate(PAPER, SMALL, out=path)

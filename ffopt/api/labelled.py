@@ -59,6 +59,20 @@ def run_dataset(run: Run):
             {"units": theta_units, "long_name": run.reference_name},
         )
         data["task_relative_bias"] = (per_task, run.relative_bias, {"units": "1"})
+    model = run.model
+    for name in ("theta_true", "theta_projection"):  # theta0 (where it exists), the LS fit
+        value = getattr(model, name)
+        if value is not None:
+            data[name] = (("parameter",), value, {"units": theta_units})
+    changes = model.changes or {}
+    for name, value in changes.items():  # one row per plant change
+        if name in ("plant_num", "plant_den"):
+            dims = ("change", f"{name}_coefficient")
+        else:
+            dims = ("change", "parameter") if value.ndim == 2 else ("change",)
+        unit = {"theta_true": theta_units, "crossover_hz": "Hz", "phase_crossover_hz": "Hz",
+                "phase_margin_deg": "deg"}.get(name, "")  # fmt: skip
+        data[f"change_{name}"] = (dims, value, {"units": unit} if unit else {})
     coords = {
         "time": ("time", sig.t, {"units": "s"}),
         "sample": ("time", np.arange(sig.t.size)),

@@ -293,7 +293,8 @@ class Run(_Record):
     def to_xarray(self):
         """An :class:`xarray.Dataset`: per-sample signals over ``time`` (coordinate t [s],
         with ``sample`` its index), per-parameter ones over (``time``, ``parameter``), per-task
-        results over ``task`` (1-based); units in each variable's ``attrs``.  Needs the
+        results over ``task`` (1-based), theta0 over ``parameter``, the plant changes over
+        ``change``; units in each variable's ``attrs``.  Needs the
         ``analysis`` extra (``pip install ffopt[analysis]``)."""
         from ffopt.api.labelled import run_dataset
 
