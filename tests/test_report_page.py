@@ -228,3 +228,14 @@ def test_the_page_renders_in_headless_chromium(inputs, report, fmt, tmp_path):
     else:
         assert svgs and all(w > 0 for w in svgs)
     assert re.search(r"Final estimate after task \d+", findings)
+
+
+def test_a_run_without_estimation_reports_its_fixed_parameter(tmp_path):
+    run = ffopt.simulate(PAPER, {"tasks": 2, "estimator": {"mode": "none"},
+                                 "feedforward.theta_init": [1.5]})  # fmt: skip
+    result = ffopt.report(run, tmp_path / "rep")
+    text = " ".join(result.findings[0].sentences)
+    task_row = result.tables[0].rows[-1]
+    assert text.startswith("no estimation, noise variance 0, 2 tasks.")
+    assert f"not estimated): acceleration {task_row[1]} against θ0 {task_row[2]}" in text
+    assert f"(relative bias {task_row[3]})" in text and "Convergence" not in text

@@ -45,26 +45,28 @@ def run_findings(run: RunData) -> Finding:
     reference, name = run.reference
     word = _reference_word(name)
     changes = "" if run.changes is None else f", the plant changes {len(run.changes[0])} time(s)"
-    sentences = [f"{run.mode} {run.method}, noise variance {run.noise_variance:g}, {n_tasks} "
-                 f"tasks{changes}."]  # fmt: skip
+    how = "no estimation" if run.mode == "none" else f"{run.mode} {run.method}"
+    sentences = [f"{how}, noise variance {run.noise_variance:g}, {n_tasks} tasks{changes}."]
     if result.status != "ok":
         k = result.failed_at
         sentences.append(f"The run diverged at sample {k} (t = {run.t[k]:.6g} s); the numbers "
                          "below are of the samples before.")  # fmt: skip
     final = theta[-1]
+    what = (f"Final estimate after task {n_tasks}" if run.mode != "none"
+            else "Feedforward parameter (fixed: not estimated)")  # fmt: skip
     if reference is None:
-        sentences.append(f"Final estimate after task {n_tasks}: {format_values(final)} (no θ0 "
+        sentences.append(f"{what}: {format_values(final)} (no θ0 "
                          "and no noise-free reference for a bias).")  # fmt: skip
     else:
         ref = np.broadcast_to(reference, theta.shape)[-1]
         parts = [f"{_parameter(run.basis_names, p)} {format_values(final[p])} against "
                  f"{word} {format_values(ref[p])} (relative bias {bias_text(final[p], ref[p])})"
                  for p in range(final.size)]  # fmt: skip
-        sentences.append(f"Final estimate after task {n_tasks}: {'; '.join(parts)}.")
+        sentences.append(f"{what}: {'; '.join(parts)}.")
     sentences.append(f"RMS positioning error of the last task: {run.tasks['rms_error'][-1]:.3e}"
                      f" m (task 1: {run.tasks['rms_error'][0]:.3e} m).")  # fmt: skip
     times = result.convergence_time(CONVERGENCE_TOLERANCE)
-    if times is not None:
+    if times is not None and run.mode != "none":  # a fixed parameter does not converge
         sentences.append(_convergence_sentence(run, times, word))
     return Finding(run.name, "run", tuple(sentences))
 
