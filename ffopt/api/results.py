@@ -260,9 +260,9 @@ class Run(_Record):
 
     def convergence_time(self, tolerance: float = 0.01) -> np.ndarray | None:
         """(n_a,) the time [s] from which the parameter in use stays within ``tolerance``
-        (relative) of the final reference (the last task's theta0, or noise-free estimate)
-        until the end of the run; 0 if it always was, NaN if it is not at the end.  None
-        without a reference."""
+        (relative; absolute for a parameter whose reference is exactly 0) of the final
+        reference (the last task's theta0, or noise-free estimate) until the end of the run;
+        0 if it always was, NaN if it is not at the end.  None without a reference."""
         ref = self.reference
         if ref is None:
             return None
