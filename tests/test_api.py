@@ -15,6 +15,8 @@ import sys
 import h5py
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 import ffopt
@@ -359,3 +361,29 @@ def test_api_sweeps_do_not_depend_on_jobs_or_shard_size():
     one = ffopt.sweep_noise(PAPER, [1e-14, 1e-13], 6, {"tasks": 2}, jobs=1, shard_size=2)
     two = ffopt.sweep_noise(PAPER, [1e-14, 1e-13], 6, {"tasks": 2}, jobs=2)
     assert one == two
+
+
+@given(
+    mode=st.sampled_from(["online", "batch", "none"]),
+    method=st.sampled_from(["ls", "iv"]),
+    tasks=st.integers(1, 3),
+    variance=st.sampled_from([0.0, 1e-15, 1e-13]),
+    theta_init=st.floats(0.0, 3.0),
+)
+@settings(
+    max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+def test_any_run_round_trips_and_labels_its_arrays(tmp_path, mode, method, tasks, variance,
+                                                   theta_init):  # fmt: skip
+    estimator = {"mode": mode} if mode == "none" else {"mode": mode, "method": method}
+    overrides = {"tasks": tasks, "noise.variance": variance, "estimator": estimator,
+                 "feedforward.theta_init": [theta_init]}  # fmt: skip
+    path = tmp_path / f"{mode}-{method}-{tasks}.h5"
+    run = ffopt.simulate(PAPER, overrides, out=path, force=True)
+    assert ffopt.read(path) == run
+    ds = run.to_xarray()
+    np.testing.assert_array_equal(ds["theta"].values, _h5(path, "signals/theta"))
+    np.testing.assert_array_equal(ds["task_theta"].values, _h5(path, "tasks/theta"))
+    frame = run.to_dataframe()
+    assert list(frame.index) == list(range(1, tasks + 1))
+    np.testing.assert_array_equal(frame["rms_error"].values, _h5(path, "tasks/rms_error"))
