@@ -158,6 +158,13 @@ def test_read_round_trips_every_run_kind(tmp_path, kind):
         run.save(path)
 
 
+@pytest.mark.parametrize("kind", ["online RLS", "plant change", "flexible (no theta0)"])
+def test_a_runs_resolved_config_reproduces_it_bit_for_bit(kind):
+    name, overrides = RUN_KINDS[kind]
+    run = ffopt.simulate(CONFIGS / name, overrides)
+    assert ffopt.simulate(run.config) == run  # noise keyed by the seed in the config
+
+
 def test_runs_carry_what_their_kind_records():
     online = ffopt.simulate(CONFIGS / "paper_online_iv.yaml", {"tasks": 2})
     assert online.signals.instrument is not None and online.signals.covariance_diagonal is not None
