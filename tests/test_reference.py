@@ -191,3 +191,29 @@ def test_task_starts_without_sampling_equal_those_of_the_sampled_signal(
     seq = PointToPointSequence(tuple(Move(d, limits, dwell) for d in distances), tasks)
     np.testing.assert_array_equal(seq.task_starts(sample_time),
                                   seq.sample(sample_time).task_starts)  # fmt: skip
+
+
+@given(
+    distances=st.lists(st.floats(1e-4, 0.5), min_size=1, max_size=3),
+    limits=limits_strategy,
+    dwell=st.floats(0.0, 0.05),
+    tasks=st.integers(1, 7),
+    alternate=st.booleans(),
+    sample_time=st.sampled_from([1e-3, 3.7e-4]),
+)
+def test_the_sampled_sequence_is_each_task_evaluated_on_its_own_bit_for_bit(
+    distances, limits, dwell, tasks, alternate, sample_time
+):
+    # sample() evaluates each distinct move once and reuses it; the reference here evaluates
+    # every task's profile afresh, offset by the distance travelled so far
+    moves = tuple(Move(d, limits, dwell) for d in distances)
+    seq = PointToPointSequence(moves, tasks, alternate)
+    pieces, position = [], 0.0
+    for j in range(tasks):
+        move = moves[j % len(moves)]
+        distance = -move.distance if alternate and j % 2 else move.distance
+        profile = fourth_order_profile(distance, limits, sample_time)
+        n = max(round(profile.duration / sample_time) + round(dwell / sample_time), 1)
+        pieces.append(position + profile.evaluate(np.arange(n) * sample_time)[0])
+        position += distance
+    np.testing.assert_array_equal(seq.sample(sample_time).r, np.concatenate(pieces))

@@ -56,20 +56,27 @@ class PointToPointSequence:
     def task_starts(self, sample_time: float) -> np.ndarray:
         """(tasks + 1,) the first sample of each task, then N: what :meth:`sample` gives as
         ``task_starts``, without sampling the signal."""
-        lengths = [self._task_length(fourth_order_profile(d, m.limits, sample_time), m,
-                                     sample_time) for d, m in self.task_moves()]  # fmt: skip
-        return np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+        lengths = {}  # per distinct (distance, move): tasks repeat a few moves
+        for key in set(self.task_moves()):
+            distance, move = key
+            profile = fourth_order_profile(distance, move.limits, sample_time)
+            lengths[key] = self._task_length(profile, move, sample_time)
+        per_task = [lengths[key] for key in self.task_moves()]
+        return np.concatenate([[0], np.cumsum(per_task)]).astype(np.int64)
 
     def sample(self, sample_time: float) -> ReferenceSignal:
         pieces = []
         starts = [0]
         position = 0.0  # relative to start (ReferenceSignal)
+        shapes: dict[tuple[float, Move], np.ndarray] = {}  # each distinct move sampled once
         for distance, move in self.task_moves():
-            profile = fourth_order_profile(distance, move.limits, sample_time)
-            n = self._task_length(profile, move, sample_time)
-            t = np.arange(n) * sample_time
-            pieces.append(position + profile.evaluate(t)[0])
+            shape = shapes.get((distance, move))
+            if shape is None:
+                profile = fourth_order_profile(distance, move.limits, sample_time)
+                n = self._task_length(profile, move, sample_time)
+                shape = shapes[distance, move] = profile.evaluate(np.arange(n) * sample_time)[0]
+            pieces.append(position + shape)
             position += distance
-            starts.append(starts[-1] + n)
+            starts.append(starts[-1] + shape.size)
         return ReferenceSignal(np.concatenate(pieces), np.asarray(starts, dtype=np.int64),
                                float(self.start))  # fmt: skip
