@@ -5,11 +5,14 @@ from __future__ import annotations
 import h5py
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from matplotlib.collections import PathCollection, PolyCollection
 from typer.testing import CliRunner
 
 from ffopt.cli import app
 from ffopt.reporting import build_report
+from ffopt.reporting.figures import ENVELOPE_BUCKETS, MAX_POINTS, envelope
 from tests.conftest import PAPER
 
 runner = CliRunner()
@@ -204,3 +207,41 @@ def test_least_squares_and_iv_sweeps_of_one_experiment_are_compared(files, tmp_p
     assert [row[1] for row in table.rows] == ["IV (reference)", "LS"] * 2
     # the report says which method each input used
     assert "batch IV (reference)" in result.html.read_text()
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    n=st.integers(MAX_POINTS + 1, 3 * MAX_POINTS),
+    seed=st.integers(0, 2**32 - 1),
+    gap=st.booleans(),
+)
+def test_long_signals_are_drawn_as_an_envelope_of_their_own_samples(n, seed, gap):
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * 1e-3
+    y = np.cumsum(rng.normal(size=n)) + 50.0 * (rng.random(n) < 1e-4)  # walk with spikes
+    if gap:
+        y[n // 3 : n // 3 + 5 * (n // ENVELOPE_BUCKETS)] = np.nan  # a diverged stretch
+    td, yd = envelope(t, y)
+    assert td.size == 2 * ENVELOPE_BUCKETS + n % ENVELOPE_BUCKETS and np.all(np.diff(td) >= 0)
+    index = np.rint(td / 1e-3).astype(int)
+    drawn = np.isfinite(yd)
+    np.testing.assert_array_equal(yd[drawn], y[index[drawn]])  # every point is a sample
+    assert np.nanmax(yd) == np.nanmax(y) and np.nanmin(yd) == np.nanmin(y)  # extremes kept
+    if gap:
+        assert np.isnan(yd).any()  # the stretch stays a gap
+    short_t, short_y = t[:MAX_POINTS], y[:MAX_POINTS]
+    same_t, same_y = envelope(short_t, short_y)
+    assert same_t is short_t and same_y is short_y  # short signals are drawn as they are
+
+
+def test_a_long_runs_figures_keep_its_extremes(tmp_path):
+    out = _run(tmp_path / "long.h5", "tasks=25", "noise.variance=1e-13")
+    result = build_report([out], tmp_path / "r")
+    with h5py.File(out, "r") as f:
+        error, theta = f["signals/error"][()], f["signals/theta"][()][:, 0]
+    assert error.size > MAX_POINTS
+    line = result.figures["error"].axes[0].lines[1]  # after the scaled reference
+    assert line.get_ydata().size < error.size
+    assert line.get_ydata().max() == error.max() and line.get_ydata().min() == error.min()
+    main = result.figures["parameter"].axes[0].lines[0]
+    assert main.get_ydata().max() == theta.max() and main.get_ydata().min() == theta.min()

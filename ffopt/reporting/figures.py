@@ -17,6 +17,55 @@ THETA_UNITS = {"acceleration": "kg", "velocity": "N s/m", "position": "N/m", "je
                "snap": "kg s^2"}  # fmt: skip
 
 
+#: Signals longer than this are drawn as their min/max envelope over ENVELOPE_BUCKETS buckets:
+#: a figure is ~1000 pixels wide, and a million-point line costs seconds per figure (the
+#: legend's placement alone searches every point) without showing more.
+MAX_POINTS = 20_000
+ENVELOPE_BUCKETS = 4_000
+
+
+def envelope(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(t, y)`` as drawn: unchanged up to :data:`MAX_POINTS` samples, else, per bucket of
+    consecutive samples, the samples where y is smallest and largest, in time order (every
+    point drawn is a sample of the signal; the extremes are kept).  A bucket with no finite
+    value is drawn as a gap."""
+    n = y.size
+    if n <= MAX_POINTS:
+        return t, y
+    size = n // ENVELOPE_BUCKETS
+    whole = ENVELOPE_BUCKETS * size
+    blocks = y[:whole].reshape(ENVELOPE_BUCKETS, size)
+    finite = np.isfinite(blocks)
+    low = np.argmin(np.where(finite, blocks, np.inf), axis=1)
+    high = np.argmax(np.where(finite, blocks, -np.inf), axis=1)
+    first, second = np.minimum(low, high), np.maximum(low, high)
+    offsets = np.arange(ENVELOPE_BUCKETS) * size
+    index = np.stack([offsets + first, offsets + second], axis=1).ravel()
+    index = np.concatenate([index, np.arange(whole, n)])  # the tail as it is
+    values = y[index].astype(float)
+    empty = np.repeat(~finite.any(axis=1), 2)
+    values[: empty.size][empty] = np.nan
+    return t[index], values
+
+
+def _band(t: np.ndarray, lower: np.ndarray, upper: np.ndarray):
+    """A shaded band as drawn: per bucket the lowest lower and the highest upper bound (the
+    band drawn contains the band of every sample)."""
+    n = t.size
+    if n <= MAX_POINTS:
+        return t, lower, upper
+    size = n // ENVELOPE_BUCKETS
+    whole = ENVELOPE_BUCKETS * size
+    lo = np.nanmin(lower[:whole].reshape(ENVELOPE_BUCKETS, size), axis=1)
+    hi = np.nanmax(upper[:whole].reshape(ENVELOPE_BUCKETS, size), axis=1)
+    starts = t[:whole:size]
+    # each bucket's bounds hold from its first to its last sample: a step band
+    edges = np.stack([starts, t[size - 1 : whole : size]], axis=1).ravel()
+    return (np.concatenate([edges, t[whole:]]),
+            np.concatenate([np.repeat(lo, 2), lower[whole:]]),
+            np.concatenate([np.repeat(hi, 2), upper[whole:]]))  # fmt: skip
+
+
 def _theta_label(names: list[str], p: int) -> str:
     name = names[p] if p < len(names) else f"psi{p + 1}"
     unit = THETA_UNITS.get(name)
@@ -53,10 +102,17 @@ def parameter_figure(runs: list[RunData]) -> Figure:
             targets.append(inset)
         for target in targets:
             for run in runs:
-                (line,) = target.plot(run.t, run.theta[:, p], label=run.name, lw=1.2)
+                if target is ax:
+                    t, theta = envelope(run.t, run.theta[:, p])
+                else:  # the zoom draws every sample of its window
+                    inside = np.flatnonzero((run.t >= window[0]) & (run.t <= window[1]))
+                    near = slice(max(inside[0] - 1, 0), inside[-1] + 2) if inside.size else \
+                        slice(0, 0)  # fmt: skip
+                    t, theta = run.t[near], run.theta[near, p]
+                (line,) = target.plot(t, theta, label=run.name, lw=1.2)
                 if run.interval is not None and run.noise_variance > 0 and target is ax:
-                    target.fill_between(run.t, run.interval[:, p, 0], run.interval[:, p, 1],
-                                        color=line.get_color(), alpha=0.2, lw=0,
+                    tb, lo, hi = _band(run.t, run.interval[:, p, 0], run.interval[:, p, 1])
+                    target.fill_between(tb, lo, hi, color=line.get_color(), alpha=0.2, lw=0,
                                         label=f"{run.name}: 99.7 % (RLS covariance)")  # fmt: skip
             truth = runs[0].theta_true
             steps = runs[0].theta_true_tasks
@@ -108,9 +164,10 @@ def error_figure(runs: list[RunData]) -> Figure:
     peak = max(float(np.nanmax(np.abs(run.error))) for run in runs) or 1.0
     ref = runs[0]
     scale = peak / (float(np.nanmax(np.abs(ref.r))) or 1.0)
-    ax.plot(ref.t, ref.r * scale, color="0.6", lw=1.0, label=f"reference × {scale:.2g}")
+    ax.plot(*envelope(ref.t, ref.r * scale), color="0.6", lw=1.0,
+            label=f"reference × {scale:.2g}")  # fmt: skip
     for run in runs:
-        ax.plot(run.t, run.error, lw=1.0, label=run.name)
+        ax.plot(*envelope(run.t, run.error), lw=1.0, label=run.name)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("positioning error [m]")
     ax.set_title("Positioning error e = r_s − y0")
@@ -126,7 +183,7 @@ def control_figure(runs: list[RunData]) -> Figure:
     for ax, (field, label) in zip(axes, [("u", "u"), ("u_ff", "u_ff"), ("u_fb", "u_fb")],
                                   strict=True):  # fmt: skip
         for run in runs:
-            ax.plot(run.t, getattr(run, field), lw=1.0, label=run.name)
+            ax.plot(*envelope(run.t, getattr(run, field)), lw=1.0, label=run.name)
         ax.set_ylabel(f"{label} [N]")
         ax.grid(alpha=0.3)
     axes[0].set_title("Control signals: total, feedforward, feedback")
