@@ -19,11 +19,11 @@ from ffopt.estimators import Estimator, accumulate, rls_update
 from ffopt.estimators.batch_ls import batch_accumulate
 from ffopt.estimators.rls import rls_step
 from ffopt.kernel.stages import (
-    close_task,
     feedback,
     feedforward_and_error,
     lane_theta,
     mark_failures,
+    next_task,
     plant_and_measure,
     record_regressors,
     record_theta,
@@ -119,6 +119,7 @@ def drive_nlms(c, d, s, traces, tasks, settings, changes):
     tasks.failed_at[:] = -1
     n_failed = 0
     task = 0
+    task_end = d.task_starts[1]
     for k in range(n_samples):
         m = d.history + k
         now = m & d.mask
@@ -134,9 +135,9 @@ def drive_nlms(c, d, s, traces, tasks, settings, changes):
             record_theta(n_params, n_lanes, traces, k, theta)
         if bad:
             n_failed = mark_failures(n_lanes, s, now, k, tasks.failed_at, n_failed)
-        if k + 1 == d.task_starts[task + 1]:
-            close_task(n_params, n_lanes, tasks, task, theta, sse, emax)
-            task += 1
+        if k + 1 == task_end:
+            task, task_end = next_task(n_params, n_lanes, tasks, task, theta, sse, emax,
+                                       d.task_starts, task_end)  # fmt: skip
     return n_failed
 
 

@@ -20,12 +20,12 @@ from ffopt.instruments import Instrument, ReferenceRegressor
 from ffopt.kernel.layout import FLAG_SINGULAR
 from ffopt.kernel.linalg import solve_general
 from ffopt.kernel.stages import (
-    close_task,
     feedback,
     feedforward_and_error,
     instrument,
     lane_theta,
     mark_failures,
+    next_task,
     plant_and_measure,
     record_instrument,
     record_regressors,
@@ -160,8 +160,6 @@ def drive_batch_iv(c, d, s, traces, tasks, settings, changes):
                 return n_failed
         if k + 1 == task_end:
             iv_solve(theta, cross, rhs, tasks.flags, task)
-            close_task(n_params, n_lanes, tasks, task, theta, sse, emax)
-            task += 1
-            if task < d.task_starts.size - 1:
-                task_end = d.task_starts[task + 1]
+            task, task_end = next_task(n_params, n_lanes, tasks, task, theta, sse, emax,
+                                       d.task_starts, task_end)  # fmt: skip
     return n_failed

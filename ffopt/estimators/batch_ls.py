@@ -20,11 +20,11 @@ from ffopt.estimators.base import EstimatorDefaults
 from ffopt.kernel.layout import FLAG_SINGULAR
 from ffopt.kernel.linalg import SINGULAR_RCOND, solve_normal_equations
 from ffopt.kernel.stages import (
-    close_task,
     feedback,
     feedforward_and_error,
     lane_theta,
     mark_failures,
+    next_task,
     plant_and_measure,
     record_regressors,
     record_theta,
@@ -131,8 +131,6 @@ def drive_batch_ls(c, d, s, traces, tasks, settings, changes):
                 return n_failed
         if k + 1 == task_end:
             batch_solve(theta, normal, rhs, tasks.flags, task)
-            close_task(n_params, n_lanes, tasks, task, theta, sse, emax)
-            task += 1
-            if task < d.task_starts.size - 1:
-                task_end = d.task_starts[task + 1]
+            task, task_end = next_task(n_params, n_lanes, tasks, task, theta, sse, emax,
+                                       d.task_starts, task_end)  # fmt: skip
     return n_failed

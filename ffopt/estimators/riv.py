@@ -25,12 +25,12 @@ from ffopt.estimators.batch_iv import InstrumentDefaults, instrument_settings
 from ffopt.estimators.rls import excitation_gate
 from ffopt.instruments import Instrument, ReferenceRegressor
 from ffopt.kernel.stages import (
-    close_task,
     feedback,
     feedforward_and_error,
     instrument,
     lane_theta,
     mark_failures,
+    next_task,
     plant_and_measure,
     record_covariance,
     record_instrument,
@@ -209,8 +209,6 @@ def drive_riv(c, d, s, traces, tasks, settings, changes):
             if n_failed == n_lanes:
                 return n_failed
         if k + 1 == task_end:
-            close_task(n_params, n_lanes, tasks, task, theta, sse, emax)
-            task += 1
-            if task < d.task_starts.size - 1:
-                task_end = d.task_starts[task + 1]
+            task, task_end = next_task(n_params, n_lanes, tasks, task, theta, sse, emax,
+                                       d.task_starts, task_end)  # fmt: skip
     return n_failed

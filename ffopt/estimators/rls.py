@@ -29,11 +29,11 @@ from ffopt.estimators.base import EstimatorDefaults
 from ffopt.kernel.layout import FLAG_WINDOW_OPEN
 from ffopt.kernel.linalg import inverse_normal_matrix, solve_normal_equations
 from ffopt.kernel.stages import (
-    close_task,
     feedback,
     feedforward_and_error,
     lane_theta,
     mark_failures,
+    next_task,
     plant_and_measure,
     record_covariance,
     record_regressors,
@@ -296,8 +296,6 @@ def drive_rls(c, d, s, traces, tasks, settings, changes):
             for r in range(n_lanes):
                 if window_open[r]:
                     tasks.flags[r, task] |= FLAG_WINDOW_OPEN
-            close_task(n_params, n_lanes, tasks, task, theta, sse, emax)
-            task += 1
-            if task < d.task_starts.size - 1:
-                task_end = d.task_starts[task + 1]
+            task, task_end = next_task(n_params, n_lanes, tasks, task, theta, sse, emax,
+                                       d.task_starts, task_end)  # fmt: skip
     return n_failed

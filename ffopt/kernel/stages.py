@@ -10,12 +10,19 @@
    positioning error ``r_s - y0`` (eq. 3) accumulated for the task summary
 5. :func:`close_task`         per-task summaries after the task's last sample
 
+Every driver ends a task with :func:`next_task` (summaries and the task bookkeeping they all
+share).
+
 Each stage is ``inline="always"``: the driver that calls it compiles to one loop, with no
 call overhead.  What the benchmarks (``benchmarks/bench_kernel.py``) taught about splitting:
 indexing a tuple of tuples by a loop variable copies the tuple every sample (so the basis
 reaches :func:`regressors` as an array), and the parameter count passed into the RLS step
 as a compile-time constant made LLVM's code slower, not faster (71 against 30 ns/sample at
-one lane), so the estimator steps take it from their arrays.
+one lane), so the estimator steps take it from their arrays.  Folding stage 4 with its
+bookkeeping (theta recorded, failures marked) into one stage that takes the ``traces`` and
+``tasks`` records as arguments made every driver 9x slower at one lane (16 -> 144 ns/sample,
+whatever the estimator): the records' arrays are then reference-counted every sample, where
+the drivers touch them only inside rare branches; so the drivers keep those few lines.
 
 Lanes are the inner loop of every stage (lane-minor state: SIMD across realizations); each
 lane does exactly the arithmetic of a single run.
@@ -139,6 +146,17 @@ def close_task(n_params, n_lanes, tasks, task, theta, sse, emax):
             tasks.theta[r, task, j] = theta[j, r]
         sse[r] = 0.0
         emax[r] = 0.0
+
+
+@stage
+def next_task(n_params, n_lanes, tasks, task, theta, sse, emax, task_starts, task_end):
+    """Stage 5 after a task's last sample (and the estimator's end-of-task work): the task's
+    summaries (:func:`close_task`); returns the next task and its last sample + 1."""
+    close_task(n_params, n_lanes, tasks, task, theta, sse, emax)
+    task += 1
+    if task < task_starts.size - 1:
+        task_end = task_starts[task + 1]
+    return task, task_end
 
 
 @stage
