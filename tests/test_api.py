@@ -394,3 +394,17 @@ def test_any_run_round_trips_and_labels_its_arrays(tmp_path, mode, method, tasks
     frame = run.to_dataframe()
     assert list(frame.index) == list(range(1, tasks + 1))
     np.testing.assert_array_equal(frame["rms_error"].values, _h5(path, "tasks/rms_error"))
+
+
+def test_the_readmes_api_example_runs(tmp_path, monkeypatch):
+    # the code block of the README's "Python API" section, with 3 realizations instead of 200
+    text = (ROOT / "README.md").read_text()
+    block = text.split("## Python API (scripts and notebooks)")[1].split("```python")[1]
+    block = block.split("```")[0].replace("realizations=200", "realizations=3")
+    (tmp_path / "configs").symlink_to(CONFIGS)
+    (tmp_path / "runs").mkdir()
+    monkeypatch.chdir(tmp_path)
+    namespace: dict = {}
+    exec(compile(block, "README.md", "exec"), namespace)
+    assert namespace["run"].path.exists() and isinstance(namespace["sweep"], Sweep)
+    assert (tmp_path / "runs" / "my-report" / "report.html").exists()
