@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import subprocess
 import sys
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -408,3 +409,26 @@ def test_the_readmes_api_example_runs(tmp_path, monkeypatch):
     exec(compile(block, "README.md", "exec"), namespace)
     assert namespace["run"].path.exists() and isinstance(namespace["sweep"], Sweep)
     assert (tmp_path / "runs" / "my-report" / "report.html").exists()
+
+
+def test_an_interrupted_api_sweep_resumes_from_its_shards(tmp_path):
+    # Ctrl-C in a notebook: the shards committed so far are kept and the same call resumes
+    out = tmp_path / "s.h5"
+    args = (PAPER, [1e-14, 1e-13], 8, {"tasks": 2})
+
+    def interrupt(done):
+        if done == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        ffopt.sweep_noise(*args, out=out, jobs=1, shard_size=2, on_progress=interrupt)
+    assert not out.exists() and len(list(Path(f"{out}.parts").glob("*.npz"))) == 2
+    seen = []
+
+    def start(done, total):
+        seen.append((done, total))
+
+    resumed = ffopt.sweep_noise(*args, out=out, jobs=1, shard_size=2, on_start=start)
+    assert seen == [(2, 8)]
+    whole = ffopt.sweep_noise(*args, out=tmp_path / "whole.h5", jobs=1, shard_size=2)
+    assert resumed == dataclasses.replace(whole, path=out)
