@@ -25,7 +25,8 @@ from ffopt.errors import FfoptError, InputError, RunFailure
 app = typer.Typer(
     add_completion=True,
     no_args_is_help=True,
-    help="ffopt: automatic feedforward tuning experiments (batch-to-batch and online LS).",
+    help="ffopt: automatic feedforward tuning experiments (batch-to-batch and online, least "
+    "squares and instrumental variables).",
 )
 # Tables are the product: when piped or logged, do not squeeze them into 80 columns.
 console = Console(highlight=False, width=None if sys.stdout.isatty() else 120)
@@ -404,7 +405,7 @@ def report(
     fmt: Annotated[str, typer.Option("--format", help="figure format: png, svg or pdf")] = "png",
     force: Annotated[bool, typer.Option(help="overwrite an existing report.html")] = False,
 ) -> None:
-    """Draw the figures of runs and sweeps and write a readable report.html."""
+    """Draw the figures of runs and sweeps and write report.html, opening with the findings."""
     import ffopt
 
     folder = out if out is not None else Path("runs") / (
