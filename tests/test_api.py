@@ -84,7 +84,7 @@ def test_the_cli_and_the_api_write_the_same_run(tmp_path):
 def test_check_loop_refuses_an_unstable_loop():
     from ffopt.errors import RunFailure
 
-    unstable = {"feedback.num": "[1.9e12, 2.9849e13]"}
+    unstable = {"feedback.num": [1.9e12, 2.9849e13]}
     assert ffopt.load_config(PAPER, unstable).name == "paper"  # valid as a config
     with pytest.raises(RunFailure, match="closed loop is unstable"):
         ffopt.load_config(PAPER, unstable, check_loop=True)
@@ -97,8 +97,11 @@ def test_load_config_takes_a_path_a_mapping_or_a_config_with_overrides():
     from_config = ffopt.load_config(from_path)
     assert from_path == from_list == from_mapping == from_config
     assert from_path.estimator.forgetting == 0.99 and from_path.tasks == 3
-    # a notebook's numpy numbers are plain numbers
+    # a notebook's numpy numbers are plain numbers; a string stays a string (not YAML's "yes")
     assert ffopt.load_config(PAPER, {"tasks": np.int64(3)}).tasks == 3
+    assert ffopt.load_config(PAPER, {"name": "yes"}).name == "yes"
+    with pytest.raises(InputError, match="--set name"):  # as a --set text it is YAML: true
+        ffopt.load_config(PAPER, ["name=yes"])
     run = ffopt.simulate(PAPER, {"tasks": 2})
     assert ffopt.load_config(run.config) == ffopt.load_config(PAPER, {"tasks": 2})
 
@@ -223,9 +226,9 @@ def test_read_refuses_what_is_not_a_result(tmp_path):
 def test_sweep_notes_are_warnings_and_stored(tmp_path):
     # two identical basis functions: the theory's matrix is singular at every level
     with pytest.warns(ffopt.api.SweepNote, match="no prediction"):
-        sweep = ffopt.sweep_noise(CONFIGS / "paper_bias_sweep.yaml", [1e-14], 2,
-                                  {"tasks": 2, "feedforward.basis": "[acceleration, acceleration]",
-                                   "feedforward.theta_init": "[0, 0]"}, jobs=1,
+        twice = {"tasks": 2, "feedforward.basis": ["acceleration", "acceleration"],
+                 "feedforward.theta_init": [0, 0]}  # fmt: skip
+        sweep = ffopt.sweep_noise(CONFIGS / "paper_bias_sweep.yaml", [1e-14], 2, twice, jobs=1,
                                   out=tmp_path / "s.h5")  # fmt: skip
     assert any("no prediction" in n for n in sweep.notes)
     assert ffopt.read(sweep.path).notes == sweep.notes

@@ -50,7 +50,9 @@ Overrides = Mapping[str, Any] | Sequence[str] | None
 
 def _override_texts(overrides: Overrides) -> list[str]:
     """``{"estimator.forgetting": 0.99}`` or ``["estimator.forgetting=0.99"]`` as ``--set``
-    texts (values of a mapping are written as JSON, which is YAML)."""
+    texts.  Values of a mapping are Python values, written as JSON (which is YAML), so a
+    string stays a string (``{"name": "yes"}`` is not the YAML boolean); ``--set`` texts are
+    YAML as on the command line."""
     if overrides is None:
         return []
     if isinstance(overrides, Mapping):
@@ -61,8 +63,7 @@ def _override_texts(overrides: Overrides) -> list[str]:
 
 
 def _yaml_text(value: Any) -> str:
-    if isinstance(value, str):
-        return value
+    """A Python value as YAML text that reads back as the same value."""
     if hasattr(value, "tolist"):  # numpy scalars and arrays
         value = value.tolist()
     try:
@@ -100,7 +101,8 @@ def load_config(config, overrides: Overrides = None, *, check_loop: bool = False
         a validated config.
     overrides : Mapping or sequence of str, optional
         Dotted keys and values, as ``--set`` on the command line:
-        ``{"estimator.forgetting": 0.99}`` or ``["estimator.forgetting=0.99"]``.
+        ``{"estimator.forgetting": 0.99, "feedforward.basis": ["acceleration"]}`` (Python
+        values) or ``["estimator.forgetting=0.99"]`` (YAML texts).
     check_loop : bool
         Also discretise the loop and check that it is stable with every plant (what a run
         checks before simulating).
