@@ -141,7 +141,8 @@ def _theory_sentence(sweep: SweepData, task: int, after: str, labels: list[str])
                      f"{theory[i, p]:.7g}, MC {mean:.7g} ± {half:.1e})")  # fmt: skip
     return (
         f"The theory lies outside the 99.7 % interval of the Monte Carlo mean {after} at "
-        f"{len(parts)} of {compared} points: " + "; ".join(parts) + "."
+        f"{len(parts)} of {compared} points: " + "; ".join(parts) + " (a correct theory falls "
+        "outside at 0.3 % of points by chance)."
     )
 
 
