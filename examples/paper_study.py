@@ -2,7 +2,7 @@
 
 Run from the project folder (the test suite runs it with few realizations):
 
-    python examples/paper_study.py --out runs/example --realizations 200
+    python examples/paper_study.py --out runs/example --realizations 200 [--force]
 
 It simulates the 2 kg stage of the paper online (RLS) without and with noise (Figs. 4-5), then
 sweeps the noise variance for batch least squares and batch instrumental variables, and draws
@@ -26,19 +26,22 @@ import ffopt
 LEVELS = [1e-15, 1e-14, 1e-13, 1e-12]  # noise variances [m^2]
 
 
-def main(out: Path, realizations: int) -> Path:
+def main(out: Path, realizations: int, force: bool = False) -> Path:
     out.mkdir(parents=True, exist_ok=True)
+    figure = out / "paper_study.png"
+    if figure.exists() and not force:
+        raise SystemExit(f"{figure}: already exists; pass --force to overwrite it")
     paper = ffopt.load_config("configs/paper.yaml")
-    clean = ffopt.simulate(paper, out=out / "online-noise-free.h5", force=True)
+    clean = ffopt.simulate(paper, out=out / "online-noise-free.h5", force=force)
     noisy = ffopt.simulate(paper, {"name": "online-noisy", "noise.variance": 1e-13},
-                           out=out / "online-noisy.h5", force=True)  # fmt: skip
+                           out=out / "online-noisy.h5", force=force)  # fmt: skip
     print(noisy.to_dataframe().to_string())
 
     batch = ffopt.load_config("configs/paper_bias_sweep.yaml")
-    ls = ffopt.sweep_noise(batch, LEVELS, realizations, out=out / "sweep-ls.h5", force=True)
+    ls = ffopt.sweep_noise(batch, LEVELS, realizations, out=out / "sweep-ls.h5", force=force)
     iv = ffopt.sweep_noise(batch, LEVELS, realizations, {"name": "bias-sweep-iv",
                            "estimator.method": "iv"}, out=out / "sweep-iv.h5",
-                           force=True)  # fmt: skip
+                           force=force)  # fmt: skip
     table = ls.to_dataframe().xs(ls.theta.shape[2], level="task")  # the last task
     print(table[["mean", "std", "theory", "relative_bias", "theory_relative_bias"]].to_string())
 
@@ -63,9 +66,8 @@ def main(out: Path, realizations: int) -> Path:
     right.set(xlabel="noise variance σ_v² [m²]", ylabel="relative bias θ/θ0 − 1",
               title=f"batch, after the last task ({realizations} realizations)")  # fmt: skip
     right.legend()
-    figure = out / "paper_study.png"
     fig.savefig(figure, dpi=120)
-    result = ffopt.report([clean, noisy, ls, iv], out / "report", force=True)
+    result = ffopt.report([clean, noisy, ls, iv], out / "report", force=force)
     print(f"wrote {figure} and {result.html}")
     return figure
 
@@ -74,5 +76,9 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("runs/example"))
     parser.add_argument("--realizations", type=int, default=200)
+    parser.add_argument("--force", action="store_true", help="replace earlier outputs")
     args = parser.parse_args()
-    main(args.out, args.realizations)
+    try:
+        main(args.out, args.realizations, args.force)
+    except ffopt.errors.InputError as exc:  # e.g. an output of an earlier run: --force
+        raise SystemExit("\n".join(exc.lines)) from None
