@@ -351,6 +351,11 @@ def test_the_example_runs_and_draws_its_figure(tmp_path):
     assert image.shape[0] > 100 and image.shape[1] > 100 and image.std() > 0
     assert (tmp_path / "report" / "report.html").exists()
     assert "relative_bias" in res.stdout  # the pandas tables it prints
+    before = (tmp_path / "paper_study.png").read_bytes()
+    again = subprocess.run([sys.executable, str(script), "--out", str(tmp_path)], cwd=ROOT,
+                           capture_output=True, text=True)  # fmt: skip
+    assert again.returncode != 0 and "--force" in again.stderr  # nothing overwritten silently
+    assert (tmp_path / "paper_study.png").read_bytes() == before
 
 
 def test_sweep_files_from_before_the_stored_reference_and_theory_std_still_read(tmp_path):
