@@ -276,8 +276,8 @@ def _finish_sweep(sweep, path: Path, elapsed: float, quiet: bool) -> None:
     if not quiet:
         print_sweep_tables(sweep)
         console.print(
-            f"{sweep.values.size} points x {sweep.realizations} realizations in "
-            f"{elapsed:.2f} s; wrote {path}"
+            f"{sweep.values.size} points x {sweep.realizations} realizations x "
+            f"{sweep.n_samples} samples in {elapsed:.2f} s; wrote {path}"
         )
     diverged = sweep.diverged
     if diverged:

@@ -190,6 +190,7 @@ def _small_noise_sweep(tmp_path, **kwargs):
 def test_read_round_trips_noise_and_param_sweeps(tmp_path):
     noise = _small_noise_sweep(tmp_path)
     assert isinstance(noise, Sweep) and ffopt.read(noise.path) == noise
+    assert noise.n_samples == ffopt.simulate(PAPER, {"tasks": 2}).signals.t.size
     numbers = ffopt.sweep_param(PAPER, "estimator.forgetting", [0.99, 1.0], 3, {"tasks": 2},
                                 jobs=1, out=tmp_path / "numbers.h5")  # fmt: skip
     assert ffopt.read(numbers.path) == numbers and numbers.values.tolist() == [0.99, 1.0]

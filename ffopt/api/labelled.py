@@ -145,7 +145,7 @@ def sweep_dataset(sweep: Sweep):
     }
     attrs = {"name": sweep.name, "estimator": sweep.estimator, "parameter": sweep.parameter,
              "config": sweep.config_yaml, "root_seed": sweep.root_seed,
-             "realizations": sweep.realizations}  # fmt: skip
+             "realizations": sweep.realizations, "n_samples": sweep.n_samples}  # fmt: skip
     return xr.Dataset(data, coords=coords, attrs=attrs)
 
 

@@ -372,6 +372,7 @@ class Sweep(_Record):
     noise_variance: np.ndarray
     realizations: int
     root_seed: int
+    n_samples: int  # samples of each realization (the longest, in sweep param); 0 if unknown
     theta: np.ndarray
     rms_error: np.ndarray
     failed_at: np.ndarray
@@ -419,6 +420,7 @@ class Sweep(_Record):
             noise_variance=np.asarray(s["noise_variance"], dtype=float),
             realizations=int(attrs["realizations"]),
             root_seed=int(attrs["root_seed"]),
+            n_samples=int(attrs.get("n_samples", 0)),  # files before it was stored: 0
             theta=np.asarray(s["theta"]),
             rms_error=np.asarray(s["rms_error"]),
             failed_at=np.asarray(s["failed_at"]),

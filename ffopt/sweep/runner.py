@@ -248,6 +248,7 @@ def _write(outcome: SweepOutcome, force: bool) -> None:
         "bias_reference": outcome.reference_name,
         "parameter": plan.parameter,
         "log_values": plan.log_values,
+        "n_samples": plan.n_samples,  # of each realization (the longest, in sweep param)
         "notes": "\n".join(outcome.notes),  # what the user should know, one per line
     }
     store.write_sweep(outcome.output, attrs, datasets, outcome.loop, force=force)
