@@ -161,11 +161,8 @@ def print_task_table(run) -> None:
     from ffopt.result_tables import task_table
 
     t = run.tasks
-    name = {"noise-free": "theta (noise-free)", "none": "theta0"}.get(
-        run.reference_name, run.reference_name
-    )
     print_table(task_table(f"per task: {run.estimator}", t.theta, run.reference, t.rms_error,
-                           t.max_error, t.flags, name))  # fmt: skip
+                           t.max_error, t.flags, run.reference_column))  # fmt: skip
 
 
 @app.command()

@@ -441,3 +441,12 @@ def test_an_interrupted_api_sweep_resumes_from_its_shards(tmp_path):
     assert seen == [(2, 8)]
     whole = ffopt.sweep_noise(*args, out=tmp_path / "whole.h5", jobs=1, shard_size=2)
     assert resumed == dataclasses.replace(whole, path=out)
+
+
+def test_parameter_units_follow_from_u_in_newton_and_y_in_metre():
+    # u [N] = theta * d^n y / dt^n with y in m: theta in N s^n / m = kg s^(n-2)
+    run = ffopt.simulate(PAPER, {"tasks": 1, "feedforward.theta_init": [0, 0, 0, 0],
+                                 "feedforward.basis": ["velocity", "acceleration", "jerk",
+                                                       "snap"]})  # fmt: skip
+    units = run.to_xarray()["theta"].attrs["units"]
+    assert units == "velocity: N s/m, acceleration: kg, jerk: kg s, snap: kg s^2"

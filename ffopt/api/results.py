@@ -18,21 +18,18 @@ from typing import Any
 
 import numpy as np
 
+from ffopt.feedforward.basis import PARAMETER_UNITS
 from ffopt.result_tables import relative_bias
 
 #: Units of the stored signals (the paper's: position in m, force in N, time in s).
 SIGNAL_UNITS = {"t": "s", "r": "m", "r_shaped": "m", "u": "N", "u_ff": "N", "u_fb": "N",
                 "y0": "m", "y_m": "m", "v": "m", "error": "m"}  # fmt: skip
-_DERIVATIVE_ORDERS = {"position": 0, "velocity": 1, "acceleration": 2, "jerk": 3, "snap": 4}
 
 
 def parameter_unit(name: str) -> str:
-    """The unit of the parameter of a named derivative basis (u [N] = theta * d^n y/dt^n),
-    e.g. ``kg`` for acceleration; empty for an explicit polynomial basis."""
-    n = _DERIVATIVE_ORDERS.get(name)
-    if n is None:
-        return ""
-    return {0: "N/m", 1: "N s/m", 2: "kg"}.get(n, f"kg s^{n - 2}")
+    """The unit of the parameter of a named derivative basis, e.g. ``kg`` for acceleration
+    (:data:`ffopt.feedforward.basis.PARAMETER_UNITS`); empty for an explicit polynomial."""
+    return PARAMETER_UNITS.get(name, "")
 
 
 def equal(a: Any, b: Any) -> bool:
@@ -251,6 +248,12 @@ class Run(_Record):
         if self.tasks.theta_true is None and self.model.theta_true is None:
             return "noise-free" if self.tasks.theta_noise_free is not None else "none"
         return "theta0"
+
+    @property
+    def reference_column(self) -> str:
+        """The heading of :attr:`reference` in the per-task tables: ``theta0`` or
+        ``theta (noise-free)``."""
+        return "theta (noise-free)" if self.reference_name == "noise-free" else "theta0"
 
     @property
     def relative_bias(self) -> np.ndarray | None:

@@ -10,6 +10,9 @@ import numpy as np
 
 #: Named derivative bases: order of the backward difference that approximates d^n/dt^n.
 DERIVATIVE_ORDERS = {"position": 0, "velocity": 1, "acceleration": 2, "jerk": 3, "snap": 4}
+#: The unit of each named basis's parameter: u [N] = theta * d^n y / dt^n, y in m.
+PARAMETER_UNITS = {"position": "N/m", "velocity": "N s/m", "acceleration": "kg", "jerk": "kg s",
+                   "snap": "kg s^2"}  # fmt: skip
 
 
 @runtime_checkable

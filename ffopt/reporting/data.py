@@ -53,13 +53,9 @@ class RunData:
 
     @property
     def reference(self) -> tuple[np.ndarray | None, str]:
-        """The bias reference per task (n_tasks, n_a) and the name of its column."""
-        n_tasks = self.tasks["theta"].shape
-        if self.theta_true_tasks is not None:
-            return self.theta_true_tasks, "theta0"
-        if self.theta_true is not None:
-            return np.broadcast_to(self.theta_true, n_tasks), "theta0"
-        return self.theta_noise_free, "theta (noise-free)"
+        """The bias reference per task (n_tasks, n_a) and the name of its column (the run's
+        own, :attr:`ffopt.Run.reference`)."""
+        return self.result.reference, self.result.reference_column
 
     @property
     def noise_variance(self) -> float:

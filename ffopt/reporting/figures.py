@@ -10,11 +10,10 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
+from ffopt.feedforward.basis import PARAMETER_UNITS
 from ffopt.reporting.data import RunData, SweepData
 
 WIDTH = 7.0  # inches: a journal column and a half
-THETA_UNITS = {"acceleration": "kg", "velocity": "N s/m", "position": "N/m", "jerk": "kg s",
-               "snap": "kg s^2"}  # fmt: skip
 
 
 #: Signals longer than this are drawn as their min/max envelope over ENVELOPE_BUCKETS buckets:
@@ -68,7 +67,7 @@ def _band(t: np.ndarray, lower: np.ndarray, upper: np.ndarray):
 
 def _theta_label(names: list[str], p: int) -> str:
     name = names[p] if p < len(names) else f"psi{p + 1}"
-    unit = THETA_UNITS.get(name)
+    unit = PARAMETER_UNITS.get(name)
     return f"θ ({name})" + (f" [{unit}]" if unit else "")
 
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ffopt.reporting.data import RunData, SweepData
-from ffopt.result_tables import bias_text, format_values, relative_bias
+from ffopt.result_tables import bias_text, format_values
 
 #: A run has converged when every parameter stays within this relative distance of the final
 #: reference until the end of the run.
@@ -99,7 +99,7 @@ def sweep_findings(sweep: SweepData, task: int = -1) -> Finding:
     after = f"after task {task % n_tasks + 1}"
     sentences = [f"{n_points} {what} × {n_real} realizations, {sweep.mode} {sweep.method}; "
                  f"biases against {sweep.reference_label}."]  # fmt: skip
-    bias = relative_bias(sweep.mean[:, task], sweep.reference[:, task])  # (L, n_a)
+    bias = sweep.result.relative_bias[:, task]  # (L, n_a) as stored: mean / reference - 1
     for p in range(n_a):
         who = _parameter(sweep.basis_names, p)
         column = bias[:, p]
@@ -127,8 +127,7 @@ def _theory_sentence(sweep: SweepData, task: int, after: str, labels: list[str])
     if not np.any(np.isfinite(theory)):
         return ("No bias theory applies to this sweep (it exists for batch estimation of a "
                 "fixed plant).")  # fmt: skip
-    lo, hi = sweep.mean_interval[:, task, :, 0], sweep.mean_interval[:, task, :, 1]
-    outside = np.isfinite(theory) & ((theory < lo) | (theory > hi))
+    outside = sweep.result.theory_outside[:, task]
     compared = int(np.sum(np.isfinite(theory)))
     if not outside.any():
         return (f"The theory lies within the 99.7 % interval of the Monte Carlo mean {after} "
