@@ -20,7 +20,7 @@ from rich.console import Console
 from rich.table import Table
 
 from ffopt import __version__
-from ffopt.errors import FfoptError, InputError, RunFailure
+from ffopt.errors import FfoptError, RunFailure
 
 app = typer.Typer(
     add_completion=True,
@@ -408,8 +408,6 @@ def report(
     folder = out if out is not None else Path("runs") / (
         "report-" + datetime.now().strftime("%Y%m%d-%H%M%S")
     )  # fmt: skip
-    if not files:
-        raise InputError("no result files given")
     result = ffopt.report(files, folder, fmt=fmt, force=force)
     for finding in result.findings:  # what the page opens with
         console.print(f"[bold]{finding.subject}[/bold] ({finding.kind})")

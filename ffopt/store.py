@@ -216,18 +216,23 @@ def sweep_groups(attrs: dict, datasets: dict[str, np.ndarray], loop) -> dict:
     return {"attrs": {**head, **attrs}, "sweep": dict(datasets), "model": model_group(loop)}
 
 
+def _stored(value):
+    """Object arrays (of text) as HDF5 variable-length strings; anything else as it is."""
+    if isinstance(value, np.ndarray) and value.dtype == object:
+        return np.array(value, dtype=h5py.string_dtype())
+    return value
+
+
 def _write_group(group: h5py.Group, content: dict) -> None:
     for name, value in content.get("attrs", {}).items():
-        group.attrs[name] = value
+        group.attrs[name] = _stored(value)
     for name, value in content.items():
         if name == "attrs":
             continue
         if isinstance(value, dict):
             _write_group(group.create_group(name), value)
-            continue
-        if isinstance(value, np.ndarray) and value.dtype == object:  # strings
-            value = np.array(value, dtype=h5py.string_dtype())
-        group[name] = value
+        else:
+            group[name] = _stored(value)
 
 
 def write_groups(path: Path, groups: dict, force: bool = False) -> None:
@@ -266,7 +271,7 @@ def read_groups(path: Path) -> dict:
     """Everything in a result file as nested dicts of numpy arrays and attributes."""
 
     def load(group):
-        out = {"attrs": {k: _plain(v) for k, v in group.attrs.items()}}
+        out = {"attrs": {k: _text(v) for k, v in group.attrs.items()}}
         for key, item in group.items():
             out[key] = load(item) if isinstance(item, h5py.Group) else _text(item[()])
         return out
@@ -280,21 +285,13 @@ def read_groups(path: Path) -> dict:
 
 
 def _text(value):
-    """Datasets of text read back as ``str`` (scalars) or object arrays of ``str``: as
-    written by :func:`write_groups`."""
+    """Text (datasets and attributes) read back as ``str`` (scalars) or object arrays of
+    ``str``, which :func:`write_groups` writes back as it was stored."""
     if isinstance(value, bytes):
         return value.decode()
     if isinstance(value, np.ndarray) and value.dtype.kind in "OS":
         return np.array([v.decode() if isinstance(v, bytes) else v for v in value.ravel()],
                         dtype=object).reshape(value.shape)  # fmt: skip
-    return value
-
-
-def _plain(value):
-    if isinstance(value, bytes):
-        return value.decode()
-    if isinstance(value, np.ndarray) and value.dtype.kind in "OS":
-        return [v.decode() if isinstance(v, bytes) else v for v in value]
     return value
 
 

@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ffopt.errors import InputError
 from ffopt.sweep.statistics import Z_997
 
 #: Magnitudes at or above this are shown as gaps (only a diverged run gets there).
@@ -204,14 +203,7 @@ def from_result(result) -> RunData | SweepData:
     """The report's view of a :class:`ffopt.Run` or :class:`ffopt.Sweep`."""
     from ffopt.api import Run
 
-    try:
-        return _run_data(result) if isinstance(result, Run) else _sweep_data(result)
-    except KeyError as exc:
-        raise InputError(f"{result.path}: not a complete ffopt result: {exc.args[0]!r} is "
-                         "missing") from None  # fmt: skip
-    except (TypeError, AttributeError, ValueError, IndexError) as exc:
-        raise InputError(f"{result.path}: damaged ffopt result ({exc.__class__.__name__}: "
-                         f"{str(exc).splitlines()[0] if str(exc) else ''})") from None  # fmt: skip
+    return _run_data(result) if isinstance(result, Run) else _sweep_data(result)
 
 
 def _run_data(run) -> RunData:

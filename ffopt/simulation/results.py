@@ -55,17 +55,6 @@ class RunResult:
     theta_noise_free: np.ndarray | None = None
 
     @property
-    def bias_reference(self) -> tuple[np.ndarray | None, str]:
-        """What biases are measured against, (n_tasks, n_a), and its name: theta0 of the
-        plant in force at each task's end, else the noise-free estimates."""
-        truth = self.loop.theta_true_per_task()  # the plant in force at each task's end
-        if truth is not None:
-            return truth, "theta0"
-        if self.theta_noise_free is not None:
-            return self.theta_noise_free, "noise-free"
-        return None, "theta0"
-
-    @property
     def error(self) -> np.ndarray:
         """Positioning error ``r_s - y0`` (paper eq. 3, Fig. 5)."""
         return self.r_shaped - self.y0

@@ -64,12 +64,6 @@ class SweepOutcome:
             return self.theta_noise_free
         return np.stack(truths)
 
-    @property
-    def diverged(self) -> list[tuple[int, int, int]]:
-        """(point index, realization, sample index) of every diverged realization."""
-        rows = np.argwhere(self.failed_at >= 0)
-        return [(int(i), int(r), int(self.failed_at[i, r])) for i, r in rows]
-
 
 def _check_shards(plan: SweepPlan, folder: Path, force: bool) -> None:
     manifest = store.read_manifest(folder)
@@ -244,7 +238,7 @@ def _write(outcome: SweepOutcome, force: bool) -> None:
         "realizations": plan.realizations,
         "shard_size": plan.shard_size,
         "sweep_key": plan.key,
-        "diverged": len(outcome.diverged),
+        "diverged": int(np.count_nonzero(outcome.failed_at >= 0)),  # realizations
         "bias_reference": outcome.reference_name,
         "parameter": plan.parameter,
         "log_values": plan.log_values,
