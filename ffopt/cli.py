@@ -268,8 +268,14 @@ def _sweep_callbacks(path: Path, quiet: bool):
     return progress, {"on_loop": on_loop, "on_start": on_start, "on_progress": on_progress}
 
 
-def _finish_sweep(sweep, path: Path, elapsed: float, quiet: bool) -> None:
-    """Notes, tables and divergences of a finished sweep."""
+def _sweep_with_progress(path: Path, quiet: bool, compute) -> None:
+    """Every sweep command: ``compute(**callbacks)`` (the API call) under the progress bar,
+    then the tables and the divergences."""
+    progress, callbacks = _sweep_callbacks(path, quiet)
+    start = time.perf_counter()
+    with progress:
+        sweep = compute(**callbacks)
+    elapsed = time.perf_counter() - start
     if not quiet:
         print_sweep_tables(sweep)
         console.print(
@@ -327,14 +333,9 @@ def sweep_noise(
 
     cfg = ffopt.load_config(config, set_ or [])
     target = out if out is not None else Path("runs") / f"{cfg.name}-sweep.h5"
-    path = Path(target)
-    progress, callbacks = _sweep_callbacks(path, quiet)
-    start = time.perf_counter()
-    with progress:
-        sweep = ffopt.sweep_noise(cfg, levels, realizations, out=target, jobs=jobs, force=force,
-                                  executor=executor, scheduler=scheduler,
-                                  shard_size=shard_size, **callbacks)  # fmt: skip
-    _finish_sweep(sweep, path, time.perf_counter() - start, quiet)
+    _sweep_with_progress(Path(target), quiet, lambda **callbacks: ffopt.sweep_noise(
+        cfg, levels, realizations, out=target, jobs=jobs, force=force, executor=executor,
+        scheduler=scheduler, shard_size=shard_size, **callbacks))  # fmt: skip
 
 
 @sweep_app.command("param")
@@ -379,15 +380,10 @@ def sweep_param(
     base = ffopt.load_config(config, set_ or [])
     safe_key = "".join(ch if ch.isalnum() or ch in "._-" else "_" for ch in key.strip())
     target = out if out is not None else Path("runs") / f"{base.name}-sweep-{safe_key}.h5"
-    path = Path(target)
-    progress, callbacks = _sweep_callbacks(path, quiet)
-    start = time.perf_counter()
-    with progress:
-        sweep = ffopt.sweep_param(config, key, values, realizations, set_ or [], log=log,
-                                  out=target, jobs=jobs, force=force, executor=executor,
-                                  scheduler=scheduler, shard_size=shard_size,
-                                  **callbacks)  # fmt: skip
-    _finish_sweep(sweep, path, time.perf_counter() - start, quiet)
+    _sweep_with_progress(Path(target), quiet, lambda **callbacks: ffopt.sweep_param(
+        config, key, values, realizations, set_ or [], log=log, out=target, jobs=jobs,
+        force=force, executor=executor, scheduler=scheduler, shard_size=shard_size,
+        **callbacks))  # fmt: skip
 
 
 @app.command()

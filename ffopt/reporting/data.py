@@ -13,8 +13,22 @@ from ffopt.sweep.statistics import Z_997
 PLOT_LIMIT = 1e150
 
 
+class _Estimated:
+    """What both views say of their estimator, from the resolved config."""
+
+    config: dict
+
+    @property
+    def mode(self) -> str:
+        return self.config["estimator"]["mode"]
+
+    @property
+    def method(self) -> str:
+        return method_label(self.config)
+
+
 @dataclass(frozen=True)
-class RunData:
+class RunData(_Estimated):
     path: Path | None  # None: not saved
     name: str
     config: dict
@@ -37,14 +51,6 @@ class RunData:
     result: object = None
 
     @property
-    def mode(self) -> str:
-        return self.config["estimator"]["mode"]
-
-    @property
-    def method(self) -> str:
-        return method_label(self.config)
-
-    @property
     def theta_true_tasks(self) -> np.ndarray | None:
         """(n_tasks, n_a) theta0 of the plant in force at each task's end, where the plant
         changes during the run (``/tasks/theta_true``); None otherwise."""
@@ -62,7 +68,7 @@ class RunData:
 
 
 @dataclass(frozen=True)
-class SweepData:
+class SweepData(_Estimated):
     path: Path | None  # None: not saved
     name: str
     config: dict
@@ -111,14 +117,6 @@ class SweepData:
     @property
     def x_label(self) -> str:
         return "noise variance σ_v² [m²]" if self.noise_sweep else self.parameter
-
-    @property
-    def mode(self) -> str:
-        return self.config["estimator"]["mode"]
-
-    @property
-    def method(self) -> str:
-        return method_label(self.config)
 
     def experiment_key(self) -> str:
         """The config without name and estimation method: sweeps with equal keys ran the same

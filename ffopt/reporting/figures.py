@@ -23,6 +23,13 @@ MAX_POINTS = 20_000
 ENVELOPE_BUCKETS = 4_000
 
 
+def _buckets(n: int) -> tuple[int, int]:
+    """Samples per bucket and how many samples the buckets cover (the rest is drawn as it
+    is), for a signal of ``n > MAX_POINTS`` samples."""
+    size = n // ENVELOPE_BUCKETS
+    return size, ENVELOPE_BUCKETS * size
+
+
 def envelope(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(t, y)`` as drawn: unchanged up to :data:`MAX_POINTS` samples, else, per bucket of
     consecutive samples, the samples where y is smallest and largest, in time order (every
@@ -31,8 +38,7 @@ def envelope(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     n = y.size
     if n <= MAX_POINTS:
         return t, y
-    size = n // ENVELOPE_BUCKETS
-    whole = ENVELOPE_BUCKETS * size
+    size, whole = _buckets(n)
     blocks = y[:whole].reshape(ENVELOPE_BUCKETS, size)
     finite = np.isfinite(blocks)
     low = np.argmin(np.where(finite, blocks, np.inf), axis=1)
@@ -50,11 +56,9 @@ def envelope(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _band(t: np.ndarray, lower: np.ndarray, upper: np.ndarray):
     """A shaded band as drawn: per bucket the lowest lower and the highest upper bound (the
     band drawn contains the band of every sample)."""
-    n = t.size
-    if n <= MAX_POINTS:
+    if t.size <= MAX_POINTS:
         return t, lower, upper
-    size = n // ENVELOPE_BUCKETS
-    whole = ENVELOPE_BUCKETS * size
+    size, whole = _buckets(t.size)
     lo = np.nanmin(lower[:whole].reshape(ENVELOPE_BUCKETS, size), axis=1)
     hi = np.nanmax(upper[:whole].reshape(ENVELOPE_BUCKETS, size), axis=1)
     starts = t[:whole:size]
