@@ -478,5 +478,4 @@ def report(results: Run | Sweep | str | os.PathLike | Iterable, out: str | os.Pa
 
     if isinstance(results, Run | Sweep | str | os.PathLike):
         results = [results]
-    items = [r if isinstance(r, Run | Sweep) else read(r) for r in results]
-    return build_report(items, Path(out), fmt, force)
+    return build_report(list(results), Path(out), fmt, force)  # paths are read there

@@ -5,6 +5,7 @@ from __future__ import annotations
 import base64
 import html
 import io
+import os
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -158,7 +159,7 @@ def build_report(results: list, out_dir: Path, fmt: str = "png",
         raise InputError(f"--format: {fmt!r} is not one of {', '.join(FORMATS)}")
     if not results:
         raise InputError("no result files given")
-    data = [load(Path(r)) if isinstance(r, str | Path) else from_result(r) for r in results]
+    data = [load(Path(r)) if isinstance(r, str | os.PathLike) else from_result(r) for r in results]
     runs = [d for d in data if isinstance(d, RunData)]
     sweeps = [d for d in data if isinstance(d, SweepData)]
     out_dir = Path(out_dir)
