@@ -4,7 +4,8 @@ Used to show that a refactor changed no result: ``make paper`` before and after,
 ``python benchmarks/compare_results.py OLD_DIR NEW_DIR [--ignore ATTR ...]``.  Prints every
 dataset or attribute that differs (attributes that name versions are ignored, and those given
 with ``--ignore``, e.g. ``config`` when only the config's spelling changed) and exits 1 if any
-does.
+does.  Items only in the new files (datasets or attributes added) are listed and counted apart;
+``--strict`` counts them as differences.  Subfolders are compared too.
 """
 
 from __future__ import annotations
@@ -47,19 +48,27 @@ def main() -> int:
     old_dir, new_dir = Path(sys.argv[1]), Path(sys.argv[2])
     rest = sys.argv[3:]
     ignored = {rest[i + 1] for i in range(len(rest) - 1) if rest[i] == "--ignore"}
-    differences = 0
-    for old in sorted(old_dir.glob("*.h5")):
-        new = new_dir / old.name
+    strict = "--strict" in rest
+    differences = added = 0
+    for old in sorted(old_dir.rglob("*.h5")):
+        name = old.relative_to(old_dir)
+        new = new_dir / name
         a, b = items(old, ignored), items(new, ignored)
         for key in sorted(set(a) | set(b)):
-            if key not in a or key not in b:
-                print(f"{old.name}: {key} only in {'old' if key in a else 'new'}")
+            if key not in b:
+                print(f"{name}: {key} only in old")
                 differences += 1
+            elif key not in a:
+                print(f"{name}: {key} only in new")
+                added += 1
             elif not same(a[key], b[key]):
-                print(f"{old.name}: {key} differs")
+                print(f"{name}: {key} differs")
                 differences += 1
-        print(f"{old.name}: {len(a)} items compared")
-    print("bit-identical" if not differences else f"{differences} differences")
+        print(f"{name}: {len(a)} items compared")
+    if strict:
+        differences += added
+    verdict = "bit-identical" if not differences else f"{differences} differences"
+    print(verdict + (f" (every old item; {added} items added)" if added and not strict else ""))
     return 1 if differences else 0
 
 

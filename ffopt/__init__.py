@@ -22,9 +22,7 @@ such arrays ``(num, den)``.  Signals are 1-D arrays indexed by sample ``k = 0 ..
 2.0
 """
 
-#: The single source of the version (pyproject reads it); a literal, because looking it up with
-#: importlib.metadata costs 40 ms on every command.
-__version__ = "0.1.0"
+from ffopt._version import __version__  # the one literal (pyproject reads it there)
 
 #: The API, imported on first use (``import ffopt`` stays cheap for the command line).
 _API = ("Model", "Run", "Signals", "Sweep", "Tasks", "load_config", "read", "report",

@@ -19,7 +19,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from ffopt import __version__
+from ffopt._version import __version__
 from ffopt.errors import FfoptError, RunFailure
 
 app = typer.Typer(

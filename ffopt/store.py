@@ -23,9 +23,11 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from ffopt import __version__
+from ffopt._version import __version__
 from ffopt.errors import InputError
 from ffopt.lti import padded_rows
+from ffopt.result_tables import relative_bias
+from ffopt.schema import CHANGES, MARGINS, MODEL, SIGNALS, SWEEP, TASKS
 from ffopt.simulation.results import RunResult
 
 
@@ -120,39 +122,52 @@ def atomic_h5(path: Path, force: bool = False) -> Iterator[h5py.File]:
 
 
 def model_group(loop) -> dict:
-    """``/model``: the discrete coefficients actually simulated, and the loop analysis."""
+    """``/model`` (:data:`ffopt.schema.MODEL`): the discrete coefficients actually simulated,
+    the loop analysis, and what each part of the experiment says of itself."""
     ff = loop.feedforward
-    group: dict = {
+    values = {
         "plant_num": loop.discrete_plant.num,
         "plant_den": loop.discrete_plant.den,
         "feedback_num": loop.discrete_feedback.num,
         "feedback_den": loop.discrete_feedback.den,
         "shaper": ff.shaper,
         "basis": ff.basis,
+        "theta_true": None if ff.theta_true is None else ff.theta_true.theta,
+        # never called theta0 when the basis does not span A
+        "theta_projection": None if ff.theta_projection is None else ff.theta_projection.theta,
     }
+    group: dict = _by_schema(MODEL, values)
     attrs: dict = {
         "basis_names": list(ff.basis_names),
         "sample_time": loop.experiment.sample_time,
         "open_loop": loop.open_loop,
     }
-    if ff.theta_true is not None:
-        group["theta_true"] = ff.theta_true.theta
-    if ff.theta_projection is not None:  # never called theta0 when the basis does not span A
-        group["theta_projection"] = ff.theta_projection.theta
+    if ff.theta_projection is not None:
         attrs["basis_spans_plant"] = ff.theta_projection.exact
         attrs["projection_relative_residual"] = ff.theta_projection.relative_residual
     if loop.margins is not None:
         for name in MARGINS:
             attrs[name] = getattr(loop.margins, name)
+    described = loop.experiment.describe()
+    attrs.update({k: v for k, v in described.items() if k.endswith("_description")
+                  and k != "estimator_description"})  # fmt: skip
     if loop.changes:
         group["changes"] = _changes_group(loop)
     group["attrs"] = attrs
     return group
 
 
-#: The loop analysis stored per plant (attributes of /model, datasets of /model/changes).
-MARGINS = ("crossover_hz", "phase_margin_deg", "gain_margin", "phase_crossover_hz",
-           "max_pole_magnitude")  # fmt: skip
+def _by_schema(declared, values: dict) -> dict:
+    """The datasets of one group in the schema's order; an optional one only where it has a
+    value, a required one always (KeyError naming it if missing)."""
+    out = {}
+    for d in declared:
+        value = values.get(d.name)
+        if value is not None:
+            out[d.name] = value
+        elif d.required:
+            raise KeyError(f"{d.path}: required by the result schema")
+    return out
 
 
 def _changes_group(loop) -> dict:
@@ -160,7 +175,7 @@ def _changes_group(loop) -> dict:
     theta0 (NaN where the basis does not span that plant) and the loop's margins with it."""
     changes = loop.changes
     nan = np.full(loop.n_params, np.nan)
-    group = {
+    values = {
         "start": np.array([c.start for c in changes], dtype=np.int64),
         "task": np.array([c.task for c in changes], dtype=np.int64),
         "plant_num": padded_rows([c.plant.num for c in changes]),
@@ -169,51 +184,113 @@ def _changes_group(loop) -> dict:
     }
     if not loop.open_loop:
         for name in MARGINS:
-            group[name] = np.array([getattr(c.margins, name) for c in changes], dtype=float)
-    return group
+            values[name] = np.array([getattr(c.margins, name) for c in changes], dtype=float)
+    return _by_schema(CHANGES, values)
 
 
-#: The per-sample signals of a run file, in the order stored under ``/signals``.
-SIGNALS = ("t", "r", "r_shaped", "u", "u_ff", "u_fb", "y0", "y_m", "v", "error")
-#: Per-sample estimator traces, stored where the estimator records them.
-TRACES = ("phi", "ubar", "covariance_diagonal", "instrument")
+def _described(experiment) -> dict:
+    """The estimator's description and procedure flags (root attributes of every file)."""
+    return {k: v for k, v in experiment.describe().items()
+            if not k.endswith("_description") or k == "estimator_description"}  # fmt: skip
 
 
 def run_groups(result: RunResult, config_yaml: str) -> dict:
     """Everything a run file holds, as nested dicts (``"attrs"`` the attributes of each group):
-    the same structure :func:`read_groups` returns, and :func:`write_groups` writes."""
-    sig = {name: getattr(result, name) for name in SIGNALS}
-    sig["theta"] = result.theta
-    sig["task"] = result.task_index
-    for name in TRACES:
-        trace = getattr(result, name)
-        if trace is not None:  # what the estimator records
-            sig[name] = trace
-    tasks = {"theta": result.tasks.theta, "rms_error": result.tasks.rms_error,
-             "max_error": result.tasks.max_error, "flags": result.tasks.flags}  # fmt: skip
-    if result.theta_noise_free is not None:
-        tasks["theta_noise_free"] = result.theta_noise_free
-    truth = result.loop.theta_true_per_task()
-    if truth is not None and result.loop.changes:  # theta0 of the plant at each task's end
-        tasks["theta_true"] = truth
-    tasks["start"] = result.loop.reference.task_starts[:-1]
+    the same structure :func:`read_groups` returns, and :func:`write_groups` writes.  Datasets
+    in the order of the result schema (:mod:`ffopt.schema`)."""
+    loop = result.loop
+    truth = loop.theta_true_per_task()
+    tasks = {
+        "start": loop.reference.task_starts[:-1],
+        "theta": result.tasks.theta,
+        "rms_error": result.tasks.rms_error,
+        "max_error": result.tasks.max_error,
+        "flags": result.tasks.flags,
+        "theta_noise_free": result.theta_noise_free,
+        # theta0 of the plant at each task's end, where the plant changes
+        "theta_true": truth if truth is not None and loop.changes else None,
+    }
+    experiment = loop.experiment
     attrs = {
         "kind": "run",
         "config": config_yaml,
         "ffopt_version": __version__,
         "numpy_version": np.__version__,
-        "name": result.loop.experiment.name,
-        "estimator": result.loop.experiment.estimator.label,
+        "name": experiment.name,
+        "estimator": experiment.estimator.label,
         "status": "ok" if result.failed_at is None else "diverged",
         "failed_at": -1 if result.failed_at is None else result.failed_at,
+        **_described(experiment),
     }
-    return {"attrs": attrs, "signals": sig, "model": model_group(result.loop), "tasks": tasks}
+    return {"attrs": attrs, "signals": _by_schema(SIGNALS, result.signals),
+            "model": model_group(loop), "tasks": _by_schema(TASKS, tasks)}  # fmt: skip
 
 
-def sweep_groups(attrs: dict, datasets: dict[str, np.ndarray], loop) -> dict:
-    """Everything a sweep file holds, as :func:`run_groups` does for a run."""
-    head = {"kind": "sweep", "ffopt_version": __version__, "numpy_version": np.__version__}
-    return {"attrs": {**head, **attrs}, "sweep": dict(datasets), "model": model_group(loop)}
+def sweep_groups(outcome) -> dict:
+    """Everything a sweep file holds (:data:`ffopt.schema.SWEEP`), as :func:`run_groups` does
+    for a run, from a :class:`ffopt.sweep.runner.SweepOutcome`: every estimate, the Monte
+    Carlo statistics against the bias reference, the theory (and its curve) beside them."""
+    plan, stats = outcome.plan, outcome.statistics
+    reference = np.asarray(outcome.reference)  # (L, tasks, n_a) theta0, or noise-free estimates
+    noise_sweep = plan.noise_sweep
+    truths = [loop.feedforward.theta_true for loop in outcome.loops]
+    theta_true = None
+    if all(t is not None for t in truths) and not any(loop.changes for loop in outcome.loops):
+        # theta0 only where Corollary 1 applies; per value in a parameter sweep
+        theta_true = truths[0].theta if noise_sweep else np.stack([t.theta for t in truths])
+    curve = outcome.theory_curve
+    values = {
+        "noise_variance": plan.levels,
+        "parameter": plan.parameter,
+        "values": plan.swept_values,
+        "theta": outcome.theta,
+        "rms_error": outcome.rms_error,
+        "failed_at": outcome.failed_at,
+        # a noise sweep has one noise-free run; a parameter sweep one per value
+        "theta_noise_free": outcome.theta_noise_free[0] if noise_sweep
+        else outcome.theta_noise_free,
+        "reference": reference,
+        "theta_mean": stats.mean,
+        "theta_std": stats.std,
+        "theta_standard_error": stats.standard_error,
+        "theta_mean_interval": stats.mean_interval,
+        "theta_interval": stats.interval,
+        "theory": outcome.theory,
+        "theory_std": outcome.theory_std,
+        "relative_bias": relative_bias(stats.mean, reference),  # NaN where the reference is 0
+        "theory_relative_bias": relative_bias(outcome.theory, reference),
+        "bias": stats.mean - reference,
+        "theory_bias": outcome.theory - reference,
+        "rms_error_mean": stats.rms_error_mean,
+        "count": stats.count,
+        "theta_true": theta_true,
+        "theory_curve_variance": None if curve is None else curve[0],
+        "theory_curve": None if curve is None else curve[1],
+    }  # fmt: skip
+    experiment = plan.experiment
+    attrs = {
+        "kind": "sweep",
+        "ffopt_version": __version__,
+        "numpy_version": np.__version__,
+        "config": plan.config_yaml,
+        "name": experiment.name,
+        "estimator": experiment.estimator.label,
+        "bit_generator": plan.bit_generator,
+        "root_seed": experiment.seed,
+        "realizations": plan.realizations,
+        "shard_size": plan.shard_size,
+        "sweep_key": plan.key,
+        "diverged": int(np.count_nonzero(outcome.failed_at >= 0)),  # realizations
+        "bias_reference": outcome.reference_name,
+        "parameter": plan.parameter,
+        "log_values": plan.log_values,
+        "n_samples": plan.n_samples,  # of each realization (the longest, in sweep param)
+        "notes": "\n".join(outcome.notes),  # what the user should know, one per line
+        "experiment_key": outcome.experiment_key,  # equal: one experiment, other estimators
+        **_described(experiment),
+    }
+    return {"attrs": attrs, "sweep": _by_schema(SWEEP, values),
+            "model": model_group(outcome.loop)}  # fmt: skip
 
 
 def _stored(value):
@@ -389,7 +466,6 @@ def remove_shards(folder: Path) -> None:
         shutil.rmtree(folder)
 
 
-def write_sweep(path: Path, attrs: dict, datasets: dict[str, np.ndarray], loop,
-                force: bool = False) -> None:  # fmt: skip
-    """Write a sweep result (layout in the README) atomically."""
-    write_groups(path, sweep_groups(attrs, datasets, loop), force)
+def write_sweep(path: Path, outcome, force: bool = False) -> None:
+    """Write a sweep result (:func:`sweep_groups`) atomically."""
+    write_groups(path, sweep_groups(outcome), force)

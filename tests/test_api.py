@@ -241,45 +241,72 @@ def _h5(path, name):
         return f[name][()]
 
 
-def test_run_to_xarray_equals_the_hdf5_datasets(tmp_path):
+#: Datasets that are coordinates of the labelled form, not variables.
+COORDINATES = {"signals/t": "time", "sweep/values": "level", "sweep/noise_variance":
+               "noise_variance", "sweep/theory_curve_variance": "curve"}  # fmt: skip
+
+
+def _stored_datasets(path) -> dict[str, np.ndarray]:
+    """Every dataset of a result file by its HDF5 path, read with plain h5py."""
+    out = {}
+    with h5py.File(path, "r") as f:
+        f.visititems(lambda name, obj: out.__setitem__(name, obj[()])
+                     if isinstance(obj, h5py.Dataset) else None)  # fmt: skip
+    return out
+
+
+def _assert_every_dataset_labelled(ds, path, main: str) -> int:
+    """Each dataset of the file is in ``ds`` under its HDF5 name (its own name in the main
+    group, its path elsewhere or where the name is a dimension), equal element by element.
+    Returns how many were compared."""
+    from ffopt.api.labelled import DIMENSIONS
+
+    stored = _stored_datasets(path)
+    for name, value in stored.items():
+        if np.ndim(value) == 0 and isinstance(value, bytes | str):  # text: an attribute
+            assert name == "sweep/parameter" and ds.attrs["parameter"] == value.decode()
+            continue
+        group, _, short = name.rpartition("/")
+        var = COORDINATES.get(name) or (short if group == main and short not in DIMENSIONS
+                                        else name)  # fmt: skip
+        assert var in ds.variables, f"{name} is not in to_xarray() (as {var})"
+        got = ds[var].values
+        if value.dtype.kind in "OS":
+            value = np.array([v.decode() if isinstance(v, bytes) else v for v in value])
+            got = got.astype(str)
+        np.testing.assert_array_equal(got, value, name)
+        assert ds[var].attrs.get("long_name") or var in COORDINATES.values(), var
+    return len(stored)
+
+
+@pytest.mark.parametrize("config", ["paper_online_iv.yaml", "paper_mass_change.yaml",
+                                    "flexible.yaml", "paper_batch_noisy.yaml"])  # fmt: skip
+def test_run_to_xarray_holds_every_hdf5_dataset_under_its_name(tmp_path, config):
     path = tmp_path / "run.h5"
-    run = ffopt.simulate(CONFIGS / "paper_online_iv.yaml", {"tasks": 3}, out=path)
+    run = ffopt.simulate(CONFIGS / config, {"tasks": 6}, out=path)
     ds = run.to_xarray()
-    assert ds.sizes == {"time": run.signals.t.size, "parameter": 1, "task": 3}
-    np.testing.assert_array_equal(ds["time"].values, _h5(path, "signals/t"))
+    compared = _assert_every_dataset_labelled(ds, path, "signals")
+    assert compared >= 22  # 12 signals + 5 task datasets + 6 model coefficient arrays, at least
     assert ds["time"].attrs["units"] == "s" and ds["y0"].attrs["units"] == "m"
-    assert ds["u"].attrs["units"] == "N" and ds["theta"].attrs["units"] == "acceleration: kg"
+    assert ds["u"].attrs["units"] == "N"
+    assert ds["theta"].attrs["units"].startswith("acceleration: kg")
     np.testing.assert_array_equal(ds["sample"].values, np.arange(run.signals.t.size))
-    assert list(ds["parameter"].values) == ["acceleration"]
-    np.testing.assert_array_equal(ds["task"].values, [1, 2, 3])
-    for var, dataset in [("r", "r"), ("r_shaped", "r_shaped"), ("u", "u"), ("u_ff", "u_ff"),
-                         ("u_fb", "u_fb"), ("y0", "y0"), ("y_m", "y_m"), ("v", "v"),
-                         ("error", "error"), ("theta", "theta"), ("task_index", "task"),
-                         ("phi", "phi"), ("ubar", "ubar"), ("instrument", "instrument"),
-                         ("covariance_diagonal", "covariance_diagonal")]:  # fmt: skip
-        np.testing.assert_array_equal(ds[var].values, _h5(path, f"signals/{dataset}"), var)
-    for var, dataset in [("task_theta", "theta"), ("task_rms_error", "rms_error"),
-                         ("task_max_error", "max_error"), ("task_flags", "flags"),
-                         ("task_start", "start")]:  # fmt: skip
-        np.testing.assert_array_equal(ds[var].values, _h5(path, f"tasks/{dataset}"), var)
-    theta0 = _h5(path, "model/theta_true")
-    np.testing.assert_array_equal(ds["task_reference"].values, np.broadcast_to(theta0, (3, 1)))
-    np.testing.assert_array_equal(ds["task_relative_bias"].values,
-                                  _h5(path, "tasks/theta") / theta0 - 1)  # fmt: skip
+    np.testing.assert_array_equal(ds["task"].values, np.arange(1, 7))
+    reference = np.asarray(run.reference)  # derived, beside the datasets
+    np.testing.assert_array_equal(ds["reference"].values, reference)
+    np.testing.assert_array_equal(ds["relative_bias"].values,
+                                  _h5(path, "tasks/theta") / reference - 1)  # fmt: skip
 
 
-def test_plant_changes_and_theta0_are_in_the_dataset_as_stored(tmp_path):
+def test_plant_changes_are_labelled_by_change(tmp_path):
     path = tmp_path / "change.h5"
     run = ffopt.simulate(CONFIGS / "paper_mass_change.yaml", {"tasks": 6}, out=path)
     ds = run.to_xarray()
     with h5py.File(path, "r") as f:
-        stored = {name: f[f"model/changes/{name}"][()] for name in f["model/changes"]}
-        theta0 = f["model/theta_true"][()]
-    assert stored and ds.sizes["change"] == stored["start"].size
-    for name, value in stored.items():
-        np.testing.assert_array_equal(ds[f"change_{name}"].values, value, name)
-    np.testing.assert_array_equal(ds["theta_true"].values, theta0)
-    np.testing.assert_array_equal(ds["task_reference"].values, _h5(path, "tasks/theta_true"))
+        starts = f["model/changes/start"][()]
+    assert starts.size and ds.sizes["change"] == starts.size
+    assert ds["model/changes/theta_true"].dims == ("change", "parameter")
+    np.testing.assert_array_equal(ds["reference"].values, _h5(path, "tasks/theta_true"))
 
 
 def test_run_to_dataframe_is_the_task_table(tmp_path):
@@ -294,28 +321,30 @@ def test_run_to_dataframe_is_the_task_table(tmp_path):
     np.testing.assert_allclose(theta0, [2.0], rtol=1e-12)  # m0 of paper.yaml (Corollary 1)
 
 
-def test_sweep_to_xarray_equals_the_hdf5_datasets(tmp_path):
+def test_sweep_to_xarray_holds_every_hdf5_dataset_under_its_name(tmp_path):
     sweep = ffopt.sweep_param(PAPER, "estimator.forgetting", [0.98, 0.99, 1.0], 4, SMALL,
                               jobs=1, out=tmp_path / "s.h5")  # fmt: skip
     path = sweep.path
     ds = sweep.to_xarray()
-    assert ds.sizes == {"level": 3, "realization": 4, "task": 2, "parameter": 1, "bound": 2}
-    np.testing.assert_array_equal(ds["level"].values, _h5(path, "sweep/values"))
+    assert {"level": 3, "realization": 4, "task": 2, "parameter": 1, "bound": 2}.items() <= \
+        ds.sizes.items()  # fmt: skip
+    assert _assert_every_dataset_labelled(ds, path, "sweep") >= 25
     assert ds["level"].attrs["long_name"] == "estimator.forgetting"
-    np.testing.assert_array_equal(ds["noise_variance"].values, _h5(path, "sweep/noise_variance"))
     np.testing.assert_array_equal(ds["realization"].values, np.arange(4))
-    pairs = {"theta": "theta", "rms_error": "rms_error", "failed_at": "failed_at",
-             "mean": "theta_mean", "std": "theta_std",
-             "standard_error": "theta_standard_error", "mean_interval": "theta_mean_interval",
-             "interval": "theta_interval", "theory": "theory", "theory_std": "theory_std",
-             "reference": "reference", "relative_bias": "relative_bias",
-             "theory_relative_bias": "theory_relative_bias", "rms_error_mean": "rms_error_mean",
-             "count": "count"}  # fmt: skip
-    for var, dataset in pairs.items():
-        np.testing.assert_array_equal(ds[var].values, _h5(path, f"sweep/{dataset}"), var)
     # selecting by label gives the realizations of that value
     np.testing.assert_array_equal(ds["theta"].sel(level=0.99).values,
                                   _h5(path, "sweep/theta")[1])  # fmt: skip
+
+
+def test_noise_sweep_to_xarray_holds_the_theory_curve(tmp_path):
+    sweep = ffopt.sweep_noise(CONFIGS / "paper_bias_sweep.yaml", "1e-14:1e-12:3", 4, SMALL,
+                              out=tmp_path / "b.h5")  # fmt: skip
+    ds = sweep.to_xarray()
+    _assert_every_dataset_labelled(ds, sweep.path, "sweep")
+    assert ds["theory_curve"].dims == ("curve", "task", "parameter")
+    assert ds.sizes["curve"] == 25 and ds["curve"].values[0] == 1e-14
+    # its ends are the first and last level: the curve is the theory compared at the points
+    np.testing.assert_array_equal(ds["theory_curve"].values[[0, -1]], sweep.theory[[0, -1]])
 
 
 def test_sweep_to_dataframe_is_the_level_table(tmp_path):
@@ -400,7 +429,7 @@ def test_any_run_round_trips_and_labels_its_arrays(tmp_path, mode, method, tasks
     assert ffopt.read(path) == run
     ds = run.to_xarray()
     np.testing.assert_array_equal(ds["theta"].values, _h5(path, "signals/theta"))
-    np.testing.assert_array_equal(ds["task_theta"].values, _h5(path, "tasks/theta"))
+    np.testing.assert_array_equal(ds["tasks/theta"].values, _h5(path, "tasks/theta"))
     frame = run.to_dataframe()
     assert list(frame.index) == list(range(1, tasks + 1))
     np.testing.assert_array_equal(frame["rms_error"].values, _h5(path, "tasks/rms_error"))

@@ -2,28 +2,65 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import typing
 
 import numpy as np
 import pytest
 
-from ffopt.estimators import BatchLeastSquares, Estimator, NoEstimator, RecursiveLeastSquares
+from ffopt.api import load_config
+from ffopt.config import Config
+from ffopt.config.estimators import instrument_config
+from ffopt.estimators import (
+    ESTIMATORS as ESTIMATOR_KINDS,
+)
+from ffopt.estimators import (
+    BatchInstrumentalVariables,
+    Estimator,
+    RecursiveInstrumentalVariables,
+    RecursiveLeastSquares,
+)
 from ffopt.feedforward import BasisFunction, DifferenceBasis, PolynomialBasis
+from ffopt.instruments import INSTRUMENTS as INSTRUMENT_KINDS
+from ffopt.instruments import DelayedRegressor, Instrument
 from ffopt.lti import DiscreteTF
 from ffopt.reference import Limits, Move, PointToPointSequence, Reference
+from ffopt.schema import TRACES
+from ffopt.simulation import prepare, simulate
 from ffopt.systems import (
     ContinuousTransferFunction,
     DiscreteTransferFunction,
+    FlexibleMode,
+    FlexiblePlant,
     LinearSystem,
     NoFeedback,
     RigidBodyMass,
 )
+from tests.conftest import ROOT, paper_experiment
 
 TS = 1e-3
-ESTIMATORS = [NoEstimator(), BatchLeastSquares(), RecursiveLeastSquares(),
-              RecursiveLeastSquares(forgetting=0.99, initial_window=20)]  # fmt: skip
+
+
+def _example(cls):
+    """An instance of a registered settings class: defaults, and for a field without one its
+    lower bound (``ge``) from the field's own declaration (ffopt.fields.setting)."""
+    values = {}
+    for field in dataclasses.fields(cls):
+        if field.default is dataclasses.MISSING and field.default_factory is dataclasses.MISSING:
+            values[field.name] = field.metadata["bounds"]["ge"]
+    return cls(**values)
+
+
+#: Every registered estimator with its defaults, and variants that change which code runs.
+ESTIMATORS = [_example(cls) for cls in ESTIMATOR_KINDS] + [
+    RecursiveLeastSquares(forgetting=0.99, initial_window=20),
+    BatchInstrumentalVariables(DelayedRegressor(3)),
+    RecursiveInstrumentalVariables(forgetting=0.999, instrument=DelayedRegressor(3)),
+]
 SYSTEMS = [
     RigidBodyMass(2.0),
+    FlexiblePlant(2.0, (FlexibleMode(60.0, 0.02, 0.1), FlexibleMode(180.0, 0.05, -0.02, 1e-3))),
     ContinuousTransferFunction((1.0,), (1.0, 3.0, 0.0), "zoh"),
     ContinuousTransferFunction((2.0, 1.0), (1.0, 4.0, 5.0), "tustin"),
     DiscreteTransferFunction((0.0, 0.1), (1.0, -0.9)),
@@ -33,7 +70,23 @@ BASES = [DifferenceBasis("acceleration", 2), DifferenceBasis("jerk", 3),
          PolynomialBasis("custom", (0.0, 1.0, -1.0))]  # fmt: skip
 
 
-@pytest.mark.parametrize("estimator", ESTIMATORS, ids=lambda e: type(e).__name__)
+def _name(part) -> str:
+    fields = ", ".join(f"{k}={v}" for k, v in vars(part).items())
+    return f"{type(part).__name__}({fields})"
+
+
+def test_every_registered_kind_is_under_contract():
+    """A kind added to a registry or a config union without a contract case fails here."""
+    assert {type(e) for e in ESTIMATORS} >= set(ESTIMATOR_KINDS)
+    assert {type(i) for i in INSTRUMENTS} >= set(INSTRUMENT_KINDS)
+    union = typing.get_args(typing.get_type_hints(Config)["plant"])[0]
+    feedback = typing.get_args(typing.get_type_hints(Config)["feedback"])[0]
+    cores = {typing.get_type_hints(model.to_core)["return"]
+             for model in (*typing.get_args(union), *typing.get_args(feedback))}  # fmt: skip
+    assert cores <= {type(s) for s in SYSTEMS}, cores - {type(s) for s in SYSTEMS}
+
+
+@pytest.mark.parametrize("estimator", ESTIMATORS, ids=_name)
 def test_estimator_contract(estimator):
     assert isinstance(estimator, Estimator)
     from types import SimpleNamespace
@@ -46,21 +99,60 @@ def test_estimator_contract(estimator):
         for value in settings:
             if isinstance(value, np.ndarray):
                 assert value.shape in ((n_a, n_a), (20, n_a), (20,), (1,))
-    assert estimator.label and estimator.mode in ("none", "batch", "online")
-    assert estimator.records <= {"phi", "ubar", "covariance_diagonal", "instrument"}
+    modes = {c.mode for c in ESTIMATOR_KINDS}
+    assert estimator.label and estimator.mode in modes and estimator.short_label
+    assert estimator.describe().startswith(estimator.mode) or not estimator.estimates
+    assert estimator.records <= {d.name for d in TRACES}
     assert estimator.estimates == (estimator.mode != "none")
-    assert estimator.problems(3) == [] or estimator.method == "iv"
+    assert not estimator.covariance_band or "covariance_diagonal" in estimator.records
+    assert estimator.problems(3) == []  # every example is valid for a 3-tap basis
+    assert estimator.signal_history(3) >= 3
     assert hasattr(estimator.driver(), "py_func")  # a compiled (numba) driver
-    assert hash(estimator) == hash(type(estimator)(**estimator.__dict__))  # frozen, hashable
+    assert hash(estimator) == hash(dataclasses.replace(estimator))  # frozen, hashable
+
+
+@pytest.mark.parametrize("estimator", ESTIMATORS, ids=_name)
+def test_estimator_runs_and_round_trips_its_config(estimator):
+    """Noise-free on the paper case (m = 2 kg, Corollary 1) every estimating kind learns
+    theta0; the run records exactly what the estimator says; its config, generated from the
+    registry, validates back to the same settings."""
+    loop = prepare(dataclasses.replace(paper_experiment("tasks=3"), estimator=estimator))
+    result = simulate(loop)
+    if estimator.estimates:
+        np.testing.assert_allclose(result.tasks.theta[-1], [2.0], rtol=1e-6)
+    else:
+        assert np.all(result.tasks.theta == 0.0)
+    recorded = {d.name for d in TRACES if result.signals.get(d.name) is not None}
+    assert recorded == estimator.records
+    data = {"mode": estimator.mode, **({"method": estimator.method} if estimator.method else {})}
+    for field in dataclasses.fields(estimator):
+        value = getattr(estimator, field.name)
+        data[field.name] = instrument_config(value) if field.name == "instrument" else value
+    cfg = load_config(ROOT / "configs/paper.yaml", {"estimator": data})
+    assert cfg.to_core().estimator == estimator
 
 
 def test_estimators_pick_distinct_drivers():
-    assert len({e.driver() for e in ESTIMATORS[:3]}) == 3
+    assert len({type(e).driver for e in ESTIMATORS}) == len(ESTIMATOR_KINDS)
+    assert len({e.driver() for e in map(_example, ESTIMATOR_KINDS)}) == len(ESTIMATOR_KINDS)
+
+
+INSTRUMENTS = [_example(cls) for cls in INSTRUMENT_KINDS] + [DelayedRegressor(5)]
+
+
+@pytest.mark.parametrize("instrument", INSTRUMENTS, ids=_name)
+def test_instrument_contract(instrument):
+    assert isinstance(instrument, Instrument) and instrument.describe()
+    r_shaped, basis = np.linspace(0.0, 1.0, 40), np.array([[1.0, -2.0, 1.0], [0.5, 0.5, 0.0]])
+    kernel = instrument.for_kernel(r_shaped, basis)
+    assert kernel.deterministic.shape == (40, 2) and kernel.delay >= -1
+    assert instrument.lookback >= 0 and isinstance(instrument.problems(3), list)
+    assert (kernel.delay >= 0) == (instrument.lookback > 0)  # a delayed part reads further back
 
 
 @pytest.mark.parametrize("system", SYSTEMS, ids=lambda s: type(s).__name__)
 def test_linear_system_contract(system):
-    assert isinstance(system, LinearSystem)
+    assert isinstance(system, LinearSystem) and system.describe()
     tf = system.discretize(TS)
     assert isinstance(tf, DiscreteTF) and tf.den[0] == 1.0 and tf.sample_time == TS
     assert np.all(np.isfinite(tf.frequency_response(np.array([1.0, 100.0]))))

@@ -403,7 +403,8 @@ def test_report_on_damaged_results_names_the_file_and_what_is_missing(tmp_path):
     data = bytearray(good.read_bytes())
     data[0:64] = b"\xff" * 64
     scribbled.write_bytes(bytes(data))
-    for path, message in ((no_config, "'config' is missing"), (no_signal, "'theta' is missing"),
+    for path, message in ((no_config, "'config' is missing"),
+                          (no_signal, "'signals/theta' is missing"),
                           (bad_config, "stored config"), (scribbled, "HDF5")):  # fmt: skip
         res = run_cli("report", path, "--out", tmp_path / f"r-{path.stem}")
         assert res.exit_code == 2, (path, res.output)

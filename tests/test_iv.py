@@ -11,8 +11,8 @@ from typer.testing import CliRunner
 
 from ffopt.cli import app
 from ffopt.config import build_experiment, dump_config, load_config
-from ffopt.estimators import riv_update
-from ffopt.estimators.riv import riv_step
+from ffopt.estimators import recursive_iv_update
+from ffopt.estimators.recursive_iv import recursive_iv_step
 from ffopt.simulation import prepare, simulate
 from ffopt.sweep import make_plan, run_sweep
 from tests.conftest import PAPER, paper_experiment
@@ -100,8 +100,9 @@ def test_recursive_iv_equals_the_prior_regularised_iv_estimate():
 @settings(max_examples=50, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n_a=st.integers(1, 4), lanes=st.integers(1, 4),
        forgetting=st.sampled_from([1.0, 0.99]))  # fmt: skip
-def test_compiled_riv_step_equals_its_plain_twin(seed, n_a, lanes, forgetting):
-    # twin: ffopt.estimators.riv.riv_update (same operations, same order: equal bit for bit)
+def test_compiled_recursive_iv_step_equals_its_plain_twin(seed, n_a, lanes, forgetting):
+    # twin: ffopt.estimators.recursive_iv.recursive_iv_update (same operations, same order:
+    # equal bit for bit)
     rng = np.random.default_rng(seed)
     theta = rng.standard_normal((n_a, lanes))
     P = np.repeat((10.0 * np.eye(n_a))[:, :, None], lanes, axis=2)
@@ -111,16 +112,17 @@ def test_compiled_riv_step_equals_its_plain_twin(seed, n_a, lanes, forgetting):
         phi = rng.standard_normal((n_a, lanes))
         z = phi + 0.3 * rng.standard_normal((n_a, lanes))
         ubar = rng.standard_normal(lanes)
-        riv_step(lanes, theta, P, phi, z, ubar, 1.0, forgetting, 1.0 / forgetting, 50.0, *work,
-                 np.zeros(lanes), np.zeros(lanes), np.zeros(lanes))  # fmt: skip
-        ref = [riv_update(*ref[r], phi[:, r], z[:, r], ubar[r], forgetting, 50.0)
+        recursive_iv_step(lanes, theta, P, phi, z, ubar, 1.0, forgetting, 1.0 / forgetting,
+                          50.0, *work, np.zeros(lanes), np.zeros(lanes),
+                          np.zeros(lanes))  # fmt: skip
+        ref = [recursive_iv_update(*ref[r], phi[:, r], z[:, r], ubar[r], forgetting, 50.0)
                for r in range(lanes)]  # fmt: skip
     for r in range(lanes):
         np.testing.assert_array_equal(theta[:, r], ref[r][0])
         np.testing.assert_array_equal(P[:, :, r], ref[r][1])
 
 
-def test_the_loop_with_riv_agrees_with_an_independent_simulation():
+def test_the_loop_with_recursive_iv_agrees_with_an_independent_simulation():
     # the whole loop re-simulated here sample by sample (difference equations written out,
     # regressors from y_m, instrument from r_s, the RIV step by its plain twin)
     loop = prepare(paper_experiment(ONLINE_IV, "tasks=1", "noise.variance=1e-13",
@@ -146,7 +148,7 @@ def test_the_loop_with_riv_agrees_with_an_independent_simulation():
             c.den[i] * ufb[m - i] for i in range(1, c.den.size))  # fmt: skip
         phi = np.array([sum(row[i] * ym[m - i] for i in range(row.size)) for row in g])
         ubar = sum(shaper[i] * u[m - i] for i in range(1, shaper.size))
-        theta, P = riv_update(theta, P, phi, z[k], ubar, 0.999, limit)
+        theta, P = recursive_iv_update(theta, P, phi, z[k], ubar, 0.999, limit)
         thetas[k] = theta
         u[m] = ufb[m] + theta @ rb[k]
     np.testing.assert_allclose(thetas, res.theta, rtol=1e-9, atol=1e-12)
@@ -218,7 +220,7 @@ def test_batch_ls_spread_agrees_with_its_theory(tmp_path):
         ("{mode: batch, instrument: {kind: reference}}",
          "estimator.instrument: is only used with method iv"),
         ("{mode: online, method: iv, initial_window: 20}",
-         "estimator.initial_window: is available with method ls only"),
+         "estimator.initial_window: is only used with method ls"),
         ("{mode: none, method: iv}", "estimator.method: is not a setting of mode 'none'"),
         ("{mode: batch, method: ivs}", "estimator.method: Input should be 'ls' or 'iv'"),
     ],

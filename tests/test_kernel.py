@@ -7,30 +7,18 @@ import os
 import subprocess
 import sys
 import textwrap
-from dataclasses import dataclass
-from typing import ClassVar
 
-import numba as nb
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ffopt.estimators import Estimator, accumulate, rls_update
 from ffopt.estimators.batch_ls import batch_accumulate
 from ffopt.estimators.rls import rls_step
-from ffopt.kernel.stages import (
-    feedback,
-    feedforward_and_error,
-    lane_theta,
-    mark_failures,
-    next_task,
-    plant_and_measure,
-    record_regressors,
-    record_theta,
-    regressors,
-)
 from ffopt.simulation import prepare, simulate
 from tests.conftest import ROOT, paper_experiment
+from tests.nlms_estimator import NormalisedLMS, nlms_step, nlms_update
 
 
 def _lane_rls(theta, P, phi, ubar, forgetting, limit):
@@ -91,103 +79,67 @@ def test_compiled_batch_accumulate_equals_its_plain_twin(seed, n_a, lanes):
 
 
 # ---------------------------------------------------------------- a new estimator, in one place
-@nb.njit(error_model="numpy", inline="always")
-def nlms_step(n_lanes, theta, phi, ubar, step_size):
-    """Normalised LMS: theta += mu phi (ubar - phi' theta) / (1 + phi' phi)."""
-    n_params = phi.shape[0]
-    for r in range(n_lanes):
-        err = ubar[r]
-        norm = 1.0
-        for i in range(n_params):
-            err -= phi[i, r] * theta[i, r]
-            norm += phi[i, r] * phi[i, r]
-        for i in range(n_params):
-            theta[i, r] += step_size * phi[i, r] * err / norm
+def test_the_test_estimator_step_equals_its_plain_twin():
+    rng = np.random.default_rng(7)
+    theta, phi, ubar = rng.standard_normal((3, 5)), rng.standard_normal((3, 5)), rng.normal(size=5)
+    expected = [nlms_update(theta[:, r], phi[:, r], ubar[r], 0.3) for r in range(5)]
+    nlms_step(5, theta, phi, ubar, 0.3)
+    np.testing.assert_array_equal(theta, np.stack(expected, axis=1))  # same operations, order
 
 
-@nb.njit(error_model="numpy")
-def drive_nlms(c, d, s, traces, tasks, settings, changes):
-    n_samples, n_lanes = d.noise.shape
-    n_params = len(c.theta_init)
-    n_taps = len(c.basis[0])
-    record = traces.theta.shape[0] == n_samples
-    theta = lane_theta(c.theta_init, n_lanes)
-    phi = np.zeros((n_params, n_lanes))
-    ubar = np.zeros(n_lanes)
-    sse = np.zeros(n_lanes)
-    emax = np.zeros(n_lanes)
-    tasks.failed_at[:] = -1
-    n_failed = 0
-    task = 0
-    task_end = d.task_starts[1]
-    for k in range(n_samples):
-        m = d.history + k
-        now = m & d.mask
-        plant_and_measure(n_lanes, c, d, s, k, m, now, changes)
-        feedback(n_lanes, c, s, m, now, d.mask)
-        regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s.y_m, s.u, m, d.mask, phi,
-                   ubar)  # fmt: skip
-        nlms_step(n_lanes, theta, phi, ubar, settings[0])
-        if record:
-            record_regressors(n_params, n_lanes, traces, k, phi, ubar)
-        bad = feedforward_and_error(n_params, n_lanes, theta, d, s, k, now, sse, emax)
-        if record:
-            record_theta(n_params, n_lanes, traces, k, theta)
-        if bad:
-            n_failed = mark_failures(n_lanes, s, now, k, tasks.failed_at, n_failed)
-        if k + 1 == task_end:
-            task, task_end = next_task(n_params, n_lanes, tasks, task, theta, sse, emax,
-                                       d.task_starts, task_end)  # fmt: skip
-    return n_failed
+def test_a_new_estimator_is_one_module_from_yaml_to_the_report(tmp_path):
+    """tests/nlms_estimator.py is the whole estimator: registered, the config takes
+    ``method: nlms`` and its ``step_size`` (bounds from the dataclass), the run records what it
+    says, the store writes it, the report describes it: nothing else in ffopt changed."""
+    import ffopt
+    from ffopt.errors import InputError
+    from ffopt.estimators import registered
+
+    base = {"tasks": 3, "estimator": {"mode": "online", "method": "nlms", "step_size": 0.5}}
+    with pytest.raises(InputError, match="Input should be 'ls' or 'iv'"):
+        ffopt.load_config(ROOT / "configs/paper.yaml", base)  # not registered: unknown
+    with registered(NormalisedLMS):
+        with pytest.raises(InputError, match=r"estimator\.step_size: Input should be less than 2"):
+            ffopt.load_config(ROOT / "configs/paper.yaml",
+                              {"estimator": {"mode": "online", "method": "nlms",
+                                             "step_size": 3}})  # fmt: skip
+        with pytest.raises(InputError, match=r"estimator\.step_size: is only used with method"):
+            ffopt.load_config(ROOT / "configs/paper.yaml", {"estimator.step_size": 0.1})
+        run = ffopt.simulate(ROOT / "configs/paper.yaml", base, out=tmp_path / "nlms.h5")
+        assert isinstance(run.loop.experiment.estimator, Estimator)
+        # noise-free NLMS on the paper case converges to theta0 = m = 2 (eq. 37) ...
+        np.testing.assert_allclose(run.tasks.theta[-1], [2.0], rtol=1e-9)
+        # ... and the positioning error shrinks once it has
+        assert run.tasks.rms_error[-1] < 1e-3 * run.tasks.rms_error[0]
+        # the run stores what the estimator records, nothing more
+        assert run.signals.phi is not None and run.signals.covariance_diagonal is None
+        # its regressor is Psi(q) y_m, built here from y_m independently of the kernel
+        y_m, basis = run.signals.y_m, run.model.basis[0]
+        phi = np.convolve(y_m, basis)[: y_m.size]
+        np.testing.assert_allclose(run.signals.phi[:, 0], phi, rtol=1e-12,
+                                   atol=1e-12 * np.abs(phi).max())  # fmt: skip
+        assert "step_size: 0.5" in run.config_yaml and run.method_label == "NLMS"
+        result = ffopt.report(ffopt.read(tmp_path / "nlms.h5"), tmp_path / "report")
+    text = result.html.read_text()
+    assert "online NLMS" in text and "online NLMS, step 0.5" in text
+    # the registration ended with the block: the config no longer knows it
+    with pytest.raises(InputError, match="Input should be 'ls' or 'iv'"):
+        ffopt.load_config(ROOT / "configs/paper.yaml", base)
 
 
-@dataclass(frozen=True)
-class NormalisedLMS:
-    """A dummy estimator defined entirely in this file: settings, step, driver."""
-
-    step_size: float = 0.5
-    mode: ClassVar[str] = "online"
-    method: ClassVar[str] = "nlms"
-    label: ClassVar[str] = "normalised LMS (test)"
-    records: ClassVar[frozenset[str]] = frozenset({"phi", "ubar"})
-    estimates: ClassVar[bool] = True
-
-    def driver(self):
-        return drive_nlms
-
-    def kernel_settings(self, loop) -> tuple:
-        return (self.step_size,)
-
-    def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
-        return []
-
-    def signal_history(self, n_taps: int) -> int:
-        return n_taps
-
-
-def test_a_new_estimator_is_one_class_one_step_one_driver(tmp_path):
+def test_a_new_estimator_runs_through_the_core_directly(tmp_path):
     from dataclasses import replace
 
     from ffopt import store
 
-    estimator = NormalisedLMS()
-    assert isinstance(estimator, Estimator)
-    loop = prepare(replace(paper_experiment("tasks=3"), estimator=estimator))
+    loop = prepare(replace(paper_experiment("tasks=3"), estimator=NormalisedLMS()))
     res = simulate(loop)
-    # noise-free NLMS on the paper case converges to theta0 = m = 2 (eq. 37) ...
     np.testing.assert_allclose(res.tasks.theta[-1], [2.0], rtol=1e-9)
-    # ... and the positioning error shrinks once it has
-    assert res.tasks.rms_error[-1] < 1e-3 * res.tasks.rms_error[0]
-    # the run layer took what the estimator records, nothing more
-    assert res.phi is not None and res.covariance_diagonal is None
-    # its regressor is Psi(q) y_m, built here from y_m independently of the kernel
-    phi = np.convolve(res.y_m, loop.feedforward.basis[0])[: res.y_m.size]
-    np.testing.assert_allclose(res.phi[:, 0], phi, rtol=1e-12, atol=1e-12 * np.abs(phi).max())
     store.write_run(tmp_path / "nlms.h5", res, "name: nlms\n")
     groups = store.read_groups(tmp_path / "nlms.h5")
-    assert {"phi", "ubar"} <= set(groups["signals"]) and "covariance_diagonal" not in groups[
-        "signals"
-    ]
+    assert {"phi", "ubar"} <= set(groups["signals"])
+    assert "covariance_diagonal" not in groups["signals"]
+    assert groups["attrs"]["method_label"] == "NLMS" and groups["attrs"]["recursive"]
 
 
 # ---------------------------------------------------------------- numba's on-disk cache

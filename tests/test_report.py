@@ -10,8 +10,8 @@ from hypothesis import strategies as st
 from matplotlib.collections import PathCollection, PolyCollection
 from typer.testing import CliRunner
 
+from ffopt.api import report as build_report
 from ffopt.cli import app
-from ffopt.reporting import build_report
 from ffopt.reporting.figures import ENVELOPE_BUCKETS, MAX_POINTS, envelope
 from tests.conftest import PAPER
 
@@ -171,14 +171,15 @@ def test_report_of_a_diverged_run(tmp_path):
 
 def test_config_summary_of_a_run_with_moves(tmp_path):
     # per-task moves: the reference has no distance of its own; the summary lists the moves
-    from ffopt.reporting.data import load
+    from ffopt.api import read
+    from ffopt.reporting.data import from_result
     from ffopt.reporting.summaries import config_summary
 
     out = _run(tmp_path / "moves.h5",
                "reference={kind: point_to_point, dwell: 0.1, limits: {velocity: 0.5, "
                "acceleration: 10, jerk: 500, snap: 5.0e4}, moves: [{distance: 0.1}, "
                "{distance: 0.02, dwell: 0.3}]}")  # fmt: skip
-    summary = dict(config_summary(load(out)))
+    summary = dict(config_summary(from_result(read(out))))
     assert summary["reference"].startswith("moves 0.1 m, v 0.5")
     assert "0.02 m" in summary["reference"] and "dwell 0.3 s" in summary["reference"]
 

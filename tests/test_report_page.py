@@ -111,7 +111,7 @@ def test_the_theory_is_reported_where_it_applies_and_where_it_disagrees(inputs, 
     # a theory moved out of the interval at the second level is named with its numbers
     moved = batch.theory.copy()
     moved[1, -1, 0] = batch.mean_interval[1, -1, 0, 1] + 1e-3
-    wrong = from_result(dataclasses.replace(batch, theory=moved))
+    wrong = from_result(dataclasses.replace(batch, arrays={**batch.arrays, "theory": moved}))
     sentence = sweep_findings(wrong).sentences[-1]
     assert "outside the 99.7 % interval" in sentence and "at 1 of 3 points" in sentence
     assert f"noise variance 1e-13 (acceleration: theory {moved[1, -1, 0]:.7g}" in sentence

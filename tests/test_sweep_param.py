@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from ffopt.api import report as build_report
 from ffopt.cli import app
-from ffopt.reporting import build_report
 from ffopt.sweep import parse_values
 from tests.conftest import PAPER, ROOT, kill_mid_sweep_then_resume
 

@@ -478,4 +478,4 @@ def report(results: Run | Sweep | str | os.PathLike | Iterable, out: str | os.Pa
 
     if isinstance(results, Run | Sweep | str | os.PathLike):
         results = [results]
-    return build_report(list(results), Path(out), fmt, force)  # paths are read there
+    return build_report(list(results), Path(out), fmt, force, read=read)  # paths read there

@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ffopt.api.results import SIGNAL_UNITS, Run, Sweep, parameter_unit
 from ffopt.errors import InputError
+from ffopt.feedforward.basis import PARAMETER_UNITS
+from ffopt.schema import GROUPS
 
 
 def _require(module: str):
@@ -26,53 +27,57 @@ def _require(module: str):
 
 
 def _parameter_units(names) -> str:
-    return ", ".join(f"{n}: {parameter_unit(n) or '-'}" for n in names)
+    return ", ".join(f"{n}: {PARAMETER_UNITS.get(n) or '-'}" for n in names)
 
 
-def run_dataset(run: Run):
+#: The dimensions (and coordinates) of the labelled forms.
+DIMENSIONS = frozenset({"time", "parameter", "task", "level", "realization", "bound", "curve",
+                        "change"})  # fmt: skip
+
+
+def _variables(groups: dict[str, dict], main: str, theta_units: str) -> dict:
+    """Every stored dataset of the result schema as an xarray variable: those of the ``main``
+    group under their name, the others (and a name that is a dimension's) under their HDF5
+    path (``tasks/theta``, ``signals/task``); dimensions
+    as the schema names them (a coefficient axis per dataset), units in ``attrs``."""
+    data = {}
+    for group, arrays in groups.items():
+        for d in GROUPS[group]:
+            value = arrays.get(d.name)
+            if value is None:
+                continue
+            value = np.asarray(value)
+            if value.dtype.kind in "OSU" and value.ndim == 0:  # text: an attribute instead
+                continue
+            dims = tuple(f"coefficient:{d.path}" if dim == "coefficient" else dim
+                         for dim in d.dims)[len(d.dims) - value.ndim:]  # fmt: skip
+            unit = theta_units if d.unit == "theta" else d.unit
+            attrs = {"long_name": d.meaning, **({"units": unit} if unit else {})}
+            own = group == main and d.name not in DIMENSIONS  # signals/task is not the axis
+            data[d.name if own else d.path] = (dims, value, attrs)
+    return data
+
+
+def run_dataset(run):
     xr = _require("xarray")
     sig, tasks = run.signals, run.tasks
     names = list(run.model.basis_names)
-    time, param, task = ("time",), ("time", "parameter"), ("task",)
     theta_units = _parameter_units(names)
-    data = {}
-    for name, unit in SIGNAL_UNITS.items():
-        if name != "t":
-            data[name] = (time, getattr(sig, name), {"units": unit})
-    data["theta"] = (param, sig.theta, {"units": theta_units, "long_name": "parameter in use"})
-    data["task_index"] = (time, sig.task, {"long_name": "0-based task of each sample"})
-    for name, unit in (("phi", ""), ("ubar", "N"), ("covariance_diagonal", ""),
-                       ("instrument", "")):  # fmt: skip
-        value = getattr(sig, name)
-        if value is not None:
-            data[name] = ((time if value.ndim == 1 else param), value, {"units": unit})
-    per_task = ("task", "parameter")
-    data["task_theta"] = (per_task, tasks.theta, {"units": theta_units})
-    data["task_start"] = (task, tasks.start, {"long_name": "first sample of the task"})
-    data["task_rms_error"] = (task, tasks.rms_error, {"units": "m"})
-    data["task_max_error"] = (task, tasks.max_error, {"units": "m"})
-    data["task_flags"] = (task, tasks.flags, {})
-    if run.reference is not None:
-        data["task_reference"] = (
-            per_task,
+    groups = {"signals": sig.arrays, "tasks": tasks.arrays, "model": run.model.arrays,
+              "model/changes": run.model.changes or {}}  # fmt: skip
+    data = _variables(groups, "signals", theta_units)
+    data.pop("t")  # the time coordinate
+    if run.reference is not None:  # derived from the datasets (Run.reference, relative_bias)
+        data["reference"] = (
+            ("task", "parameter"),
             np.asarray(run.reference),
             {"units": theta_units, "long_name": run.reference_name},
         )
-        data["task_relative_bias"] = (per_task, run.relative_bias, {"units": "1"})
-    model = run.model
-    for name in ("theta_true", "theta_projection"):  # theta0 (where it exists), the LS fit
-        value = getattr(model, name)
-        if value is not None:
-            data[name] = (("parameter",), value, {"units": theta_units})
-    changes = model.changes or {}
-    for name, value in changes.items():  # one row per plant change
-        if name in ("plant_num", "plant_den"):
-            dims = ("change", f"{name}_coefficient")
-        else:
-            dims = ("change", "parameter") if value.ndim == 2 else ("change",)
-        unit = {"theta_true": theta_units, "crossover_hz": "Hz", "phase_crossover_hz": "Hz",
-                "phase_margin_deg": "deg"}.get(name, "")  # fmt: skip
-        data[f"change_{name}"] = (dims, value, {"units": unit} if unit else {})
+        data["relative_bias"] = (
+            ("task", "parameter"),
+            run.relative_bias,
+            {"units": "1", "long_name": "theta / reference - 1"},
+        )
     coords = {
         "time": ("time", sig.t, {"units": "s"}),
         "sample": ("time", np.arange(sig.t.size)),
@@ -85,7 +90,7 @@ def run_dataset(run: Run):
     return xr.Dataset(data, coords=coords, attrs=attrs)
 
 
-def run_frame(run: Run):
+def run_frame(run):
     pd = _require("pandas")
     names = list(run.model.basis_names)
     columns = {}
@@ -101,37 +106,18 @@ def run_frame(run: Run):
     return pd.DataFrame(columns, index=index)
 
 
-def _level_coordinate(sweep: Sweep):
+def _level_coordinate(sweep):
     values = sweep.values
     return values if values.dtype.kind == "f" else np.array([str(v) for v in values])
 
 
-def sweep_dataset(sweep: Sweep):
+def sweep_dataset(sweep):
     xr = _require("xarray")
     names = list(sweep.basis_names)
-    units = _parameter_units(names)
-    full = ("level", "realization", "task", "parameter")
-    stat = ("level", "task", "parameter")
-    data = {
-        "theta": (full, sweep.theta, {"units": units}),
-        "rms_error": (full[:3], sweep.rms_error, {"units": "m"}),
-        "failed_at": (full[:2], sweep.failed_at, {"long_name": "first non-finite sample, -1"}),
-        "mean": (stat, sweep.mean, {"units": units}),
-        "std": (stat, sweep.std, {"units": units}),
-        "standard_error": (stat, sweep.standard_error, {"units": units}),
-        "mean_interval": ((*stat, "bound"), sweep.mean_interval,
-                          {"units": units, "long_name": "99.7 % interval of the mean"}),
-        "interval": ((*stat, "bound"), sweep.interval,
-                     {"units": units, "long_name": "central 99.7 % of the estimates"}),
-        "theory": (stat, sweep.theory, {"units": units}),
-        "theory_std": (stat, sweep.theory_std, {"units": units}),
-        "reference": (stat, sweep.reference, {"units": units,
-                                              "long_name": sweep.reference_name}),
-        "relative_bias": (stat, sweep.relative_bias, {"units": "1"}),
-        "theory_relative_bias": (stat, sweep.theory_relative_bias, {"units": "1"}),
-        "rms_error_mean": (("level", "task"), sweep.rms_error_mean, {"units": "m"}),
-        "count": (("level",), sweep.count, {}),
-    }  # fmt: skip
+    groups = {"sweep": sweep.arrays, "model": sweep.model.arrays}
+    data = _variables(groups, "sweep", _parameter_units(names))
+    for coordinate in ("values", "noise_variance", "theory_curve_variance"):
+        data.pop(coordinate, None)
     level_attrs = {"long_name": sweep.parameter}
     if sweep.noise_sweep:
         level_attrs["units"] = "m^2"
@@ -143,13 +129,15 @@ def sweep_dataset(sweep: Sweep):
         "parameter": ("parameter", names),
         "bound": ("bound", ["lower", "upper"]),
     }
+    if sweep.theory_curve_variance is not None:
+        coords["curve"] = ("curve", sweep.theory_curve_variance, {"units": "m^2"})
     attrs = {"name": sweep.name, "estimator": sweep.estimator, "parameter": sweep.parameter,
              "config": sweep.config_yaml, "root_seed": sweep.root_seed,
              "realizations": sweep.realizations, "n_samples": sweep.n_samples}  # fmt: skip
     return xr.Dataset(data, coords=coords, attrs=attrs)
 
 
-def sweep_frame(sweep: Sweep):
+def sweep_frame(sweep):
     pd = _require("pandas")
     n_levels, _, n_tasks, n_a = sweep.theta.shape
     names = list(sweep.basis_names)

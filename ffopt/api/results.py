@@ -14,16 +14,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
 from ffopt.feedforward.basis import PARAMETER_UNITS
 from ffopt.result_tables import relative_bias
-
-#: Units of the stored signals (the paper's: position in m, force in N, time in s).
-SIGNAL_UNITS = {"t": "s", "r": "m", "r_shaped": "m", "u": "N", "u_ff": "N", "u_fb": "N",
-                "y0": "m", "y_m": "m", "v": "m", "error": "m"}  # fmt: skip
+from ffopt.schema import GROUPS, MARGINS, SWEEP, SWEEP_ALIASES
 
 
 def parameter_unit(name: str) -> str:
@@ -64,117 +61,175 @@ def _optional(group: dict, name: str) -> np.ndarray | None:
     return None if value is None else np.asarray(value)
 
 
-@dataclass(frozen=True, eq=False)
-class Signals(_Record):
-    """Every per-sample signal of a run (``/signals``), names as in docs/theory.md.
-
-    ``t`` [s]; ``r`` reference and ``r_shaped`` its shaped version ``C_r r`` [m]; ``u`` = ``u_ff``
-    + ``u_fb`` [N]; ``y0`` the noise-free output, ``y_m = y0 + v`` the measured one, ``v`` the
-    noise [m]; ``error = r_shaped - y0`` (paper eq. 3) [m]; ``theta`` (N, n_a) the parameter in
-    use at each sample; ``task`` (N,) the 0-based task of each sample.  The estimator traces
-    ``phi`` (eq. 27), ``ubar`` (eq. 13), ``covariance_diagonal`` (diag P of recursive
-    estimators) and ``instrument`` (z of IV estimators) are None where not recorded.
-    """
-
-    t: np.ndarray
-    r: np.ndarray
-    r_shaped: np.ndarray
-    u: np.ndarray
-    u_ff: np.ndarray
-    u_fb: np.ndarray
-    y0: np.ndarray
-    y_m: np.ndarray
-    v: np.ndarray
-    error: np.ndarray
-    theta: np.ndarray
-    task: np.ndarray
-    phi: np.ndarray | None = None
-    ubar: np.ndarray | None = None
-    covariance_diagonal: np.ndarray | None = None
-    instrument: np.ndarray | None = None
+def _schema_doc(group: str) -> str:
+    """The datasets of ``group`` as a numpydoc attribute list, from the result schema."""
+    rows = []
+    for d in GROUPS[group]:
+        unit = f" [{d.unit}]" if d.unit and d.unit != "theta" else ""
+        shape = ", ".join(d.dims)
+        rows.append(
+            f"{d.name} : ({shape}){unit}\n    {d.meaning}"
+            + ("" if d.required else " (None where not stored)")
+        )
+    return "\n".join(rows)
 
 
 @dataclass(frozen=True, eq=False)
-class Tasks(_Record):
-    """Per-task results (``/tasks``), arrays over tasks.
+class _Datasets(_Record):
+    """The datasets of one group of a result file (:mod:`ffopt.schema`), each an attribute
+    under its HDF5 name; an optional one that is not stored reads as None."""
 
-    ``start`` first sample of each task; ``theta`` (n_tasks, n_a): online, theta at the task's
-    last sample; batch, the estimate from that task's data (used during the next task);
-    ``rms_error``, ``max_error`` of ``error`` over the task [m]; ``flags`` bit 1 a singular
-    batch update (previous estimate kept), bit 2 the online initial window still open;
-    ``theta_noise_free`` the same experiment's estimates without noise (where no theta0
-    exists); ``theta_true`` theta0 of the plant in force at each task's end (plants that
-    change during the run).
-    """
+    arrays: dict[str, np.ndarray]
 
-    start: np.ndarray
-    theta: np.ndarray
-    rms_error: np.ndarray
-    max_error: np.ndarray
-    flags: np.ndarray
-    theta_noise_free: np.ndarray | None = None
-    theta_true: np.ndarray | None = None
+    group: ClassVar[str] = ""
+
+    @classmethod
+    def from_group(cls, content: dict):
+        """Read the group's datasets (KeyError naming a missing required one)."""
+        arrays = {}
+        for d in GROUPS[cls.group]:
+            if d.name in content:
+                arrays[d.name] = np.asarray(content[d.name])
+            elif d.required:
+                raise KeyError(d.path)
+        return cls(arrays)
+
+    def __getattr__(self, name: str):
+        arrays = self.__dict__.get("arrays")
+        if arrays is not None and name in arrays:
+            return arrays[name]
+        if any(d.name == name for d in GROUPS[type(self).group]):
+            return None
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def __dir__(self) -> list[str]:
+        return sorted({*super().__dir__(), *(d.name for d in GROUPS[type(self).group])})
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({', '.join(self.arrays)})"
+
+
+@dataclass(frozen=True, eq=False)
+class Signals(_Datasets):
+    """Every per-sample signal of a run (``/signals``), names as in docs/theory.md."""
+
+    group: ClassVar[str] = "signals"
+
+
+@dataclass(frozen=True, eq=False)
+class Tasks(_Datasets):
+    """Per-task results (``/tasks``), arrays over tasks."""
+
+    group: ClassVar[str] = "tasks"
 
     @property
     def count(self) -> int:
-        return int(self.theta.shape[0])
+        return int(self.arrays["theta"].shape[0])
+
+
+Signals.__doc__ += "\n\nAttributes\n----------\n" + _schema_doc("signals")
+Tasks.__doc__ += "\n\nAttributes\n----------\n" + _schema_doc("tasks")
+
+#: What each part of the experiment says of itself (attributes of ``/model``).
+MODEL_DESCRIPTIONS = ("plant_description", "feedback_description", "reference_description")
 
 
 @dataclass(frozen=True, eq=False)
-class Model(_Record):
+class Model(_Datasets):
     """The loop actually simulated (``/model``): discrete coefficients in the backward shift
     operator (``c[i]`` multiplies ``x(k - i)``), the feedforward basis and the loop analysis.
 
-    ``theta_true`` is theta0 (Corollary 1), only where the basis spans the plant;
-    ``theta_projection`` the least-squares fit of the plant denominator by the basis;
     ``margins`` crossover [Hz], phase margin [deg], gain margin, phase crossover [Hz] and the
     largest closed-loop pole magnitude (None in open loop); ``changes`` the plants after each
-    change (datasets of ``/model/changes``), None for a fixed plant.
+    change (datasets of ``/model/changes``), None for a fixed plant; ``descriptions`` what the
+    plant, the feedback and the reference say of themselves (one line each).
     """
 
-    sample_time: float
-    basis_names: tuple[str, ...]
-    plant_num: np.ndarray
-    plant_den: np.ndarray
-    feedback_num: np.ndarray
-    feedback_den: np.ndarray
-    shaper: np.ndarray
-    basis: np.ndarray
-    open_loop: bool
-    theta_true: np.ndarray | None = None
-    theta_projection: np.ndarray | None = None
+    sample_time: float = 0.0
+    basis_names: tuple[str, ...] = ()
+    open_loop: bool = False
     margins: dict[str, float] | None = None
     changes: dict[str, np.ndarray] | None = None
+    descriptions: dict[str, str] = field(default_factory=dict)
+
+    group: ClassVar[str] = "model"
 
     @classmethod
-    def from_group(cls, group: dict) -> Model:
-        from ffopt.store import MARGINS
-
-        attrs = group["attrs"]
+    def from_group(cls, content: dict, descriptions: dict | None = None) -> Model:
+        attrs = content["attrs"]
         margins = {m: float(attrs[m]) for m in MARGINS if m in attrs}
-        changes = group.get("changes")
+        changes = content.get("changes")
+        described = {k: str(attrs[k]) for k in MODEL_DESCRIPTIONS if k in attrs}
         return cls(
+            arrays=super().from_group(content).arrays,
             sample_time=float(attrs["sample_time"]),
             basis_names=tuple(str(n) for n in attrs.get("basis_names", [])),
-            **{n: np.asarray(group[n]) for n in ("plant_num", "plant_den", "feedback_num",
-                                                  "feedback_den", "shaper", "basis")},
             open_loop=bool(attrs["open_loop"]),
-            theta_true=_optional(group, "theta_true"),
-            theta_projection=_optional(group, "theta_projection"),
             margins=margins or None,
             changes=None if changes is None else {k: np.asarray(v) for k, v in changes.items()
                                                   if k != "attrs"},
+            descriptions=described or dict(descriptions or {}),
         )  # fmt: skip
 
 
+Model.__doc__ += "\n\nAttributes\n----------\n" + _schema_doc("model")
+
+#: What the estimator says of itself (root attributes of every result file).
+ESTIMATOR_DESCRIPTION = ("estimator_description", "procedure", "method_label", "estimates",
+                         "recursive", "covariance_band")  # fmt: skip
+
+
+def _description(attrs: dict, config_yaml: str) -> tuple[dict, dict]:
+    """The estimator's and the model's descriptions as stored; for files written before they
+    were, from the stored config (the core objects describe themselves; nothing is run)."""
+    stored = {k: attrs[k] for k in ESTIMATOR_DESCRIPTION if k in attrs}
+    if len(stored) == len(ESTIMATOR_DESCRIPTION):
+        estimator = {k: (bool(v) if isinstance(v, np.bool_ | bool) else str(v))
+                     for k, v in stored.items()}  # fmt: skip
+        return estimator, {}
+    from ffopt.config import build_experiment, config_from_text
+
+    described = build_experiment(config_from_text(config_yaml, "<stored config>")).describe()
+    return ({k: described[k] for k in ESTIMATOR_DESCRIPTION},
+            {k: described[k] for k in MODEL_DESCRIPTIONS})  # fmt: skip
+
+
+class _Described:
+    """What runs and sweeps say of their estimator (stored in the file at write time)."""
+
+    description: dict
+
+    @property
+    def procedure(self) -> str:
+        """``none``, ``batch`` or ``online``: the estimator's mode (for text only)."""
+        return str(self.description["procedure"])
+
+    @property
+    def method_label(self) -> str:
+        """``LS``, ``IV (reference)``, ``IV (delayed, d = 3)``, ``none``."""
+        return str(self.description["method_label"])
+
+    @property
+    def estimates(self) -> bool:
+        """Whether theta is estimated (else it stays at theta_init)."""
+        return bool(self.description["estimates"])
+
+    @property
+    def recursive(self) -> bool:
+        """Whether theta changes within a task (online estimation)."""
+        return bool(self.description["recursive"])
+
+
 @dataclass(frozen=True, eq=False)
-class Run(_Record):
+class Run(_Described, _Record):
     """One simulated closed-loop experiment: what ``ffopt run`` writes, in memory.
 
     Build one with :func:`ffopt.simulate` or :func:`ffopt.read`.  ``config`` is the resolved
     config as plain data (``config_yaml`` as stored; both reproduce the run), ``status`` is
     ``"ok"`` or ``"diverged"`` (then ``failed_at`` is the first non-finite sample), ``path``
-    the file it was read from or saved to (None if not saved).
+    the file it was read from or saved to (None if not saved); ``description`` what the
+    estimator says of itself (``estimator_description``, ``procedure``, ``method_label``, the
+    flags ``estimates``, ``recursive``, ``covariance_band``), as stored.
     """
 
     name: str
@@ -188,6 +243,7 @@ class Run(_Record):
     model: Model
     path: Path | None = None
     ffopt_version: str = ""
+    description: dict = field(default_factory=dict, repr=False)
     #: the file's content, for :meth:`save`; not compared
     groups: dict = field(default=None, repr=False, compare=False)
     #: the prepared loop, for runs simulated in this process (None when read from a file)
@@ -198,10 +254,9 @@ class Run(_Record):
         """A run from the content of a run file (:func:`ffopt.store.read_groups`)."""
         from ffopt.config import parse_resolved
 
-        attrs, tasks = groups["attrs"], groups["tasks"]
+        attrs = groups["attrs"]
         failed = int(attrs["failed_at"])
-        per_task = {n: np.asarray(tasks[n]) for n in ("start", "theta", "rms_error",
-                                                      "max_error", "flags")}  # fmt: skip
+        estimator, model = _description(attrs, str(attrs["config"]))
         return cls(
             name=str(attrs["name"]),
             estimator=str(attrs["estimator"]),
@@ -209,15 +264,12 @@ class Run(_Record):
             failed_at=None if failed < 0 else failed,
             config=parse_resolved(str(attrs["config"])),
             config_yaml=str(attrs["config"]),
-            signals=_signals(groups["signals"]),
-            tasks=Tasks(
-                **per_task,
-                theta_noise_free=_optional(tasks, "theta_noise_free"),
-                theta_true=_optional(tasks, "theta_true"),
-            ),
-            model=Model.from_group(groups["model"]),
+            signals=Signals.from_group(groups["signals"]),
+            tasks=Tasks.from_group(groups["tasks"]),
+            model=Model.from_group(groups["model"], model),
             path=None if path is None else Path(path),
             ffopt_version=str(attrs.get("ffopt_version", "")),
+            description=estimator,
             groups=groups,
             loop=loop,
         )
@@ -311,15 +363,13 @@ class Run(_Record):
         return run_frame(self)
 
 
-def _signals(group: dict) -> Signals:
-    """Required signals read (KeyError naming a missing one), traces where stored."""
-    import dataclasses
-
-    values = {}
-    for f in dataclasses.fields(Signals):
-        if f.default is dataclasses.MISSING or f.name in group:
-            values[f.name] = np.asarray(group[f.name])
-    return Signals(**values)
+def _experiment_key(config: dict, parameter: str, values: np.ndarray) -> str:
+    """For files written before the key was stored: the config without its name and with the
+    estimator reduced to its mode, and what was swept (sweeps of one experiment by different
+    methods compare)."""
+    reduced = dict(config, name=None, estimator={"mode": config["estimator"].get("mode")},
+                   swept=(parameter, [str(v) for v in values]))  # fmt: skip
+    return repr(sorted(reduced.items()))
 
 
 def _with_path(result, path: Path):
@@ -328,41 +378,43 @@ def _with_path(result, path: Path):
     return dataclasses.replace(result, path=path)
 
 
-#: The Monte Carlo statistics stored per sweep (``/sweep`` dataset names).
-SWEEP_ARRAYS = ("noise_variance", "theta", "rms_error", "failed_at", "theory", "theory_std",
-                "reference", "theta_mean", "theta_std", "theta_standard_error",
-                "theta_mean_interval", "theta_interval", "relative_bias",
-                "theory_relative_bias", "bias", "theory_bias", "rms_error_mean",
-                "count")  # fmt: skip
-
-
-def _sweep_reference(s: dict) -> np.ndarray:
-    """(L, n_tasks, n_a) what the sweep measured biases against (``/sweep/reference``); in
-    files written before it was stored, theta0 where stored, else the noise-free estimates."""
-    if "reference" in s:
-        return np.asarray(s["reference"])
-    shape = np.shape(s["theta_mean"])
-    if "theta_true" in s and np.all(np.isfinite(s["theta_true"])):
-        return np.broadcast_to(s["theta_true"], shape).copy()
-    return np.broadcast_to(s.get("theta_noise_free", np.nan), shape).copy()
+def _sweep_arrays(s: dict) -> dict[str, np.ndarray]:
+    """Every ``/sweep`` dataset of the schema that is stored (KeyError naming a missing
+    required one).  Files written before a dataset existed read as they were: ``values`` the
+    variances, ``parameter`` noise.variance, ``theory_std`` NaN, ``reference`` theta0 where
+    stored, else the noise-free estimates."""
+    s = dict(s)
+    s.setdefault("values", s.get("noise_variance"))
+    s.setdefault("parameter", "noise.variance")
+    if "theory_std" not in s and "theory" in s:
+        s["theory_std"] = np.full(np.shape(s["theory"]), np.nan)
+    if "reference" not in s and "theta_mean" in s:
+        shape = np.shape(s["theta_mean"])
+        if "theta_true" in s and np.all(np.isfinite(s["theta_true"])):
+            s["reference"] = np.broadcast_to(s["theta_true"], shape).copy()
+        else:
+            s["reference"] = np.broadcast_to(s.get("theta_noise_free", np.nan), shape).copy()
+    arrays = {}
+    for d in SWEEP:
+        if d.name in s:
+            arrays[d.name] = np.asarray(s[d.name])
+        elif d.required:
+            raise KeyError(d.path)
+    return arrays
 
 
 @dataclass(frozen=True, eq=False)
-class Sweep(_Record):
+class Sweep(_Described, _Record):
     """A Monte Carlo sweep: what ``ffopt sweep noise`` / ``sweep param`` write, in memory.
 
-    L points (noise levels, or the values of ``parameter``), R realizations each.  Arrays:
-    ``theta`` (L, R, n_tasks, n_a) every estimate; ``rms_error`` (L, R, n_tasks);
-    ``failed_at`` (L, R), -1 where the realization stayed finite; ``mean``, ``std``,
-    ``standard_error`` (L, n_tasks, n_a) over the finite realizations, ``mean_interval`` the
-    99.7 % interval of the mean and ``interval`` the central 99.7 % of the estimates
-    (L, n_tasks, n_a, 2); ``theory`` and ``theory_std`` the bias theory's mean and standard
-    deviation (NaN where no prediction applies); ``reference`` theta0 or the noise-free
-    estimate (``reference_name``); ``relative_bias`` = mean / reference - 1 and
-    ``theory_relative_bias`` likewise; ``rms_error_mean`` (L, n_tasks); ``count`` (L,) the
-    finite realizations.  ``values`` the swept values (floats, or text), ``noise_variance``
-    (L,) the variance at each point; ``notes`` what the sweep noted (no prediction at some
-    point, a damaged shard recomputed).
+    L points (noise levels, or the values of ``parameter``), R realizations each.  Every
+    ``/sweep`` dataset of the result schema is an attribute under its HDF5 name (below; the
+    statistics also under short names: ``mean`` is ``theta_mean``, ``std``, ``standard_error``,
+    ``mean_interval``, ``interval``), ``arrays`` holds them all.  ``values`` the swept values
+    (floats, or text); ``reference_name`` what biases are measured against (``theta0`` or
+    ``noise-free``); ``notes`` what the sweep noted (no prediction at some point, a damaged
+    shard recomputed); ``experiment_key`` equal for sweeps of one experiment by different
+    methods; ``description`` what the estimator says of itself.
     """
 
     name: str
@@ -372,80 +424,67 @@ class Sweep(_Record):
     parameter: str
     values: np.ndarray
     log_values: bool
-    noise_variance: np.ndarray
     realizations: int
     root_seed: int
     n_samples: int  # samples of each realization (the longest, in sweep param); 0 if unknown
-    theta: np.ndarray
-    rms_error: np.ndarray
-    failed_at: np.ndarray
-    mean: np.ndarray
-    std: np.ndarray
-    standard_error: np.ndarray
-    mean_interval: np.ndarray
-    interval: np.ndarray
-    theory: np.ndarray
-    theory_std: np.ndarray
-    reference: np.ndarray
     reference_name: str
-    relative_bias: np.ndarray
-    theory_relative_bias: np.ndarray
-    rms_error_mean: np.ndarray
-    count: np.ndarray
-    theta_noise_free: np.ndarray | None
-    theta_true: np.ndarray | None
+    arrays: dict[str, np.ndarray]
     model: Model
     notes: tuple[str, ...] = ()
+    experiment_key: str = ""
     path: Path | None = None
     ffopt_version: str = ""
+    description: dict = field(default_factory=dict, repr=False)
     groups: dict = field(default=None, repr=False, compare=False)
+
+    def __getattr__(self, name: str):
+        arrays = self.__dict__.get("arrays")
+        name = SWEEP_ALIASES.get(name, name)
+        if arrays is not None and name in arrays:
+            return arrays[name]
+        if any(d.name == name for d in SWEEP):
+            return None
+        raise AttributeError(f"'Sweep' object has no attribute {name!r}")
+
+    def __dir__(self) -> list[str]:
+        return sorted({*super().__dir__(), *(d.name for d in SWEEP), *SWEEP_ALIASES})
 
     @classmethod
     def from_groups(cls, groups: dict, path: Path | None = None) -> Sweep:
         """A sweep from the content of a sweep file (:func:`ffopt.store.read_groups`)."""
         from ffopt.config import parse_resolved
 
-        attrs, s = groups["attrs"], groups["sweep"]
-        parameter = str(s.get("parameter", "noise.variance"))  # files before sweep param
-        values = np.asarray(s["values"]) if "values" in s else np.asarray(s["noise_variance"])
+        attrs = groups["attrs"]
+        arrays = _sweep_arrays(groups["sweep"])
+        parameter = str(arrays["parameter"])
+        values = arrays["values"]
         if values.dtype.kind in "OSU":
             values = np.array([str(v) for v in values], dtype=object)
         else:
             values = values.astype(float)
+        config_yaml = str(attrs["config"])
+        estimator, model = _description(attrs, config_yaml)
+        config = parse_resolved(config_yaml)
         return cls(
             name=str(attrs["name"]),
             estimator=str(attrs["estimator"]),
-            config=parse_resolved(str(attrs["config"])),
-            config_yaml=str(attrs["config"]),
+            config=config,
+            config_yaml=config_yaml,
             parameter=parameter,
             values=values,
             log_values=bool(attrs.get("log_values", parameter == "noise.variance")),
-            noise_variance=np.asarray(s["noise_variance"], dtype=float),
             realizations=int(attrs["realizations"]),
             root_seed=int(attrs["root_seed"]),
             n_samples=int(attrs.get("n_samples", 0)),  # files before it was stored: 0
-            theta=np.asarray(s["theta"]),
-            rms_error=np.asarray(s["rms_error"]),
-            failed_at=np.asarray(s["failed_at"]),
-            mean=np.asarray(s["theta_mean"]),
-            std=np.asarray(s["theta_std"]),
-            standard_error=np.asarray(s["theta_standard_error"]),
-            mean_interval=np.asarray(s["theta_mean_interval"]),
-            interval=np.asarray(s["theta_interval"]),
-            theory=np.asarray(s["theory"]),
-            theory_std=np.asarray(s.get("theory_std", np.full(np.shape(s["theory"]), np.nan))),
-            reference=_sweep_reference(s),
             reference_name=str(attrs.get("bias_reference", "theta0")),
-            relative_bias=np.asarray(s["relative_bias"]),
-            theory_relative_bias=np.asarray(s["theory_relative_bias"]),
-            rms_error_mean=np.asarray(s["rms_error_mean"]),
-            count=np.asarray(s["count"]),
-            theta_noise_free=_optional(s, "theta_noise_free"),
-            theta_true=_optional(s, "theta_true"),
-            model=Model.from_group(groups["model"]),
+            arrays=arrays,
+            model=Model.from_group(groups["model"], model),
             notes=tuple(line for line in str(attrs.get("notes", "")).split("\n") if line),
+            experiment_key=str(attrs.get("experiment_key", ""))
+            or _experiment_key(config, parameter, values),
             path=None if path is None else Path(path),
             ffopt_version=str(attrs.get("ffopt_version", "")),
+            description=estimator,
             groups=groups,
         )
 

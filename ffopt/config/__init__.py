@@ -20,7 +20,7 @@ import numpy as np
 import yaml
 from pydantic import ValidationError
 
-from ffopt.config.models import Config
+from ffopt.config.models import Config, config_model
 from ffopt.config.overrides import apply_overrides, dotted
 from ffopt.config.yaml_source import (
     MAX_BYTES,
@@ -173,7 +173,7 @@ def _validated(data: Any, lines: dict, source: str, overrides: list[str]) -> Con
         raise InputError(messages[0], lines=messages)
 
     try:
-        cfg = Config.model_validate(data)
+        cfg = config_model().model_validate(data)
     except ValidationError as exc:
         messages = []
         for err in exc.errors():
@@ -265,4 +265,4 @@ def parse_resolved(text: str) -> dict:
 
 
 def json_schema() -> dict:
-    return Config.model_json_schema()
+    return config_model().model_json_schema()

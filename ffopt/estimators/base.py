@@ -1,41 +1,68 @@
-"""The estimator contract: settings that pick their compiled driver.
+"""The estimator contract: settings that pick their compiled driver and describe themselves.
 
 An estimator is a frozen dataclass in its own module (``ffopt/estimators/<name>.py``) holding
 its settings, its per-sample step as a compiled ``inline="always"`` function beside a plain
 numpy twin with the same arithmetic (filterpy style), and one *driver*: the compiled loop that
 calls the shared stages of :mod:`ffopt.kernel.stages` and its own step in the order of Fig. 1.
-Nothing else in ffopt compares estimator kinds: results, store, theory and report ask the
-estimator (``mode``, ``method``, ``records``).
+
+It is known in one place, the registry :data:`ffopt.estimators.ESTIMATORS`, and everything
+else asks it: the config builds its models from the registry and the settings' fields
+(declared once, in the dataclass, with :func:`ffopt.fields.setting`); the store writes what
+it says of itself
+(:attr:`label`, :attr:`short_label`, :meth:`describe`, :attr:`recursive`,
+:attr:`covariance_band`) into every result file, which is all the report reads; the theory is
+found through :attr:`theory`.  Nothing outside ``ffopt/estimators/``, ``ffopt/instruments/``
+and ``ffopt/config/`` compares estimator kinds.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Protocol, runtime_checkable
+from typing import ClassVar, Protocol, runtime_checkable
+
+from ffopt.fields import setting as setting  # settings declared once (the config's)
 
 
 @runtime_checkable
 class Estimator(Protocol):
     """Settings of one estimator."""
 
-    #: ``none``, ``batch`` (Procedure 1) or ``online`` (Procedure 2), as in the config.
-    mode: str
-    #: ``ls`` or ``iv``.
-    method: str
+    #: The procedure, ``none``, ``batch`` (Procedure 1) or ``online`` (Procedure 2): the
+    #: config's ``estimator.mode``.
+    mode: ClassVar[str]
+    #: The config's ``estimator.method`` within the mode (``ls``, ``iv``), None where the mode
+    #: has one estimator only.
+    method: ClassVar[str | None]
     #: One line for tables and result files.
-    label: str
+    label: ClassVar[str]
     #: Per-sample traces the driver fills (names of :class:`ffopt.kernel.layout.Traces`
     #: besides ``theta``); a run stores exactly these.
-    records: frozenset[str]
+    records: ClassVar[frozenset[str]]
+    #: Whether theta is estimated (then ``ubar = B(q) u`` must use past inputs only).
+    estimates: ClassVar[bool]
+    #: Whether theta changes within a task (recursive), not only between tasks.
+    recursive: ClassVar[bool]
+    #: Whether ``covariance_diagonal`` scaled by the residual variance is a covariance of theta
+    #: (RLS: ``P`` is the inverse information; recursive IV's ``P`` is not even symmetric).
+    covariance_band: ClassVar[bool]
+    #: ``"module:function"`` of the first-order theory ``f(loop, variance) -> BiasPrediction``
+    #: (:mod:`ffopt.theory`), or None where no theory applies.
+    theory: ClassVar[str | None]
 
     @property
-    def estimates(self) -> bool:
-        """Whether theta is estimated (then ``ubar = B(q) u`` must use past inputs only)."""
+    def short_label(self) -> str:
+        """The method in a few characters for legends and table cells: ``LS``, ``IV
+        (reference)``, ``IV (delayed, d = 3)``, ``none``."""
+        ...
+
+    def describe(self) -> str:
+        """The estimator and its settings in one line (the report's inputs)."""
         ...
 
     def driver(self) -> Callable:
         """The compiled driver: ``driver(coefficients, drive, signals, traces, tasks,
-        settings) -> number of diverged lanes`` (groups of :mod:`ffopt.kernel.layout`)."""
+        settings, changes) -> number of diverged lanes`` (groups of
+        :mod:`ffopt.kernel.layout`; :func:`ffopt.kernel.driver.instantiate` makes it)."""
         ...
 
     def kernel_settings(self, loop) -> tuple:
@@ -54,9 +81,37 @@ class Estimator(Protocol):
 
 
 class EstimatorDefaults:
-    """What most estimators share: no driver settings, no settings that can be invalid, and
-    signals read only as far back as the basis is long.  Estimators inherit it and override
-    what differs."""
+    """What most estimators share: no driver settings, no settings that can be invalid, signals
+    read only as far back as the basis is long, no theory, a description from the labels.
+    Estimators inherit it and override what differs."""
+
+    method: ClassVar[str | None] = None
+    estimates: ClassVar[bool] = True
+    recursive: ClassVar[bool] = False
+    covariance_band: ClassVar[bool] = False
+    theory: ClassVar[str | None] = None
+
+    @property
+    def short_label(self) -> str:
+        return (self.method or self.mode).upper()
+
+    def describe(self) -> str:
+        return f"{self.mode} {self.short_label}"
+
+    def procedure_settings(self) -> tuple:
+        """The mode and the settings every estimator of this mode has (in
+        :data:`ffopt.estimators.ESTIMATORS`): equal for estimators that differ only in their
+        method (e.g. RLS and recursive IV with the same forgetting), which the report
+        compares."""
+        import dataclasses
+
+        from ffopt.estimators import ESTIMATORS
+
+        names = [{f.name for f in dataclasses.fields(c)} for c in ESTIMATORS
+                 if c.mode == self.mode]  # fmt: skip
+        common = set.intersection(*names) if names else set()
+        return (self.mode, *((f.name, getattr(self, f.name)) for f in dataclasses.fields(self)
+                             if f.name in common))  # fmt: skip
 
     def kernel_settings(self, loop) -> tuple:
         return ()
@@ -66,3 +121,36 @@ class EstimatorDefaults:
 
     def signal_history(self, n_taps: int) -> int:
         return n_taps
+
+
+class RecursiveDefaults(EstimatorDefaults):
+    """What the recursive (online) estimators share: forgetting, ``P0 = p0 I`` and the bound on
+    ``trace(P)`` (docs/theory.md §4)."""
+
+    forgetting: float
+    initial_covariance: float
+    covariance_limit: float | None
+
+    recursive: ClassVar[bool] = True
+
+    def describe(self) -> str:
+        return (f"{self.mode} {self.short_label}, lambda {self.forgetting}, "
+                f"p0 {self.initial_covariance}")  # fmt: skip
+
+    def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
+        out = super().problems(basis_length)
+        if self.covariance_limit is not None and self.forgetting == 1.0:
+            out.append((("covariance_limit",), "has no effect with forgetting = 1 (P only "
+                        "shrinks): remove it or set forgetting < 1"))  # fmt: skip
+        return out
+
+    def covariance_bound(self, n_params: int) -> tuple:
+        """``(P0, trace limit)``: the limit defaults to ``trace(P0)`` with forgetting, none
+        without."""
+        import numpy as np
+
+        p0 = self.initial_covariance * np.eye(n_params)
+        limit = self.covariance_limit
+        if limit is None:
+            limit = np.inf if self.forgetting == 1.0 else float(np.trace(p0))
+        return p0, float(limit)

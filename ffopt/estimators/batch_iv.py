@@ -10,29 +10,17 @@ and flags the task.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import ClassVar, NamedTuple
 
-import numba as nb
 import numpy as np
 
+from ffopt.estimators.base import EstimatorDefaults, setting
 from ffopt.instruments import Instrument, ReferenceRegressor
+from ffopt.kernel.driver import instantiate, no_occasional
 from ffopt.kernel.layout import FLAG_SINGULAR
 from ffopt.kernel.linalg import solve_general
-from ffopt.kernel.stages import (
-    feedback,
-    feedforward_and_error,
-    instrument,
-    lane_theta,
-    mark_failures,
-    next_task,
-    plant_and_measure,
-    record_instrument,
-    record_regressors,
-    record_theta,
-    regressors,
-    stage,
-)
+from ffopt.kernel.stages import instrument, record_instrument, record_regressors, regressors, stage
 
 
 class IVSettings(NamedTuple):
@@ -52,26 +40,35 @@ def instrument_settings(instr: Instrument, loop) -> tuple[np.ndarray, int, float
 
 class InstrumentDefaults:
     """What every IV estimator takes from its instrument: its problems (under
-    ``estimator.instrument``) and how far back it reads the measured output."""
+    ``estimator.instrument``), how far back it reads the measured output and its label."""
 
     instrument: Instrument
 
+    @property
+    def short_label(self) -> str:
+        return f"IV ({self.instrument.describe()})"
+
     def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
-        return [(("instrument", *p), m) for p, m in self.instrument.problems(basis_length)]
+        out = super().problems(basis_length)
+        return out + [(("instrument", *p), m) for p, m in self.instrument.problems(basis_length)]
 
     def signal_history(self, n_taps: int) -> int:
         return n_taps + self.instrument.lookback
 
 
 @dataclass(frozen=True)
-class BatchInstrumentalVariables(InstrumentDefaults):
-    instrument: Instrument = field(default_factory=ReferenceRegressor)
+class BatchInstrumentalVariables(InstrumentDefaults, EstimatorDefaults):
+    """Batch-to-batch instrumental variables: Procedure 1, each task's IV estimate used in the
+    next."""
+
+    instrument: Instrument = setting(default_factory=ReferenceRegressor,
+                                     description="iv: default reference")  # fmt: skip
 
     mode: ClassVar[str] = "batch"
     method: ClassVar[str] = "iv"
     label: ClassVar[str] = "batch-to-batch instrumental variables (Procedure 1 with IV)"
     records: ClassVar[frozenset[str]] = frozenset({"phi", "ubar", "instrument"})
-    estimates: ClassVar[bool] = True
+    theory: ClassVar[str] = "ffopt.theory.spread:predict_batch_iv"
 
     def driver(self):
         return drive_batch_iv
@@ -119,47 +116,37 @@ def iv_solve(theta, cross, rhs, flags, task):
         rhs[:, r] = 0.0
 
 
-@nb.njit(cache=True, error_model="numpy")
-def drive_batch_iv(c, d, s, traces, tasks, settings, changes):
-    """Procedure 1 with IV: the loop of Fig. 1, IV sums per sample, a solve after each task."""
-    n_samples, n_lanes = d.noise.shape
-    n_params = len(c.theta_init)
-    n_taps = len(c.basis[0])
-    record = traces.theta.shape[0] == n_samples
-    theta = lane_theta(c.theta_init, n_lanes)
-    phi = np.zeros((n_params, n_lanes))
-    ubar = np.zeros(n_lanes)
-    z = np.zeros((n_params, n_lanes))
-    cross = np.zeros((n_params, n_params, n_lanes))  # Z^T Phi of the current task
-    rhs = np.zeros((n_params, n_lanes))  # Z^T Ubar
-    sse = np.zeros(n_lanes)
-    emax = np.zeros(n_lanes)
-    tasks.failed_at[:] = -1
-    n_failed = 0
-    task = 0
-    task_end = d.task_starts[1]
-    for k in range(n_samples):
-        m = d.history + k
-        now = m & d.mask
-        plant_and_measure(n_lanes, c, d, s, k, m, now, changes)
-        feedback(n_lanes, c, s, m, now, d.mask)
-        regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s.y_m, s.u, m, d.mask, phi,
-                   ubar)  # fmt: skip
-        instrument(n_lanes, n_taps, k, settings.z_det, settings.delay, settings.weight,
-                   d.basis, s.y_m, m, d.mask, z)  # fmt: skip
-        iv_accumulate(n_lanes, cross, rhs, z, phi, ubar)
-        if record:
-            record_regressors(n_params, n_lanes, traces, k, phi, ubar)
-            record_instrument(n_params, n_lanes, traces, k, z)
-        bad = feedforward_and_error(n_params, n_lanes, theta, d, s, k, now, sse, emax)
-        if record:
-            record_theta(n_params, n_lanes, traces, k, theta)
-        if bad:
-            n_failed = mark_failures(n_lanes, s, now, k, tasks.failed_at, n_failed)
-            if n_failed == n_lanes:
-                return n_failed
-        if k + 1 == task_end:
-            iv_solve(theta, cross, rhs, tasks.flags, task)
-            task, task_end = next_task(n_params, n_lanes, tasks, task, theta, sse, emax,
-                                       d.task_starts, task_end)  # fmt: skip
-    return n_failed
+@stage
+def start(n_params, n_lanes, settings):
+    """``phi``, ``ubar``, the instrument ``z`` and the task's sums ``Z^T Phi``,
+    ``Z^T Ubar``."""
+    return (np.zeros((n_params, n_lanes)), np.zeros(n_lanes), np.zeros((n_params, n_lanes)),
+            np.zeros((n_params, n_params, n_lanes)), np.zeros((n_params, n_lanes)))  # fmt: skip
+
+
+@stage
+def estimate(n_lanes, n_params, n_taps, k, m, c, d, s, theta, work, settings):
+    """Stage 3: the regressors, the instrument, then the IV sums of the task."""
+    phi, ubar, z, cross, rhs = work
+    regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s.y_m, s.u, m, d.mask, phi, ubar)
+    instrument(n_lanes, n_taps, k, settings.z_det, settings.delay, settings.weight, d.basis,
+               s.y_m, m, d.mask, z)  # fmt: skip
+    iv_accumulate(n_lanes, cross, rhs, z, phi, ubar)
+    return False
+
+
+@stage
+def record(n_params, n_lanes, traces, k, work):
+    record_regressors(n_params, n_lanes, traces, k, work[0], work[1])
+    record_instrument(n_params, n_lanes, traces, k, work[2])
+
+
+@stage
+def close(theta, work, flags, task, settings):
+    """The IV estimate from the task's sums (:func:`iv_solve`)."""
+    iv_solve(theta, work[3], work[4], flags, task)
+
+
+#: Procedure 1 with IV: the loop of Fig. 1, IV sums per sample, a solve after each task.
+drive_batch_iv = instantiate("drive_batch_iv", globals(), start=start, estimate=estimate,
+                             occasional=no_occasional, record=record, close=close)  # fmt: skip

@@ -13,33 +13,24 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
-import numba as nb
 import numpy as np
 
 from ffopt.estimators.base import EstimatorDefaults
+from ffopt.kernel.driver import instantiate, no_occasional
 from ffopt.kernel.layout import FLAG_SINGULAR
 from ffopt.kernel.linalg import SINGULAR_RCOND, solve_normal_equations
-from ffopt.kernel.stages import (
-    feedback,
-    feedforward_and_error,
-    lane_theta,
-    mark_failures,
-    next_task,
-    plant_and_measure,
-    record_regressors,
-    record_theta,
-    regressors,
-    stage,
-)
+from ffopt.kernel.stages import record_regressors, regressors, stage
 
 
 @dataclass(frozen=True)
 class BatchLeastSquares(EstimatorDefaults):
+    """Batch-to-batch least squares (Procedure 1): one estimate per task, used in the next."""
+
     mode: ClassVar[str] = "batch"
     method: ClassVar[str] = "ls"
     label: ClassVar[str] = "batch-to-batch least squares (Procedure 1)"
     records: ClassVar[frozenset[str]] = frozenset({"phi", "ubar"})
-    estimates: ClassVar[bool] = True
+    theory: ClassVar[str] = "ffopt.theory.bias:predict_batch_ls"
 
     def driver(self):
         return drive_batch_ls
@@ -95,42 +86,33 @@ def batch_solve(theta, normal, rhs, flags, task):
         rhs[:, r] = 0.0
 
 
-@nb.njit(cache=True, error_model="numpy")
-def drive_batch_ls(c, d, s, traces, tasks, settings, changes):
-    """Procedure 1: the loop of Fig. 1 with LS sums per sample and eq. (20) after each task."""
-    n_samples, n_lanes = d.noise.shape
-    n_params = len(c.theta_init)
-    record = traces.theta.shape[0] == n_samples
-    n_taps = len(c.basis[0])
-    theta = lane_theta(c.theta_init, n_lanes)
-    phi = np.zeros((n_params, n_lanes))
-    ubar = np.zeros(n_lanes)
-    normal = np.zeros((n_params, n_params, n_lanes))  # Phi^T Phi of the current task
-    rhs = np.zeros((n_params, n_lanes))  # Phi^T Ubar
-    sse = np.zeros(n_lanes)
-    emax = np.zeros(n_lanes)
-    tasks.failed_at[:] = -1
-    n_failed = 0
-    task = 0
-    task_end = d.task_starts[1]
-    for k in range(n_samples):
-        m = d.history + k
-        now = m & d.mask
-        plant_and_measure(n_lanes, c, d, s, k, m, now, changes)
-        feedback(n_lanes, c, s, m, now, d.mask)
-        regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s.y_m, s.u, m, d.mask, phi, ubar)
-        batch_accumulate(n_lanes, normal, rhs, phi, ubar)
-        if record:
-            record_regressors(n_params, n_lanes, traces, k, phi, ubar)
-        bad = feedforward_and_error(n_params, n_lanes, theta, d, s, k, now, sse, emax)
-        if record:
-            record_theta(n_params, n_lanes, traces, k, theta)
-        if bad:
-            n_failed = mark_failures(n_lanes, s, now, k, tasks.failed_at, n_failed)
-            if n_failed == n_lanes:
-                return n_failed
-        if k + 1 == task_end:
-            batch_solve(theta, normal, rhs, tasks.flags, task)
-            task, task_end = next_task(n_params, n_lanes, tasks, task, theta, sse, emax,
-                                       d.task_starts, task_end)  # fmt: skip
-    return n_failed
+@stage
+def start(n_params, n_lanes, settings):
+    """``phi``, ``ubar`` and the task's sums ``Phi^T Phi`` (n_a, n_a, R), ``Phi^T Ubar``."""
+    return (np.zeros((n_params, n_lanes)), np.zeros(n_lanes),
+            np.zeros((n_params, n_params, n_lanes)), np.zeros((n_params, n_lanes)))  # fmt: skip
+
+
+@stage
+def estimate(n_lanes, n_params, n_taps, k, m, c, d, s, theta, work, settings):
+    """Stage 3: the regressors, then the LS sums of the task."""
+    phi, ubar, normal, rhs = work
+    regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s.y_m, s.u, m, d.mask, phi, ubar)
+    batch_accumulate(n_lanes, normal, rhs, phi, ubar)
+    return False
+
+
+@stage
+def record(n_params, n_lanes, traces, k, work):
+    record_regressors(n_params, n_lanes, traces, k, work[0], work[1])
+
+
+@stage
+def close(theta, work, flags, task, settings):
+    """Eq. (20) from the task's sums (:func:`batch_solve`)."""
+    batch_solve(theta, work[2], work[3], flags, task)
+
+
+#: Procedure 1: the loop of Fig. 1 with LS sums per sample and eq. (20) after each task.
+drive_batch_ls = instantiate("drive_batch_ls", globals(), start=start, estimate=estimate,
+                             occasional=no_occasional, record=record, close=close)  # fmt: skip

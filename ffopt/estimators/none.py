@@ -5,59 +5,37 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
-import numba as nb
-import numpy as np
-
 from ffopt.estimators.base import EstimatorDefaults
-from ffopt.kernel.stages import (
-    feedback,
-    feedforward_and_error,
-    lane_theta,
-    mark_failures,
-    next_task,
-    plant_and_measure,
-    record_theta,
+from ffopt.kernel.driver import (
+    instantiate,
+    no_close,
+    no_estimate,
+    no_occasional,
+    no_record,
+    no_work,
 )
 
 
 @dataclass(frozen=True)
 class NoEstimator(EstimatorDefaults):
+    """A fixed feedforward: theta stays at theta_init."""
+
     mode: ClassVar[str] = "none"
-    method: ClassVar[str] = "ls"
     label: ClassVar[str] = "none (fixed feedforward)"
     records: ClassVar[frozenset[str]] = frozenset()
     estimates: ClassVar[bool] = False
+
+    @property
+    def short_label(self) -> str:
+        return "none"
+
+    def describe(self) -> str:
+        return "none (fixed feedforward)"
 
     def driver(self):
         return drive_fixed
 
 
-@nb.njit(cache=True, error_model="numpy")
-def drive_fixed(c, d, s, traces, tasks, settings, changes):
-    """The loop with a fixed feedforward: stages 1, 2, 4, 5 of Fig. 1 (no estimator)."""
-    n_samples, n_lanes = d.noise.shape
-    n_params = len(c.theta_init)
-    record = traces.theta.shape[0] == n_samples
-    theta = lane_theta(c.theta_init, n_lanes)
-    sse = np.zeros(n_lanes)
-    emax = np.zeros(n_lanes)
-    tasks.failed_at[:] = -1
-    n_failed = 0
-    task = 0
-    task_end = d.task_starts[1]
-    for k in range(n_samples):
-        m = d.history + k
-        now = m & d.mask
-        plant_and_measure(n_lanes, c, d, s, k, m, now, changes)
-        feedback(n_lanes, c, s, m, now, d.mask)
-        bad = feedforward_and_error(n_params, n_lanes, theta, d, s, k, now, sse, emax)
-        if record:
-            record_theta(n_params, n_lanes, traces, k, theta)
-        if bad:
-            n_failed = mark_failures(n_lanes, s, now, k, tasks.failed_at, n_failed)
-            if n_failed == n_lanes:
-                return n_failed
-        if k + 1 == task_end:
-            task, task_end = next_task(n_params, n_lanes, tasks, task, theta, sse, emax,
-                                       d.task_starts, task_end)  # fmt: skip
-    return n_failed
+#: The loop with a fixed feedforward: stages 1, 2, 4, 5 of Fig. 1, no estimator.
+drive_fixed = instantiate("drive_fixed", globals(), start=no_work, estimate=no_estimate,
+                          occasional=no_occasional, record=no_record, close=no_close)  # fmt: skip

@@ -20,27 +20,15 @@ the kernel, and :func:`rls_update`, plain numpy, state in and state out (with th
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar, NamedTuple
+from typing import ClassVar, Literal, NamedTuple
 
-import numba as nb
 import numpy as np
 
-from ffopt.estimators.base import EstimatorDefaults
+from ffopt.estimators.base import RecursiveDefaults, setting
+from ffopt.kernel.driver import instantiate
 from ffopt.kernel.layout import FLAG_WINDOW_OPEN
 from ffopt.kernel.linalg import inverse_normal_matrix, solve_normal_equations
-from ffopt.kernel.stages import (
-    feedback,
-    feedforward_and_error,
-    lane_theta,
-    mark_failures,
-    next_task,
-    plant_and_measure,
-    record_covariance,
-    record_regressors,
-    record_theta,
-    regressors,
-    stage,
-)
+from ffopt.kernel.stages import record_covariance, record_regressors, regressors, stage
 
 
 class RLSSettings(NamedTuple):
@@ -67,7 +55,7 @@ def excitation_gate(r_basis: np.ndarray, update: str) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class RecursiveLeastSquares(EstimatorDefaults):
+class RecursiveLeastSquares(RecursiveDefaults):
     """Settings of online RLS.
 
     ``initial_window > 0`` starts like the paper: ``theta`` stays at ``theta_init`` while
@@ -76,17 +64,23 @@ class RecursiveLeastSquares(EstimatorDefaults):
     ``P(t0) = (Phi(t0)^T Phi(t0))^-1``.  Otherwise ``P0 = initial_covariance * I``.
     """
 
-    forgetting: float = 1.0
-    initial_covariance: float = 1e3
-    initial_window: int = 0
-    covariance_limit: float | None = None
-    update: str = "always"  # or "moving": see excitation_gate
+    forgetting: float = setting(1.0, description="lambda", gt=0, le=1)
+    initial_covariance: float = setting(1e3, description="P0 = p0 I", gt=0)
+    initial_window: int = setting(
+        0, description="ls: samples for P(t0) = (Phi^T Phi)^-1; 0 uses P0 = p0 I", ge=0, le=10**9
+    )
+    covariance_limit: float | None = setting(
+        None, description="bound on trace(P) (default trace(P0)); needs forgetting < 1", gt=0
+    )
+    update: Literal["always", "moving"] = setting(
+        "always", description="update always, or only where Psi(q) r != 0 (not in dwells)"
+    )  # see excitation_gate
 
     mode: ClassVar[str] = "online"
     method: ClassVar[str] = "ls"
     label: ClassVar[str] = "online recursive least squares (Procedure 2)"
     records: ClassVar[frozenset[str]] = frozenset({"phi", "ubar", "covariance_diagonal"})
-    estimates: ClassVar[bool] = True
+    covariance_band: ClassVar[bool] = True
 
     def driver(self):
         return drive_rls
@@ -98,11 +92,8 @@ class RecursiveLeastSquares(EstimatorDefaults):
 
     def settings(self, n_params: int) -> RLSSettings:
         """The driver's numbers for ``n_params`` parameters."""
-        p0 = self.initial_covariance * np.eye(n_params)
-        limit = self.covariance_limit
-        if limit is None:
-            limit = np.inf if self.forgetting == 1.0 else float(np.trace(p0))
-        return RLSSettings(p0, float(self.forgetting), float(limit), int(self.initial_window),
+        p0, limit = self.covariance_bound(n_params)
+        return RLSSettings(p0, float(self.forgetting), limit, int(self.initial_window),
                            np.ones(1))  # fmt: skip
 
 
@@ -239,63 +230,60 @@ def initial_window_step(theta, P, phi, ubar, normal, rhs, window_open, active, k
     return n_open
 
 
-@nb.njit(cache=True, error_model="numpy")
-def drive_rls(c, d, s, traces, tasks, settings, changes):
-    """Procedure 2: the loop of Fig. 1 with an RLS step at every sample."""
-    n_samples, n_lanes = d.noise.shape
-    n_params = len(c.theta_init)
-    record = traces.theta.shape[0] == n_samples
-    n_taps = len(c.basis[0])
-    theta = lane_theta(c.theta_init, n_lanes)
+@stage
+def start(n_params, n_lanes, settings):
+    """``phi``, ``ubar``, ``P = P0`` every lane, the step's work arrays, and the initial
+    window's sums, open flags, ``active`` (1.0 where RLS updates run) and open count."""
     P = np.empty((n_params, n_params, n_lanes))
     for i in range(n_params):
         for j in range(n_params):
             P[i, j, :] = settings.P0[i, j]
-    phi = np.zeros((n_params, n_lanes))
-    p_phi = np.zeros((n_params, n_lanes))
-    ubar = np.zeros(n_lanes)
-    gain = np.zeros(n_lanes)
-    error = np.zeros(n_lanes)
     window = settings.initial_window
-    normal = np.zeros((n_params, n_params, n_lanes))  # Phi^T Phi of the initial window
-    rhs = np.zeros((n_params, n_lanes))
-    window_open = np.full(n_lanes, window > 0)
-    n_open = n_lanes if window > 0 else 0
-    active = np.full(n_lanes, 0.0 if window > 0 else 1.0)  # 1.0 where RLS updates run
-    sse = np.zeros(n_lanes)
-    emax = np.zeros(n_lanes)
-    inflation = np.zeros(n_lanes)
-    inv_forgetting = 1.0 / settings.forgetting
-    tasks.failed_at[:] = -1
-    n_failed = 0
-    task = 0
-    task_end = d.task_starts[1]
-    for k in range(n_samples):
-        m = d.history + k
-        now = m & d.mask
-        plant_and_measure(n_lanes, c, d, s, k, m, now, changes)
-        feedback(n_lanes, c, s, m, now, d.mask)
-        regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s.y_m, s.u, m, d.mask, phi, ubar)
-        rls_step(n_lanes, theta, P, phi, ubar, active, settings.gate[k], settings.forgetting,
-                 inv_forgetting, settings.covariance_limit, p_phi, gain, error,
-                 inflation)  # fmt: skip
-        if n_open:
-            n_open = initial_window_step(theta, P, phi, ubar, normal, rhs, window_open, active,
-                                         k, window, n_open)  # fmt: skip
-        if record:
-            record_regressors(n_params, n_lanes, traces, k, phi, ubar)
-            record_covariance(n_params, n_lanes, traces, k, P)
-        bad = feedforward_and_error(n_params, n_lanes, theta, d, s, k, now, sse, emax)
-        if record:
-            record_theta(n_params, n_lanes, traces, k, theta)
-        if bad:
-            n_failed = mark_failures(n_lanes, s, now, k, tasks.failed_at, n_failed)
-            if n_failed == n_lanes:
-                return n_failed
-        if k + 1 == task_end:
-            for r in range(n_lanes):
-                if window_open[r]:
-                    tasks.flags[r, task] |= FLAG_WINDOW_OPEN
-            task, task_end = next_task(n_params, n_lanes, tasks, task, theta, sse, emax,
-                                       d.task_starts, task_end)  # fmt: skip
-    return n_failed
+    return (np.zeros((n_params, n_lanes)), np.zeros(n_lanes), P,
+            np.zeros((n_params, n_lanes)), np.zeros(n_lanes), np.zeros(n_lanes),
+            np.zeros(n_lanes), np.zeros((n_params, n_params, n_lanes)),
+            np.zeros((n_params, n_lanes)), np.full(n_lanes, window > 0),
+            np.full(n_lanes, 0.0 if window > 0 else 1.0),
+            np.full(1, n_lanes if window > 0 else 0, dtype=np.int64))  # fmt: skip
+
+
+@stage
+def estimate(n_lanes, n_params, n_taps, k, m, c, d, s, theta, work, settings):
+    """Stage 3: the regressors, the RLS step (eqs. 21-24), the initial window while open."""
+    (phi, ubar, P, p_phi, gain, error, inflation, _normal, _rhs, _window_open,
+     active, open_count) = work  # fmt: skip
+    inv_forgetting = 1.0 / settings.forgetting  # the same double as computed once
+    regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s.y_m, s.u, m, d.mask, phi, ubar)
+    rls_step(n_lanes, theta, P, phi, ubar, active, settings.gate[k], settings.forgetting,
+             inv_forgetting, settings.covariance_limit, p_phi, gain, error,
+             inflation)  # fmt: skip
+    return open_count[0] > 0  # the initial window's step is due (occasional)
+
+
+@stage
+def occasional(n_lanes, k, theta, work, settings):
+    """The initial window's step while a lane's window is open (:func:`initial_window_step`)."""
+    (phi, ubar, P, _p_phi, _gain, _error, _inflation, normal, rhs, window_open,
+     active, open_count) = work  # fmt: skip
+    open_count[0] = initial_window_step(theta, P, phi, ubar, normal, rhs, window_open, active, k,
+                                        settings.initial_window, open_count[0])  # fmt: skip
+
+
+@stage
+def record(n_params, n_lanes, traces, k, work):
+    record_regressors(n_params, n_lanes, traces, k, work[0], work[1])
+    record_covariance(n_params, n_lanes, traces, k, work[2])
+
+
+@stage
+def close(theta, work, flags, task, settings):
+    """Flag the lanes whose initial window is still open at the task's end."""
+    window_open = work[9]
+    for r in range(window_open.size):
+        if window_open[r]:
+            flags[r, task] |= FLAG_WINDOW_OPEN
+
+
+#: Procedure 2: the loop of Fig. 1 with an RLS step at every sample.
+drive_rls = instantiate("drive_rls", globals(), start=start, estimate=estimate,
+                        occasional=occasional, record=record, close=close)  # fmt: skip

@@ -17,4 +17,9 @@ from ffopt.instruments.base import Instrument, KernelInstrument
 from ffopt.instruments.delayed import DelayedRegressor
 from ffopt.instruments.reference import ReferenceRegressor
 
-__all__ = ["DelayedRegressor", "Instrument", "KernelInstrument", "ReferenceRegressor"]
+#: Every instrument kind, the default (the config's when ``method: iv`` names none) first.
+#: The config's ``instrument`` models are generated from it (:mod:`ffopt.config.estimators`).
+INSTRUMENTS: tuple[type, ...] = (ReferenceRegressor, DelayedRegressor)
+
+__all__ = ["INSTRUMENTS", "DelayedRegressor", "Instrument", "KernelInstrument",
+           "ReferenceRegressor"]  # fmt: skip

@@ -6,6 +6,8 @@ from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
+from ffopt.fields import setting as setting  # settings declared once (the config's)
+
 
 class KernelInstrument(NamedTuple):
     """An instrument as the kernel uses it: ``z(k) = deterministic[k] + phi(k - delay)``."""
@@ -22,6 +24,10 @@ class Instrument(Protocol):
     kind: str
     #: How far back, beyond the basis length, the instrument reads the measured output.
     lookback: int
+
+    def describe(self) -> str:
+        """A few words for labels: ``reference``, ``delayed, d = 3``."""
+        ...
 
     def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
         """(path under ``estimator.instrument``, message) for settings that make it invalid."""

@@ -12,14 +12,17 @@ from typing import ClassVar
 
 import numpy as np
 
-from ffopt.instruments.base import KernelInstrument
+from ffopt.instruments.base import KernelInstrument, setting
 
 
 @dataclass(frozen=True)
 class DelayedRegressor:
-    delay: int
+    delay: int = setting(description="d [samples], at least the basis length", ge=1, le=10**6)
 
     kind: ClassVar[str] = "delayed"
+
+    def describe(self) -> str:
+        return f"delayed, d = {self.delay}"
 
     @property
     def lookback(self) -> int:

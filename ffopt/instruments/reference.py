@@ -20,6 +20,9 @@ class ReferenceRegressor:
     kind: ClassVar[str] = "reference"
     lookback: ClassVar[int] = 0
 
+    def describe(self) -> str:
+        return "reference"
+
     def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
         return []
 

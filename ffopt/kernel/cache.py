@@ -6,11 +6,13 @@ files of the functions it calls (inlined stages, dense solves, noise streams).  
 machine code compiled from the old stages.  Here one digest covers every ffopt module that
 uses numba; when it differs from the digest stored beside the caches, all ffopt cache files
 (``*.nbi``, ``*.nbc``) are removed before anything is loaded, and the new digest is stored.
-Called once per process, on the first import of :mod:`ffopt.kernel` (about 1 ms).
+Called once per process (:func:`ensure_fresh`), before the first compiled driver runs (about
+1 ms).
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 from pathlib import Path
@@ -20,8 +22,13 @@ STAMP = PACKAGE / "__pycache__" / "compiled-sources.sha256"
 
 
 def compiled_sources() -> list[Path]:
-    """Every ffopt module that compiles code with numba, in a fixed order."""
-    return sorted(p for p in PACKAGE.rglob("*.py") if "numba" in p.read_text(errors="replace"))
+    """Every ffopt module that compiles code with numba, and the result schema (it names the
+    kernel's trace arrays), in a fixed order."""
+    return sorted(
+        p
+        for p in PACKAGE.rglob("*.py")
+        if "numba" in p.read_text(errors="replace") or p == PACKAGE / "schema.py"
+    )
 
 
 def sources_digest() -> str:
@@ -50,3 +57,9 @@ def refresh_compiled_cache() -> bool:
         return True
     except OSError:
         return False
+
+
+@functools.cache
+def ensure_fresh() -> bool:
+    """:func:`refresh_compiled_cache`, once per process."""
+    return refresh_compiled_cache()

@@ -1,4 +1,5 @@
-"""The kernel's argument groups: one array convention, written down once.
+"""The kernel's argument groups: one array convention, written down once (the trace names
+come from the result schema, :mod:`ffopt.schema`).
 
 Lanes are realizations simulated in lockstep (R of them).  Every per-lane array is
 *lane-minor* (lanes last, contiguous), so each stage is a branch-free loop over lanes that the
@@ -10,9 +11,12 @@ zero: the loop starts at rest.
 
 from __future__ import annotations
 
+from collections import namedtuple
 from typing import NamedTuple
 
 import numpy as np
+
+from ffopt.schema import TRACES
 
 
 class LoopCoefficients(NamedTuple):
@@ -54,14 +58,17 @@ class Signals(NamedTuple):
     y_m: np.ndarray
 
 
-class Traces(NamedTuple):
-    """Per-sample traces: T = N rows for runs (recorded), T = 1 for sweeps (left untouched)."""
+#: Per-sample traces: ``theta`` (T, R, n_a), the parameter in use at sample k, then every
+#: estimator trace of the result schema (:data:`ffopt.schema.TRACES`: ``phi``, ``ubar``,
+#: ``covariance_diagonal``, ``instrument``), each (T, R) or (T, R, n_a) as its dimensions say.
+#: T = N rows for runs (recorded), T = 1 for sweeps (left untouched).
+Traces = namedtuple("Traces", ["theta", *(d.name for d in TRACES)], module=__name__)
 
-    theta: np.ndarray  # (T, R, n_a) the parameter in use at sample k
-    covariance_diagonal: np.ndarray  # (T, R, n_a) diag P (recursive estimators)
-    phi: np.ndarray  # (T, R, n_a) regressor Psi(q) y_m, eq. (27)
-    ubar: np.ndarray  # (T, R) B(q) u, eq. (13)
-    instrument: np.ndarray  # (T, R, n_a) the instrument z in use (IV estimators)
+
+def trace_shape(name: str, rows: int, n_lanes: int, n_params: int) -> tuple[int, ...]:
+    """The shape of trace ``name`` in :class:`Traces`: (T, R) or (T, R, n_a)."""
+    dims = next((d.dims for d in TRACES if d.name == name), ("time", "parameter"))
+    return (rows, n_lanes, n_params) if "parameter" in dims else (rows, n_lanes)
 
 
 class TaskRecord(NamedTuple):

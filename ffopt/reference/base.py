@@ -44,6 +44,10 @@ class Reference(Protocol):
     #: The number of tasks.
     tasks: int
 
+    def describe(self) -> str:
+        """One line for the report's inputs (stored with every result)."""
+        ...
+
     def n_samples(self, sample_time: float) -> float:
         """The length of :meth:`sample`, computed without sampling (may be huge)."""
         ...

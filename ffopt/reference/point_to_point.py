@@ -29,6 +29,17 @@ class PointToPointSequence:
     alternate: bool = True
     start: float = 0.0
 
+    def describe(self) -> str:
+        """One line for the report's inputs (stored with every result)."""
+
+        def move_text(m: Move) -> str:
+            lim = m.limits
+            return (f"{m.distance} m, v {lim.velocity}, a {lim.acceleration}, j {lim.jerk}, "
+                    f"s {lim.snap}, dwell {m.dwell} s")  # fmt: skip
+
+        lead = "moves " if len(self.moves) > 1 else "moves of "
+        return lead + "; ".join(move_text(m) for m in self.moves)
+
     def task_moves(self) -> list[tuple[float, Move]]:
         """(signed distance, move) of each task."""
         out = []

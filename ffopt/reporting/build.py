@@ -16,7 +16,7 @@ from ffopt import store
 from ffopt.config import format_yaml
 from ffopt.errors import InputError
 from ffopt.reporting import figures
-from ffopt.reporting.data import RunData, SweepData, from_result, load
+from ffopt.reporting.data import RunData, SweepData, from_result
 from ffopt.reporting.findings import Finding, findings
 from ffopt.reporting.summaries import (
     comparison_groups,
@@ -151,15 +151,17 @@ def _caption(name: str, sweeps: list[SweepData]) -> str:
     return f"{texts.get(kind, kind)}, against {key} (the same noise streams at every value)."
 
 
-def build_report(results: list, out_dir: Path, fmt: str = "png",
-                 force: bool = False) -> ReportResult:  # fmt: skip
+def build_report(results: list, out_dir: Path, fmt: str = "png", force: bool = False,
+                 read=None) -> ReportResult:  # fmt: skip
     """Draw the figures of ``results`` (:class:`ffopt.Run` / :class:`ffopt.Sweep` objects or
-    result file paths), write them and ``report.html``: findings, figures, tables, inputs."""
+    result file paths, which ``read`` turns into those: :func:`ffopt.read`), write them and
+    ``report.html``: findings, figures, tables, inputs."""
     if fmt not in FORMATS:
         raise InputError(f"--format: {fmt!r} is not one of {', '.join(FORMATS)}")
     if not results:
         raise InputError("no result files given")
-    data = [load(Path(r)) if isinstance(r, str | os.PathLike) else from_result(r) for r in results]
+    data = [from_result(read(Path(r)) if isinstance(r, str | os.PathLike) else r)
+            for r in results]  # fmt: skip
     runs = [d for d in data if isinstance(d, RunData)]
     sweeps = [d for d in data if isinstance(d, SweepData)]
     out_dir = Path(out_dir)

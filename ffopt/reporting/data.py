@@ -1,9 +1,9 @@
-"""Result files loaded for reporting: small objects with named fields."""
+"""Results as the report draws them: thin views of :class:`ffopt.Run` and :class:`ffopt.Sweep`
+(read only: the report never rebuilds the core or runs the theory)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from pathlib import Path
+import functools
 
 import numpy as np
 
@@ -13,48 +13,107 @@ from ffopt.sweep.statistics import Z_997
 PLOT_LIMIT = 1e150
 
 
-class _Estimated:
-    """What both views say of their estimator, from the resolved config."""
+class _View:
+    """The report's view of a result: every attribute of the :class:`ffopt.Run` or
+    :class:`ffopt.Sweep` (``result``), and what the report derives from it for drawing.
+    Nothing here rebuilds the core: what the estimator and the model are is read as stored."""
 
-    config: dict
+    def __init__(self, result) -> None:
+        self.result = result
 
-    @property
-    def mode(self) -> str:
-        return self.config["estimator"]["mode"]
+    def __getattr__(self, name: str):
+        if name == "result":
+            raise AttributeError(name)
+        return getattr(self.result, name)
 
     @property
     def method(self) -> str:
-        return method_label(self.config)
+        """``LS``, ``IV (reference)``, ``none``, ... (stored with the result)."""
+        return self.result.method_label
+
+    @property
+    def how(self) -> str:
+        """``online LS``, ``batch IV (reference)``, or ``no estimation``."""
+        return f"{self.result.procedure} {self.method}" if self.result.estimates else \
+            "no estimation"  # fmt: skip
+
+    @property
+    def basis_names(self) -> list[str]:
+        return list(self.result.model.basis_names)
 
 
-@dataclass(frozen=True)
-class RunData(_Estimated):
-    path: Path | None  # None: not saved
-    name: str
-    config: dict
-    t: np.ndarray
-    r: np.ndarray
-    error: np.ndarray
-    u: np.ndarray
-    u_ff: np.ndarray
-    u_fb: np.ndarray
-    theta: np.ndarray  # (N, n_a)
-    theta_true: np.ndarray | None  # theta0, only where the basis spans the plant
-    theta_noise_free: np.ndarray | None  # (n_tasks, n_a), where there is no theta0
-    task_start_times: np.ndarray
-    tasks: dict[str, np.ndarray]
-    interval: np.ndarray | None  # (N, n_a, 2): 99.7 % band from the RLS covariance
-    basis_names: list[str]
-    #: where the plant changes: (times of the changes [s], theta0 after each (n_changes, n_a))
-    changes: tuple[np.ndarray, np.ndarray] | None = None
-    #: the :class:`ffopt.Run` drawn
-    result: object = None
+class RunData(_View):
+    """A run as drawn: its signals with diverged samples as gaps, task start times, the RLS
+    covariance band where the estimator's ``P`` is one."""
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.result.signals.t
+
+    @functools.cached_property
+    def r(self) -> np.ndarray:
+        return _plottable(self.result.signals.r)
+
+    @functools.cached_property
+    def error(self) -> np.ndarray:
+        return _plottable(self.result.signals.error)
+
+    @functools.cached_property
+    def u(self) -> np.ndarray:
+        return _plottable(self.result.signals.u)
+
+    @functools.cached_property
+    def u_ff(self) -> np.ndarray:
+        return _plottable(self.result.signals.u_ff)
+
+    @functools.cached_property
+    def u_fb(self) -> np.ndarray:
+        return _plottable(self.result.signals.u_fb)
+
+    @functools.cached_property
+    def theta(self) -> np.ndarray:
+        return _plottable(self.result.signals.theta)
+
+    @property
+    def theta_true(self) -> np.ndarray | None:
+        """theta0, only where the basis spans the plant."""
+        return self.result.model.theta_true
+
+    @property
+    def theta_noise_free(self) -> np.ndarray | None:
+        """(n_tasks, n_a), where there is no theta0."""
+        return self.result.tasks.theta_noise_free
+
+    @property
+    def tasks(self) -> dict[str, np.ndarray]:
+        """Every stored ``/tasks`` dataset by name."""
+        return self.result.tasks.arrays
+
+    @property
+    def task_start_times(self) -> np.ndarray:
+        return self.result.tasks.start * self.result.model.sample_time
+
+    @functools.cached_property
+    def interval(self) -> np.ndarray | None:
+        """(N, n_a, 2): the 99.7 % band from the RLS covariance (estimators whose ``P`` is the
+        inverse information: ``covariance_band``)."""
+        if not self.result.description.get("covariance_band"):
+            return None
+        return _covariance_band(self.result.signals)
+
+    @property
+    def changes(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Where the plant changes: (times of the changes [s], theta0 after each)."""
+        model = self.result.model
+        if model.changes is None:
+            return None
+        return model.changes["start"] * model.sample_time, model.changes["theta_true"]
 
     @property
     def theta_true_tasks(self) -> np.ndarray | None:
         """(n_tasks, n_a) theta0 of the plant in force at each task's end, where the plant
         changes during the run (``/tasks/theta_true``); None otherwise."""
-        return self.tasks.get("theta_true")
+        return self.result.tasks.theta_true
 
     @property
     def reference(self) -> tuple[np.ndarray | None, str]:
@@ -62,38 +121,19 @@ class RunData(_Estimated):
         own, :attr:`ffopt.Run.reference`)."""
         return self.result.reference, self.result.reference_column
 
-    @property
-    def noise_variance(self) -> float:
-        return float(self.config["noise"]["variance"])
 
-
-@dataclass(frozen=True)
-class SweepData(_Estimated):
-    path: Path | None  # None: not saved
-    name: str
-    config: dict
-    noise_variance: np.ndarray
-    theta: np.ndarray  # (L, R, n_tasks, n_a)
-    mean: np.ndarray  # (L, n_tasks, n_a)
-    mean_interval: np.ndarray  # (L, n_tasks, n_a, 2)
-    interval: np.ndarray
-    theory: np.ndarray
-    theory_std: np.ndarray  # (L, n_tasks, n_a), NaN where no prediction applies
-    std: np.ndarray  # (L, n_tasks, n_a) Monte Carlo standard deviation
-    reference: np.ndarray  # (L, n_tasks, n_a): theta0, or the noise-free estimate of each task
-    reference_label: str  # "θ0 (true)" or "noise-free estimate"
-    rms_error_mean: np.ndarray  # (L, n_tasks)
-    count: np.ndarray
-    basis_names: list[str]
-    theory_curve: tuple[np.ndarray, np.ndarray] | None = None  # (M,), (M, n_tasks, n_a)
-    parameter: str = "noise.variance"  # the swept config key
-    values: np.ndarray | None = None  # (L,) its values: floats, or strings (default: variances)
-    log_values: bool = True  # the values were log-spaced (drawn on a log axis)
-    result: object = None  # the ffopt.Sweep drawn
+class SweepData(_View):
+    """A sweep as drawn: where each point goes, its labels, the stored theory curve."""
 
     @property
-    def noise_sweep(self) -> bool:
-        return self.parameter == "noise.variance"
+    def reference_label(self) -> str:
+        return "θ0 (true)" if self.result.reference_name == "theta0" else "noise-free estimate"
+
+    @property
+    def theory_curve(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(M,), (M, n_tasks, n_a): the theory's mean on a dense grid, as the sweep stored it."""
+        grid = self.result.theory_curve_variance
+        return None if grid is None else (grid, self.result.theory_curve)
 
     @property
     def numeric(self) -> bool:
@@ -117,52 +157,6 @@ class SweepData(_Estimated):
     @property
     def x_label(self) -> str:
         return "noise variance σ_v² [m²]" if self.noise_sweep else self.parameter
-
-    def experiment_key(self) -> str:
-        """The config without name and estimation method: sweeps with equal keys ran the same
-        experiment with different estimators (compared side by side in the report)."""
-        config = dict(self.config, name=None, swept=(self.parameter, self.labels))
-        est = dict(config["estimator"])
-        est.pop("method", None)
-        est.pop("instrument", None)
-        config["estimator"] = est
-        return repr(sorted(config.items()))
-
-
-def method_label(config: dict) -> str:
-    """``LS``, ``IV (reference)``, ``IV (delayed, d = 3)`` or ``none`` from a config."""
-    est = config["estimator"]
-    if est["mode"] == "none":
-        return "none"
-    if est.get("method", "ls") == "ls":
-        return "LS"
-    instrument = est.get("instrument") or {"kind": "reference"}
-    if instrument["kind"] == "delayed":
-        return f"IV (delayed, d = {instrument['delay']})"
-    return f"IV ({instrument['kind']})"
-
-
-def _theory_curve(text: str, source: str, levels: np.ndarray, points: int = 25):
-    """The prediction on a dense log grid over the swept levels, rebuilt from the stored
-    config (batch mode only; None where no prediction applies)."""
-    from ffopt.config import build_experiment, config_from_text
-    from ffopt.simulation import prepare
-    from ffopt.theory import predict
-
-    positive = levels[levels > 0]
-    if positive.size < 2:
-        return None
-    experiment = build_experiment(config_from_text(text, source))
-    if experiment.estimator.mode != "batch":
-        return None
-    loop = prepare(experiment)
-    if loop.feedforward.denominator is None:
-        return None
-    grid = np.geomspace(positive.min(), positive.max(), points)
-    try:
-        return grid, np.stack([predict(loop, float(v)).theta for v in grid])
-    except (np.linalg.LinAlgError, ArithmeticError):  # singular or overflowing: no curve
-        return None
 
 
 def _covariance_band(sig) -> np.ndarray | None:
@@ -189,75 +183,6 @@ def _plottable(value: np.ndarray) -> np.ndarray:
     return np.where(np.abs(value) < PLOT_LIMIT, value, np.nan)
 
 
-def load(path: Path) -> RunData | SweepData:
-    """Load a result file; :class:`InputError` (exit 2) for a missing, foreign or damaged file,
-    naming what is missing."""
-    from ffopt.api import read
-
-    return from_result(read(path))
-
-
 def from_result(result) -> RunData | SweepData:
     """The report's view of a :class:`ffopt.Run` or :class:`ffopt.Sweep`."""
-    from ffopt.api import Run
-
-    return _run_data(result) if isinstance(result, Run) else _sweep_data(result)
-
-
-def _run_data(run) -> RunData:
-    sig, tasks, model = run.signals, run.tasks, run.model
-    dt = model.sample_time
-    task_arrays = {name: getattr(tasks, name) for name in ("theta", "rms_error", "max_error",
-                                                           "flags", "start", "theta_noise_free",
-                                                           "theta_true")}  # fmt: skip
-    return RunData(
-        path=run.path,
-        name=run.name,
-        config=run.config,
-        t=sig.t,
-        r=_plottable(sig.r),
-        error=_plottable(sig.error),
-        u=_plottable(sig.u),
-        u_ff=_plottable(sig.u_ff),
-        u_fb=_plottable(sig.u_fb),
-        theta=_plottable(sig.theta),
-        theta_true=model.theta_true,
-        theta_noise_free=tasks.theta_noise_free,
-        task_start_times=tasks.start * dt,
-        tasks={k: v for k, v in task_arrays.items() if v is not None},
-        # RLS only: recursive IV's P is not a covariance (not even symmetric)
-        interval=_covariance_band(sig) if method_label(run.config) == "LS" else None,
-        basis_names=list(model.basis_names),
-        changes=(model.changes["start"] * dt, model.changes["theta_true"])
-        if model.changes is not None
-        else None,
-        result=run,
-    )
-
-
-def _sweep_data(sweep) -> SweepData:
-    return SweepData(
-        path=sweep.path,
-        name=sweep.name,
-        config=sweep.config,
-        noise_variance=sweep.noise_variance,
-        theta=sweep.theta,
-        mean=sweep.mean,
-        mean_interval=sweep.mean_interval,
-        interval=sweep.interval,
-        theory=sweep.theory,
-        theory_std=sweep.theory_std,
-        std=sweep.std,
-        reference=sweep.reference,
-        reference_label="θ0 (true)" if sweep.reference_name == "theta0" else "noise-free estimate",
-        rms_error_mean=sweep.rms_error_mean,
-        count=sweep.count,
-        basis_names=list(sweep.basis_names),
-        theory_curve=_theory_curve(sweep.config_yaml, str(sweep.path), sweep.noise_variance)
-        if sweep.noise_sweep
-        else None,
-        parameter=sweep.parameter,
-        values=sweep.values,
-        log_values=sweep.log_values,
-        result=sweep,
-    )
+    return RunData(result) if hasattr(result, "signals") else SweepData(result)

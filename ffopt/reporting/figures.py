@@ -80,7 +80,7 @@ def _convergence_window(runs: list[RunData]) -> tuple[float, float] | None:
     starts = []
     for run in runs:
         moved = np.nonzero(np.any(run.theta != run.theta[0], axis=1))[0]
-        if run.mode == "online" and moved.size:
+        if run.recursive and moved.size:
             starts.append(run.t[moved[0]])
     if not starts:
         return None

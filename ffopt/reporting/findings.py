@@ -46,14 +46,13 @@ def run_findings(run: RunData) -> Finding:
     reference, name = run.reference
     word = _reference_word(name)
     changes = "" if run.changes is None else f", the plant changes {len(run.changes[0])} time(s)"
-    how = "no estimation" if run.mode == "none" else f"{run.mode} {run.method}"
-    sentences = [f"{how}, noise variance {run.noise_variance:g}, {n_tasks} tasks{changes}."]
+    sentences = [f"{run.how}, noise variance {run.noise_variance:g}, {n_tasks} tasks{changes}."]
     if result.status != "ok":
         k = result.failed_at
         sentences.append(f"The run diverged at sample {k} (t = {run.t[k]:.6g} s); the numbers "
                          "below are of the samples before.")  # fmt: skip
     final = theta[-1]
-    what = (f"Final estimate after task {n_tasks}" if run.mode != "none"
+    what = (f"Final estimate after task {n_tasks}" if run.estimates
             else "Feedforward parameter (fixed: not estimated)")  # fmt: skip
     if reference is None:
         sentences.append(f"{what}: {format_values(final)} (no θ0 "
@@ -67,7 +66,7 @@ def run_findings(run: RunData) -> Finding:
     sentences.append(f"RMS positioning error of the last task: {run.tasks['rms_error'][-1]:.3e}"
                      f" m (task 1: {run.tasks['rms_error'][0]:.3e} m).")  # fmt: skip
     times = result.convergence_time(CONVERGENCE_TOLERANCE)
-    if times is not None and run.mode != "none":  # a fixed parameter does not converge
+    if times is not None and run.estimates:  # a fixed parameter does not converge
         sentences.append(_convergence_sentence(run, times, word))
     return Finding(run.name, "run", tuple(sentences))
 
@@ -97,7 +96,7 @@ def sweep_findings(sweep: SweepData, task: int = -1) -> Finding:
     labels = [f"noise variance {v}" if sweep.noise_sweep else f"{sweep.parameter} = {v}"
               for v in sweep.labels]  # fmt: skip
     after = f"after task {task % n_tasks + 1}"
-    sentences = [f"{n_points} {what} × {n_real} realizations, {sweep.mode} {sweep.method}; "
+    sentences = [f"{n_points} {what} × {n_real} realizations, {sweep.how}; "
                  f"biases against {sweep.reference_label}."]  # fmt: skip
     bias = sweep.result.relative_bias[:, task]  # (L, n_a) as stored: mean / reference - 1
     for p in range(n_a):

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from ffopt.reporting.data import RunData, SweepData, method_label
+from ffopt.reporting.data import RunData, SweepData
 from ffopt.result_tables import TableData, bias_text, sweep_table, task_table
 
 
 def run_table(run: RunData) -> TableData:
-    title = f"{run.name}: {run.mode} {run.method}, noise variance {run.noise_variance:g}"
+    title = f"{run.name}: {run.how}, noise variance {run.noise_variance:g}"
     t = run.tasks
     reference, name = run.reference
     return task_table(title, t["theta"], reference, t["rms_error"], t["max_error"],
@@ -18,7 +18,7 @@ def run_table(run: RunData) -> TableData:
 
 def sweep_summary(sweep: SweepData, task: int = -1) -> TableData:
     n_tasks = sweep.mean.shape[1]
-    title = f"{sweep.name}: {sweep.mode} {sweep.method}, estimate after task {task % n_tasks + 1}"
+    title = f"{sweep.name}: {sweep.how}, estimate after task {task % n_tasks + 1}"
     column = "noise variance [m²]" if sweep.noise_sweep else sweep.parameter
     return sweep_table(title, sweep.labels, sweep.count, sweep.mean[:, task],
                        sweep.mean_interval[:, task], sweep.theory[:, task],
@@ -28,48 +28,23 @@ def sweep_summary(sweep: SweepData, task: int = -1) -> TableData:
 
 
 def config_summary(data: RunData | SweepData) -> list[tuple[str, str]]:
+    """The report's inputs: what each part of the experiment said of itself when the result
+    was written (``Model.descriptions``, ``description``), and the config's plain numbers."""
     c = data.config
-    plant = c["plant"]
-    plant_text = (
-        f"mass {plant['mass']} kg"
-        if plant["kind"] == "mass"
-        else f"{plant['kind']} num {plant.get('num')} den {plant.get('den')}"
-    )
-    fb = c["feedback"]
-    fb_text = (
-        "none (open loop)"
-        if fb["kind"] == "none"
-        else f"{fb['kind']} num {fb.get('num')} den {fb.get('den')}"
-    )
-    est = c["estimator"]
-    est_text = f"{est['mode']} {method_label(c)}" + (
-        f", lambda {est['forgetting']}, p0 {est['initial_covariance']}"
-        if est["mode"] == "online"
-        else ""
-    )
-    ref = c["reference"]
-
-    def move_text(m: dict) -> str:
-        lim = m.get("limits") or ref["limits"]
-        dwell = m.get("dwell", ref.get("dwell"))
-        return (f"{m['distance']} m, v {lim['velocity']}, a {lim['acceleration']}, "
-                f"j {lim['jerk']}, s {lim['snap']}, dwell {dwell} s")  # fmt: skip
-
-    moves = ref.get("moves") or [{"distance": ref.get("distance")}]
-    ref_text = "; ".join(move_text(m) for m in moves)
+    described = data.result.model.descriptions
     ff = c["feedforward"]
     return [
         ("file", str(data.path) if data.path is not None else "(not saved)"),
         ("sample time", f"{c['sample_time']} s, {c['tasks']} tasks, seed {c['seed']}"),
-        ("plant", plant_text),
-        ("feedback", fb_text),
+        ("plant", described.get("plant_description", "")),
+        ("feedback", described.get("feedback_description", "")),
         (
             "feedforward",
             f"basis {ff['basis']}, shaper {ff['shaper']}, theta_init {ff['theta_init']}",
         ),
-        ("reference", ("moves " if len(moves) > 1 else "moves of ") + ref_text),
+        ("reference", described.get("reference_description", "")),
         ("noise variance", _noise_text(data)),
-        ("estimator", est_text),
+        ("estimator", data.result.description.get("estimator_description", "")),
     ]
 
 
@@ -88,7 +63,7 @@ def comparison_groups(sweeps: list[SweepData]) -> list[list[SweepData]]:
     """Sweeps of the same experiment with different estimation methods, two or more each."""
     groups: dict[str, list[SweepData]] = {}
     for sw in sweeps:
-        groups.setdefault(sw.experiment_key(), []).append(sw)
+        groups.setdefault(sw.result.experiment_key, []).append(sw)
     return [g for g in groups.values() if len({sw.method for sw in g}) > 1]
 
 

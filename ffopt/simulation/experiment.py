@@ -58,6 +58,24 @@ class Experiment:
     estimator: Estimator
     plant_changes: tuple[PlantChange, ...] = ()
 
+    def describe(self) -> dict[str, str | bool]:
+        """What each part says of itself, stored with every result (the report reads these and
+        never rebuilds the core): one line per part, and the estimator's procedure flags."""
+        est = self.estimator
+        changes = len(self.plant_changes)
+        return {
+            "plant_description": self.plant.describe()
+            + (f"; changes {changes} time{'s' if changes > 1 else ''}" if changes else ""),
+            "feedback_description": self.feedback.describe(),
+            "reference_description": self.reference.describe(),
+            "estimator_description": est.describe(),
+            "procedure": est.mode,
+            "method_label": est.short_label,
+            "estimates": bool(est.estimates),
+            "recursive": bool(est.recursive),
+            "covariance_band": bool(est.covariance_band),
+        }
+
 
 @dataclass(frozen=True)
 class PlantSegment:

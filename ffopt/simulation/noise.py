@@ -18,6 +18,7 @@ import math
 import numba as nb
 import numpy as np
 
+from ffopt.kernel.cache import ensure_fresh
 from ffopt.simulation.streams import entropy_prefix, entropy_with, pcg64_fill, pcg64_state
 
 #: Ziggurat constants for 256 layers (Marsaglia & Tsang 2000): tail start and layer area.
@@ -123,12 +124,14 @@ def keyed_normal_block(prefix, first, out, x, ratio, fx):
 def keyed_normals(seed: int, key_prefix: tuple[int, ...], first: int, out: np.ndarray) -> None:
     """Fill the rows of ``out`` (R, N) with realizations ``first .. first + R - 1`` of the
     stream family ``SeedSequence(seed, spawn_key=key_prefix + (realization,))``."""
+    ensure_fresh()
     prefix = entropy_prefix(seed, key_prefix, more_key=True)
     keyed_normal_block(prefix, int(first), out, X_TABLE, RATIO_TABLE, F_TABLE)
 
 
 def standard_normal(bit_generator: np.random.PCG64, out: np.ndarray) -> np.ndarray:
     """Fill ``out`` (float64, contiguous) with standard normals from ``bit_generator``."""
+    ensure_fresh()
     n = out.size
     raw = bit_generator.random_raw(n + n // 16 + 64)
     filled, used = fill_standard_normal(raw, 0, out, 0, X_TABLE, RATIO_TABLE, F_TABLE)
@@ -151,6 +154,7 @@ def noise_signal(
     The same compiled path as the sweeps; equal to ``standard_normal(keyed_bit_generator(seed,
     key), ...)`` scaled (tested).
     """
+    ensure_fresh()
     if variance == 0.0:
         return np.zeros(n_samples)
     z = np.empty(n_samples)

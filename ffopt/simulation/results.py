@@ -1,4 +1,5 @@
-"""Results of one run as small objects with named fields."""
+"""Results of one run as small objects with named fields (datasets as the result schema,
+:mod:`ffopt.schema`, names them)."""
 
 from __future__ import annotations
 
@@ -6,12 +7,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ffopt.schema import SIGNALS
 from ffopt.simulation.experiment import PreparedLoop
+
+_SIGNAL_NAMES = frozenset(d.name for d in SIGNALS)
 
 
 @dataclass(frozen=True)
 class TaskSummary:
-    """Per-task results, arrays over tasks.
+    """Per-task results, arrays over tasks (``/tasks`` of :mod:`ffopt.schema`).
 
     ``theta`` (n_tasks, n_a): online, theta at the task's last sample; batch, the least-squares
     estimate from that task's data (used during the next task).  ``flags``: bit 1, batch
@@ -26,35 +30,25 @@ class TaskSummary:
 
 @dataclass(frozen=True)
 class RunResult:
-    """Every signal of a run (names as in docs/theory.md), with its prepared loop.
+    """Every signal of a run with its prepared loop.
 
-    ``failed_at`` is the sample index of the first non-finite value, or None.
+    ``signals`` holds the ``/signals`` datasets of :data:`ffopt.schema.SIGNALS` by name, the
+    estimator traces only where the estimator records them; each is also an attribute
+    (``result.y0``; a trace not recorded is None; ``task_index`` is ``task``).  ``failed_at`` is
+    the sample index of the first non-finite value, or None; ``theta_noise_free``
+    (n_tasks, n_a) the per-task estimates of the same experiment without noise, where no
+    theta0 exists (the basis does not span the plant): the reference for the bias.
     """
 
     loop: PreparedLoop
-    t: np.ndarray
-    r: np.ndarray
-    r_shaped: np.ndarray
-    u: np.ndarray
-    u_ff: np.ndarray
-    u_fb: np.ndarray
-    y0: np.ndarray
-    y_m: np.ndarray
-    v: np.ndarray
-    theta: np.ndarray  # (N, n_a), parameter in use at each sample
-    task_index: np.ndarray  # (N,) the task each sample belongs to (0-based)
-    tasks: TaskSummary  # per-task summaries
+    signals: dict[str, np.ndarray]
+    tasks: TaskSummary
     failed_at: int | None
-    # per-sample estimator traces, None where the estimator does not produce them
-    phi: np.ndarray | None = None  # (N, n_a) regressor, eq. (27)
-    ubar: np.ndarray | None = None  # (N,) B(q) u, eq. (13)
-    covariance_diagonal: np.ndarray | None = None  # (N, n_a) diag P (recursive estimators)
-    instrument: np.ndarray | None = None  # (N, n_a) the instrument z (IV estimators)
-    #: (n_tasks, n_a): the per-task estimates of the same experiment without noise, where no
-    #: theta0 exists (the basis does not span the plant): the reference for the bias
     theta_noise_free: np.ndarray | None = None
 
-    @property
-    def error(self) -> np.ndarray:
-        """Positioning error ``r_s - y0`` (paper eq. 3, Fig. 5)."""
-        return self.r_shaped - self.y0
+    def __getattr__(self, name: str):
+        if name == "task_index":
+            name = "task"
+        if name in _SIGNAL_NAMES:
+            return self.__dict__["signals"].get(name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")

@@ -6,8 +6,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ffopt.kernel.layout import Drive, LoopCoefficients, Signals, TaskRecord, Traces
+from ffopt.kernel.cache import ensure_fresh
+from ffopt.kernel.layout import Drive, LoopCoefficients, Signals, TaskRecord, Traces, trace_shape
 from ffopt.lti import padded_rows
+from ffopt.schema import SIGNALS
 from ffopt.simulation.experiment import PreparedLoop
 from ffopt.simulation.noise import noise_signal
 from ffopt.simulation.results import RunResult, TaskSummary
@@ -84,13 +86,7 @@ def run_lanes(
                   loop.reference.task_starts, history, mask)  # fmt: skip
     signals = Signals(*(np.zeros((length, n_lanes)) for _ in Signals._fields))
     rows = n if record else 1
-    traces = Traces(
-        theta=np.zeros((rows, n_lanes, n_a)),
-        covariance_diagonal=np.zeros((rows, n_lanes, n_a)),
-        phi=np.zeros((rows, n_lanes, n_a)),
-        ubar=np.zeros((rows, n_lanes)),
-        instrument=np.zeros((rows, n_lanes, n_a)),
-    )
+    traces = Traces(*(np.zeros(trace_shape(name, rows, n_lanes, n_a)) for name in Traces._fields))
     tasks = TaskRecord(
         theta=np.full((n_lanes, n_tasks, n_a), np.nan),
         sse=np.full((n_lanes, n_tasks), np.nan),
@@ -98,6 +94,7 @@ def run_lanes(
         flags=np.zeros((n_lanes, n_tasks), dtype=np.int64),
         failed_at=np.full(n_lanes, -1, dtype=np.int64),
     )
+    ensure_fresh()  # no stale inlined stage is loaded from numba's cache
     driver = loop.experiment.estimator.driver()
     driver(inputs.coefficients, drive, signals, traces, tasks, inputs.settings, inputs.changes)
     return LaneOutput(signals, traces, tasks, history)
@@ -114,13 +111,21 @@ def simulate(loop: PreparedLoop, noise: np.ndarray | None = None) -> RunResult:
         noise = noise_signal(exp.noise_variance, n, exp.seed)
     out = run_lanes(loop, noise[:, None], 1.0, record=True)
     h = out.history
-    sig = {name: a[h:, 0] for name, a in out.signals._asdict().items()}
     start = loop.reference.start  # simulated relative to the rest position: add it back
+    kernel = {name: a[h:, 0] for name, a in out.signals._asdict().items()}
     for name in ("y0", "y_m"):
-        sig[name] = sig[name] + start
+        kernel[name] = kernel[name] + start
+    kernel["r_shaped"] = loop.r_shaped + start  # the shaper has unit DC gain when start != 0
+    kernel["t"] = np.arange(n) * exp.sample_time
+    kernel["r"] = loop.reference.absolute
+    kernel["v"] = noise
+    kernel["error"] = kernel["r_shaped"] - kernel["y0"]  # eq. (3)
+    kernel["theta"] = out.traces.theta[:, 0]
+    kernel["task"] = loop.reference.task_index()
     records = exp.estimator.records
-    traces = {name: a[:, 0] if name in records else None
-              for name, a in out.traces._asdict().items() if name != "theta"}  # fmt: skip
+    for name in records:
+        kernel[name] = getattr(out.traces, name)[:, 0]
+    signals = {d.name: kernel[d.name] for d in SIGNALS if d.name in kernel}  # schema order
     lengths = np.diff(loop.reference.task_starts)
     tasks = TaskSummary(
         theta=out.tasks.theta[0],
@@ -136,21 +141,6 @@ def simulate(loop: PreparedLoop, noise: np.ndarray | None = None) -> RunResult:
             theta_noise_free = clean.tasks.theta[0]
         else:
             theta_noise_free = tasks.theta.copy()
-    return RunResult(
-        loop=loop,
-        t=np.arange(n) * exp.sample_time,
-        r=loop.reference.absolute,
-        r_shaped=loop.r_shaped + start,  # the shaper has unit DC gain when start != 0
-        u=sig["u"],
-        u_ff=sig["u_ff"],
-        u_fb=sig["u_fb"],
-        y0=sig["y0"],
-        y_m=sig["y_m"],
-        v=noise,
-        theta=out.traces.theta[:, 0],
-        task_index=loop.reference.task_index(),
-        tasks=tasks,
-        failed_at=None if failed < 0 else failed,
-        theta_noise_free=theta_noise_free,
-        **traces,
-    )
+    return RunResult(loop=loop, signals=signals, tasks=tasks,
+                     failed_at=None if failed < 0 else failed,
+                     theta_noise_free=theta_noise_free)  # fmt: skip

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ffopt import __version__
+from ffopt._version import __version__
 from ffopt.simulation.experiment import Experiment
 
 #: Bit generator of every noise stream (stored with the results).
@@ -87,6 +87,29 @@ class SweepPlan:
             payload["parameter"] = self.parameter
             payload["values"] = [repr(v) for v in self.values]
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+
+    @property
+    def experiment_key(self) -> str:
+        """Equal for sweeps of the same experiment by different methods of one procedure (LS
+        and IV, batch or online), which the report compares side by side: a hash of the
+        points' experiments without their names and with each estimator reduced to
+        :meth:`~ffopt.estimators.base.EstimatorDefaults.procedure_settings`, the swept key and
+        the points."""
+        import dataclasses
+
+        points = [repr(dataclasses.replace(e, name="", estimator=e.estimator.procedure_settings()))
+                  for e in self.experiments]  # fmt: skip
+        payload = {
+            "points": points,
+            "levels": [float(x).hex() for x in self.levels],
+            "parameter": self.parameter,
+            "values": [repr(v) for v in self.values],
+        }
+        return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+
+    @property
+    def bit_generator(self) -> str:
+        return BIT_GENERATOR
 
     def shards(self) -> list[ShardSpec]:
         return [

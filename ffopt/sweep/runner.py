@@ -11,14 +11,13 @@ import numpy as np
 
 from ffopt import store
 from ffopt.errors import InputError
-from ffopt.result_tables import relative_bias
 from ffopt.simulation.experiment import PreparedLoop
 from ffopt.simulation.run import run_lanes
 from ffopt.sweep.executors import run_dask, run_local
-from ffopt.sweep.plan import BIT_GENERATOR, SweepPlan
+from ffopt.sweep.plan import SweepPlan
 from ffopt.sweep.statistics import LevelStatistics, level_statistics
 from ffopt.sweep.worker import ShardResult, prepared, run_shard, warm_up
-from ffopt.theory import BiasPrediction, predict
+from ffopt.theory import BiasPrediction, applies, predict
 
 
 @dataclass(frozen=True)
@@ -38,6 +37,17 @@ class SweepOutcome:
     resumed_shards: int
     computed_shards: int
     output: Path
+    #: the theory's mean on a dense log grid over the swept variances, ``(grid (M,), mean (M,
+    #: n_tasks, n_a))``, stored for the report's figures; None where no theory applies
+    theory_curve: tuple[np.ndarray, np.ndarray] | None = None
+
+    @property
+    def experiment_key(self) -> str:
+        return self.plan.experiment_key
+
+    @property
+    def bit_generator(self) -> str:
+        return self.plan.bit_generator
 
     @property
     def loop(self) -> PreparedLoop:
@@ -156,15 +166,16 @@ def run_sweep(
     notes = [f"discarded a damaged shard (recomputed): {p}" for p in damaged]
     predictions = [_prediction(loop, float(v), notes) for loop, v in zip(loops, plan.levels,
                                                                         strict=True)]  # fmt: skip
-    if any(loop.changes for loop in loops) and loops[0].experiment.estimator.mode == "batch":
+    if any(loop.changes for loop in loops) and loops[0].experiment.estimator.theory:
         notes.append("no theory: the plant changes during the run (the theory is for a "
                      "time-invariant loop)")  # fmt: skip
     theory = np.stack([p.theta for p in predictions])
     theory_std = np.stack([p.std for p in predictions])
+    curve = theory_curve(loops[0], plan.levels) if plan.noise_sweep else None
     outcome = SweepOutcome(plan, loops, theta, rms, failed, stats, theory, theory_std,
                            theta_noise_free, tuple(notes), resumed,
-                           len(missing), output)  # fmt: skip
-    _write(outcome, force)
+                           len(missing), output, curve)  # fmt: skip
+    store.write_sweep(outcome.output, outcome, force=force)
     store.remove_shards(folder)
     return outcome
 
@@ -180,6 +191,24 @@ def _noise_free(experiment) -> np.ndarray:
     return run_lanes(loop, np.zeros((loop.n_samples, 1)), 0.0, inputs=inputs).tasks.theta[0]
 
 
+#: Points of the stored theory curve (a noise sweep's figures draw it as a line).
+CURVE_POINTS = 25
+
+
+def theory_curve(loop: PreparedLoop, levels: np.ndarray,
+                 points: int = CURVE_POINTS) -> tuple[np.ndarray, np.ndarray] | None:  # fmt: skip
+    """The theory's mean on ``points`` log-spaced variances over the positive swept levels, or
+    None where no theory applies (or it is singular or overflows somewhere on the grid)."""
+    positive = levels[levels > 0]
+    if positive.size < 2 or not applies(loop):
+        return None
+    grid = np.geomspace(positive.min(), positive.max(), points)
+    try:
+        return grid, np.stack([predict(loop, float(v), spread=False).theta for v in grid])
+    except (np.linalg.LinAlgError, ArithmeticError):  # singular or overflowing: no curve
+        return None
+
+
 def _prediction(loop: PreparedLoop, variance: float, notes: list[str]) -> BiasPrediction:
     """The theory at one point, or NaN with a note where it is singular or overflows."""
     try:
@@ -191,58 +220,3 @@ def _prediction(loop: PreparedLoop, variance: float, notes: list[str]) -> BiasPr
                else "the theory overflows at this variance")  # fmt: skip
         notes.append(f"no prediction at noise variance {variance:g}: {why}")
         return BiasPrediction(nan, nan, nan[0])
-
-
-def _write(outcome: SweepOutcome, force: bool) -> None:
-    plan, stats = outcome.plan, outcome.statistics
-    reference = np.asarray(outcome.reference)  # (L, tasks, n_a) theta0, or noise-free estimates
-    bias = relative_bias(stats.mean, reference)  # NaN where the reference is exactly zero
-    theory_bias = relative_bias(outcome.theory, reference)
-    datasets = {
-        "noise_variance": plan.levels,
-        "theta": outcome.theta,
-        "rms_error": outcome.rms_error,
-        "failed_at": outcome.failed_at,
-        "theory": outcome.theory,
-        "theory_std": outcome.theory_std,
-        "parameter": plan.parameter,
-        "values": plan.swept_values,
-        # a noise sweep has one noise-free run; a parameter sweep one per value
-        "theta_noise_free": outcome.theta_noise_free[0]
-        if plan.noise_sweep
-        else outcome.theta_noise_free,
-        "reference": reference,
-        "theta_mean": stats.mean,
-        "theta_std": stats.std,
-        "theta_standard_error": stats.standard_error,
-        "theta_mean_interval": stats.mean_interval,
-        "theta_interval": stats.interval,
-        "relative_bias": bias,
-        "theory_relative_bias": theory_bias,
-        "bias": stats.mean - reference,
-        "theory_bias": outcome.theory - reference,
-        "rms_error_mean": stats.rms_error_mean,
-        "count": stats.count,
-    }
-    truths = [loop.feedforward.theta_true for loop in outcome.loops]
-    if all(t is not None for t in truths) and not any(loop.changes for loop in outcome.loops):
-        # theta0 only where Corollary 1 applies; per value in a parameter sweep
-        datasets["theta_true"] = truths[0].theta if plan.noise_sweep else np.stack(
-            [t.theta for t in truths])  # fmt: skip
-    attrs = {
-        "config": plan.config_yaml,
-        "name": plan.experiment.name,
-        "estimator": plan.experiment.estimator.label,
-        "bit_generator": BIT_GENERATOR,
-        "root_seed": plan.experiment.seed,
-        "realizations": plan.realizations,
-        "shard_size": plan.shard_size,
-        "sweep_key": plan.key,
-        "diverged": int(np.count_nonzero(outcome.failed_at >= 0)),  # realizations
-        "bias_reference": outcome.reference_name,
-        "parameter": plan.parameter,
-        "log_values": plan.log_values,
-        "n_samples": plan.n_samples,  # of each realization (the longest, in sweep param)
-        "notes": "\n".join(outcome.notes),  # what the user should know, one per line
-    }
-    store.write_sweep(outcome.output, attrs, datasets, outcome.loop, force=force)

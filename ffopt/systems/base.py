@@ -11,6 +11,10 @@ from ffopt.lti import DiscreteTF
 class LinearSystem(Protocol):
     """An LTI SISO system that can be sampled at a given sample time."""
 
+    def describe(self) -> str:
+        """One line for the report's inputs (stored with every result)."""
+        ...
+
     def discretize(self, sample_time: float) -> DiscreteTF:
         """The discrete transfer function simulated at ``sample_time`` [s]."""
         ...

@@ -15,5 +15,9 @@ class ContinuousTransferFunction:
     den: tuple[float, ...]
     discretization: str = "tustin"
 
+    def describe(self) -> str:
+        """One line for the report's inputs."""
+        return f"continuous num {list(self.num)} den {list(self.den)} (s), {self.discretization}"
+
     def discretize(self, sample_time: float) -> DiscreteTF:
         return continuous_to_discrete(self.num, self.den, sample_time, self.discretization)

@@ -14,5 +14,9 @@ class DiscreteTransferFunction:
     num: tuple[float, ...]
     den: tuple[float, ...]
 
+    def describe(self) -> str:
+        """One line for the report's inputs."""
+        return f"discrete num {list(self.num)} den {list(self.den)} (q^-1)"
+
     def discretize(self, sample_time: float) -> DiscreteTF:
         return DiscreteTF(self.num, self.den, sample_time)

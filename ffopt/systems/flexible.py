@@ -29,6 +29,12 @@ class FlexibleMode:
     gain: float
     velocity_gain: float = 0.0
 
+    def describe(self) -> str:
+        """One line for the report's inputs."""
+        return f"{self.frequency} Hz, damping {self.damping}, gain {self.gain}" + (
+            f", velocity gain {self.velocity_gain}" if self.velocity_gain else ""
+        )
+
     def continuous(self) -> tuple[np.ndarray, np.ndarray]:
         """``(num, den)`` in descending powers of s."""
         omega = 2 * math.pi * self.frequency
@@ -52,6 +58,11 @@ class FlexiblePlant:
             num = np.polyadd(np.polymul(num, d), np.polymul(n, den))
             den = np.polymul(den, d)
         return num, den
+
+    def describe(self) -> str:
+        """One line for the report's inputs."""
+        modes = "; ".join(m.describe() for m in self.modes)
+        return f"flexible: mass {self.mass} kg, {len(self.modes)} mode(s): {modes}"
 
     def discretize(self, sample_time: float) -> DiscreteTF:
         total = RigidBodyMass(self.mass).discretize(sample_time)

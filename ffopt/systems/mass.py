@@ -13,6 +13,10 @@ class RigidBodyMass:
 
     mass: float
 
+    def describe(self) -> str:
+        """One line for the report's inputs."""
+        return f"mass {self.mass} kg"
+
     def discretize(self, sample_time: float) -> DiscreteTF:
         """ZOH-exact sampling, paper eq. (37): ``Ts^2/2 (q^-1 + q^-2) / (m (1 - 2q^-1 + q^-2))``."""
         gain = sample_time**2 / (2.0 * self.mass)

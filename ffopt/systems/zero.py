@@ -11,5 +11,9 @@ from ffopt.lti import DiscreteTF
 class NoFeedback:
     """The zero controller."""
 
+    def describe(self) -> str:
+        """One line for the report's inputs."""
+        return "none (open loop)"
+
     def discretize(self, sample_time: float) -> DiscreteTF:
         return DiscreteTF([0.0], [1.0], sample_time)

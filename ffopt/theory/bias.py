@@ -39,109 +39,19 @@ between a task's estimate and the tail of the previous task's noise through ``S`
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
-from ffopt.lti import closed_loop_characteristic, poly_mul
 from ffopt.simulation.experiment import PreparedLoop
-
-
-def _lfilter(num: np.ndarray, den: np.ndarray, x: np.ndarray) -> np.ndarray:
-    from scipy.signal import lfilter  # lazily: keeps scipy.signal off the run path
-
-    return lfilter(num, den, x)
-
-
-def _lagged(y: np.ndarray, taps: int) -> np.ndarray:
-    """``(N, taps)`` with column a holding ``y(k - a)`` (zero before the record)."""
-    out = np.zeros((y.size, taps))
-    for a in range(taps):
-        out[a:, a] = y[: y.size - a]
-    return out
-
-
-@dataclass(frozen=True)
-class LoopResponses:
-    """Impulse response of S, and the closed-loop maps used for the noise-free response."""
-
-    s: np.ndarray  # impulse response of S over the record (s = delta in open loop)
-    sp_num: np.ndarray  # S P = B_p D_c / char
-    t_num: np.ndarray  # T = B_p N_c / char
-    char: np.ndarray  # A_p D_c + B_p N_c
-
-
-def loop_responses(loop: PreparedLoop) -> LoopResponses:
-    p, c = loop.discrete_plant, loop.discrete_feedback
-    char = closed_loop_characteristic(p, c)
-    impulse = np.zeros(loop.n_samples)
-    impulse[0] = 1.0
-    s = _lfilter(poly_mul(p.den, c.den), char, impulse)
-    return LoopResponses(s=s, sp_num=poly_mul(p.num, c.den), t_num=poly_mul(p.num, c.num),
-                         char=char)  # fmt: skip
-
-
-def _noise_sums(s: np.ndarray, taps: int, start: int, stop: int) -> tuple[np.ndarray, ...]:
-    """``sum_{k=start}^{stop-1} C_SS(k)`` and ``sum C_ST(k)`` (each taps x taps)."""
-    n = s.size
-    c_ss = np.zeros((taps, taps))
-    c_st = np.zeros((taps, taps))
-    # cumulative c_d(n) = sum_{j<=n} s_j s_{j+d}; sum over k of c_d(k - m) for m = max(a, b)
-    for d in range(taps):
-        prod = s[: n - d] * s[d:]
-        c = np.cumsum(prod)  # c[i] = c_d(i)
-        cc = np.concatenate([[0.0], np.cumsum(c)])  # cc[i] = sum_{n' < i} c_d(n')
-        for a in range(taps):
-            b = a + d
-            if b >= taps:
-                break
-            m = b
-            lo, hi = max(start - m, 0), max(stop - m, 0)
-            hi = min(hi, c.size)
-            total = cc[hi] - cc[lo] if hi > lo else 0.0
-            c_ss[a, b] = c_ss[b, a] = total
-    for a in range(taps):
-        for b in range(a, taps):
-            count = max(0, stop - max(start, b))  # samples with k - b >= 0
-            c_st[a, b] = s[b - a] * count
-    return c_ss, c_st - c_ss
-
-
-@dataclass(frozen=True)
-class BiasPrediction:
-    """First-order prediction after each task, (n_tasks, n_a): the mean estimate ``theta`` and
-    its standard deviation ``std``; NaN where no prediction applies."""
-
-    theta: np.ndarray
-    std: np.ndarray
-    theta_true: np.ndarray
-
-
-def deterministic_response(
-    loop: PreparedLoop, theta_in_use: np.ndarray, responses: LoopResponses
-) -> tuple[np.ndarray, np.ndarray]:
-    """The noise-free output ``y_det`` with ``theta_in_use[task]`` in the feedforward, and the
-    impulse response ``s`` of S (a unit impulse in open loop)."""
-    task = loop.reference.task_index()
-    u_ff = np.einsum("kj,kj->k", loop.r_basis, theta_in_use[task])
-    if loop.open_loop:
-        y_det = _lfilter(loop.discrete_plant.num, loop.discrete_plant.den, u_ff)
-        s = np.zeros(loop.n_samples)
-        s[0] = 1.0
-        return y_det, s
-    y_det = _lfilter(responses.sp_num, responses.char, u_ff) + _lfilter(
-        responses.t_num, responses.char, loop.r_shaped
-    )
-    return y_det, responses.s
-
-
-def regression_target(loop: PreparedLoop) -> tuple[np.ndarray, np.ndarray, int]:
-    """``(G, a, L)``: the basis matrix and the plant denominator ``a`` (``ubar = a(q) y0``
-    exactly, whatever the basis; docs/theory.md §3), both zero-padded to ``L`` taps."""
-    g = loop.feedforward.basis
-    a = loop.feedforward.denominator
-    taps = max(g.shape[1], a.size)
-    return np.pad(g, ((0, 0), (0, taps - g.shape[1]))), np.pad(a, (0, taps - a.size)), taps
+from ffopt.theory.responses import (
+    BiasPrediction,
+    LoopResponses,
+    deterministic_response,
+    lagged,
+    loop_responses,
+    noise_sums,
+    regression_target,
+)
+from ffopt.theory.spread import least_squares_std
 
 
 def predicted_estimate(
@@ -168,14 +78,14 @@ def predicted_estimate(
     y_det, s = deterministic_response(loop, theta_in_use, responses)
     # filter first (phi_det = G Y_det), then form moments: the quadratic form G (Y Y^T) G^T
     # would cancel ~9 digits for the acceleration basis at 1 ms
-    phi_det = _lagged(y_det, taps) @ g.T
+    phi_det = lagged(y_det, taps) @ g.T
     ubar_det = np.convolve(y_det, a)[: y_det.size]  # a(q) y_det
     out = np.full(theta_in_use.shape, np.nan)
     for j in tasks if tasks is not None else range(starts.size - 1):
         lo, hi = int(starts[j]), int(starts[j + 1])
         block = phi_det[lo:hi]
         det = block.T @ block
-        c_ss, c_st = _noise_sums(s, taps, lo, hi)
+        c_ss, c_st = noise_sums(s, taps, lo, hi)
         m_mm = det + variance * (g @ c_ss @ g.T)  # G M_mm G^T
         if tt is not None:
             m_m0 = det - variance * (g @ c_st @ g.T)  # G M_m0 G^T
@@ -186,11 +96,10 @@ def predicted_estimate(
     return out
 
 
-def predict_batch_ls(loop: PreparedLoop, variance: float) -> BiasPrediction:
+def predict_batch_ls(loop: PreparedLoop, variance: float, spread: bool = True) -> BiasPrediction:
     """Procedure 1 with LS: task j estimated with the prediction of task j-1 in use
-    (theta_init first); mean by the corrected theorem, spread to first order (§3, §4)."""
-    from ffopt.theory.spread import least_squares_std
-
+    (theta_init first); mean by the corrected theorem, spread to first order (§3, §4; NaN
+    without ``spread``: a curve of the mean costs a fraction)."""
     n_tasks, n_a = loop.reference.n_tasks, loop.n_params
     tt = loop.feedforward.theta_true
     theta_true = tt.theta if tt is not None else np.full(n_a, np.nan)
@@ -204,5 +113,8 @@ def predict_batch_ls(loop: PreparedLoop, variance: float) -> BiasPrediction:
         in_use[j] = current
         predicted[j] = predicted_estimate(loop, variance, in_use, responses, range(j, j + 1))[j]
         current = predicted[j]
-    std = least_squares_std(loop, variance, in_use, predicted, responses)
+    if spread:
+        std = least_squares_std(loop, variance, in_use, predicted, responses)
+    else:
+        std = np.full(predicted.shape, np.nan)
     return BiasPrediction(predicted, std, theta_true)

@@ -27,13 +27,13 @@ from __future__ import annotations
 import numpy as np
 
 from ffopt.simulation.experiment import PreparedLoop
-from ffopt.theory.bias import (
+from ffopt.theory.responses import (
     BiasPrediction,
     LoopResponses,
-    _lagged,
-    _noise_sums,
     deterministic_response,
+    lagged,
     loop_responses,
+    noise_sums,
     regression_target,
 )
 
@@ -104,7 +104,7 @@ def least_squares_std(
     g, a, taps = regression_target(loop)  # ubar = a(q) y0, a = G^T theta0 where that exists
     n_a = g.shape[0]
     y_det, s = deterministic_response(loop, in_use, responses)
-    phi_det = _lagged(y_det, taps) @ g.T
+    phi_det = lagged(y_det, taps) @ g.T
     starts = loop.reference.task_starts
     n = loop.n_samples
     out = np.empty(in_use.shape)
@@ -112,7 +112,7 @@ def least_squares_std(
     for j in range(starts.size - 1):
         lo, hi = int(starts[j]), int(starts[j + 1])
         block = phi_det[lo:hi]
-        c_ss, _ = _noise_sums(s, taps, lo, hi)
+        c_ss, _ = noise_sums(s, taps, lo, hi)
         M = block.T @ block + variance * (g @ c_ss @ g.T)  # G M_mm G^T
         delta = a - g.T @ theta_bar[j]  # a - abar
         hy = _fftconvolve(delta, s)[:n]
@@ -122,10 +122,11 @@ def least_squares_std(
     return out
 
 
-def predict_batch_iv(loop: PreparedLoop, variance: float) -> BiasPrediction:
+def predict_batch_iv(loop: PreparedLoop, variance: float, spread: bool = True) -> BiasPrediction:
     """Procedure 1 with IV, task by task with the previous task's mean in use (theta_init
     first): the mean is theta0 for a valid instrument where the basis spans the plant, else
-    the noise-free IV estimate ``(Z^T Phi_det)^-1 Z^T a(q) y_det``; and the spread."""
+    the noise-free IV estimate ``(Z^T Phi_det)^-1 Z^T a(q) y_det``; and the spread (NaN
+    without ``spread``)."""
     g, a, taps = regression_target(loop)
     n_a = g.shape[0]
     n = loop.n_samples
@@ -142,7 +143,7 @@ def predict_batch_iv(loop: PreparedLoop, variance: float) -> BiasPrediction:
     for j in range(n_tasks):
         in_use[j:] = current  # tasks after j do not affect task j (causal), but keep them finite
         y_det, s = deterministic_response(loop, in_use, responses)
-        phi_det = _lagged(y_det, taps) @ g.T
+        phi_det = lagged(y_det, taps) @ g.T
         z = kernel.deterministic.copy()
         hx = [np.zeros(1) for _ in range(n_a)]
         if kernel.delay >= 0:  # z = Psi y_m(k - d): delayed phi_det plus delayed psi_i S v
@@ -156,29 +157,14 @@ def predict_batch_iv(loop: PreparedLoop, variance: float) -> BiasPrediction:
             mean[j] = tt.theta
         else:
             mean[j] = np.linalg.solve(M, z[lo:hi].T @ np.convolve(y_det, a)[lo:hi])
+        current = mean[j]
+        if not spread:
+            std[j] = np.nan
+            continue
         # residual at the mean: (a - abar)(q) y_det - a(q) v + (a - abar)(q) S v
         delta = a - g.T @ mean[j]
         hy = _fftconvolve(delta, s)[:n]
         hy[:taps] -= a
         r_det = np.convolve(y_det, delta)[:n]
         std[j] = _spread(variance, M, z, hx, r_det, hy, lo, hi)
-        current = mean[j]
     return BiasPrediction(mean, std, tt.theta if tt is not None else np.full(n_a, np.nan))
-
-
-def predict(loop: PreparedLoop, variance: float) -> BiasPrediction:
-    """The first-order prediction for the loop's estimator: batch LS and batch IV; NaN for
-    online estimation (the controller changes every sample), where the plant denominator
-    is unknown (a shaper that is not a multiple of the plant numerator) and where the plant
-    changes during the run (the theory is for a time-invariant loop)."""
-    from ffopt.theory.bias import predict_batch_ls
-
-    est = loop.experiment.estimator
-    n_tasks, n_a = loop.reference.n_tasks, loop.n_params
-    tt = loop.feedforward.theta_true
-    nan = np.full((n_tasks, n_a), np.nan)
-    if loop.feedforward.denominator is None or est.mode != "batch" or loop.changes:
-        return BiasPrediction(nan, nan, tt.theta if tt is not None else np.full(n_a, np.nan))
-    if est.method == "iv":
-        return predict_batch_iv(loop, variance)
-    return predict_batch_ls(loop, variance)

@@ -9,18 +9,19 @@ estimate equals the prior-regularised IV estimate ``(I/p0 + sum z phi')^-1 (thet
 sum z ubar)``.  As for RLS, the division by lambda is skipped whenever it would push
 ``trace(P)`` above ``covariance_limit`` (default ``trace(P0)`` when lambda < 1).
 
-The step exists twice with the same arithmetic: :func:`riv_step`, compiled, for every lane,
-and :func:`riv_update`, plain numpy, state in and state out; a test holds them equal.
+The step exists twice with the same arithmetic: :func:`recursive_iv_step`, compiled, for every lane,
+and :func:`recursive_iv_update`, plain numpy, state in and state out; a test holds them equal.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import ClassVar, NamedTuple
+from dataclasses import dataclass
+from typing import ClassVar, Literal, NamedTuple
 
 import numba as nb
 import numpy as np
 
+from ffopt.estimators.base import RecursiveDefaults, setting
 from ffopt.estimators.batch_iv import InstrumentDefaults, instrument_settings
 from ffopt.estimators.rls import excitation_gate
 from ffopt.instruments import Instrument, ReferenceRegressor
@@ -41,7 +42,7 @@ from ffopt.kernel.stages import (
 )
 
 
-class RIVSettings(NamedTuple):
+class RecursiveIVSettings(NamedTuple):
     P0: np.ndarray  # (n_a, n_a)
     forgetting: float
     covariance_limit: float
@@ -52,14 +53,21 @@ class RIVSettings(NamedTuple):
 
 
 @dataclass(frozen=True)
-class RecursiveInstrumentalVariables(InstrumentDefaults):
-    """Settings of online RIV (``P0 = initial_covariance * I``)."""
+class RecursiveInstrumentalVariables(InstrumentDefaults, RecursiveDefaults):
+    """Settings of online recursive IV (``P0 = initial_covariance * I``).  Recursive, not
+    *refined* IV (Young's iterative prefiltered IV): the instrument is a fixed one of
+    :mod:`ffopt.instruments`."""
 
-    forgetting: float = 1.0
-    initial_covariance: float = 1e3
-    covariance_limit: float | None = None
-    instrument: Instrument = field(default_factory=ReferenceRegressor)
-    update: str = "always"  # or "moving" (ffopt.estimators.rls.excitation_gate)
+    forgetting: float = setting(1.0, description="lambda", gt=0, le=1)
+    initial_covariance: float = setting(1e3, description="P0 = p0 I", gt=0)
+    covariance_limit: float | None = setting(
+        None, description="bound on trace(P) (default trace(P0)); needs forgetting < 1", gt=0
+    )
+    instrument: Instrument = setting(default_factory=ReferenceRegressor,
+                                     description="iv: default reference")  # fmt: skip
+    update: Literal["always", "moving"] = setting(
+        "always", description="update always, or only where Psi(q) r != 0 (not in dwells)"
+    )  # ffopt.estimators.rls.excitation_gate
 
     mode: ClassVar[str] = "online"
     method: ClassVar[str] = "iv"
@@ -67,22 +75,18 @@ class RecursiveInstrumentalVariables(InstrumentDefaults):
     records: ClassVar[frozenset[str]] = frozenset(
         {"phi", "ubar", "covariance_diagonal", "instrument"}
     )
-    estimates: ClassVar[bool] = True
 
     def driver(self):
-        return drive_riv
+        return drive_recursive_iv
 
-    def kernel_settings(self, loop) -> RIVSettings:
-        p0 = self.initial_covariance * np.eye(loop.n_params)
-        limit = self.covariance_limit
-        if limit is None:
-            limit = np.inf if self.forgetting == 1.0 else float(np.trace(p0))
-        return RIVSettings(p0, float(self.forgetting), float(limit),
-                           *instrument_settings(self.instrument, loop),
-                           excitation_gate(loop.r_basis, self.update))  # fmt: skip
+    def kernel_settings(self, loop) -> RecursiveIVSettings:
+        p0, limit = self.covariance_bound(loop.n_params)
+        return RecursiveIVSettings(p0, float(self.forgetting), limit,
+                                   *instrument_settings(self.instrument, loop),
+                                   excitation_gate(loop.r_basis, self.update))  # fmt: skip
 
 
-def riv_update(
+def recursive_iv_update(
     theta: np.ndarray,
     P: np.ndarray,
     phi: np.ndarray,
@@ -91,7 +95,8 @@ def riv_update(
     forgetting: float = 1.0,
     covariance_limit: float = np.inf,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """One RIV step, state in and state out (new arrays), in the order of :func:`riv_step`."""
+    """One recursive IV step, state in and state out (new arrays), in the order of
+    :func:`recursive_iv_step`."""
     n = phi.size
     p_z = np.zeros(n)
     phi_p = np.zeros(n)
@@ -116,10 +121,10 @@ def riv_update(
 
 
 @stage
-def riv_step(n_lanes, theta, P, phi, z, ubar, gate, forgetting, inv_forgetting, covariance_limit,
-             p_z, phi_p, gain, error, inflation):  # fmt: skip
-    """The step of :func:`riv_update` for every lane, in place; work arrays ``p_z``, ``phi_p``
-    (n_a, R), ``gain``, ``error``, ``inflation`` (R,)."""
+def recursive_iv_step(n_lanes, theta, P, phi, z, ubar, gate, forgetting, inv_forgetting,
+                      covariance_limit, p_z, phi_p, gain, error, inflation):  # fmt: skip
+    """The step of :func:`recursive_iv_update` for every lane, in place; work arrays ``p_z``,
+    ``phi_p`` (n_a, R), ``gain``, ``error``, ``inflation`` (R,)."""
     n_params = phi.shape[0]
     for i in range(n_params):
         for r in range(n_lanes):
@@ -158,9 +163,16 @@ def riv_step(n_lanes, theta, P, phi, z, ubar, gate, forgetting, inv_forgetting, 
                 P[i, j, r] *= inflation[r]  # / lambda; not symmetrised
 
 
+# Recursive IV keeps a driver of its own: the template of ffopt.kernel.driver, with the same
+# stages as hooks, ran it at 150 against 58 ns per sample at one lane and 5.6 against 4.5 ns per
+# sample-step at 64 (benchmarks/bench_kernel.py, n_a = 1): about ten reference-count increments
+# and decrements per sample of the state unpacked from the hook's tuple, which numba did not
+# prune for this step (it did for the other estimators).  Reordering the stages, indexing the
+# tuple in place, moving 1/lambda into the settings or the state into an argument (which stops
+# the vectorisation over lanes) did not help.
 @nb.njit(cache=True, error_model="numpy")
-def drive_riv(c, d, s, traces, tasks, settings, changes):
-    """Online RIV: the loop of Fig. 1 with an IV step at every sample."""
+def drive_recursive_iv(c, d, s, traces, tasks, settings, changes):
+    """Online recursive IV: the loop of Fig. 1 with an IV step at every sample."""
     n_samples, n_lanes = d.noise.shape
     n_params = len(c.theta_init)
     n_taps = len(c.basis[0])
@@ -194,7 +206,7 @@ def drive_riv(c, d, s, traces, tasks, settings, changes):
                    ubar)  # fmt: skip
         instrument(n_lanes, n_taps, k, settings.z_det, settings.delay, settings.weight,
                    d.basis, s.y_m, m, d.mask, z)  # fmt: skip
-        riv_step(n_lanes, theta, P, phi, z, ubar, settings.gate[k], settings.forgetting,
+        recursive_iv_step(n_lanes, theta, P, phi, z, ubar, settings.gate[k], settings.forgetting,
                  inv_forgetting,
                  settings.covariance_limit, p_z, phi_p, gain, error, inflation)  # fmt: skip
         if record:

@@ -1,0 +1,139 @@
+"""The driver: the compiled loop of Fig. 1, written once, with five hooks per estimator.
+
+:func:`drive` is the loop every estimator runs: plant and measurement, feedback, the
+estimator's own stage 3, feedforward and error, the task's end.  What differs between
+estimators is five ``inline="always"`` functions that the template calls by name:
+
+* ``start(n_params, n_lanes, settings) -> work``: the estimator's state, a tuple of arrays
+  (``()`` for none), allocated inside the driver;
+* ``estimate(n_lanes, n_params, n_taps, k, m, c, d, s, theta, work, settings) -> bool``:
+  stage 3 at sample k: its regressors, instrument and update of ``theta`` (or of its sums);
+  True when its ``occasional`` step is due;
+* ``occasional(n_lanes, k, theta, work, settings)``: a rare step (RLS: the initial window);
+* ``record(n_params, n_lanes, traces, k, work)``: its per-sample traces (runs only);
+* ``close(theta, work, flags, task, settings)``: after the task's last sample, before the
+  task's summaries: the batch solve, a flag.
+
+What the benchmark taught (``benchmarks/bench_kernel.py``): the state must be allocated
+inside the driver (``start``): made in Python and passed in as an argument, the compiler can no
+longer prove the arrays distinct and stops vectorising over lanes (RLS at 64 lanes 15.9
+against 3.7 ns per sample-step); and a call inside ``estimate`` (the initial window's step,
+with its copies) left the state unpacked from ``work`` reference-counted every sample (RLS at
+one lane 154 against 52 ns, about ten atomic increments and decrements) until it moved behind
+the template's own branch (``occasional``).
+
+:func:`instantiate` makes an estimator's driver from this template: the same code object,
+named after the estimator's driver and filed under its module (so numba caches one driver
+per estimator beside its module, keyed by that module's name), with the four hooks bound as
+its globals: compile-time constants, inlined as if written there.  Functions passed as
+arguments would defeat numba's cache, and a closure over them is not cached at all (measured:
+a cache miss in every process); branches per estimator would grow one long function.
+
+"""
+
+from __future__ import annotations
+
+import types
+
+import numba as nb
+import numpy as np
+
+from ffopt.kernel.stages import (
+    feedback,
+    feedforward_and_error,
+    lane_theta,
+    mark_failures,
+    next_task,
+    plant_and_measure,
+    record_theta,
+)
+
+#: The hook names the template calls; each estimator binds all four.
+HOOKS = ("start", "estimate", "occasional", "record", "close")
+
+
+def drive(c, d, s, traces, tasks, settings, changes):
+    """Procedures 1 and 2: the loop of Fig. 1 over every sample, R lanes in lockstep; returns
+    the number of lanes that diverged.  ``start``, ``estimate``, ``occasional``, ``record`` and
+    ``close`` are the estimator's (module docstring)."""
+    n_samples, n_lanes = d.noise.shape
+    n_params = len(c.theta_init)
+    n_taps = len(c.basis[0])
+    record_all = traces.theta.shape[0] == n_samples
+    theta = lane_theta(c.theta_init, n_lanes)
+    work = start(n_params, n_lanes, settings)  # noqa: F821  (a hook: the estimator's state)
+    sse = np.zeros(n_lanes)
+    emax = np.zeros(n_lanes)
+    tasks.failed_at[:] = -1
+    n_failed = 0
+    task = 0
+    task_end = d.task_starts[1]
+    for k in range(n_samples):
+        m = d.history + k
+        now = m & d.mask
+        plant_and_measure(n_lanes, c, d, s, k, m, now, changes)  # 1: y0, y_m = y0 + v, e_fb
+        feedback(n_lanes, c, s, m, now, d.mask)  # 2: u_fb = C_fb e_fb
+        if estimate(n_lanes, n_params, n_taps, k, m, c, d, s, theta, work, settings):  # noqa: F821  3
+            occasional(n_lanes, k, theta, work, settings)  # noqa: F821
+        if record_all:
+            record(n_params, n_lanes, traces, k, work)  # noqa: F821
+        bad = feedforward_and_error(n_params, n_lanes, theta, d, s, k, now, sse, emax)  # 4
+        if record_all:
+            record_theta(n_params, n_lanes, traces, k, theta)
+        if bad:
+            n_failed = mark_failures(n_lanes, s, now, k, tasks.failed_at, n_failed)
+            if n_failed == n_lanes:
+                return n_failed
+        if k + 1 == task_end:  # 5: the estimator's end of task, then the task's summaries
+            close(theta, work, tasks.flags, task, settings)  # noqa: F821
+            task, task_end = next_task(n_params, n_lanes, tasks, task, theta, sse, emax,
+                                       d.task_starts, task_end)  # fmt: skip
+    return n_failed
+
+
+def instantiate(name: str, module: dict, **hooks):
+    """The compiled driver ``name`` of the estimator module whose ``globals()`` is ``module``:
+    :func:`drive` with ``hooks`` (all of :data:`HOOKS`) bound, cached beside that module."""
+    missing = set(HOOKS) - set(hooks)
+    if missing:
+        raise TypeError(f"{name}: hooks {sorted(missing)} missing")
+    code = drive.__code__.replace(co_name=name, co_qualname=name,
+                                  co_filename=module["__file__"])  # fmt: skip
+    function = types.FunctionType(code, {**drive.__globals__, **hooks}, name)
+    function.__module__ = module["__name__"]
+    function.__qualname__ = name
+    function.__doc__ = drive.__doc__
+    return nb.njit(cache=True, error_model="numpy")(function)
+
+
+_hook = nb.njit(cache=True, error_model="numpy", inline="always")
+
+
+@_hook
+def no_work(n_params, n_lanes, settings):
+    """``start`` of an estimator without state."""
+    return ()
+
+
+@_hook
+def no_estimate(n_lanes, n_params, n_taps, k, m, c, d, s, theta, work, settings):
+    """``estimate`` of an estimator that does not estimate."""
+    return False
+
+
+@_hook
+def no_occasional(n_lanes, k, theta, work, settings):
+    """``occasional`` of an estimator whose ``estimate`` never asks for it."""
+    return None
+
+
+@_hook
+def no_record(n_params, n_lanes, traces, k, work):
+    """``record`` of an estimator without traces."""
+    return None
+
+
+@_hook
+def no_close(theta, work, flags, task, settings):
+    """``close`` of an estimator with nothing to do at a task's end."""
+    return None
