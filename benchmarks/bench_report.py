@@ -1,7 +1,8 @@
 """Benchmark of `ffopt report` on a sweep: the report only reads (no theory, no `prepare`).
 
-A 4-level x 20-realization batch-LS noise sweep of the paper case (``configs/
-paper_bias_sweep.yaml``, levels 1e-15 .. 1e-12) is computed once per checkout with that
+A 4-level x 20-realization noise sweep (default: batch LS on the paper case, ``configs/
+paper_bias_sweep.yaml``; ``--config`` another, e.g. ``configs/flexible.yaml``; levels
+1e-15 .. 1e-12) is computed once per checkout with that
 checkout's own ``ffopt``; then ``ffopt report SWEEP --out DIR --force`` is timed as a whole
 command (best of ``--repeats``), and so is the report of one run, beside ``python -c pass``.
 ``--root DIR`` times another checkout (e.g. the commit before a change) with the same script,
@@ -31,12 +32,12 @@ def best_wall(cmd: list[str], cwd: Path, repeats: int) -> float:
     return best
 
 
-def measure(root: Path, repeats: int) -> dict[str, float]:
+def measure(root: Path, repeats: int, config: str) -> dict[str, float]:
     ffopt = str(root / ".venv" / "bin" / "ffopt")
     python = str(root / ".venv" / "bin" / "python")
     with tempfile.TemporaryDirectory() as tmp:
         sweep, run = Path(tmp) / "sweep.h5", Path(tmp) / "run.h5"
-        subprocess.run([ffopt, "sweep", "noise", "configs/paper_bias_sweep.yaml", "--levels",
+        subprocess.run([ffopt, "sweep", "noise", config, "--levels",
                         "1e-15:1e-12:4", "--realizations", "20", "-q", "-o", str(sweep)],
                        check=True, cwd=root, capture_output=True)  # fmt: skip
         subprocess.run([ffopt, "run", "configs/paper_online_noisy.yaml", "-q", "-o", str(run)],
@@ -56,9 +57,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--root", type=Path, default=None, help="another checkout to time too")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--config", default="configs/paper_bias_sweep.yaml",
+                        help="the swept config (a path inside each checkout)")  # fmt: skip
     args = parser.parse_args()
     roots = [ROOT] + ([args.root.resolve()] if args.root else [])
-    results = {root: measure(root, args.repeats) for root in roots}
+    results = {root: measure(root, args.repeats, args.config) for root in roots}
+    print(f"sweep: {args.config}, 4 levels 1e-15 .. 1e-12, 20 realizations")
     names = list(results[ROOT])
     header = f"{'':32s}" + "".join(f"{str(r)[-28:]:>30s}" for r in roots)
     print(header)

@@ -27,6 +27,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+#: Two-sided coverage of the stored intervals (``theta_mean_interval``, ``theta_interval``).
+COVERAGE = 0.997
+Z_997 = 2.967737925  # standard normal quantile of 0.9985 (scipy.stats.norm.ppf(0.9985))
+
 
 @dataclass(frozen=True)
 class Dataset:

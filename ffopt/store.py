@@ -19,6 +19,7 @@ import stat
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import h5py
 import numpy as np
@@ -28,7 +29,9 @@ from ffopt.errors import InputError
 from ffopt.lti import padded_rows
 from ffopt.result_tables import relative_bias
 from ffopt.schema import CHANGES, MARGINS, MODEL, SIGNALS, SWEEP, TASKS
-from ffopt.simulation.results import RunResult
+
+if TYPE_CHECKING:  # reading a file needs none of the simulation
+    from ffopt.simulation.results import RunResult
 
 
 def check_writable(path: Path | str, force: bool) -> None:

@@ -107,9 +107,12 @@ def test_sweep_figures_carry_the_data(files, tmp_path):
     at_levels = next(ln for ln in ax.lines if "theory at the levels" in ln.get_label())
     np.testing.assert_array_equal(at_levels.get_xdata(), levels)
     np.testing.assert_array_equal(at_levels.get_ydata(), theory)
-    # the dense curve, rebuilt from the stored config, runs through the stored predictions
+    # the dense curve is the one the sweep stored, and runs through the stored predictions
     curve = next(ln for ln in ax.lines if ln.get_label().endswith("theory (first order)"))
     x, y = np.asarray(curve.get_xdata()), np.asarray(curve.get_ydata())
+    with h5py.File(files["sweep"]) as f:
+        np.testing.assert_array_equal(x, f["sweep/theory_curve_variance"][()])
+        np.testing.assert_array_equal(y, f["sweep/theory_curve"][:, -1, 0])
     assert x[0] == levels.min() and x[-1] == levels.max() and x.size > 10
     np.testing.assert_allclose(y[[0, -1]], theory[np.argsort(levels)][[0, -1]], rtol=1e-12)
     bias_ax = result.figures["sweep_bias"].axes[0]
@@ -122,6 +125,27 @@ def test_sweep_figures_carry_the_data(files, tmp_path):
     np.testing.assert_array_equal(rms_ax.lines[0].get_ydata(), rms)
     page = result.html.read_text()
     assert "<svg" in page and "theory" in page
+
+
+def test_reporting_reads_results_only(files, tmp_path):
+    """Reading and reporting runs and sweeps loads nothing of the simulation, the theory, the
+    sweep runner, the config models or the compiled kernel (in a fresh process): the report
+    draws what the files hold."""
+    import subprocess
+    import sys
+
+    script = (
+        "import sys, ffopt\n"
+        f"paths = {[str(files[k]) for k in ('clean', 'batch', 'sweep')]!r}\n"
+        f"ffopt.report([ffopt.read(p) for p in paths], {str(tmp_path / 'r')!r})\n"
+        "core = ('ffopt.theory', 'ffopt.simulation', 'ffopt.sweep', 'ffopt.config.models',"
+        " 'ffopt.kernel', 'ffopt.estimators', 'numba', 'scipy')\n"
+        "print(sorted(m for m in core if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", script], check=True, capture_output=True,
+                         text=True, cwd=tmp_path)  # fmt: skip
+    assert out.stdout.strip() == "[]", out.stdout
+    assert (tmp_path / "r" / "report.html").exists()
 
 
 def test_cli_report_prints_tables_and_writes_pdf(files, tmp_path):

@@ -8,19 +8,21 @@ overrides) and raised as a single :class:`~ffopt.errors.InputError` (exit status
 * :mod:`ffopt.config.yaml_source` -- the YAML loader and the path-to-line map
 * :mod:`ffopt.config.overrides` -- ``--set dotted.key=value``
 * here -- loading, locating every problem at its line, dumping the resolved config
+
+Reading a stored config (:func:`parse_resolved`, :func:`format_yaml`) needs only yaml: the
+models load on the first validation.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
 from pydantic import ValidationError
 
-from ffopt.config.models import Config, config_model
 from ffopt.config.overrides import apply_overrides, dotted
 from ffopt.config.yaml_source import (
     MAX_BYTES,
@@ -30,7 +32,10 @@ from ffopt.config.yaml_source import (
     parse_yaml,
 )
 from ffopt.errors import InputError
-from ffopt.simulation.experiment import Experiment, input_problems
+
+if TYPE_CHECKING:
+    from ffopt.config.models import Config
+    from ffopt.simulation.experiment import Experiment
 
 __all__ = [
     "Config",
@@ -172,6 +177,9 @@ def _validated(data: Any, lines: dict, source: str, overrides: list[str]) -> Con
     def fail(messages: list[str]):
         raise InputError(messages[0], lines=messages)
 
+    from ffopt.config.models import config_model
+    from ffopt.simulation.experiment import input_problems
+
     try:
         cfg = config_model().model_validate(data)
     except ValidationError as exc:
@@ -265,4 +273,16 @@ def parse_resolved(text: str) -> dict:
 
 
 def json_schema() -> dict:
+    from ffopt.config.models import config_model
+
     return config_model().model_json_schema()
+
+
+def __getattr__(name: str):
+    """``Config`` on first use: the models (pydantic, the estimator registry and its compiled
+    drivers) load only when a config is validated, not when a stored one is read."""
+    if name == "Config":
+        from ffopt.config.models import Config
+
+        return Config
+    raise AttributeError(f"module 'ffopt.config' has no attribute {name!r}")

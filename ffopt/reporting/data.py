@@ -7,7 +7,7 @@ import functools
 
 import numpy as np
 
-from ffopt.sweep.statistics import Z_997
+from ffopt.schema import Z_997
 
 #: Magnitudes at or above this are shown as gaps (only a diverged run gets there).
 PLOT_LIMIT = 1e150

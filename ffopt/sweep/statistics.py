@@ -7,9 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: Two-sided 99.7 % (three-sigma) coverage.
-COVERAGE = 0.997
-Z_997 = 2.967737925  # standard normal quantile of 0.9985 (scipy.stats.norm.ppf(0.9985))
+from ffopt.schema import COVERAGE, Z_997  # the stored intervals' coverage, declared once
 
 
 @dataclass(frozen=True)
