@@ -32,13 +32,14 @@ def best_wall(cmd: list[str], cwd: Path, repeats: int) -> float:
     return best
 
 
-def measure(root: Path, repeats: int, config: str) -> dict[str, float]:
+def measure(root: Path, repeats: int, config: str, sets: list[str]) -> dict[str, float]:
     ffopt = str(root / ".venv" / "bin" / "ffopt")
     python = str(root / ".venv" / "bin" / "python")
     with tempfile.TemporaryDirectory() as tmp:
         sweep, run = Path(tmp) / "sweep.h5", Path(tmp) / "run.h5"
         subprocess.run([ffopt, "sweep", "noise", config, "--levels",
-                        "1e-15:1e-12:4", "--realizations", "20", "-q", "-o", str(sweep)],
+                        "1e-15:1e-12:4", "--realizations", "20", "-q", "-o", str(sweep),
+                        *(a for x in sets for a in ("--set", x))],
                        check=True, cwd=root, capture_output=True)  # fmt: skip
         subprocess.run([ffopt, "run", "configs/paper_online_noisy.yaml", "-q", "-o", str(run)],
                        check=True, cwd=root, capture_output=True)  # fmt: skip
@@ -59,10 +60,11 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--config", default="configs/paper_bias_sweep.yaml",
                         help="the swept config (a path inside each checkout)")  # fmt: skip
+    parser.add_argument("--set", action="append", default=[], help="an override, as ffopt's")
     args = parser.parse_args()
     roots = [ROOT] + ([args.root.resolve()] if args.root else [])
-    results = {root: measure(root, args.repeats, args.config) for root in roots}
-    print(f"sweep: {args.config}, 4 levels 1e-15 .. 1e-12, 20 realizations")
+    results = {root: measure(root, args.repeats, args.config, args.set) for root in roots}
+    print(f"sweep: {args.config} {' '.join(args.set)}, 4 levels 1e-15 .. 1e-12, 20 realizations")
     names = list(results[ROOT])
     header = f"{'':32s}" + "".join(f"{str(r)[-28:]:>30s}" for r in roots)
     print(header)
