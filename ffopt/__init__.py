@@ -10,6 +10,7 @@ The Python API (the command line is a thin layer over it; see :mod:`ffopt.api`):
 * :func:`sweep_noise`, :func:`sweep_param` -- Monte Carlo sweeps -> :class:`Sweep`
 * :func:`read` -- a run or sweep file -> :class:`Run` or :class:`Sweep`
 * :func:`report` -- figures and ``report.html`` of runs and sweeps
+* :func:`example`, :func:`examples` -- the shipped example configs (``ffopt example``)
 
 Array convention (used everywhere): a polynomial in the backward shift operator is a 1-D float
 array ``c`` with ``c[i]`` multiplying ``x(k - i)``.  A discrete transfer function is a pair of
@@ -17,7 +18,7 @@ such arrays ``(num, den)``.  Signals are 1-D arrays indexed by sample ``k = 0 ..
 ``t = k * sample_time``; per-parameter signals are ``(N, n_a)``.
 
 >>> import ffopt
->>> run = ffopt.simulate("configs/paper.yaml", {"tasks": 2})
+>>> run = ffopt.simulate(ffopt.example("paper"), {"tasks": 2})   # a shipped example
 >>> round(float(run.tasks.theta[-1, 0]), 6)   # the paper's m0 = 2 kg, learned in task 1
 2.0
 """
@@ -25,8 +26,8 @@ such arrays ``(num, den)``.  Signals are 1-D arrays indexed by sample ``k = 0 ..
 from ffopt._version import __version__  # the one literal (pyproject reads it there)
 
 #: The API, imported on first use (``import ffopt`` stays cheap for the command line).
-_API = ("Model", "Run", "Signals", "Sweep", "Tasks", "load_config", "read", "report",
-        "simulate", "sweep_noise", "sweep_param")  # fmt: skip
+_API = ("Model", "Run", "Signals", "Sweep", "Tasks", "example", "example_text", "examples",
+        "load_config", "read", "report", "simulate", "sweep_noise", "sweep_param")  # fmt: skip
 __all__ = ["__version__", *_API]
 
 

@@ -20,13 +20,14 @@ from rich.console import Console
 from rich.table import Table
 
 from ffopt._version import __version__
-from ffopt.errors import FfoptError, RunFailure
+from ffopt.errors import FfoptError, InputError, OutputBusy, RunFailure
 
 app = typer.Typer(
     add_completion=True,
     no_args_is_help=True,
     help="ffopt: automatic feedforward tuning experiments (batch-to-batch and online, least "
-    "squares and instrumental variables).",
+    "squares and instrumental variables).  Start with a shipped example: `ffopt example` lists "
+    "them, `ffopt example paper --out my.yaml && ffopt run my.yaml` runs the paper's case.",
 )
 # Tables are the product: when piped or logged, do not squeeze them into 80 columns.
 console = Console(highlight=False, width=None if sys.stdout.isatty() else 120)
@@ -94,15 +95,16 @@ def handles_errors(command):
     return wrapper
 
 
-def default_output(name: str) -> Path:
-    """``runs/<name>-<timestamp>.h5``: a new file each run, so nothing is overwritten."""
+def default_output(name: str, taken: frozenset = frozenset()) -> Path:
+    """``runs/<name>-<timestamp>.h5``, or ``-1``, ``-2``, ... after it: a new file each run, so
+    nothing is overwritten; a name another writer holds (or that is in ``taken``) is passed
+    over."""
+    from ffopt.store import unique_path
+
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    path = Path("runs") / f"{name}-{stamp}.h5"
-    n = 1
-    while path.exists():
-        path = Path("runs") / f"{name}-{stamp}-{n}.h5"
-        n += 1
-    return path
+    names = (Path("runs") / (f"{name}-{stamp}.h5" if n == 0 else f"{name}-{stamp}-{n}.h5")
+             for n in range(10_000))  # fmt: skip
+    return unique_path(p for p in names if p not in taken)
 
 
 def print_loop_summary(loop) -> None:
@@ -180,10 +182,20 @@ def run(
     import ffopt
 
     cfg = ffopt.load_config(config, set_ or [])
-    target = out if out is not None else default_output(cfg.name)  # as given: "dir/" refused
-    path = Path(target)
     start = time.perf_counter()
-    result = ffopt.simulate(cfg, out=target, force=force)
+    if out is not None:  # as given: "dir/" refused
+        target = out
+        result = ffopt.simulate(cfg, out=target, force=force)
+    else:  # a default name another writer took in the same instant: the next one
+        taken: set = set()
+        while True:
+            target = default_output(cfg.name, frozenset(taken))
+            try:
+                result = ffopt.simulate(cfg, out=target, force=False)
+                break
+            except OutputBusy:
+                taken.add(target)
+    path = Path(target)
     elapsed = time.perf_counter() - start
     if not quiet:
         print_loop_summary(result.loop)
@@ -192,6 +204,8 @@ def run(
         compiled = sum(driver.stats.cache_misses.values())
         note = " (including compiling the kernel once; it is cached now)" if compiled else ""
         console.print(f"simulated in {elapsed:.3f} s{note}; wrote {path}")
+    else:
+        typer.echo(str(path))  # -q: only where the result went
     if result.failed_at is not None:
         k = result.failed_at
         raise RunFailure(
@@ -412,6 +426,39 @@ def report(
     for data in result.tables:
         print_table(data)
     console.print(f"wrote {len(result.files) - 1} figures and {result.html}")
+
+
+@app.command()
+@handles_errors
+def example(
+    name: Annotated[
+        str | None, typer.Argument(help="an example's name (none: list them)", show_default=False)
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="write it to this file (else print it)")
+    ] = None,
+    force: Annotated[bool, typer.Option(help="overwrite an existing --out")] = False,
+) -> None:
+    """List the shipped example configs, print one, or write it to a file to edit and run:
+    ``ffopt example paper --out my.yaml && ffopt run my.yaml``."""
+    import ffopt
+    from ffopt.store import atomic_write_bytes, check_writable
+
+    if name is None:
+        if out is not None:
+            raise InputError("--out: give the NAME of the example to write")
+        known = ffopt.examples()
+        width = max(len(n) for n in known)
+        for key, line in known.items():
+            typer.echo(f"{key:<{width}}  {line}")
+        return
+    text = ffopt.example_text(name)
+    if out is None:
+        typer.echo(text, nl=False)
+        return
+    check_writable(out, force)
+    atomic_write_bytes(out, lambda fh: fh.write(text.encode()), force=force)
+    typer.echo(f"wrote {out}; run it with: ffopt run {out}", err=True)
 
 
 @app.command()

@@ -30,3 +30,8 @@ class RunFailure(FfoptError):
     """A run that fails (unstable loop, divergence): exit status 1."""
 
     exit_code = 1
+
+
+class OutputBusy(InputError):
+    """The output is being written by another ffopt process (exit status 2): a writer that
+    picked a default name takes the next one instead."""

@@ -25,7 +25,7 @@ import h5py
 import numpy as np
 
 from ffopt._version import __version__
-from ffopt.errors import InputError
+from ffopt.errors import InputError, OutputBusy
 from ffopt.lti import padded_rows
 from ffopt.result_tables import relative_bias
 from ffopt.schema import CHANGES, MARGINS, MODEL, SIGNALS, SWEEP, TASKS
@@ -58,6 +58,112 @@ def check_writable(path: Path | str, force: bool) -> None:
             if not parent.is_dir():
                 raise InputError(f"{path}: {parent} is a file, not a folder")
             break
+
+
+def _lock_name(path: Path) -> Path:
+    return path.with_name(f".{path.name}.lock")
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # someone else's live process
+    return True
+
+
+@contextlib.contextmanager
+def reserved(path: Path | str, force: bool = False) -> Iterator[Path]:
+    """Hold ``path`` for this process while its result is computed and written, so that of two
+    writers started together exactly one goes ahead and the other stops at once, before
+    computing (exit status 2), whatever ``force`` says.
+
+    The reservation is a lock file beside the target (``.NAME.lock``, created exclusively,
+    holding the writer's pid); one left by a killed writer (its pid gone) is taken over.  A
+    reservation this process already holds is re-entered.  Without ``force`` an existing target
+    is refused here too, and the final rename will not replace a file that appeared meanwhile
+    (:func:`atomic_write_bytes`).
+    """
+    check_writable(path, force)  # the name as given: "dir/" is refused before Path drops "/"
+    path = Path(path)
+    lock = _lock_name(path)
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    for _ in range(3):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            try:
+                owner = int(lock.read_text().strip() or -1)
+            except (OSError, ValueError):
+                owner = -1  # being written this instant, or garbage: look again
+            if owner == os.getpid():
+                yield path  # re-entered: the outer reservation releases it
+                return
+            if owner > 0 and _pid_alive(owner):
+                raise OutputBusy(
+                    f"{path}: is being written by another ffopt process (pid "
+                    f"{owner}); wait for it or choose another --out"
+                ) from None
+            if owner > 0 or _older_than(lock, 5.0):  # its writer was killed: take it over
+                with contextlib.suppress(FileNotFoundError):
+                    lock.unlink()
+            else:  # created this instant, its pid not yet written: look again
+                import time
+
+                time.sleep(0.05)
+            continue
+        except OSError as exc:
+            raise InputError(f"{path}: cannot reserve the output ({exc.strerror})") from None
+        try:
+            os.write(fd, str(os.getpid()).encode())
+        except BaseException:  # Ctrl-C or a full disk between creating and writing: no lock left
+            os.close(fd)
+            with contextlib.suppress(FileNotFoundError):
+                lock.unlink()
+            raise
+        os.close(fd)
+        break
+    else:
+        raise OutputBusy(f"{path}: is being written by another ffopt process; wait for it or "
+                         "choose another --out")  # fmt: skip
+    try:
+        yield path
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            lock.unlink()
+
+
+def _older_than(path: Path, seconds: float) -> bool:
+    """A lock without a pid (its writer killed between creating and writing it) is stale once
+    it is a few seconds old."""
+    import time
+
+    try:
+        return time.time() - path.stat().st_mtime > seconds
+    except FileNotFoundError:
+        return False
+
+
+def unique_path(candidates) -> Path:
+    """The first of ``candidates`` (paths) that neither exists nor is reserved by a live
+    writer: a default output name that two writers started in the same second do not share
+    (each takes its reservation with :func:`reserved` right after)."""
+    for candidate in candidates:
+        candidate = Path(candidate)
+        if candidate.exists() or os.path.islink(candidate):
+            continue
+        lock = _lock_name(candidate)
+        try:
+            owner = int(lock.read_text().strip() or -1)
+        except (OSError, ValueError):
+            owner = None
+        fresh = owner == -1 and not _older_than(lock, 5.0)  # being created this instant
+        if owner is not None and (fresh or (owner > 0 and _pid_alive(owner))):
+            continue
+        return candidate
+    raise InputError("no free output name; give --out")
 
 
 def _temporary_name(path: Path) -> str:
@@ -401,7 +507,20 @@ def atomic_write_bytes(path: Path, write, force: bool = True, data=None) -> None
         finally:
             os.close(fd)
         _as_user_file(tmp)
-        os.replace(tmp, path)
+        if force:
+            os.replace(tmp, path)
+        else:  # never replaces a file that appeared since the check: link fails if it exists
+            try:
+                os.link(tmp, path)
+            except FileExistsError:
+                raise InputError(f"{path}: already exists; pass --force to overwrite it") from None
+            except OSError:  # a file system without hard links: the check above must do
+                if path.exists():
+                    raise InputError(f"{path}: already exists; pass --force to overwrite "
+                                     "it") from None  # fmt: skip
+                os.replace(tmp, path)
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
         dir_fd = os.open(path.parent, os.O_RDONLY)
         try:
             os.fsync(dir_fd)

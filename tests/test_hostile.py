@@ -488,3 +488,84 @@ def test_numerical_warnings_become_one_line_notes(tmp_path):
                   "-o", tmp_path / "w.h5")  # fmt: skip
     assert "Warning" not in res.output and "warn(" not in res.output
     assert all(len(line) < 300 for line in res.output.splitlines())
+
+
+# ------------------------------------------------------------------ concurrent writers
+def _ffopt(*args, cwd):
+    exe = Path(sys.executable).with_name("ffopt")
+    return subprocess.Popen([str(exe), *map(str, args)], cwd=cwd, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)  # fmt: skip
+
+
+def test_of_concurrent_writers_to_one_output_exactly_one_wins(tmp_path):
+    """Four `ffopt run -o same.h5` started together: one writes, the other three stop at once
+    with exit 2 naming the writer; the file is the winner's, complete."""
+    import ffopt
+
+    procs = [_ffopt("run", PAPER, "-q", *SMALL, "-o", "same.h5", cwd=tmp_path) for _ in range(4)]
+    results = [(p.wait(timeout=120), p.stdout.read()) for p in procs]
+    codes = sorted(code for code, _ in results)
+    assert codes == [0, 2, 2, 2], results
+    for code, output in results:
+        if code == 2:
+            assert "same.h5: is being written by another ffopt process (pid" in output, output
+    assert ffopt.read(tmp_path / "same.h5").tasks.count == 1
+    assert not list(tmp_path.glob(".same.h5*"))  # no lock or temporary left
+
+
+def test_concurrent_runs_without_out_each_get_their_own_file(tmp_path):
+    procs = [_ffopt("run", PAPER, "-q", *SMALL, cwd=tmp_path) for _ in range(4)]
+    assert [p.wait(timeout=120) for p in procs] == [0, 0, 0, 0]
+    files = sorted((tmp_path / "runs").glob("paper-*.h5"))
+    assert len(files) == 4, files  # distinct names, even within one second
+
+
+def test_a_reservation_of_a_live_writer_is_respected_and_a_dead_ones_taken_over(tmp_path):
+    from ffopt.errors import OutputBusy
+
+    target = tmp_path / "r.h5"
+    lock = tmp_path / ".r.h5.lock"
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        lock.write_text(str(sleeper.pid))
+        res = run_cli("run", PAPER, "-q", *SMALL, "-o", target)
+        assert res.exit_code == 2 and f"pid {sleeper.pid}" in res.output, res.output
+        with pytest.raises(OutputBusy), store.reserved(target):
+            pass
+        assert not target.exists() and lock.read_text() == str(sleeper.pid)
+    finally:
+        sleeper.kill()
+        sleeper.wait()
+    # the writer is gone (killed): its reservation is taken over
+    assert run_cli("run", PAPER, "-q", *SMALL, "-o", target).exit_code == 0
+    assert target.exists() and not lock.exists()
+
+
+def test_the_final_rename_never_replaces_a_file_that_appeared_meanwhile(tmp_path, monkeypatch):
+    """Without --force the result is published with a hard link, which fails if the target
+    exists: a file created after the first check (another writer's) is kept."""
+    from ffopt.errors import InputError
+
+    target = tmp_path / "late.h5"
+    target.write_bytes(b"someone else's result")
+    monkeypatch.setattr(store, "check_writable", lambda path, force: None)  # passed before
+    with pytest.raises(InputError, match="already exists; pass --force"):
+        store.atomic_write_bytes(target, lambda fh: fh.write(b"ours"), force=False)
+    assert target.read_bytes() == b"someone else's result"
+    assert not list(tmp_path.glob(".late.h5.*"))  # the temporary is removed
+    store.atomic_write_bytes(target, lambda fh: fh.write(b"ours"), force=True)
+    assert target.read_bytes() == b"ours"
+
+
+def test_of_two_sweeps_into_one_file_the_second_stops_before_computing(tmp_path):
+    import ffopt
+
+    args = ("sweep", "noise", PAPER, "--levels", "1e-14,1e-13", "--realizations", "40", "-q",
+            *SMALL, "-o", "s.h5")  # fmt: skip
+    procs = [_ffopt(*args, cwd=tmp_path) for _ in range(3)]
+    results = [(p.wait(timeout=300), p.stdout.read()) for p in procs]
+    assert sorted(code for code, _ in results) == [0, 2, 2], results
+    assert all("is being written by another ffopt process" in out for code, out in results
+               if code == 2)  # fmt: skip
+    assert ffopt.read(tmp_path / "s.h5").theta.shape[:2] == (2, 40)
+    assert not (tmp_path / "s.h5.parts").exists()  # the winner's shards, removed when done

@@ -5,7 +5,7 @@ The CLI is a thin layer over exactly these functions (``ffopt run`` is :func:`si
 ``ffopt report`` :func:`report`), so both give the same numbers and write the same files.
 
 >>> import ffopt
->>> cfg = ffopt.load_config("configs/paper.yaml", overrides={"tasks": 3})
+>>> cfg = ffopt.load_config(ffopt.example("paper"), overrides={"tasks": 3})
 >>> run = ffopt.simulate(cfg)
 >>> run
 Run(name='paper', estimator='online recursive least squares (Procedure 2)', status='ok',
@@ -24,6 +24,7 @@ Errors are :class:`ffopt.errors.InputError` (bad input; the CLI's exit status 2)
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -33,11 +34,13 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from ffopt.api.examples import example, example_text, examples
 from ffopt.api.results import Model, Run, Signals, Sweep, Tasks
 from ffopt.errors import InputError
 
-__all__ = ["Model", "Run", "Signals", "Sweep", "SweepNote", "Tasks", "load_config", "read",
-           "report", "simulate", "sweep_noise", "sweep_param"]  # fmt: skip
+__all__ = ["Model", "Run", "Signals", "Sweep", "SweepNote", "Tasks", "example", "example_text",
+           "examples", "load_config", "read", "report", "simulate", "sweep_noise",
+           "sweep_param"]  # fmt: skip
 
 
 class SweepNote(UserWarning):
@@ -122,7 +125,7 @@ def load_config(config, overrides: Overrides = None, *, check_loop: bool = False
     Examples
     --------
     >>> import ffopt
-    >>> cfg = ffopt.load_config("configs/paper.yaml", overrides={"noise.variance": 1e-13})
+    >>> cfg = ffopt.load_config(ffopt.example("paper"), overrides={"noise.variance": 1e-13})
     >>> cfg.name, cfg.noise.variance, cfg.estimator.mode
     ('paper', 1e-13, 'online')
     >>> try:
@@ -173,7 +176,7 @@ def simulate(config, overrides: Overrides = None, *, out: str | os.PathLike | No
     Examples
     --------
     >>> import ffopt
-    >>> run = ffopt.simulate("configs/paper.yaml", {"tasks": 2, "noise.variance": 1e-13})
+    >>> run = ffopt.simulate(ffopt.example("paper"), {"tasks": 2, "noise.variance": 1e-13})
     >>> run.status, run.tasks.theta.shape, run.reference_name
     ('ok', (2, 1), 'theta0')
     >>> bool(run.relative_bias[-1, 0] < -0.01)   # noise biases least squares low (eq. 33)
@@ -182,15 +185,16 @@ def simulate(config, overrides: Overrides = None, *, out: str | os.PathLike | No
     from ffopt.config import build_experiment, dump_config
     from ffopt.simulation import prepare
     from ffopt.simulation import simulate as simulate_loop
-    from ffopt.store import check_writable, run_groups, write_groups
+    from ffopt.store import reserved, run_groups, write_groups
 
     cfg = load_config(config, overrides)
-    if out is not None:
-        check_writable(out, force)
-    loop = prepare(build_experiment(cfg))
-    groups = run_groups(simulate_loop(loop), dump_config(cfg))
-    if out is not None:
-        write_groups(Path(out), groups, force)
+    with contextlib.ExitStack() as stack:
+        if out is not None:  # held from before computing to the rename: one writer wins
+            stack.enter_context(reserved(out, force))
+        loop = prepare(build_experiment(cfg))
+        groups = run_groups(simulate_loop(loop), dump_config(cfg))
+        if out is not None:
+            write_groups(Path(out), groups, force)
     return Run.from_groups(groups, path=None if out is None else Path(out), loop=loop)
 
 
@@ -201,7 +205,7 @@ def read(path: str | os.PathLike) -> Run | Sweep:
     --------
     >>> import ffopt, tempfile, pathlib
     >>> folder = pathlib.Path(tempfile.mkdtemp())
-    >>> run = ffopt.simulate("configs/paper.yaml", {"tasks": 2}, out=folder / "paper.h5")
+    >>> run = ffopt.simulate(ffopt.example("paper"), {"tasks": 2}, out=folder / "paper.h5")
     >>> again = ffopt.read(folder / "paper.h5")
     >>> again == run   # every field, array by array
     True
@@ -260,7 +264,7 @@ def _check_sweep_budget(loop, plan, jobs: int) -> None:
 def _run_plan(plan, out, jobs, executor, scheduler, force, on_loop, on_start,
               on_progress) -> Sweep:  # fmt: skip
     """Budget, the sweep into ``out`` (a temporary file if None), read back."""
-    from ffopt.store import check_writable
+    from ffopt.store import check_writable, reserved
     from ffopt.sweep import run_sweep
     from ffopt.sweep.worker import prepared
 
@@ -274,7 +278,8 @@ def _run_plan(plan, out, jobs, executor, scheduler, force, on_loop, on_start,
     kwargs = {"jobs": n_jobs, "executor": executor, "scheduler": scheduler,
               "on_start": on_start, "on_progress": on_progress}  # fmt: skip
     if out is not None:
-        run_sweep(plan, Path(out), force=force, **kwargs)
+        with reserved(out, force):  # of two sweeps into one file, the second stops here
+            run_sweep(plan, Path(out), force=force, **kwargs)
         sweep = read(out)
     else:
         with tempfile.TemporaryDirectory(prefix="ffopt-sweep-") as folder:
@@ -337,7 +342,7 @@ def sweep_noise(config, levels: str | Iterable[float], realizations: int,
     Examples
     --------
     >>> import ffopt
-    >>> cfg = ffopt.load_config("configs/paper_bias_sweep.yaml", {"tasks": 2})
+    >>> cfg = ffopt.load_config(ffopt.example("paper_bias_sweep"), {"tasks": 2})
     >>> sweep = ffopt.sweep_noise(cfg, [1e-14, 1e-12], realizations=4, jobs=1)
     >>> sweep.theta.shape, sweep.parameter
     ((2, 4, 2, 1), 'noise.variance')
@@ -409,7 +414,7 @@ on_progress
     Examples
     --------
     >>> import ffopt
-    >>> sweep = ffopt.sweep_param("configs/paper_online_noisy.yaml", "estimator.forgetting",
+    >>> sweep = ffopt.sweep_param(ffopt.example("paper_online_noisy"), "estimator.forgetting",
     ...                           [0.99, 1.0], realizations=3, overrides={"tasks": 2}, jobs=1)
     >>> sweep.parameter, sweep.values.tolist(), sweep.theta.shape
     ('estimator.forgetting', [0.99, 1.0], (2, 3, 2, 1))
@@ -469,7 +474,7 @@ def report(results: Run | Sweep | str | os.PathLike | Iterable, out: str | os.Pa
     Examples
     --------
     >>> import ffopt, tempfile
-    >>> run = ffopt.simulate("configs/paper.yaml", {"tasks": 2})
+    >>> run = ffopt.simulate(ffopt.example("paper"), {"tasks": 2})
     >>> result = ffopt.report(run, tempfile.mkdtemp())
     >>> result.html.name, sorted(result.figures)
     ('report.html', ['control', 'error', 'parameter'])

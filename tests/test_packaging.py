@@ -1,0 +1,92 @@
+"""From `pip install`: the wheel carries the examples and the licence, and a user in an empty
+folder can list, write and run an example and run the doctests, with no repository around."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from ffopt.cli import app
+from tests.conftest import ROOT
+
+runner = CliRunner()
+
+
+def test_every_config_of_the_repository_is_a_shipped_example():
+    import ffopt
+
+    shipped = ffopt.examples()
+    assert set(shipped) == {p.stem for p in (ROOT / "configs").glob("*.yaml")}
+    for name, line in shipped.items():
+        assert 10 < len(line) <= 100, (name, line)
+        assert line.endswith("...") or not line.endswith("."), (name, line)  # a sentence
+        assert ffopt.example_text(name) == (ROOT / "configs" / f"{name}.yaml").read_text()
+
+
+def test_the_example_command_lists_prints_and_writes(tmp_path):
+    res = runner.invoke(app, ["example"])
+    assert res.exit_code == 0 and "paper_online_iv" in res.output
+    assert len(res.output.splitlines()) == len(list((ROOT / "configs").glob("*.yaml")))
+    res = runner.invoke(app, ["example", "paper"])
+    assert res.exit_code == 0 and res.output == (ROOT / "configs/paper.yaml").read_text()
+    out = tmp_path / "my.yaml"
+    assert runner.invoke(app, ["example", "paper", "--out", str(out)]).exit_code == 0
+    assert out.read_text() == (ROOT / "configs/paper.yaml").read_text()
+    out.write_text("# mine\n")
+    res = runner.invoke(app, ["example", "paper", "--out", str(out)])
+    assert res.exit_code == 2 and "already exists; pass --force" in res.output
+    assert out.read_text() == "# mine\n"  # kept
+    assert runner.invoke(app, ["example", "paper", "--out", str(out), "--force"]).exit_code == 0
+    res = runner.invoke(app, ["example", "papr"])
+    assert res.exit_code == 2 and "did you mean paper?" in res.output
+
+
+def test_run_quiet_still_says_where_the_result_went(tmp_path):
+    out = tmp_path / "q.h5"
+    res = runner.invoke(app, ["run", str(ROOT / "configs/paper.yaml"), "-q", "--set", "tasks=1",
+                              "-o", str(out)])  # fmt: skip
+    assert res.exit_code == 0 and res.output.strip() == str(out)
+
+
+def _build_wheel(folder: Path) -> Path:
+    res = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w",
+                          str(folder), str(ROOT)], capture_output=True, text=True)  # fmt: skip
+    if res.returncode != 0:
+        pytest.skip(f"the wheel could not be built here (pip: {res.stderr.strip()[-300:]})")
+    (wheel,) = folder.glob("ffopt-*.whl")
+    return wheel
+
+
+def test_the_wheel_runs_an_example_and_the_doctests_in_an_empty_folder(tmp_path):
+    wheel = _build_wheel(tmp_path / "dist")
+    names = zipfile.ZipFile(wheel).namelist()
+    assert any(n.endswith("dist-info/licenses/LICENSE") for n in names)
+    assert {f"ffopt/examples/{p.name}" for p in (ROOT / "configs").glob("*.yaml")} <= set(names)
+    site = tmp_path / "site"  # the wheel alone; its dependencies from this environment
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target",
+                    str(site), str(wheel)], check=True, capture_output=True)  # fmt: skip
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    env = {**os.environ, "PYTHONPATH": str(site), "NUMBA_CACHE_DIR": str(tmp_path / "nbcache")}
+
+    def run(*args):
+        return subprocess.run([sys.executable, *args], cwd=empty, env=env, capture_output=True,
+                              text=True, timeout=600)  # fmt: skip
+
+    where = run("-c", "import ffopt; print(ffopt.__file__)")
+    assert where.stdout.strip().startswith(str(site)), where  # not the repository's
+    assert run("-m", "ffopt", "example", "paper", "--out", "my.yaml").returncode == 0
+    ran = run("-m", "ffopt", "run", "my.yaml", "-q", "--set", "tasks=2", "-o", "my.h5")
+    assert ran.returncode == 0 and ran.stdout.strip() == "my.h5", ran.stderr
+    doctests = run("-m", "pytest", "-q", "-p", "no:cacheprovider", "--doctest-modules",
+                   "-o", "doctest_optionflags=NORMALIZE_WHITESPACE ELLIPSIS NUMBER",
+                   str(site / "ffopt" / "__init__.py"), str(site / "ffopt" / "api"))  # fmt: skip
+    assert doctests.returncode == 0, doctests.stdout[-3000:]
+    assert " passed" in doctests.stdout and "failed" not in doctests.stdout
+    assert sorted(p.name for p in empty.iterdir()) == ["my.h5", "my.yaml"]  # nothing else left
