@@ -411,6 +411,7 @@ def report(
     ] = None,
     fmt: Annotated[str, typer.Option("--format", help="figure format: png, svg or pdf")] = "png",
     force: Annotated[bool, typer.Option(help="overwrite an existing report.html")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="only the page's path")] = False,
 ) -> None:
     """Draw the figures of runs and sweeps and write report.html, opening with the findings."""
     import ffopt
@@ -419,6 +420,9 @@ def report(
         "report-" + datetime.now().strftime("%Y%m%d-%H%M%S")
     )  # fmt: skip
     result = ffopt.report(files, folder, fmt=fmt, force=force)
+    if quiet:
+        typer.echo(str(result.html))
+        return
     for finding in result.findings:  # what the page opens with
         console.print(f"[bold]{finding.subject}[/bold] ({finding.kind})")
         for sentence in finding.sentences:

@@ -19,6 +19,10 @@ class FfoptError(Exception):
         self.message = message
         self.lines = lines if lines is not None else [message]
 
+    def __str__(self) -> str:
+        """Every problem, one per line (``message`` is the first)."""
+        return "\n".join(self.lines)
+
 
 class InputError(FfoptError):
     """Bad input (config, option, file): exit status 2."""

@@ -115,7 +115,7 @@ def _cyclic() -> dict:
 @pytest.mark.parametrize(
     ("config", "overrides", "message"),
     [
-        ({"name": "x"}, None, "<mapping>: seed: Field required"),
+        ({"name": "x"}, None, "<mapping>: sample_time: Field required: give Ts [s]"),
         (PAPER, {"estimator.forgetting": 1.5}, "--set estimator.forgetting"),
         (ROOT / "nowhere.yaml", None, "nowhere.yaml: file not found"),
         ([1, 2], None, "config: expected a file path, a mapping or a Config"),

@@ -150,7 +150,10 @@ BAD = {
     "bad basis name": (dict(replace={"basis: [acceleration]": "basis: [accel]"}),
                        "feedforward.basis.0: must be one of position"),
     # a missing key is reported at the mapping that lacks it (the document starts on line 5)
-    "missing key": (dict(replace={"seed: 20190701\n": ""}), "c.yaml:5: seed: Field required"),
+    "missing key": (dict(replace={"sample_time: 0.001          # Ts [s]\n": ""}),
+                    "c.yaml:5: sample_time: Field required: give Ts [s]"),
+    "misspelt key": (dict(replace={"sample_time:": "sampletime:"}),
+                     "sampletime: unknown key; did you mean sample_time?"),
 }  # fmt: skip
 
 
@@ -261,3 +264,29 @@ def test_shell_completion_script_is_printed_for_the_installed_command():
         pytest.skip("the ffopt entry point is not installed beside this interpreter")
     out = subprocess.run([str(exe), "--show-completion", "bash"], capture_output=True, text=True)
     assert out.returncode == 0 and "_FFOPT_COMPLETE=complete_bash" in out.stdout
+
+
+def test_an_input_error_says_every_problem_in_str(tmp_path):
+    import ffopt
+    from ffopt.errors import InputError
+
+    with pytest.raises(InputError) as caught:
+        ffopt.load_config(PAPER, {"tasks": 0, "sample_time": -1.0, "estimator.forgeting": 0.9})
+    text = str(caught.value)
+    assert len(caught.value.lines) == 3 and text == "\n".join(caught.value.lines)
+    assert "sample_time" in text and "tasks" in text and "did you mean forgetting?" in text
+
+
+def test_seed_is_optional_and_the_resolved_config_names_it(tmp_path):
+    import ffopt
+
+    path = write_config(tmp_path, paper_text(**{"seed: 20190701\n": ""}))
+    cfg = ffopt.load_config(path)
+    assert cfg.seed == 0 and "seed: 0" in ffopt.simulate(cfg, {"tasks": 1}).config_yaml
+
+
+def test_report_quiet_prints_only_the_page(tmp_path):
+    out = tmp_path / "r.h5"
+    assert invoke("run", PAPER, "-q", "--set", "tasks=1", "--out", out).exit_code == 0
+    res = invoke("report", out, "-q", "--out", tmp_path / "rep")
+    assert res.exit_code == 0 and res.output.strip() == str(tmp_path / "rep" / "report.html")

@@ -79,17 +79,75 @@ def _data_path(data: Any, loc: tuple) -> tuple:
     return tuple(path)
 
 
+def _model_at(data: Any, path: tuple):
+    """The config model that validates the mapping at ``path`` of ``data`` (a union resolved
+    by the tag the data gives), or None."""
+    import typing
+
+    from ffopt.config.models import config_model
+
+    model: Any = config_model()
+    cur: Any = data
+    for item in path:
+        if isinstance(item, int):  # a list's entry: the list's item model
+            cur = cur[item] if isinstance(cur, list) and item < len(cur) else None
+            continue
+        field = getattr(model, "model_fields", {}).get(item)
+        if field is None:
+            return None
+        cur = cur.get(item) if isinstance(cur, dict) else None
+        model = _member(field.annotation, cur, typing)
+        if model is None:
+            return None
+    return model
+
+
+def _member(annotation: Any, value: Any, typing) -> Any:
+    """The model an annotation validates ``value`` with: the model itself, the item model of a
+    list, or the union member whose tag the value names."""
+    args = [a for a in typing.get_args(annotation) if a is not type(None)]
+    if typing.get_origin(annotation) is typing.Annotated:
+        return _member(args[0], value, typing)
+    if hasattr(annotation, "model_fields"):
+        return annotation
+    if typing.get_origin(annotation) is list and args:
+        return _member(args[0], value[0] if isinstance(value, list) and value else None, typing)
+    for arg in args:  # a union: the member whose tag matches, else the only model in it
+        model = _member(arg, value, typing)
+        if model is None:
+            continue
+        tags = [t for t in _TAGS if t in model.model_fields]
+        if not tags or not isinstance(value, dict):
+            return model if len(args) == 1 else None
+        literal = typing.get_args(model.model_fields[tags[0]].annotation)
+        if value.get(tags[0]) in literal:
+            return model
+    return None
+
+
 def _message(data: Any, path: tuple, err: dict) -> str:
-    """Pydantic's message, made specific where it is generic."""
+    """Pydantic's message, made specific where it is generic: an unknown key says which it may
+    have meant, a missing one what to give."""
     if err["type"] == "extra_forbidden" and len(path) >= 1:
+        import difflib
+
         parent: Any = data
         for item in path[:-1]:
             parent = parent[item] if isinstance(parent, dict | list) else None
+        model = _model_at(data, path[:-1])
+        allowed = list(getattr(model, "model_fields", {}))
+        close = difflib.get_close_matches(str(path[-1]), allowed, n=1, cutoff=0.75)
+        hint = f"; did you mean {close[0]}?" if close else ""
         if isinstance(parent, dict):
             tag = next((t for t in _TAGS if isinstance(parent.get(t), str)), None)
             if tag is not None:
-                return f"is not a setting of {tag} {parent[tag]!r}"
-        return "unknown key"
+                return f"is not a setting of {tag} {parent[tag]!r}{hint}"
+        return f"unknown key{hint}"
+    if err["type"] == "missing" and path:
+        model = _model_at(data, path[:-1])
+        field = getattr(model, "model_fields", {}).get(path[-1])
+        if field is not None and field.description:
+            return f"Field required: give {field.description}"
     return err["msg"].removeprefix("Value error, ")
 
 

@@ -30,7 +30,9 @@ class Config(_Model):
     """A complete ffopt experiment."""
 
     name: Annotated[str, Field(min_length=1, max_length=100, pattern=r"^[A-Za-z0-9_.\-]+$")]
-    seed: Annotated[StrictInt, Field(ge=0, lt=2**63)]
+    seed: Annotated[StrictInt, Field(ge=0, lt=2**63)] = Field(
+        0, description="root seed of the noise streams (SeedSequence(seed)); default 0"
+    )
     sample_time: PositiveFloat = Field(description="Ts [s]")
     tasks: Annotated[StrictInt, Field(ge=1, le=10**7)]
     plant: PlantConfig
