@@ -479,3 +479,14 @@ def test_parameter_units_follow_from_u_in_newton_and_y_in_metre():
                                                        "snap"]})  # fmt: skip
     units = run.to_xarray()["theta"].attrs["units"]
     assert units == "velocity: N s/m, acceleration: kg, jerk: kg s, snap: kg s^2"
+
+
+def test_overrides_on_a_loaded_config_apply_to_what_its_user_wrote():
+    """Switching the mode of a loaded online config to batch does not trip over the online
+    defaults the user never wrote (forgetting, initial_covariance, ...)."""
+    cfg = ffopt.load_config(PAPER)
+    batch = ffopt.load_config(cfg, {"estimator.mode": "batch"})
+    assert batch.estimator.mode == "batch" and batch.estimator.method == "ls"
+    assert ffopt.load_config(cfg) == cfg  # nothing lost either
+    sweep = ffopt.sweep_noise(cfg, [1e-13], 2, {"estimator.mode": "batch", "tasks": 2})
+    assert sweep.procedure == "batch" and sweep.theta.shape[:2] == (1, 2)

@@ -82,8 +82,8 @@ def _loader(config, overrides: Overrides) -> Callable[[list[str]], Any]:
     from ffopt.config import load_config as load_file
 
     texts = _override_texts(overrides)
-    if isinstance(config, Config):
-        data = config.model_dump(mode="json", exclude_none=True)
+    if isinstance(config, Config):  # what its user wrote: defaults follow the overrides
+        data = config.model_dump(mode="json", exclude_none=True, exclude_unset=True)
         return lambda extra: config_from_mapping(data, f"<config {config.name}>",
                                                  [*texts, *extra])  # fmt: skip
     if isinstance(config, Mapping):
@@ -132,7 +132,7 @@ def load_config(config, overrides: Overrides = None, *, check_loop: bool = False
     ...     ffopt.load_config({"name": "x", "sample_time": -1})
     ... except ffopt.errors.InputError as exc:
     ...     print(exc.lines[0])
-    <mapping>: seed: Field required
+    <mapping>: sample_time: Input should be greater than 0
     """
     cfg = _loader(config, overrides)([])
     if check_loop:
