@@ -256,6 +256,27 @@ def print_sweep_tables(sweep) -> None:
                                 sweep.theory_std[i]))  # fmt: skip
 
 
+def print_sweep_summary(sweep) -> None:
+    """One table: every point's estimate after the last task (as the report's), against the
+    theory and the bias reference."""
+    from ffopt.result_tables import sweep_table
+
+    if sweep.reference_name != "theta0":
+        console.print("biases are against the noise-free estimate of each task (the basis "
+                      "does not span the plant: no theta0)")  # fmt: skip
+    n_tasks = sweep.theta.shape[2]
+    numeric = sweep.values.dtype.kind == "f"
+    labels = [f"{v:.6g}" if numeric else str(v) for v in sweep.values]
+    how = f"{sweep.procedure} {sweep.method_label}" if sweep.estimates else "no estimation"
+    title = (f"{sweep.name}: {how}, estimate after task {n_tasks} ({sweep.realizations} "
+             "realizations per point; --verbose: every task)")  # fmt: skip
+    column = "noise variance [m²]" if sweep.noise_sweep else sweep.parameter
+    print_table(sweep_table(title, labels, sweep.count, sweep.mean[:, -1],
+                            sweep.mean_interval[:, -1], sweep.theory[:, -1],
+                            sweep.reference[:, -1], sweep.rms_error_mean[:, -1],
+                            sweep.std[:, -1], sweep.theory_std[:, -1], column))  # fmt: skip
+
+
 def _sweep_callbacks(path: Path, quiet: bool):
     """The progress bar, the loop summary and the resume note of every sweep command."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
@@ -282,16 +303,16 @@ def _sweep_callbacks(path: Path, quiet: bool):
     return progress, {"on_loop": on_loop, "on_start": on_start, "on_progress": on_progress}
 
 
-def _sweep_with_progress(path: Path, quiet: bool, compute) -> None:
+def _sweep_with_progress(path: Path, quiet: bool, compute, verbose: bool = False) -> None:
     """Every sweep command: ``compute(**callbacks)`` (the API call) under the progress bar,
-    then the tables and the divergences."""
+    then the summary (with ``verbose`` every point's per-task table) and the divergences."""
     progress, callbacks = _sweep_callbacks(path, quiet)
     start = time.perf_counter()
     with progress:
         sweep = compute(**callbacks)
     elapsed = time.perf_counter() - start
     if not quiet:
-        print_sweep_tables(sweep)
+        (print_sweep_tables if verbose else print_sweep_summary)(sweep)
         console.print(
             f"{sweep.values.size} points x {sweep.realizations} realizations x "
             f"{sweep.n_samples} samples in {elapsed:.2f} s; wrote {path}"
@@ -315,6 +336,7 @@ ShardSize = Annotated[
     int | None, typer.Option(help="realizations per committed shard (default: automatic)")
 ]
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar or tables")]
+Verbose = Annotated[bool, typer.Option("--verbose", "-v", help="a per-task table per point")]
 
 
 @sweep_app.command("noise")
@@ -336,6 +358,7 @@ def sweep_noise(
     scheduler: Scheduler = None,
     shard_size: ShardSize = None,
     quiet: Quiet = False,
+    verbose: Verbose = False,
 ) -> None:
     """Monte Carlo bias sweep over noise levels, against the bias theory (docs/theory.md §3).
 
@@ -347,7 +370,8 @@ def sweep_noise(
 
     cfg = ffopt.load_config(config, set_ or [])
     target = out if out is not None else Path("runs") / f"{cfg.name}-sweep.h5"
-    _sweep_with_progress(Path(target), quiet, lambda **callbacks: ffopt.sweep_noise(
+    _sweep_with_progress(Path(target), quiet, verbose=verbose,
+                         compute=lambda **callbacks: ffopt.sweep_noise(
         cfg, levels, realizations, out=target, jobs=jobs, force=force, executor=executor,
         scheduler=scheduler, shard_size=shard_size, **callbacks))  # fmt: skip
 
@@ -379,6 +403,7 @@ def sweep_param(
     scheduler: Scheduler = None,
     shard_size: ShardSize = None,
     quiet: Quiet = False,
+    verbose: Verbose = False,
 ) -> None:
     """Monte Carlo sweep over the values of any config KEY, at the config's noise variance.
 
@@ -394,7 +419,8 @@ def sweep_param(
     base = ffopt.load_config(config, set_ or [])
     safe_key = "".join(ch if ch.isalnum() or ch in "._-" else "_" for ch in key.strip())
     target = out if out is not None else Path("runs") / f"{base.name}-sweep-{safe_key}.h5"
-    _sweep_with_progress(Path(target), quiet, lambda **callbacks: ffopt.sweep_param(
+    _sweep_with_progress(Path(target), quiet, verbose=verbose,
+                         compute=lambda **callbacks: ffopt.sweep_param(
         config, key, values, realizations, set_ or [], log=log, out=target, jobs=jobs,
         force=force, executor=executor, scheduler=scheduler, shard_size=shard_size,
         **callbacks))  # fmt: skip

@@ -206,7 +206,13 @@ def test_output_layout(tmp_path):
     res = _cli("--levels", "1e-14:1e-13:2", "--realizations", "5", "--set", "tasks=2",
                "--set", "estimator.mode=batch", "-o", out)  # fmt: skip
     assert res.exit_code == 0, res.output
-    assert "noise variance 1e-14" in res.output and "theory" in res.output
+    # by default one table: a row per level after the last task; --verbose: a table per level
+    assert "estimate after task 2" in res.output and "noise variance" in res.output
+    assert "1e-14" in res.output and "theory" in res.output
+    assert "noise variance 1e-14: 5 realizations" not in res.output
+    verbose = _cli("--levels", "1e-14:1e-13:2", "--realizations", "5", "--set", "tasks=2",
+                   "--set", "estimator.mode=batch", "-o", out, "--force", "--verbose")  # fmt: skip
+    assert verbose.exit_code == 0 and "noise variance 1e-14: 5 realizations" in verbose.output
     with h5py.File(out) as f:
         for attr in ("config", "ffopt_version", "numpy_version", "bit_generator", "root_seed"):
             assert attr in f.attrs
