@@ -14,7 +14,6 @@ import errno
 import io
 import json
 import os
-import shutil
 import stat
 import tempfile
 from collections.abc import Iterator
@@ -537,8 +536,38 @@ def shard_dir(output: Path) -> Path:
     return output.with_name(output.name + ".parts")
 
 
+#: The file that marks a shard folder as made by ffopt (it holds the sweep's key).
+PARTS_MARKER = ".ffopt-parts"
+
+
+def own_shard_dir(folder: Path, key: str) -> None:
+    """Make ``folder`` the sweep's own shard folder, or check that it is: created exclusively
+    with a marker; an existing one must be ffopt's (the marker, or a manifest of an earlier
+    release) and a real folder.  A symbolic link, a file, or a folder of the user's is refused
+    (exit 2) and left as it is."""
+    if os.path.islink(folder):
+        raise InputError(f"{folder}: is a symbolic link; the sweep keeps its shards in a folder "
+                         "of its own: remove the link or choose another --out")  # fmt: skip
+    try:
+        folder.mkdir()
+    except FileExistsError:
+        if not folder.is_dir():
+            raise InputError(
+                f"{folder}: exists and is not a folder; the sweep keeps its shards "
+                "there: move it away or choose another --out"
+            ) from None
+        if not ((folder / PARTS_MARKER).exists() or (folder / "manifest.json").exists()):
+            raise InputError(f"{folder}: is a folder ffopt did not make (no {PARTS_MARKER}); "
+                             "the sweep keeps its shards there: move it away or choose "
+                             "another --out") from None  # fmt: skip
+    except OSError as exc:
+        raise InputError(f"{folder}: cannot create the shard folder ({exc.strerror})") from None
+    marker = folder / PARTS_MARKER
+    if not marker.exists():
+        atomic_write_bytes(marker, lambda fh: fh.write(key.encode()))
+
+
 def write_manifest(folder: Path, key: str, description: dict) -> None:
-    folder.mkdir(parents=True, exist_ok=True)
     body = json.dumps({"key": key, **description}, indent=2).encode()
     atomic_write_bytes(folder / "manifest.json", lambda fh: fh.write(body))
 
@@ -556,36 +585,87 @@ def read_manifest(folder: Path) -> dict | None:
     return manifest
 
 
+def _digest(arrays: dict[str, np.ndarray]) -> str:
+    import hashlib
+
+    digest = hashlib.sha256()
+    for name in sorted(arrays):
+        value = np.ascontiguousarray(arrays[name])
+        digest.update(f"{name}:{value.dtype.str}:{value.shape}".encode())
+        digest.update(value.tobytes())
+    return digest.hexdigest()
+
+
 def write_shard(folder: Path, name: str, key: str, arrays: dict[str, np.ndarray]) -> None:
-    """Commit one shard atomically (``.npz``); its key guards against mixing sweeps."""
-    atomic_write_bytes(folder / f"{name}.npz", lambda fh: np.savez(fh, key=np.array(key), **arrays))
+    """Commit one shard atomically (``.npz``): its key guards against mixing sweeps, its
+    digest (SHA-256 of the arrays) against damage."""
+    digest = np.array(_digest(arrays))
+    atomic_write_bytes(folder / f"{name}.npz", lambda fh: np.savez(
+        fh, key=np.array(key), digest=digest, **arrays))  # fmt: skip
 
 
 def read_shard(
-    folder: Path, name: str, key: str, damaged: list[Path] | None = None
-) -> dict[str, np.ndarray] | None:
-    """A committed shard with this key, or None when absent; a damaged one (truncated,
-    garbage, empty) is removed, appended to ``damaged`` and reads as absent (recomputed)."""
+    folder: Path, name: str, key: str, damaged: list[Path] | None = None,
+    expected: dict[str, tuple[tuple, str]] | None = None,
+) -> dict[str, np.ndarray] | None:  # fmt: skip
+    """A committed shard with this key, or None when absent.  A damaged one (truncated,
+    garbage, empty, a digest that does not match, arrays not of the ``expected`` shapes and
+    dtype kinds, or not finite where the realization stayed finite) is removed, appended to
+    ``damaged`` and reads as absent (recomputed)."""
     path = folder / f"{name}.npz"
     if not path.exists():
         return None
     try:
-        with np.load(path) as data:
+        with np.load(path, allow_pickle=False) as data:
             stored = str(data["key"])
-            arrays = {k: data[k] for k in data.files if k != "key"}
+            digest = str(data["digest"]) if "digest" in data.files else None
+            arrays = {k: data[k] for k in data.files if k not in ("key", "digest")}
     except Exception:  # truncated, garbage, empty: not a shard we can use
+        arrays, stored, digest = None, key, None
+    if arrays is not None and stored != key:
+        raise InputError(f"{path}: belongs to a different sweep; pass --force to start afresh")
+    if arrays is None or not _shard_ok(arrays, digest, expected):
         if damaged is not None:
             damaged.append(path)
         path.unlink(missing_ok=True)
         return None
-    if stored != key:
-        raise InputError(f"{path}: belongs to a different sweep; pass --force to start afresh")
     return arrays
 
 
-def remove_shards(folder: Path) -> None:
-    if folder.exists():
-        shutil.rmtree(folder)
+def _shard_ok(arrays: dict, digest: str | None, expected: dict | None) -> bool:
+    if digest is not None and digest != _digest(arrays):
+        return False
+    if expected is None:
+        return True
+    if set(arrays) != set(expected):
+        return False
+    for name, (shape, kinds) in expected.items():
+        if arrays[name].shape != shape or arrays[name].dtype.kind not in kinds:
+            return False
+    ok = arrays["failed_at"] < 0  # what must be finite: the realizations that stayed finite
+    return bool(np.all(np.isfinite(arrays["theta"][ok])) and
+                np.all(np.isfinite(arrays["rms_error"][ok])))  # fmt: skip
+
+
+def remove_shards(folder: Path) -> list[Path]:
+    """Remove what the sweep put in its shard folder (shards, manifest, marker, temporaries)
+    and the folder once empty; anything else is left, and returned (never deleted)."""
+    if os.path.islink(folder) or not folder.is_dir():
+        return []
+    left = []
+    for item in folder.iterdir():
+        ours = item.name in ("manifest.json", PARTS_MARKER) or (
+            item.suffix in (".npz", ".tmp") and item.is_file() and not item.is_symlink()
+        )
+        if ours:
+            with contextlib.suppress(FileNotFoundError):
+                item.unlink()
+        else:
+            left.append(item)
+    if not left:
+        with contextlib.suppress(OSError):
+            folder.rmdir()
+    return left
 
 
 def write_sweep(path: Path, outcome, force: bool = False) -> None:

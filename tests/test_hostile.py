@@ -325,7 +325,8 @@ def test_an_unreachable_dask_scheduler_is_a_message_not_a_hang(tmp_path, monkeyp
         server.close()
 
 
-@pytest.mark.parametrize("damage", [b"", b"garbage", "truncate"])
+@pytest.mark.parametrize("damage", [b"", b"garbage", "truncate", "one row", "nan",
+                                    "twice the rows", "flipped bit"])  # fmt: skip
 def test_damaged_shards_are_recomputed_with_a_note(tmp_path, damage):
     out = tmp_path / "c.h5"
     args = ("sweep", "noise", PAPER, "--levels", "1e-13,2e-13", "--realizations", "4",
@@ -363,8 +364,24 @@ def test_damaged_shards_are_recomputed_with_a_note(tmp_path, damage):
     victim = folder / f"{specs[0].name}.npz"
     if damage == "truncate":
         victim.write_bytes(victim.read_bytes()[:50])
-    else:
+    elif isinstance(damage, bytes):
         victim.write_bytes(damage)
+    else:  # the sweep's key, a valid file, wrong arrays: shapes, finiteness, digest
+        with np.load(victim) as data:
+            arrays = {k: data[k] for k in ("theta", "rms_error", "failed_at")}
+        if damage == "one row":  # would broadcast to every realization
+            arrays = {k: v[:1] for k, v in arrays.items()}
+        elif damage == "nan":
+            arrays["theta"] = np.full_like(arrays["theta"], np.nan)
+        elif damage == "twice the rows":
+            arrays = {k: np.concatenate([v, v]) for k, v in arrays.items()}
+        if damage == "flipped bit":  # the arrays changed after the digest was taken
+            with np.load(victim) as data:
+                stored = {k: data[k] for k in data.files}
+            stored["theta"] = np.nextafter(stored["theta"], np.inf)  # one ulp: a bit
+            np.savez(victim, **stored)
+        else:
+            st.write_shard(folder, specs[0].name, plan.key, arrays)
     res = run_cli(*args[:-1], out)
     assert res.exit_code == 0, res.output
     assert "discarded a damaged shard" in res.output
@@ -569,3 +586,55 @@ def test_of_two_sweeps_into_one_file_the_second_stops_before_computing(tmp_path)
                if code == 2)  # fmt: skip
     assert ffopt.read(tmp_path / "s.h5").theta.shape[:2] == (2, 40)
     assert not (tmp_path / "s.h5.parts").exists()  # the winner's shards, removed when done
+
+
+def test_a_shard_folder_ffopt_did_not_make_is_refused_and_left_alone(tmp_path):
+    out = tmp_path / "p.h5"
+    args = ("sweep", "noise", PAPER, "--levels", "1e-13", "--realizations", "4", "-q",
+            *SMALL, "-o", out)  # fmt: skip
+    folder = store.shard_dir(out)
+    folder.mkdir()
+    (folder / "notes.txt").write_text("mine")
+    res = run_cli(*args)
+    assert res.exit_code == 2 and "is a folder ffopt did not make" in res.output
+    assert (folder / "notes.txt").read_text() == "mine" and not out.exists()
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "data.bin").write_text("keep")
+    (folder / "notes.txt").unlink()
+    folder.rmdir()
+    folder.symlink_to(elsewhere)
+    res = run_cli(*args)
+    assert res.exit_code == 2 and "is a symbolic link" in res.output
+    assert sorted(p.name for p in elsewhere.iterdir()) == ["data.bin"] and not out.exists()
+
+
+def test_a_file_left_in_the_sweeps_own_folder_is_kept_with_a_note(tmp_path, monkeypatch):
+    from ffopt.sweep import runner
+
+    out = tmp_path / "k.h5"
+    original = store.write_sweep
+
+    def write_then_drop_a_file(path, outcome, force=False):
+        (store.shard_dir(path) / "mine.txt").write_text("keep")  # the user's, mid-sweep
+        return original(path, outcome, force=force)
+
+    monkeypatch.setattr(runner.store, "write_sweep", write_then_drop_a_file)
+    res = run_cli("sweep", "noise", PAPER, "--levels", "1e-13", "--realizations", "4", "-q",
+                  *SMALL, "-o", out)  # fmt: skip
+    assert res.exit_code == 0 and out.exists(), res.output
+    assert "holds files ffopt did not write: mine.txt" in res.output
+    assert (store.shard_dir(out) / "mine.txt").read_text() == "keep"
+    assert [p.name for p in store.shard_dir(out).iterdir()] == ["mine.txt"]
+
+
+def test_force_starts_afresh_over_a_garbage_manifest(tmp_path):
+    out = tmp_path / "g.h5"
+    folder = store.shard_dir(out)
+    folder.mkdir()
+    (folder / "manifest.json").write_text("{garbage")
+    args = ("sweep", "noise", PAPER, "--levels", "1e-13", "--realizations", "4", "-q",
+            *SMALL, "-o", out)  # fmt: skip
+    assert run_cli(*args).exit_code == 2
+    res = run_cli(*args, "--force")
+    assert res.exit_code == 0 and out.exists() and not folder.exists(), res.output

@@ -76,7 +76,14 @@ class SweepOutcome:
 
 
 def _check_shards(plan: SweepPlan, folder: Path, force: bool) -> None:
-    manifest = store.read_manifest(folder)
+    """Resume from the shards of this very sweep, refuse those of another (``force``: start
+    afresh, a garbage manifest included), and write the manifest of a new one."""
+    try:
+        manifest = store.read_manifest(folder)
+    except InputError:
+        if not force:
+            raise
+        manifest = {"key": None}  # garbage: with force, discarded like another sweep's
     if manifest is not None and (force or manifest.get("key") != plan.key):
         if not force:
             raise InputError(
@@ -85,6 +92,7 @@ def _check_shards(plan: SweepPlan, folder: Path, force: bool) -> None:
                 "--force to start afresh)"
             )
         store.remove_shards(folder)
+        store.own_shard_dir(folder, plan.key)
         manifest = None
     if manifest is None:
         store.write_manifest(
@@ -120,12 +128,13 @@ def run_sweep(
     if executor == "dask" and scheduler is None:  # before any file is written
         raise InputError("--executor dask needs --scheduler ADDRESS")
     folder = store.shard_dir(output)
+    store.own_shard_dir(folder, plan.key)  # a folder or link not made by ffopt is refused
     _check_shards(plan, folder, force)
     specs = plan.shards()
     results: dict[str, ShardResult | dict] = {}
     damaged: list[Path] = []  # shards found broken: removed, recomputed, noted
     for spec in specs:
-        arrays = store.read_shard(folder, spec.name, plan.key, damaged)
+        arrays = store.read_shard(folder, spec.name, plan.key, damaged, _expected(plan, spec))
         if arrays is not None:
             results[spec.name] = arrays
     resumed = len(results)
@@ -176,8 +185,21 @@ def run_sweep(
                            theta_noise_free, tuple(notes), resumed,
                            len(missing), output, curve)  # fmt: skip
     store.write_sweep(outcome.output, outcome, force=force)
-    store.remove_shards(folder)
+    left = store.remove_shards(folder)  # the result is written: cleaning up cannot fail it
+    if left:
+        import warnings
+
+        warnings.warn(f"{folder}: kept, it holds files ffopt did not write: "
+                      f"{', '.join(p.name for p in left[:5])}", stacklevel=2)  # fmt: skip
     return outcome
+
+
+def _expected(plan: SweepPlan, spec) -> dict[str, tuple[tuple, str]]:
+    """The arrays a committed shard must hold: shapes and dtype kinds."""
+    loop = prepared(plan.experiments[spec.level_index])[0]
+    n, n_tasks, n_a = spec.stop - spec.start, loop.reference.n_tasks, loop.n_params
+    return {"theta": ((n, n_tasks, n_a), "f"), "rms_error": ((n, n_tasks), "f"),
+            "failed_at": ((n,), "iu")}  # fmt: skip
 
 
 #: Points whose loops are prepared and kernels loaded before forking (the rest in the workers).
