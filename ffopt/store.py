@@ -87,6 +87,7 @@ def reserved(path: Path | str, force: bool = False) -> Iterator[Path]:
     """
     check_writable(path, force)  # the name as given: "dir/" is refused before Path drops "/"
     path = Path(path)
+    _check_name_length(path)
     lock = _lock_name(path)
     lock.parent.mkdir(parents=True, exist_ok=True)
     for _ in range(3):
@@ -132,6 +133,25 @@ def reserved(path: Path | str, force: bool = False) -> Iterator[Path]:
     finally:
         with contextlib.suppress(FileNotFoundError):
             lock.unlink()
+
+
+#: What ffopt adds to an output's name for its temporaries (``.NAME.PID.RANDOM.tmp``), its lock
+#: and a sweep's shard folder: at most this many bytes.
+NAME_OVERHEAD = 32
+
+
+def _check_name_length(path: Path) -> None:
+    """Refuse, before anything is computed, a name that the temporaries beside it would make
+    too long for the file system (a legal 240-byte name fails only at the final write)."""
+    try:
+        limit = os.pathconf(path.parent if path.parent.exists() else ".", "PC_NAME_MAX")
+    except (OSError, ValueError):
+        limit = 255
+    length = len(os.fsencode(path.name))
+    if length + NAME_OVERHEAD > limit:
+        raise InputError(f"{path}: the name is {length} bytes; ffopt needs {NAME_OVERHEAD} more "
+                         f"beside it for its temporaries ({limit} at most here): use a "
+                         f"name of at most {limit - NAME_OVERHEAD} bytes")  # fmt: skip
 
 
 def _older_than(path: Path, seconds: float) -> bool:

@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -638,3 +639,42 @@ def test_force_starts_afresh_over_a_garbage_manifest(tmp_path):
     assert run_cli(*args).exit_code == 2
     res = run_cli(*args, "--force")
     assert res.exit_code == 0 and out.exists() and not folder.exists(), res.output
+
+
+def test_a_name_too_long_for_the_temporaries_is_refused_before_computing(tmp_path):
+    out = tmp_path / ("n" * 237 + ".h5")  # 240 bytes: legal, but not with ".NAME.PID.X.tmp"
+    start = time.monotonic()
+    res = run_cli("sweep", "noise", PAPER, "--levels", "1e-13", "--realizations", "4", "-q",
+                  *SMALL, "-o", out)  # fmt: skip
+    assert res.exit_code == 2 and "the name is 240 bytes" in res.output, res.output
+    assert time.monotonic() - start < 5 and list(tmp_path.iterdir()) == []
+    res = run_cli("run", PAPER, "-q", *SMALL, "-o", tmp_path / ("m" * 220 + ".h5"))
+    assert res.exit_code == 0, res.output  # 223 bytes + 32 fit in 255
+
+
+@pytest.mark.parametrize(
+    ("call", "message"),
+    [
+        (lambda f: f.sweep_noise(PAPER, [1e-13], np.int64(3), jobs=1), None),
+        (lambda f: f.sweep_noise(PAPER, 1e-13, 3, jobs=1), None),  # one level, as a number
+        (lambda f: f.sweep_noise(PAPER, [1e-13], 2.5), "--realizations: expected a whole"),
+        (lambda f: f.sweep_noise(PAPER, [1e-13], "3"), "--realizations: expected a whole"),
+        (lambda f: f.sweep_noise(PAPER, object(), 3), "levels: expected numbers"),
+        (lambda f: f.sweep_noise(PAPER, [1e-13], 3, jobs=0), "--jobs: must be at least 1"),
+        (lambda f: f.simulate(PAPER, out="x.h5", force="no"), "force: expected True or False"),
+        (lambda f: f.report(5, "r"), "results: expected runs, sweeps"),
+        (lambda f: f.report([5], "r"), "results: 5 is not a run"),
+    ],
+)
+def test_api_arguments_of_the_wrong_type_are_input_errors(tmp_path, monkeypatch, call, message):
+    import ffopt
+    from ffopt.errors import InputError
+
+    monkeypatch.chdir(tmp_path)
+    if message is None:
+        sweep = call(ffopt)  # accepted: numpy integers, a single level
+        assert sweep.theta.shape[:2] == (1, 3)
+        return
+    with pytest.raises(InputError, match=message):
+        call(ffopt)
+    assert not (tmp_path / "x.h5").exists()

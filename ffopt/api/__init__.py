@@ -187,6 +187,7 @@ def simulate(config, overrides: Overrides = None, *, out: str | os.PathLike | No
     from ffopt.simulation import simulate as simulate_loop
     from ffopt.store import reserved, run_groups, write_groups
 
+    force = _flag("force", force)
     cfg = load_config(config, overrides)
     with contextlib.ExitStack() as stack:
         if out is not None:  # held from before computing to the rename: one writer wins
@@ -230,17 +231,44 @@ def read(path: str | os.PathLike) -> Run | Sweep:
                          f"{first})") from None  # fmt: skip
 
 
-def _check_sweep_options(realizations, jobs, shard_size, executor, scheduler) -> None:
-    if realizations < 2:
+def _count(option: str, value, minimum: int) -> int:
+    """A whole number of at least ``minimum`` (numpy integers too), or :class:`InputError`
+    naming the option."""
+    import numbers
+
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise InputError(f"{option}: expected a whole number, not {type(value).__name__} "
+                         f"{value!r}")  # fmt: skip
+    if value < minimum:
+        raise InputError(f"{option}: must be at least {minimum}")
+    return int(value)
+
+
+def _flag(option: str, value) -> bool:
+    """True or False (numpy booleans too); anything else, e.g. the string "no", is refused
+    rather than read as true."""
+    import numpy as np
+
+    if not isinstance(value, bool | np.bool_):
+        raise InputError(f"{option}: expected True or False, not {value!r}")
+    return bool(value)
+
+
+def _check_sweep_options(realizations, jobs, shard_size, executor, scheduler) -> tuple:
+    """The counts as ints (``(realizations, jobs, shard_size)``), every option checked."""
+    if not isinstance(realizations, bool) and isinstance(realizations, int | float) and \
+            realizations < 2:  # fmt: skip
         raise InputError("--realizations: at least 2 are needed for a standard deviation")
-    if jobs is not None and jobs < 1:
-        raise InputError("--jobs: must be at least 1")
-    if shard_size is not None and shard_size < 1:
-        raise InputError("--shard-size: must be at least 1")
+    realizations = _count("--realizations", realizations, 2)
+    if jobs is not None:
+        jobs = _count("--jobs", jobs, 1)
+    if shard_size is not None:
+        shard_size = _count("--shard-size", shard_size, 1)
     if executor not in ("local", "dask"):
         raise InputError(f"--executor: {executor!r} is not one of local, dask")
     if scheduler is not None and executor != "dask":
         raise InputError("--scheduler: only used with --executor dask")
+    return realizations, jobs, shard_size
 
 
 def _check_sweep_budget(loop, plan, jobs: int) -> None:
@@ -291,11 +319,19 @@ def _run_plan(plan, out, jobs, executor, scheduler, force, on_loop, on_start,
 
 
 def _levels(levels) -> Any:
+    import numbers
+
     from ffopt.sweep import parse_levels
 
     if isinstance(levels, str):
         return parse_levels(levels)
-    items = list(levels)
+    if isinstance(levels, numbers.Real):  # one level
+        levels = [levels]
+    try:
+        items = list(levels)
+    except TypeError:
+        raise InputError(f"levels: expected numbers or a text such as 1e-15:1e-12:4, not "
+                         f"{type(levels).__name__}") from None  # fmt: skip
     return parse_levels(",".join(repr(float(v)) for v in items) if items else "")
 
 
@@ -354,7 +390,9 @@ def sweep_noise(config, levels: str | Iterable[float], realizations: int,
     from ffopt.sweep.worker import prepared
 
     level_values = _levels(levels)
-    _check_sweep_options(realizations, jobs, shard_size, executor, scheduler)
+    realizations, jobs, shard_size = _check_sweep_options(realizations, jobs, shard_size,
+                                                          executor, scheduler)  # fmt: skip
+    force = _flag("force", force)
     cfg = for_noise_sweep(load_config(config, overrides))
     experiment = build_experiment(cfg)
     loop, _ = prepared(experiment)
@@ -425,7 +463,9 @@ on_progress
     from ffopt.sweep.worker import prepared
 
     texts = _value_texts(values, log)
-    _check_sweep_options(realizations, jobs, shard_size, executor, scheduler)
+    realizations, jobs, shard_size = _check_sweep_options(realizations, jobs, shard_size,
+                                                          executor, scheduler)  # fmt: skip
+    force = _flag("force", force)
     load = _loader(config, overrides)
     base = load([])
     first = prepared(build_experiment(base))[0]  # refuse what cannot fit before preparing all
@@ -481,6 +521,15 @@ def report(results: Run | Sweep | str | os.PathLike | Iterable, out: str | os.Pa
     """
     from ffopt.reporting import build_report
 
+    force = _flag("force", force)
     if isinstance(results, Run | Sweep | str | os.PathLike):
         results = [results]
-    return build_report(list(results), Path(out), fmt, force, read=read)  # paths read there
+    try:
+        results = list(results)
+    except TypeError:
+        raise InputError(f"results: expected runs, sweeps or result file paths, not "
+                         f"{type(results).__name__}") from None  # fmt: skip
+    for item in results:
+        if not isinstance(item, Run | Sweep | str | os.PathLike):
+            raise InputError(f"results: {item!r} is not a run, a sweep or a result file path")
+    return build_report(results, Path(out), fmt, force, read=read)  # paths read there
