@@ -660,6 +660,7 @@ def test_a_name_too_long_for_the_temporaries_is_refused_before_computing(tmp_pat
         (lambda f: f.sweep_noise(PAPER, [1e-13], 2.5), "--realizations: expected a whole"),
         (lambda f: f.sweep_noise(PAPER, [1e-13], "3"), "--realizations: expected a whole"),
         (lambda f: f.sweep_noise(PAPER, object(), 3), "levels: expected numbers"),
+        (lambda f: f.sweep_noise(PAPER, ["a"], 3), "levels: expected numbers"),
         (lambda f: f.sweep_noise(PAPER, [1e-13], 3, jobs=0), "--jobs: must be at least 1"),
         (lambda f: f.simulate(PAPER, out="x.h5", force="no"), "force: expected True or False"),
         (lambda f: f.report(5, "r"), "results: expected runs, sweeps"),

@@ -327,12 +327,19 @@ def _levels(levels) -> Any:
         return parse_levels(levels)
     if isinstance(levels, numbers.Real):  # one level
         levels = [levels]
-    try:
-        items = list(levels)
-    except TypeError:
-        raise InputError(f"levels: expected numbers or a text such as 1e-15:1e-12:4, not "
-                         f"{type(levels).__name__}") from None  # fmt: skip
+    what = "numbers or a text such as 1e-15:1e-12:4"
+    items = _listed("levels", levels, what)
+    if not all(isinstance(v, numbers.Real) and not isinstance(v, bool) for v in items):
+        raise InputError(f"levels: expected {what}, not {items!r}")
     return parse_levels(",".join(repr(float(v)) for v in items) if items else "")
+
+
+def _listed(option: str, value, what: str) -> list:
+    """``value`` as a list, or :class:`InputError` naming ``option`` and what it takes."""
+    try:
+        return list(value)
+    except TypeError:
+        raise InputError(f"{option}: expected {what}, not {type(value).__name__}") from None
 
 
 def sweep_noise(config, levels: str | Iterable[float], realizations: int,
@@ -524,11 +531,7 @@ def report(results: Run | Sweep | str | os.PathLike | Iterable, out: str | os.Pa
     force = _flag("force", force)
     if isinstance(results, Run | Sweep | str | os.PathLike):
         results = [results]
-    try:
-        results = list(results)
-    except TypeError:
-        raise InputError(f"results: expected runs, sweeps or result file paths, not "
-                         f"{type(results).__name__}") from None  # fmt: skip
+    results = _listed("results", results, "runs, sweeps or result file paths")
     for item in results:
         if not isinstance(item, Run | Sweep | str | os.PathLike):
             raise InputError(f"results: {item!r} is not a run, a sweep or a result file path")
