@@ -329,3 +329,28 @@ def test_shards_of_another_sweep_exit_2_through_the_cli(tmp_path):
     res = _cli("--levels", "1e-13", "--realizations", "4", "--set", "tasks=1", "-q", "-o", out)
     assert res.exit_code == 2 and "refusing to mix" in res.output
     assert "Traceback" not in res.output
+
+
+def _slow_shard(shared, spec):
+    time.sleep(0.2)
+    return spec
+
+
+def test_a_failed_commit_or_ctrl_c_stops_the_workers_at_once():
+    """Whatever raises while shards are committed (Ctrl-C landing there, a full disk) ends
+    the pool at once: the queued shards are not computed first (40 x 0.2 s on 2 workers would
+    take 4 s)."""
+    from ffopt.sweep.executors import run_local
+
+    for error in (KeyboardInterrupt, OSError):
+        seen = []
+
+        def commit(result, error=error, seen=seen):
+            seen.append(result)
+            if len(seen) == 2:
+                raise error("stop")
+
+        start = time.monotonic()
+        with pytest.raises(error):
+            run_local(_slow_shard, None, list(range(40)), 2, commit)
+        assert time.monotonic() - start < 1.5 and len(seen) == 2

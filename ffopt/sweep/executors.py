@@ -51,6 +51,16 @@ def _die_with_parent(parent: int) -> None:
     threading.Thread(target=watch, daemon=True).start()
 
 
+def _stop(pool: ProcessPoolExecutor) -> None:
+    """Cancel the queued shards and end the workers now: leaving the pool's block otherwise
+    waits for every queued shard (the rest of the sweep) before Ctrl-C or a failed commit is
+    reported.  Only the shards in flight are lost; committed ones are kept."""
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in list((getattr(pool, "_processes", None) or {}).values()):
+        if process.is_alive():  # the executor has no public way to end its workers
+            process.terminate()
+
+
 def run_local(
     fn: Callable,
     shared,
@@ -79,23 +89,23 @@ def run_local(
                                  initargs=(os.getpid(),)) as pool:  # fmt: skip
             futures = {pool.submit(fn, shared, spec): spec for spec in pending}
             broken = False
-            while futures:
-                try:
+            try:
+                while futures:
                     done, _ = wait(futures, return_when=FIRST_COMPLETED)
-                except KeyboardInterrupt:  # stop at once: only the shards in flight are lost
-                    pool.shutdown(wait=False, cancel_futures=True)
-                    raise
-                for future in done:
-                    spec = futures.pop(future)
-                    try:
-                        result = future.result()
-                    except BrokenProcessPool:
-                        broken = True
-                        continue
-                    pending.remove(spec)
-                    on_result(result)
-                if broken:
-                    break
+                    for future in done:
+                        spec = futures.pop(future)
+                        try:
+                            result = future.result()
+                        except BrokenProcessPool:
+                            broken = True
+                            continue
+                        pending.remove(spec)
+                        on_result(result)
+                    if broken:
+                        break
+            except BaseException:  # Ctrl-C, or a commit that failed: stop at once
+                _stop(pool)
+                raise
         if broken:
             for spec in pending:
                 attempts[spec] += 1
