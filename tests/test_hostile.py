@@ -679,3 +679,36 @@ def test_api_arguments_of_the_wrong_type_are_input_errors(tmp_path, monkeypatch,
     with pytest.raises(InputError, match=message):
         call(ffopt)
     assert not (tmp_path / "x.h5").exists()
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda f: _replace(f, "signals/u", f["signals/u"][:-3]),
+         "signals/u has 977 along time, signals/t 980"),
+        (lambda f: _replace(f, "tasks/theta", np.zeros((1, 2))),
+         "tasks/theta has 2 along parameter"),
+        (lambda f: _replace(f, "signals/theta", np.zeros((980, 1, 1))),
+         "signals/theta has 3 dimensions, the schema 2 (time, parameter)"),
+        (lambda f: _replace(f, "signals/y0", np.array(["a"] * 980, dtype="S1")),
+         "signals/y0 holds text where numbers belong"),
+        (lambda f: _replace(f, "model/basis", np.zeros((3, 3))),
+         "model/basis has 3 along parameter"),
+    ],
+)  # fmt: skip
+def test_result_files_that_contradict_the_schema_are_input_errors(tmp_path, edit, message):
+    import h5py
+
+    path = tmp_path / "d.h5"
+    assert run_cli("run", PAPER, "-q", *SMALL, "-o", path).exit_code == 0
+    with h5py.File(path, "a") as f:
+        edit(f)
+    res = run_cli("report", path, "--out", tmp_path / "r")
+    assert res.exit_code == 2 and f"{path}: damaged ffopt result" in res.output, res.output
+    assert message in res.output, res.output
+    assert not (tmp_path / "r").exists()
+
+
+def _replace(f, name, value):
+    del f[name]
+    f[name] = value

@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from ffopt.api.examples import example, example_text, examples
-from ffopt.api.results import Model, Run, Signals, Sweep, Tasks
+from ffopt.api.results import Model, Run, Signals, Sweep, Tasks, check_shapes
 from ffopt.errors import InputError
 
 __all__ = ["Model", "Run", "Signals", "Sweep", "SweepNote", "Tasks", "example", "example_text",
@@ -219,6 +219,7 @@ def read(path: str | os.PathLike) -> Run | Sweep:
         raise InputError(f"{path}: unsupported result kind {kind!r} (expected run or sweep)")
     groups = store.read_groups(path)
     try:
+        check_shapes(groups)
         if kind == "run":
             return Run.from_groups(groups, path=path)
         return Sweep.from_groups(groups, path=path)

@@ -61,6 +61,41 @@ def _optional(group: dict, name: str) -> np.ndarray | None:
     return None if value is None else np.asarray(value)
 
 
+#: Datasets that may hold text (the rest are numbers).
+_TEXT = {"sweep/values", "sweep/parameter"}
+
+
+def check_shapes(groups: dict) -> None:
+    """The stored datasets against the result schema: each has at most the schema's dimensions
+    (a constant leading one may be left out), numbers where numbers belong, and every named
+    dimension (time, parameter, task, level, realization, ...) the same size throughout the
+    file.  ValueError naming the first dataset that disagrees."""
+    sizes: dict[str, tuple[int, str]] = {}
+    for group, declared in GROUPS.items():
+        content = groups
+        for part in group.split("/"):
+            content = content.get(part) if isinstance(content, dict) else None
+        if not isinstance(content, dict):
+            continue
+        for d in declared:
+            if d.name not in content:
+                continue
+            value = np.asarray(content[d.name])
+            if value.dtype.kind not in "fiub" and d.path not in _TEXT:
+                what = "text" if value.dtype.kind in "OSU" else str(value.dtype)
+                raise ValueError(f"{d.path} holds {what} where numbers belong")
+            if value.ndim > len(d.dims):
+                raise ValueError(f"{d.path} has {value.ndim} dimensions, the schema "
+                                 f"{len(d.dims)} ({', '.join(d.dims) or 'a scalar'})")  # fmt: skip
+            for dim, size in zip(d.dims[len(d.dims) - value.ndim :], value.shape, strict=True):
+                if dim == "coefficient":
+                    continue
+                seen = sizes.setdefault(dim, (size, d.path))
+                if seen[0] != size:
+                    raise ValueError(f"{d.path} has {size} along {dim}, {seen[1]} "
+                                     f"{seen[0]}")  # fmt: skip
+
+
 def _schema_doc(group: str) -> str:
     """The datasets of ``group`` as a numpydoc attribute list, from the result schema."""
     rows = []
