@@ -34,7 +34,9 @@ def _huge(c: list[float]) -> bool:
     return any(abs(x) > 1e100 for x in c)
 
 
-class _Continuous(_Model):
+class _Coefficients(_Model):
+    """A transfer function ``num/den``: what both forms (s and q^-1) require of the numbers."""
+
     num: Coefficients
     den: Coefficients
 
@@ -44,27 +46,26 @@ class _Continuous(_Model):
                 return [((key,), "a coefficient above 1e100 in magnitude overflows the loop")]
         if not any(self.den):
             return [(("den",), "must have a non-zero coefficient")]
-        if len(_trim(self.num)) > len(_trim(self.den)):
-            return [(("num",), "improper: degree of num exceeds degree of den")]
         return []
+
+
+class _Continuous(_Coefficients):
+    def problems(self, context: Context | None = None) -> Problems:
+        out = super().problems(context)
+        if not out and len(_trim(self.num)) > len(_trim(self.den)):
+            return [(("num",), "improper: degree of num exceeds degree of den")]
+        return out
 
     def to_core(self) -> ContinuousTransferFunction:
         return ContinuousTransferFunction(tuple(self.num), tuple(self.den), self.discretization)
 
 
-class _Discrete(_Model):
-    num: Coefficients
-    den: Coefficients
-
+class _Discrete(_Coefficients):
     def problems(self, context: Context | None = None) -> Problems:
-        for key in ("num", "den"):
-            if _huge(getattr(self, key)):
-                return [((key,), "a coefficient above 1e100 in magnitude overflows the loop")]
-        if not any(self.den):
-            return [(("den",), "must have a non-zero coefficient")]
-        if self.den[0] == 0.0:
+        out = super().problems(context)
+        if not out and self.den[0] == 0.0:
             return [(("den",), "den[0] must be non-zero (causal system)")]
-        return []
+        return out
 
     def to_core(self) -> DiscreteTransferFunction:
         return DiscreteTransferFunction(tuple(self.num), tuple(self.den))

@@ -42,6 +42,21 @@ class _View:
         return list(self.result.model.basis_names)
 
 
+class _Plottable:
+    """A signal of the run as drawn: the stored signal with diverged samples as gaps
+    (:func:`_plottable`), computed on first use and kept."""
+
+    def __set_name__(self, owner, name: str) -> None:
+        self.name = name
+
+    def __get__(self, view, owner=None):
+        if view is None:
+            return self
+        value = _plottable(getattr(view.result.signals, self.name))
+        view.__dict__[self.name] = value  # later reads find it there
+        return value
+
+
 class RunData(_View):
     """A run as drawn: its signals with diverged samples as gaps, task start times, the RLS
     covariance band where the estimator's ``P`` is one."""
@@ -50,29 +65,12 @@ class RunData(_View):
     def t(self) -> np.ndarray:
         return self.result.signals.t
 
-    @functools.cached_property
-    def r(self) -> np.ndarray:
-        return _plottable(self.result.signals.r)
-
-    @functools.cached_property
-    def error(self) -> np.ndarray:
-        return _plottable(self.result.signals.error)
-
-    @functools.cached_property
-    def u(self) -> np.ndarray:
-        return _plottable(self.result.signals.u)
-
-    @functools.cached_property
-    def u_ff(self) -> np.ndarray:
-        return _plottable(self.result.signals.u_ff)
-
-    @functools.cached_property
-    def u_fb(self) -> np.ndarray:
-        return _plottable(self.result.signals.u_fb)
-
-    @functools.cached_property
-    def theta(self) -> np.ndarray:
-        return _plottable(self.result.signals.theta)
+    r = _Plottable()
+    error = _Plottable()
+    u = _Plottable()
+    u_ff = _Plottable()
+    u_fb = _Plottable()
+    theta = _Plottable()
 
     @property
     def theta_true(self) -> np.ndarray | None:
