@@ -257,24 +257,18 @@ def print_sweep_tables(sweep) -> None:
 
 
 def print_sweep_summary(sweep) -> None:
-    """One table: every point's estimate after the last task (as the report's), against the
+    """One table, the report's: every point's estimate after the last task, against the
     theory and the bias reference."""
-    from ffopt.result_tables import sweep_table
+    import dataclasses
+
+    from ffopt.result_tables import sweep_summary
 
     if sweep.reference_name != "theta0":
         console.print("biases are against the noise-free estimate of each task (the basis "
                       "does not span the plant: no theta0)")  # fmt: skip
-    n_tasks = sweep.theta.shape[2]
-    numeric = sweep.values.dtype.kind == "f"
-    labels = [f"{v:.6g}" if numeric else str(v) for v in sweep.values]
-    how = f"{sweep.procedure} {sweep.method_label}" if sweep.estimates else "no estimation"
-    title = (f"{sweep.name}: {how}, estimate after task {n_tasks} ({sweep.realizations} "
-             "realizations per point; --verbose: every task)")  # fmt: skip
-    column = "noise variance [m²]" if sweep.noise_sweep else sweep.parameter
-    print_table(sweep_table(title, labels, sweep.count, sweep.mean[:, -1],
-                            sweep.mean_interval[:, -1], sweep.theory[:, -1],
-                            sweep.reference[:, -1], sweep.rms_error_mean[:, -1],
-                            sweep.std[:, -1], sweep.theory_std[:, -1], column))  # fmt: skip
+    table = sweep_summary(sweep)
+    print_table(dataclasses.replace(table, title=f"{table.title} ({sweep.realizations} "
+                                    "realizations per point; --verbose: every task)"))  # fmt: skip
 
 
 def _sweep_callbacks(path: Path, quiet: bool):

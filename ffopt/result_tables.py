@@ -116,3 +116,15 @@ def sweep_table(title: str, labels: list[str], count: np.ndarray, mean: np.ndarr
             rows.append([label if first else "", str(int(count[i])) if first else "",
                          *cells])  # fmt: skip
     return TableData(title, [column, "n", *STAT_COLUMNS], rows)
+
+
+def sweep_summary(sweep, task: int = -1) -> TableData:
+    """A sweep's table (an :class:`ffopt.Sweep`, or the report's view of one): a row per point
+    and parameter, the estimate after ``task``."""
+    n_tasks = sweep.mean.shape[1]
+    title = f"{sweep.name}: {sweep.how}, estimate after task {task % n_tasks + 1}"
+    column = "noise variance [m²]" if sweep.noise_sweep else sweep.parameter
+    return sweep_table(title, sweep.labels, sweep.count, sweep.mean[:, task],
+                       sweep.mean_interval[:, task], sweep.theory[:, task],
+                       sweep.reference[:, task], sweep.rms_error_mean[:, task],
+                       sweep.std[:, task], sweep.theory_std[:, task], column)  # fmt: skip

@@ -174,11 +174,3 @@ SWEEP_ALIASES: dict[str, str] = {"mean": "theta_mean", "std": "theta_std",
 #: Every group's datasets, by group.
 GROUPS: dict[str, tuple[Dataset, ...]] = {"signals": SIGNALS, "tasks": TASKS, "model": MODEL,
                                           "model/changes": CHANGES, "sweep": SWEEP}  # fmt: skip
-
-
-def dataset(group: str, name: str) -> Dataset:
-    """The declaration of ``group/name`` (KeyError if the schema has none)."""
-    for d in GROUPS[group]:
-        if d.name == name:
-            return d
-    raise KeyError(f"{group}/{name}")

@@ -63,6 +63,17 @@ def _lock_name(path: Path) -> Path:
     return path.with_name(f".{path.name}.lock")
 
 
+def _lock_owner(lock: Path) -> int | None:
+    """The pid in a reservation's lock file; -1 if it holds none yet (being created this
+    instant, or garbage); None if there is no lock."""
+    try:
+        return int(lock.read_text().strip() or -1)
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError):
+        return -1
+
+
 def _pid_alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -94,10 +105,9 @@ def reserved(path: Path | str, force: bool = False) -> Iterator[Path]:
         try:
             fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
         except FileExistsError:
-            try:
-                owner = int(lock.read_text().strip() or -1)
-            except (OSError, ValueError):
-                owner = -1  # being written this instant, or garbage: look again
+            owner = _lock_owner(lock)
+            if owner is None:  # released meanwhile: try again
+                continue
             if owner == os.getpid():
                 yield path  # re-entered: the outer reservation releases it
                 return
@@ -174,10 +184,7 @@ def unique_path(candidates) -> Path:
         if candidate.exists() or os.path.islink(candidate):
             continue
         lock = _lock_name(candidate)
-        try:
-            owner = int(lock.read_text().strip() or -1)
-        except (OSError, ValueError):
-            owner = None
+        owner = _lock_owner(lock)
         fresh = owner == -1 and not _older_than(lock, 5.0)  # being created this instant
         if owner is not None and (fresh or (owner > 0 and _pid_alive(owner))):
             continue
@@ -414,7 +421,7 @@ def sweep_groups(outcome) -> dict:
         "log_values": plan.log_values,
         "n_samples": plan.n_samples,  # of each realization (the longest, in sweep param)
         "notes": "\n".join(outcome.notes),  # what the user should know, one per line
-        "experiment_key": outcome.experiment_key,  # equal: one experiment, other estimators
+        "experiment_key": plan.experiment_key,  # equal: one experiment, other estimators
         **_described(experiment),
     }
     return {"attrs": attrs, "sweep": _by_schema(SWEEP, values),

@@ -166,7 +166,7 @@ def _cli(*args):
         (("--levels", "1e-13:1e-12", "--realizations", "10"), "expected start:stop:count"),
         (("--levels", "-1e-13", "--realizations", "10"), "must be a finite variance >= 0"),
         (("--levels", "0:1e-12:3", "--realizations", "10"), "need start > 0"),
-        (("--levels", "1e-13", "--realizations", "1"), "--realizations: at least 2"),
+        (("--levels", "1e-13", "--realizations", "1"), "--realizations: must be at least 2"),
         (("--levels", "1e-13", "--realizations", "4", "--jobs", "0"), "--jobs: must be at least 1"),
         (("--levels", "1e-13", "--realizations", "4", "--set", "noise.variance=-1"),
          "--set noise.variance"),

@@ -232,7 +232,7 @@ def read(path: str | os.PathLike) -> Run | Sweep:
                          f"{first})") from None  # fmt: skip
 
 
-def _count(option: str, value, minimum: int) -> int:
+def _count(option: str, value, minimum: int, why: str = "") -> int:
     """A whole number of at least ``minimum`` (numpy integers too), or :class:`InputError`
     naming the option."""
     import numbers
@@ -241,7 +241,7 @@ def _count(option: str, value, minimum: int) -> int:
         raise InputError(f"{option}: expected a whole number, not {type(value).__name__} "
                          f"{value!r}")  # fmt: skip
     if value < minimum:
-        raise InputError(f"{option}: must be at least {minimum}")
+        raise InputError(f"{option}: must be at least {minimum}{why}")
     return int(value)
 
 
@@ -257,10 +257,7 @@ def _flag(option: str, value) -> bool:
 
 def _check_sweep_options(realizations, jobs, shard_size, executor, scheduler) -> tuple:
     """The counts as ints (``(realizations, jobs, shard_size)``), every option checked."""
-    if not isinstance(realizations, bool) and isinstance(realizations, int | float) and \
-            realizations < 2:  # fmt: skip
-        raise InputError("--realizations: at least 2 are needed for a standard deviation")
-    realizations = _count("--realizations", realizations, 2)
+    realizations = _count("--realizations", realizations, 2, " (for a standard deviation)")
     if jobs is not None:
         jobs = _count("--jobs", jobs, 1)
     if shard_size is not None:

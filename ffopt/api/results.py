@@ -18,15 +18,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ffopt.feedforward.basis import PARAMETER_UNITS
 from ffopt.result_tables import relative_bias
 from ffopt.schema import GROUPS, MARGINS, SWEEP, SWEEP_ALIASES
-
-
-def parameter_unit(name: str) -> str:
-    """The unit of the parameter of a named derivative basis, e.g. ``kg`` for acceleration
-    (:data:`ffopt.feedforward.basis.PARAMETER_UNITS`); empty for an explicit polynomial."""
-    return PARAMETER_UNITS.get(name, "")
 
 
 def equal(a: Any, b: Any) -> bool:
@@ -54,11 +47,6 @@ class _Record:
         return type(self) is type(other) and equal(self, other)
 
     __hash__ = None  # holds arrays: not hashable
-
-
-def _optional(group: dict, name: str) -> np.ndarray | None:
-    value = group.get(name)
-    return None if value is None else np.asarray(value)
 
 
 #: Datasets that may hold text (the rest are numbers).
@@ -96,6 +84,17 @@ def check_shapes(groups: dict) -> None:
                                      f"{seen[0]}")  # fmt: skip
 
 
+def _dataset(record, declared, name: str):
+    """``record.arrays[name]``; None for a declared dataset the file does not hold; else
+    AttributeError (``__getattr__`` of the records that expose their datasets)."""
+    arrays = record.__dict__.get("arrays")
+    if arrays is not None and name in arrays:
+        return arrays[name]
+    if any(d.name == name for d in declared):
+        return None
+    raise AttributeError(f"{type(record).__name__!r} object has no attribute {name!r}")
+
+
 def _schema_doc(group: str) -> str:
     """The datasets of ``group`` as a numpydoc attribute list, from the result schema."""
     rows = []
@@ -130,12 +129,7 @@ class _Datasets(_Record):
         return cls(arrays)
 
     def __getattr__(self, name: str):
-        arrays = self.__dict__.get("arrays")
-        if arrays is not None and name in arrays:
-            return arrays[name]
-        if any(d.name == name for d in GROUPS[type(self).group]):
-            return None
-        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        return _dataset(self, GROUPS[type(self).group], name)
 
     def __dir__(self) -> list[str]:
         return sorted({*super().__dir__(), *(d.name for d in GROUPS[type(self).group])})
@@ -253,6 +247,11 @@ class _Described:
     def recursive(self) -> bool:
         """Whether theta changes within a task (online estimation)."""
         return bool(self.description["recursive"])
+
+    @property
+    def how(self) -> str:
+        """``online LS``, ``batch IV (reference)``, or ``no estimation``: titles and findings."""
+        return f"{self.procedure} {self.method_label}" if self.estimates else "no estimation"
 
 
 @dataclass(frozen=True, eq=False)
@@ -473,13 +472,7 @@ class Sweep(_Described, _Record):
     groups: dict = field(default=None, repr=False, compare=False)
 
     def __getattr__(self, name: str):
-        arrays = self.__dict__.get("arrays")
-        name = SWEEP_ALIASES.get(name, name)
-        if arrays is not None and name in arrays:
-            return arrays[name]
-        if any(d.name == name for d in SWEEP):
-            return None
-        raise AttributeError(f"'Sweep' object has no attribute {name!r}")
+        return _dataset(self, SWEEP, SWEEP_ALIASES.get(name, name))
 
     def __dir__(self) -> list[str]:
         return sorted({*super().__dir__(), *(d.name for d in SWEEP), *SWEEP_ALIASES})
@@ -529,6 +522,13 @@ class Sweep(_Described, _Record):
                 f"parameter={self.parameter!r}, points={n_points}, realizations={n_real}, "
                 f"tasks={n_tasks}, parameters={self.model.basis_names}, "
                 f"path={self.path})")  # fmt: skip
+
+    @property
+    def labels(self) -> list[str]:
+        """The swept values as text: numbers to 6 significant digits, words as they are."""
+        if self.values.dtype.kind == "f":
+            return [f"{v:.6g}" for v in self.values]
+        return [str(v) for v in self.values]
 
     @property
     def noise_sweep(self) -> bool:

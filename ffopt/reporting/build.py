@@ -23,9 +23,8 @@ from ffopt.reporting.summaries import (
     config_summary,
     method_comparison,
     run_table,
-    sweep_summary,
 )
-from ffopt.result_tables import TableData
+from ffopt.result_tables import TableData, sweep_summary
 
 FORMATS = ("png", "svg", "pdf")
 

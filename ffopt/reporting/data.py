@@ -32,12 +32,6 @@ class _View:
         return self.result.method_label
 
     @property
-    def how(self) -> str:
-        """``online LS``, ``batch IV (reference)``, or ``no estimation``."""
-        return f"{self.result.procedure} {self.method}" if self.result.estimates else \
-            "no estimation"  # fmt: skip
-
-    @property
     def basis_names(self) -> list[str]:
         return list(self.result.model.basis_names)
 
@@ -136,21 +130,12 @@ class SweepData(_View):
     @property
     def numeric(self) -> bool:
         """The swept values are numbers (else words, drawn as categories)."""
-        return self.values is None or self.values.dtype.kind == "f"
+        return self.values.dtype.kind == "f"
 
     @property
     def x(self) -> np.ndarray:
         """Where each point is drawn: its value, or its index for words."""
-        if self.values is None:
-            return self.noise_variance
         return self.values if self.numeric else np.arange(self.values.size, dtype=float)
-
-    @property
-    def labels(self) -> list[str]:
-        """The swept values as text (table rows, category ticks)."""
-        if self.values is None or self.numeric:
-            return [f"{v:.6g}" for v in self.x]
-        return [str(v) for v in self.values]
 
     @property
     def x_label(self) -> str:

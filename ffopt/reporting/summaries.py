@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ffopt.reporting.data import RunData, SweepData
-from ffopt.result_tables import TableData, bias_text, sweep_table, task_table
+from ffopt.result_tables import TableData, bias_text, task_table
 
 
 def run_table(run: RunData) -> TableData:
@@ -14,17 +14,6 @@ def run_table(run: RunData) -> TableData:
     reference, name = run.reference
     return task_table(title, t["theta"], reference, t["rms_error"], t["max_error"],
                       t.get("flags"), name)  # fmt: skip
-
-
-def sweep_summary(sweep: SweepData, task: int = -1) -> TableData:
-    n_tasks = sweep.mean.shape[1]
-    title = f"{sweep.name}: {sweep.how}, estimate after task {task % n_tasks + 1}"
-    column = "noise variance [m²]" if sweep.noise_sweep else sweep.parameter
-    return sweep_table(title, sweep.labels, sweep.count, sweep.mean[:, task],
-                       sweep.mean_interval[:, task], sweep.theory[:, task],
-                       sweep.reference[:, task],
-                       sweep.rms_error_mean[:, task], sweep.std[:, task],
-                       sweep.theory_std[:, task], column)  # fmt: skip
 
 
 def config_summary(data: RunData | SweepData) -> list[tuple[str, str]]:

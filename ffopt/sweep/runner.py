@@ -42,14 +42,6 @@ class SweepOutcome:
     theory_curve: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
-    def experiment_key(self) -> str:
-        return self.plan.experiment_key
-
-    @property
-    def bit_generator(self) -> str:
-        return self.plan.bit_generator
-
-    @property
     def loop(self) -> PreparedLoop:
         """The first point's loop (every point's, in a noise sweep)."""
         return self.loops[0]
