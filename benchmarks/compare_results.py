@@ -5,7 +5,9 @@ Used to show that a refactor changed no result: ``make paper`` before and after,
 dataset or attribute that differs (attributes that name versions are ignored, and those given
 with ``--ignore``, e.g. ``config`` when only the config's spelling changed) and exits 1 if any
 does.  Items only in the new files (datasets or attributes added) are listed and counted apart;
-``--strict`` counts them as differences.  Subfolders are compared too.
+``--strict`` counts them as differences.  Subfolders are compared too.  For numbers that
+differ, the largest difference is printed relative to the dataset's largest magnitude
+(``max |new - old| / max |old|``), so a change in the last digits reads as such.
 """
 
 from __future__ import annotations
@@ -44,6 +46,20 @@ def same(a, b) -> bool:
     return bool(np.all(a == b))
 
 
+def size_of_change(a, b) -> str:
+    """`` (relative 1.2e-15)``: the change against the old dataset's largest magnitude."""
+    a, b = np.asarray(a), np.asarray(b)
+    if a.shape != b.shape or a.dtype.kind not in "fi" or b.dtype.kind not in "fi":
+        return ""
+    a, b = a.astype(float), b.astype(float)
+    finite = np.isfinite(a) & np.isfinite(b)
+    if not np.array_equal(np.isfinite(a), np.isfinite(b)):
+        return " (finite in one, not the other)"
+    scale = np.max(np.abs(a[finite])) if finite.any() else 0.0
+    change = np.max(np.abs(a[finite] - b[finite])) if finite.any() else 0.0
+    return f" (relative {change / scale:.2g})" if scale > 0 else f" (absolute {change:.2g})"
+
+
 def main() -> int:
     old_dir, new_dir = Path(sys.argv[1]), Path(sys.argv[2])
     rest = sys.argv[3:]
@@ -62,7 +78,7 @@ def main() -> int:
                 print(f"{name}: {key} only in new")
                 added += 1
             elif not same(a[key], b[key]):
-                print(f"{name}: {key} differs")
+                print(f"{name}: {key} differs{size_of_change(a[key], b[key])}")
                 differences += 1
         print(f"{name}: {len(a)} items compared")
     if strict:

@@ -39,3 +39,8 @@ class RunFailure(FfoptError):
 class OutputBusy(InputError):
     """The output is being written by another ffopt process (exit status 2): a writer that
     picked a default name takes the next one instead."""
+
+
+class ConditioningWarning(UserWarning):
+    """A result that double precision cannot give to many digits (an ill-conditioned shaper or
+    normal matrix): the CLI prints it as a note, the API as a warning."""

@@ -187,12 +187,23 @@ class LoopMargins:
         return 20.0 * math.log10(self.gain_margin) if self.gain_margin > 0 else -math.inf
 
 
-def loop_margins(plant: DiscreteTF, controller: DiscreteTF, points: int = 20000) -> LoopMargins:
+def loop_margins(plant, controller, points: int = 20000) -> LoopMargins:
     """Crossover frequency, phase and gain margin, and closed-loop stability.
+
+    ``plant`` and ``controller`` are :class:`~ffopt.statespace.DeltaStateSpace` (the loop's
+    numerical form): frequency responses and closed-loop poles come from it, never from the
+    roots of expanded polynomials (which put a stable 20 kHz loop's pole at 1.00047).  A
+    :class:`DiscreteTF` is taken as the difference equation it describes.
 
     The frequency grid is log-spaced from ``1e-4`` of Nyquist to just below Nyquist; each
     crossing found on the grid is refined with Brent's method.
     """
+    from ffopt.statespace import closed_loop, from_polynomials
+
+    if isinstance(plant, DiscreteTF):  # a description given as polynomials: used as given
+        plant = from_polynomials(plant.num, plant.den, plant.sample_time)
+    if isinstance(controller, DiscreteTF):
+        controller = from_polynomials(controller.num, controller.den, controller.sample_time)
     ts = plant.sample_time
     nyquist = math.pi / ts
     omega = np.geomspace(1e-5 * nyquist, nyquist * (1 - 1e-9), points)
@@ -245,13 +256,13 @@ def loop_margins(plant: DiscreteTF, controller: DiscreteTF, points: int = 20000)
         phase_crossover = bisect(lambda w: phase_at(w) - target, omega[i], omega[i + 1])
         gain_margin = 1.0 / abs(loop(phase_crossover))
 
-    poles = closed_loop_poles(plant, controller)
-    max_pole = float(np.max(np.abs(poles))) if poles.size else 0.0
+    loop_matrix = closed_loop(plant, controller)
+    max_pole = loop_matrix.max_pole_magnitude()
     return LoopMargins(
         crossover_hz=crossover / (2 * math.pi),
         phase_margin_deg=phase_margin,
         gain_margin=gain_margin,
         phase_crossover_hz=phase_crossover / (2 * math.pi),
-        closed_loop_stable=max_pole < 1.0,
+        closed_loop_stable=loop_matrix.stable(),
         max_pole_magnitude=max_pole,
     )

@@ -12,7 +12,6 @@ from __future__ import annotations
 import h5py
 import numpy as np
 import pytest
-from scipy import signal
 from typer.testing import CliRunner
 
 from ffopt.cli import app
@@ -48,22 +47,21 @@ def test_a_change_equals_two_lti_runs_stitched_at_the_change_from_the_same_state
     res = simulate(loop)
     k = loop.changes[0].start
     assert k == 1501  # the first sample at or after 1.5005 s
-    first, second = loop.discrete_plant, loop.changes[0].plant
+    first, second = loop.plant_state_space, loop.changes[0].state_space
     u = res.u
-    # up to the change: the first plant from rest
-    y_before = signal.lfilter(first.num, first.den, u[:k])
-    # from the change: the second plant, started from the first run's memory (same state)
-    zi = signal.lfiltic(second.num, second.den, y_before[::-1], u[:k][::-1])
-    y_after, _ = signal.lfilter(second.num, second.den, u[k:], zi=zi)
-    stitched = np.concatenate([y_before, y_after])
-    # lfilter (transposed direct form II) rounds differently from the kernel's direct form, and
-    # the double integrator accumulates it: the tolerance of the python-control comparison
+    # independent: shift-form matrices A_d = I + delta, the state carried over at the change
+    # (the force u(k-1) acts on the plant in force at k-1), written here
+    x, y = np.zeros(2), np.zeros(u.size)
+    for i in range(u.size):
+        y[i] = first.c @ x
+        plant = first if i < k else second
+        x = (np.eye(2) + plant.delta) @ x + plant.b * u[i]
     scale = np.max(np.abs(res.y0))
-    np.testing.assert_allclose(res.y0, stitched, rtol=0, atol=1e-10 * scale)
+    np.testing.assert_allclose(res.y0, y, rtol=0, atol=1e-12 * scale)
     # and the plain twin of the switching stage, bit for bit
-    num = np.stack([np.pad(p.num, (0, 3 - p.num.size)) for p in (first, second)])
-    den = np.stack([np.pad(p.den, (0, 3 - p.den.size)) for p in (first, second)])
-    twin = switching_plant_response(num, den, np.array([0, k]), u)
+    delta = np.stack([first.delta, second.delta])
+    b, c = np.stack([first.b, second.b]), np.stack([first.c, second.c])
+    twin = switching_plant_response(delta, b, c, np.array([0, k]), u)
     np.testing.assert_array_equal(res.y0, twin)
     # the position does not jump at the change
     step = np.abs(np.diff(res.y0))
@@ -71,7 +69,8 @@ def test_a_change_equals_two_lti_runs_stitched_at_the_change_from_the_same_state
 
 
 def _resimulate_batch(loop, noise):
-    """Procedure 1 with switching plant coefficients, sample by sample, written here."""
+    """Procedure 1 with switching plant matrices (shift form, the state carried over at each
+    change) and the controller's difference equation, sample by sample, written here."""
     segments = loop.segments
     c = loop.discrete_feedback
     shaper, basis = loop.feedforward.shaper, loop.feedforward.basis
@@ -85,10 +84,12 @@ def _resimulate_batch(loop, noise):
     def past(x, k, i):
         return x[k - i] if k >= i else 0.0
 
+    x = np.zeros(2)
     for k in range(n):
-        plant = [s for s in segments if s.start <= k][-1].plant
-        y0[k] = sum(plant.num[i] * past(u, k, i) for i in range(1, plant.num.size)) - sum(
-            plant.den[i] * past(y0, k, i) for i in range(1, plant.den.size))  # fmt: skip
+        if k > 0:  # u(k-1) acts on the plant in force at k-1
+            plant = [s for s in segments if s.start <= k - 1][-1].state_space
+            x = (np.eye(2) + plant.delta) @ x + plant.b * u[k - 1]
+        y0[k] = x[0]
         ym = y0[k] + noise[k]
         e[k] = rs[k] - ym
         ufb[k] = sum(c.num[i] * past(e, k, i) for i in range(c.num.size)) - sum(

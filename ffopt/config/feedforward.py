@@ -30,8 +30,8 @@ BasisEntry = Annotated[
     _one_message(f"must be one of {', '.join(DERIVATIVE_ORDERS)} or a list of q^-1 coefficients"),
 ]
 Shaper = Annotated[
-    Literal["plant_numerator"] | Coefficients,
-    _one_message("must be 'plant_numerator' or a list of q^-1 coefficients"),
+    Literal["plant_numerator", "rigid_body"] | Coefficients,
+    _one_message("must be 'plant_numerator', 'rigid_body' or a list of q^-1 coefficients"),
 ]
 
 

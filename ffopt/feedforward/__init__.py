@@ -5,6 +5,7 @@ from ffopt.feedforward.parameterization import (
     FeedforwardDesign,
     TrueParameter,
     normalized_plant,
+    structural_parameter,
     true_parameter,
 )
 
@@ -16,5 +17,6 @@ __all__ = [
     "TrueParameter",
     "basis_matrix",
     "normalized_plant",
+    "structural_parameter",
     "true_parameter",
 ]

@@ -50,12 +50,25 @@ def true_parameter(denominator: np.ndarray, basis: np.ndarray) -> TrueParameter:
     # Column scaling keeps the solve accurate when basis rows differ by orders of magnitude.
     scale = np.linalg.norm(g, axis=1)
     theta_scaled, *_ = np.linalg.lstsq((g / scale[:, None]).T, a, rcond=None)
-    # a component whose contribution to A is round-off (below 1e-12 of |A|) is exactly zero:
-    # e.g. jerk and snap on a mass-damper, 2e-18 and 4e-22 otherwise
-    theta_scaled[np.abs(theta_scaled) <= 1e-12 * np.linalg.norm(a)] = 0.0
-    theta = theta_scaled / scale
+    theta = theta_scaled / scale  # no cut-off: only the structure says a term is zero
     residual = np.linalg.norm(g.T @ theta - a) / max(np.linalg.norm(a), 1e-300)
     return TrueParameter(theta=theta, relative_residual=float(residual))
+
+
+def structural_parameter(form, basis_functions, scale: float = 1.0) -> TrueParameter | None:
+    """theta0 from the plant's difference form (:mod:`ffopt.feedforward.structure`) when every
+    basis function is a difference ``(1 - q^-1)^n / Ts^n`` of its own order and together they
+    cover every non-zero term of the plant: exact, with zeros only where the structure has
+    them.  ``scale`` is ``c`` of a shaper ``c B``.  None otherwise (then
+    :func:`true_parameter` fits the coefficients)."""
+    orders = [getattr(b, "order", None) for b in basis_functions]
+    if form is None or None in orders or len(set(orders)) != len(orders):
+        return None
+    terms = form.theta
+    if any(t != 0.0 and n not in orders for n, t in enumerate(terms)):
+        return None  # not in the span: the projection is a fit, not a structure
+    theta = np.array([terms[n] if n < terms.size else 0.0 for n in orders]) * scale
+    return TrueParameter(theta=theta, relative_residual=0.0)
 
 
 @dataclass(frozen=True)

@@ -20,15 +20,23 @@ from ffopt.schema import TRACES
 
 
 class LoopCoefficients(NamedTuple):
-    """Polynomials in q^-1 as tuples of floats (one compiled specialisation per set of orders,
-    every filter loop of fixed length); ``den[0] == 1``, ``plant_num[0] == 0``.  A plant that
-    changes during the run adds the drivers' ``changes`` argument (:mod:`ffopt.kernel.plant`).
+    """The loop's fixed parts as tuples of floats (one compiled specialisation per set of
+    orders, every filter loop of fixed length).
+
+    Plant and feedback controller are delta state spaces (:mod:`ffopt.statespace`,
+    ``x(k+1) = x(k) + delta x(k) + b u(k)``, ``y = c x + d u``): ``*_entries`` holds the
+    non-zero entries of ``delta`` as ``(row, column, value)``, ``*_input`` is ``b`` and
+    ``*_output`` is ``c``; the plant is strictly proper (``d = 0``).  A plant that changes during
+    the run adds the drivers' ``changes`` argument (:mod:`ffopt.kernel.plant`).
     """
 
-    plant_num: tuple
-    plant_den: tuple
-    feedback_num: tuple
-    feedback_den: tuple
+    plant_entries: tuple
+    plant_input: tuple
+    plant_output: tuple
+    feedback_entries: tuple
+    feedback_input: tuple
+    feedback_output: tuple
+    feedback_direct: float
     shaper: tuple  # C_r = B, eq. (39)
     basis: tuple  # n_a rows of equal length: psi_i(q), eq. (6)
     theta_init: tuple  # n_a

@@ -1,21 +1,22 @@
 """Stage 1 for a fixed plant and for a plant that changes during the run.
 
-A fixed plant reaches the kernel as tuples (``LoopCoefficients.plant_num``/``plant_den``):
-every filter loop has a compile-time length.  A plant with changes reaches it as the driver
-argument ``changes = (num, den, starts)``: ``num`` (n_plants, n_b) and ``den`` (n_plants, n_a),
-zero-padded, and ``starts`` (n_plants,) int64, the first sample of each plant
-(``starts[0] == 0``); without changes the argument is None, and the compiler drops the
-switching branch (it prunes branches on an argument that is None).  Two things that do not
-work, for the next person: the data as a field of a named tuple is not pruned, and a
-``numba.extending.overload`` chosen by type and inlined miscompiled the stage inlined after it
-(numba 0.6x: ``u_fb`` stayed zero), while the same overload not inlined doubled the one-lane
-time per sample.
+A fixed plant reaches the kernel as its delta state space, tuples in ``LoopCoefficients``
+(``plant_entries``, ``plant_input``, ``plant_output``): every loop has a compile-time length.
+A plant with changes reaches it as the driver argument ``changes = (delta, b, c, starts)``:
+``delta`` (n_plants, n, n), ``b`` and ``c`` (n_plants, n), zero-padded to the largest order,
+and ``starts`` (n_plants,) int64, the first sample of each plant (``starts[0] == 0``); without
+changes the argument is None, and the compiler drops the switching branch (it prunes branches
+on an argument that is None).  Two things that do not work, for the next person: the data as a
+field of a named tuple is not pruned, and a ``numba.extending.overload`` chosen by type and
+inlined miscompiled the stage inlined after it (numba 0.6x: ``u_fb`` stayed zero), while the
+same overload not inlined doubled the one-lane time per sample.
 
-The switching plant is the difference equation with switching coefficients: from sample
-``plant_starts[p]`` on, ``y0(k) = sum_i b_p[i] u(k - i) - sum_i a_p[i] y0(k - i)``, over the
-same past inputs and outputs.  The plant's memory (its past inputs and outputs, hence the
-position and its recent history) carries over unchanged: the position does not jump
-(docs/theory.md §1).  :func:`switching_plant_response` is the plain reference twin.
+The switching plant is the state space with switching matrices: from sample ``starts[p]`` on,
+``x(k) = x(k-1) + delta_p x(k-1) + b_p u(k-1)`` and ``y0(k) = c_p x(k)``.  The state carries
+over unchanged (position and velocity of a rigid body, each mode's coordinates of a flexible
+plant): the position does not jump, and the force applied before the change acted on the old
+plant (docs/theory.md §1).  Up to the first change the arithmetic is that of the fixed plant,
+bit for bit.  :func:`switching_plant_response` is the plain reference twin.
 """
 
 from __future__ import annotations
@@ -25,39 +26,69 @@ import numpy as np
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
-def plant_and_measure(n_lanes, c, d, s, k, m, now, changes):
+def advance_state(n_lanes, entries, gain, x, inc, u, row, mask):
+    """``x += delta x + b u(row)`` for every lane: the increment is summed first and added to
+    the state last (the delta form keeps the digits of ``A_d - I``; :mod:`ffopt.statespace`).
+    ``entries`` are ``delta``'s non-zero ``(i, j, value)``, ``gain`` is ``b``; ``inc`` is a work
+    array at least ``x``'s size."""
+    for i in range(len(gain)):
+        bi = gain[i]
+        for r in range(n_lanes):
+            inc[i, r] = bi * u[row & mask, r]
+    for e in entries:
+        i, j, v = e
+        for r in range(n_lanes):
+            inc[i, r] += v * x[j, r]
+    for i in range(len(gain)):
+        for r in range(n_lanes):
+            x[i, r] += inc[i, r]
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def plant_and_measure(n_lanes, c, d, s, k, m, now, changes, x, inc):
     """Stage 1: plant output, measurement (eq. 25) and feedback error, every lane.
 
-    ``changes`` is None for a fixed plant (``c.plant_num``/``c.plant_den``), else the tuple
-    ``(num, den, starts)`` of :mod:`ffopt.kernel.plant`.  It is a driver argument, so the test
-    ``changes is None`` is decided when the driver is compiled and the branch not taken is
-    removed: a run without changes compiles to the code it had before changes existed.
+    A fixed plant is the delta state space of ``c`` with state ``x`` (n_x, R): first the state
+    moves on with ``u(k-1)``, then ``y0(k) = c_p x(k)`` (strictly proper).  ``changes`` is
+    None for a fixed plant, else the tuple ``(num, den, starts)`` of
+    :mod:`ffopt.kernel.plant`.  It is a driver argument, so the test ``changes is None`` is
+    decided when the driver is compiled and the branch not taken is removed.
     """
     mask = d.mask
     rs = d.r_shaped[k]
     scale = d.noise_scale
     if changes is None:
+        advance_state(n_lanes, c.plant_entries, c.plant_input, x, inc, s.u, m - 1, mask)
+        out = c.plant_output
         for r in range(n_lanes):
             acc = 0.0
-            for i in range(1, len(c.plant_num)):  # strictly proper: u(k) is not used
-                acc += c.plant_num[i] * s.u[(m - i) & mask, r]
-            for i in range(1, len(c.plant_den)):
-                acc -= c.plant_den[i] * s.y0[(m - i) & mask, r]
+            for i in range(len(out)):
+                acc += out[i] * x[i, r]
             s.y0[now, r] = acc
             ym = acc + scale * d.noise[k, r]
             s.y_m[now, r] = ym
             s.e_fb[now, r] = rs - ym
     else:
-        num, den, starts = changes
-        p = 0  # the plant in force at sample k: the last start at or before k
-        while p + 1 < starts.size and starts[p + 1] <= k:
+        delta, gain, out, starts = changes
+        p = 0  # the plant in force at sample k: the last start at or before k (u(k-1) acts on it)
+        while p + 1 < starts.size and starts[p + 1] <= k - 1:
             p += 1
+        n = gain.shape[1]
+        prev = (m - 1) & mask
+        for i in range(n):
+            for r in range(n_lanes):
+                inc[i, r] = gain[p, i] * s.u[prev, r]
+            for j in range(n):
+                for r in range(n_lanes):
+                    inc[i, r] += delta[p, i, j] * x[j, r]
+        for i in range(n):
+            for r in range(n_lanes):
+                x[i, r] += inc[i, r]
+        q = p if p + 1 >= starts.size or starts[p + 1] > k else p + 1  # output map at k
         for r in range(n_lanes):
             acc = 0.0
-            for i in range(1, num.shape[1]):
-                acc += num[p, i] * s.u[(m - i) & mask, r]
-            for i in range(1, den.shape[1]):
-                acc -= den[p, i] * s.y0[(m - i) & mask, r]
+            for i in range(n):
+                acc += out[q, i] * x[i, r]
             s.y0[now, r] = acc
             ym = acc + scale * d.noise[k, r]
             s.y_m[now, r] = ym
@@ -65,22 +96,29 @@ def plant_and_measure(n_lanes, c, d, s, k, m, now, changes):
 
 
 def switching_plant_response(
-    num: np.ndarray, den: np.ndarray, starts: np.ndarray, u: np.ndarray
+    delta: np.ndarray, b: np.ndarray, c: np.ndarray, starts: np.ndarray, u: np.ndarray
 ) -> np.ndarray:
     """Plain twin: the output of the switching plant driven by ``u`` (N,) from rest.
 
-    ``num`` (n_plants, n_b), ``den`` (n_plants, n_a) with ``den[:, 0] == 1`` and
-    ``num[:, 0] == 0``; ``starts`` (n_plants,) the first sample of each plant.  Sums run from
-    the first index up, as in the kernel, so the two agree to the last bit.
+    ``delta`` (n_plants, n, n), ``b`` and ``c`` (n_plants, n); ``starts`` (n_plants,) the first
+    sample of each plant.  The input ``u(k-1)`` moves the state of the plant in force at k-1,
+    the output at k is read with the plant in force at k.  Sums run from the first index up,
+    as in the kernel, so the two agree to the last bit.
     """
-    n = u.size
-    y0 = np.zeros(n)
-    for k in range(n):
-        p = int(np.searchsorted(starts, k, side="right")) - 1
+    n = b.shape[1]
+    x = np.zeros(n)
+    y0 = np.zeros(u.size)
+    for k in range(u.size):
+        if k > 0:
+            p = int(np.searchsorted(starts, k - 1, side="right")) - 1
+            inc = b[p] * u[k - 1]
+            for i in range(n):
+                for j in range(n):
+                    inc[i] += delta[p, i, j] * x[j]
+            x = x + inc
+        q = int(np.searchsorted(starts, k, side="right")) - 1
         acc = 0.0
-        for i in range(1, num.shape[1]):
-            acc += num[p, i] * (u[k - i] if k >= i else 0.0)
-        for i in range(1, den.shape[1]):
-            acc -= den[p, i] * (y0[k - i] if k >= i else 0.0)
+        for i in range(n):
+            acc += c[q, i] * x[i]
         y0[k] = acc
     return y0

@@ -1,6 +1,6 @@
 """The stages of the loop at sample k, in the order of Fig. 1 (conventions in docs/theory.md).
 
-1. :func:`plant_and_measure`  ``y0(k)`` from ``P = B/A`` (strictly proper), ``y_m = y0 + v``
+1. :func:`plant_and_measure`  ``y0(k)`` from the plant's state (strictly proper), ``y_m = y0 + v``
    (eq. 25), feedback error ``e_fb = r_s - y_m`` (:mod:`ffopt.kernel.plant`: a fixed plant, or
    one whose coefficients switch at given samples)
 2. :func:`feedback`           ``u_fb = C_fb(q) e_fb``
@@ -33,21 +33,32 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from ffopt.kernel.plant import advance_state
 from ffopt.kernel.plant import plant_and_measure as plant_and_measure  # stage 1, two plant kinds
 
 stage = nb.njit(cache=True, error_model="numpy", inline="always")
 
 
 @stage
-def feedback(n_lanes, c, s, m, now, mask):
-    """Stage 2: ``u_fb = C_fb(q) e_fb``."""
+def feedback(n_lanes, c, s, m, now, mask, x, inc):
+    """Stage 2: ``u_fb = C_fb(q) e_fb``: ``u_fb(k) = c_c x_c(k) + d_c e_fb(k)``, then the
+    controller's state ``x_c`` (n_c, R) moves on with ``e_fb(k)``."""
+    out = c.feedback_output
+    direct = c.feedback_direct
     for r in range(n_lanes):
-        acc = 0.0
-        for i in range(len(c.feedback_num)):
-            acc += c.feedback_num[i] * s.e_fb[(m - i) & mask, r]
-        for i in range(1, len(c.feedback_den)):
-            acc -= c.feedback_den[i] * s.u_fb[(m - i) & mask, r]
+        acc = direct * s.e_fb[now, r]
+        for i in range(len(out)):
+            acc += out[i] * x[i, r]
         s.u_fb[now, r] = acc
+    advance_state(n_lanes, c.feedback_entries, c.feedback_input, x, inc, s.e_fb, m, mask)
+
+
+@stage
+def loop_states(c, n_lanes):
+    """The plant's and the controller's states (n_x, R), and one work array for both."""
+    n_p, n_c = len(c.plant_input), len(c.feedback_input)
+    return (np.zeros((n_p, n_lanes)), np.zeros((n_c, n_lanes)),
+            np.zeros((max(n_p, n_c), n_lanes)))  # fmt: skip
 
 
 @stage

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -14,14 +15,23 @@ from ffopt.feedforward import (
     TrueParameter,
     basis_matrix,
     normalized_plant,
+    structural_parameter,
     true_parameter,
 )
 from ffopt.lti import DiscreteTF, LoopMargins, loop_margins
 from ffopt.reference.base import Reference, ReferenceSignal
+from ffopt.statespace import DeltaStateSpace
 from ffopt.systems.base import LinearSystem
 
 #: ``shaper`` value meaning C_r = B, the normalised plant numerator (Definition 2).
 PLANT_NUMERATOR = "plant_numerator"
+#: ``shaper`` value meaning the rigid body's normalised numerator ``(q^-1 + q^-2) / 2`` (eq. 37
+#: with B(1) = 1): well-conditioned at any sample rate, exact for a rigid body, a model of the
+#: low-frequency part of a flexible plant (docs/theory.md §2).
+RIGID_BODY = "rigid_body"
+RIGID_BODY_SHAPER = (0.0, 0.5, 0.5)
+#: ``sum |b_i| / |B(1)|`` above which a shaper loses digits to cancellation (ubar = B(q) u).
+SHAPER_CONDITION_LIMIT = 1e3
 
 
 @dataclass(frozen=True)
@@ -90,6 +100,8 @@ class PlantSegment:
     #: the basis' fit to ``a`` (None without ``a``); theta0 where it is exact
     theta_projection: TrueParameter | None
     margins: LoopMargins | None  # None in open loop
+    #: the same plant in the delta form the kernel runs (ffopt.statespace)
+    state_space: DeltaStateSpace | None = None
 
     @property
     def theta_true(self) -> np.ndarray | None:
@@ -112,6 +124,10 @@ class PreparedLoop:
     open_loop: bool
     #: the plants after each change (``plant.changes``), in order; empty for a fixed plant
     changes: tuple[PlantSegment, ...] = ()
+    #: plant and controller in the loop's numerical form (ffopt.statespace): what the kernel
+    #: simulates and the margins, poles and theory are computed from
+    plant_state_space: DeltaStateSpace | None = None
+    feedback_state_space: DeltaStateSpace | None = None
 
     @property
     def n_samples(self) -> int:
@@ -122,7 +138,7 @@ class PreparedLoop:
         """Every plant of the run, the configured one first (start 0)."""
         ff = self.feedforward
         first = PlantSegment(0, 0, self.discrete_plant, ff.denominator, ff.theta_projection,
-                             self.margins)  # fmt: skip
+                             self.margins, self.plant_state_space)  # fmt: skip
         return (first, *self.changes)
 
     def theta_true_per_task(self) -> np.ndarray | None:
@@ -171,7 +187,8 @@ def _shaper(experiment: Experiment, plant: DiscreteTF) -> tuple[np.ndarray, np.n
         b_norm = a_norm = None
     if experiment.shaper == PLANT_NUMERATOR:
         return b_norm, a_norm
-    shaper = np.asarray(experiment.shaper, dtype=float)
+    given = RIGID_BODY_SHAPER if experiment.shaper == RIGID_BODY else experiment.shaper
+    shaper = np.asarray(given, dtype=float)
     if b_norm is None:
         return shaper, None
     return shaper, matching_denominator(shaper, plant)
@@ -298,11 +315,13 @@ def prepare(experiment: Experiment) -> PreparedLoop:
     ts = experiment.sample_time
     plant = experiment.plant.discretize(ts)
     feedback = experiment.feedback.discretize(ts)
-    open_loop = not np.any(feedback.num)  # C_fb = 0, however it was written
+    plant_ss = experiment.plant.state_space(ts)
+    feedback_ss = experiment.feedback.state_space(ts)
+    open_loop = not np.any(feedback.num) or feedback_ss.is_zero  # C_fb = 0, however written
     shaper, denominator = _shaper(experiment, plant)
     basis = basis_matrix(experiment.basis, ts)
     theta_init = np.asarray(experiment.theta_init, dtype=float)
-    projection = None if denominator is None else true_parameter(denominator, basis)
+    projection = _theta_reference(experiment.plant, experiment, shaper, denominator, basis)
     design = FeedforwardDesign(
         shaper=shaper,
         basis=basis,
@@ -313,14 +332,16 @@ def prepare(experiment: Experiment) -> PreparedLoop:
         theta_projection=projection,
         denominator=denominator,
     )
+    _warn_if_ill_conditioned(shaper, experiment)
     reference = experiment.reference.sample(ts)
     r = reference.r
     r_shaped = np.convolve(r, shaper)[: r.size]  # C_r r, FIR with zero initial conditions
     r_basis = np.stack([np.convolve(r, row)[: r.size] for row in basis], axis=1)  # Psi(q) r
-    margins = _checked_margins(plant, feedback, open_loop, "")
+    margins = _checked_margins(plant_ss, feedback_ss, open_loop, "")
     changes = []
     for i, change in enumerate(experiment.plant_changes):
         changed = change.plant.discretize(ts)
+        changed_ss = change.plant.state_space(ts)
         start = change.start(ts, reference.task_starts)
         a = matching_denominator(shaper, changed)
         changes.append(PlantSegment(
@@ -328,8 +349,9 @@ def prepare(experiment: Experiment) -> PreparedLoop:
             task=int(np.searchsorted(reference.task_starts, start, side="right")) - 1,
             plant=changed,
             denominator=a,
-            theta_projection=None if a is None else true_parameter(a, basis),
-            margins=_checked_margins(changed, feedback, open_loop, f"plant.changes.{i}: "),
+            theta_projection=_theta_reference(change.plant, experiment, shaper, a, basis),
+            margins=_checked_margins(changed_ss, feedback_ss, open_loop, f"plant.changes.{i}: "),
+            state_space=changed_ss,
         ))  # fmt: skip
     return PreparedLoop(
         experiment=experiment,
@@ -342,10 +364,57 @@ def prepare(experiment: Experiment) -> PreparedLoop:
         margins=margins,
         open_loop=open_loop,
         changes=tuple(changes),
+        plant_state_space=plant_ss,
+        feedback_state_space=feedback_ss,
     )
 
 
-def _checked_margins(plant: DiscreteTF, feedback: DiscreteTF, open_loop: bool,
+def shaper_condition(shaper: np.ndarray) -> float:
+    """``sum |b_i| / |B(1)|``: how much ``ubar = B(q) u`` and ``C_r r`` cancel (1 for a shaper
+    of non-negative coefficients; about 2e5 for the plant numerator of a two-mode plant at
+    10 kHz)."""
+    dc = abs(float(np.sum(shaper)))
+    return float(np.sum(np.abs(shaper))) / dc if dc > 0 else math.inf
+
+
+def _warn_if_ill_conditioned(shaper: np.ndarray, experiment: Experiment) -> None:
+    condition = shaper_condition(shaper)
+    if condition > SHAPER_CONDITION_LIMIT:
+        import warnings
+
+        from ffopt.errors import ConditioningWarning
+
+        hint = (" (shaper: rigid_body is well-conditioned at any rate)"
+                if experiment.shaper == PLANT_NUMERATOR else "")  # fmt: skip
+        warnings.warn(
+            f"feedforward.shaper: its coefficients sum to {condition:.3g} times its DC gain, so "
+            f"ubar = B(q) u and C_r r lose about {math.log10(condition):.0f} digits to "
+            f"cancellation{hint}",
+            ConditioningWarning,
+            stacklevel=3,
+        )
+
+
+def _theta_reference(
+    system: LinearSystem,
+    experiment: Experiment,
+    shaper: np.ndarray,
+    denominator: np.ndarray | None,
+    basis: np.ndarray,
+) -> TrueParameter | None:
+    """theta0 from the plant's structure where it has one and the basis spans it (exact at
+    every sample rate), else the least-squares fit of the basis to ``a``'s coefficients; None
+    without ``a`` (the shaper is not a multiple of B)."""
+    if denominator is None:
+        return None
+    form_of = getattr(system, "difference_form", None)
+    form = form_of(experiment.sample_time) if form_of is not None else None
+    scale = 1.0 if experiment.shaper == PLANT_NUMERATOR else float(np.sum(shaper))  # c of c B
+    exact = structural_parameter(form, experiment.basis, scale)
+    return exact if exact is not None else true_parameter(denominator, basis)
+
+
+def _checked_margins(plant: DeltaStateSpace, feedback: DeltaStateSpace, open_loop: bool,
                      where: str) -> LoopMargins | None:  # fmt: skip
     """The loop's margins with this plant (None in open loop); RunFailure if it is unstable."""
     if open_loop:

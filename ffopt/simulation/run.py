@@ -8,7 +8,6 @@ import numpy as np
 
 from ffopt.kernel.cache import ensure_fresh
 from ffopt.kernel.layout import Drive, LoopCoefficients, Signals, TaskRecord, Traces, trace_shape
-from ffopt.lti import padded_rows
 from ffopt.schema import SIGNALS
 from ffopt.simulation.experiment import PreparedLoop
 from ffopt.simulation.noise import noise_signal
@@ -27,21 +26,41 @@ class KernelInputs:
     changes: tuple | None = None
 
 
+def _state_space_tuples(system) -> tuple[tuple, tuple, tuple]:
+    """``(entries, b, c)`` of a delta state space as tuples; a system without states gets one
+    zero state (the kernel's loops need at least one)."""
+    if system.order == 0:
+        return ((0, 0, 0.0),), (0.0,), (0.0,)
+    return (system.entries(), tuple(float(v) for v in system.b),
+            tuple(float(v) for v in system.c))  # fmt: skip
+
+
 def kernel_inputs(loop: PreparedLoop) -> KernelInputs:
     ff = loop.feedforward
     polys = (loop.discrete_plant.num, loop.discrete_plant.den, loop.discrete_feedback.num,
              loop.discrete_feedback.den, ff.shaper)  # fmt: skip
     coefficients = LoopCoefficients(
-        *(tuple(float(c) for c in p) for p in polys),
+        *_state_space_tuples(loop.plant_state_space),
+        *_state_space_tuples(loop.feedback_state_space),
+        feedback_direct=float(loop.feedback_state_space.d),
+        shaper=tuple(float(c) for c in ff.shaper),
         basis=tuple(tuple(float(c) for c in row) for row in ff.basis),
         theta_init=tuple(float(t) for t in ff.theta_init),
     )
     changes = None
-    if loop.changes:  # switching coefficients (ffopt.kernel.plant)
+    if loop.changes:  # switching state spaces (ffopt.kernel.plant)
+        systems = [seg.state_space for seg in loop.segments]
+        n = max(ss.order for ss in systems)
+        delta = np.zeros((len(systems), n, n))
+        b, c = np.zeros((len(systems), n)), np.zeros((len(systems), n))
+        for i, ss in enumerate(systems):
+            delta[i, : ss.order, : ss.order] = ss.delta
+            b[i, : ss.order], c[i, : ss.order] = ss.b, ss.c
+        changes = (delta, b, c, np.array([seg.start for seg in loop.segments], dtype=np.int64))
         plants = [seg.plant for seg in loop.segments]
-        changes = (padded_rows([p.num for p in plants]), padded_rows([p.den for p in plants]),
-                   np.array([seg.start for seg in loop.segments], dtype=np.int64))  # fmt: skip
         polys = (*polys, *(p.num for p in plants), *(p.den for p in plants))
+        # the fixed-plant tuples size the state: as large as the largest plant of the run
+        coefficients = coefficients._replace(plant_input=(0.0,) * n, plant_output=(0.0,) * n)
     estimator = loop.experiment.estimator
     history = max(max(p.size for p in polys), estimator.signal_history(ff.basis.shape[1]))
     settings = estimator.kernel_settings(loop)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Protocol, runtime_checkable
 
 from ffopt.lti import DiscreteTF
+from ffopt.statespace import DeltaStateSpace
 
 
 @runtime_checkable
@@ -16,5 +17,11 @@ class LinearSystem(Protocol):
         ...
 
     def discretize(self, sample_time: float) -> DiscreteTF:
-        """The discrete transfer function simulated at ``sample_time`` [s]."""
+        """The discrete transfer function at ``sample_time`` [s]: the description stored with
+        the results, and the normalised plant of the shaper and theta0."""
+        ...
+
+    def state_space(self, sample_time: float) -> DeltaStateSpace:
+        """The same system in the delta form the loop is simulated and analysed in
+        (:mod:`ffopt.statespace`), never multiplied out."""
         ...

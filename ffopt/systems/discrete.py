@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ffopt.lti import DiscreteTF
+from ffopt.statespace import DeltaStateSpace, from_polynomials
 
 
 @dataclass(frozen=True)
@@ -20,3 +21,7 @@ class DiscreteTransferFunction:
 
     def discretize(self, sample_time: float) -> DiscreteTF:
         return DiscreteTF(self.num, self.den, sample_time)
+
+    def state_space(self, sample_time: float) -> DeltaStateSpace:
+        """The difference equation itself (its coefficients are the definition)."""
+        return from_polynomials(self.num, self.den, sample_time)

@@ -16,7 +16,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ffopt.feedforward.structure import polished_roots
 from ffopt.lti import DiscreteTF, continuous_to_discrete, poly_add, poly_mul
+from ffopt.statespace import DeltaStateSpace, companion, parallel, zoh
+from ffopt.systems.continuous import zoh_difference_form
 from ffopt.systems.mass import RigidBodyMass
 
 
@@ -73,3 +76,17 @@ class FlexiblePlant:
             num = poly_add(poly_mul(num, part.den), poly_mul(part.num, den))
             den = poly_mul(den, part.den)
         return DiscreteTF(num, den, sample_time)
+
+    def state_space(self, sample_time: float) -> DeltaStateSpace:
+        """Eq. (36)'s structure kept: the rigid body (closed form) and each mode (two states,
+        ZOH) side by side; the expanded polynomials of :meth:`discretize` are only stored."""
+        parts = [RigidBodyMass(self.mass).state_space(sample_time)]
+        parts += [zoh(*companion(*mode.continuous()), sample_time) for mode in self.modes]
+        return parallel(*parts)
+
+    def difference_form(self, sample_time: float):
+        """theta0 in the difference basis, from each mode's own poles (never the roots of the
+        expanded denominator)."""
+        num, den = self.continuous()
+        poles = [p for m in self.modes for p in polished_roots(m.continuous()[1])]
+        return zoh_difference_form(num, den, sample_time, poles=np.array(poles))

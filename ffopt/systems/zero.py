@@ -4,7 +4,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from ffopt.lti import DiscreteTF
+from ffopt.statespace import DeltaStateSpace
 
 
 @dataclass(frozen=True)
@@ -17,3 +20,6 @@ class NoFeedback:
 
     def discretize(self, sample_time: float) -> DiscreteTF:
         return DiscreteTF([0.0], [1.0], sample_time)
+
+    def state_space(self, sample_time: float) -> DeltaStateSpace:
+        return DeltaStateSpace(np.zeros((0, 0)), np.zeros(0), np.zeros(0), 0.0, sample_time)

@@ -9,14 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ffopt.lti import closed_loop_characteristic, poly_mul
 from ffopt.simulation.experiment import PreparedLoop
-
-
-def lfilter(num: np.ndarray, den: np.ndarray, x: np.ndarray) -> np.ndarray:
-    from scipy.signal import lfilter  # lazily: keeps scipy.signal off the run path
-
-    return lfilter(num, den, x)
+from ffopt.statespace import ClosedLoop, closed_loop
 
 
 def lagged(y: np.ndarray, taps: int) -> np.ndarray:
@@ -29,22 +23,20 @@ def lagged(y: np.ndarray, taps: int) -> np.ndarray:
 
 @dataclass(frozen=True)
 class LoopResponses:
-    """Impulse response of S, and the closed-loop maps used for the noise-free response."""
+    """Impulse response of S, and the loop in its numerical form (ffopt.statespace) for the
+    noise-free response."""
 
     s: np.ndarray  # impulse response of S over the record (s = delta in open loop)
-    sp_num: np.ndarray  # S P = B_p D_c / char
-    t_num: np.ndarray  # T = B_p N_c / char
-    char: np.ndarray  # A_p D_c + B_p N_c
+    loop: ClosedLoop  # inputs [r_s, u_ff, v], output y0
 
 
 def loop_responses(loop: PreparedLoop) -> LoopResponses:
-    p, c = loop.discrete_plant, loop.discrete_feedback
-    char = closed_loop_characteristic(p, c)
+    cl = closed_loop(loop.plant_state_space, loop.feedback_state_space)
     impulse = np.zeros(loop.n_samples)
     impulse[0] = 1.0
-    s = lfilter(poly_mul(p.den, c.den), char, impulse)
-    return LoopResponses(s=s, sp_num=poly_mul(p.num, c.den), t_num=poly_mul(p.num, c.num),
-                         char=char)  # fmt: skip
+    zero = np.zeros(loop.n_samples)
+    s = impulse + cl.response(zero, zero, impulse)  # y_m = y0 + v = S v
+    return LoopResponses(s=s, loop=cl)
 
 
 def noise_sums(s: np.ndarray, taps: int, start: int, stop: int) -> tuple[np.ndarray, ...]:
@@ -90,14 +82,7 @@ def deterministic_response(
     impulse response ``s`` of S (a unit impulse in open loop)."""
     task = loop.reference.task_index()
     u_ff = np.einsum("kj,kj->k", loop.r_basis, theta_in_use[task])
-    if loop.open_loop:
-        y_det = lfilter(loop.discrete_plant.num, loop.discrete_plant.den, u_ff)
-        s = np.zeros(loop.n_samples)
-        s[0] = 1.0
-        return y_det, s
-    y_det = lfilter(responses.sp_num, responses.char, u_ff) + lfilter(
-        responses.t_num, responses.char, loop.r_shaped
-    )
+    y_det = responses.loop.response(loop.r_shaped, u_ff, np.zeros(loop.n_samples))
     return y_det, responses.s
 
 

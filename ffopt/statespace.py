@@ -1,0 +1,249 @@
+"""The loop's numerical form: discrete state space in delta form, one section per plant part.
+
+    x(k+1) = x(k) + delta x(k) + b u(k),    y(k) = c x(k) + d u(k)
+
+``delta = A_d - I`` is stored, not ``A_d``: at high sample rates ``A_d`` is the identity plus
+terms of order ``p Ts`` (1e-4 for a 1 Hz pole at 10 kHz), and ``A_d`` rounded to double keeps
+only the leading digits of those terms, while ``delta`` keeps them all.  Every quantity of the
+loop is computed from this form: the kernel's plant and controller states, the frequency
+response (``(z - 1) I - delta`` with ``z - 1 = expm1(j omega Ts)``), the closed-loop poles
+(``1 + eig(delta_cl)``) and the theory's impulse responses.  Polynomials in ``q^-1`` (``lti``)
+remain the description stored in the files; near ``z = 1`` they lose digits (docs/theory.md §1b).
+
+Sections:
+
+* a rigid body ``1/(m s^2)`` sampled behind a ZOH in closed form (:func:`rigid_body`);
+* any continuous ``(A, B, C, D)``, sampled by ZOH (:func:`zoh`, from one matrix exponential of
+  an augmented matrix whose top-right block is ``phi_1(A Ts) = (e^{A Ts} - I)/(A Ts)``, so
+  ``delta = A Ts phi_1(A Ts)`` is accurate relative to ``A Ts``) or by Tustin (:func:`tustin`,
+  ``delta = (I - A Ts/2)^-1 A Ts``);
+* continuous transfer functions as a balanced companion form (:func:`companion`), the parts of
+  a sum (rigid body plus modes, eq. 36) side by side (:func:`parallel`), never multiplied out.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class DeltaStateSpace:
+    """A discrete SISO system in delta form (module docstring); ``delta`` (n, n), ``b``, ``c``
+    (n,), ``d`` scalar.  ``n = 0`` is the zero system with gain ``d``."""
+
+    delta: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+    d: float
+    sample_time: float
+
+    @property
+    def order(self) -> int:
+        return int(self.b.size)
+
+    @property
+    def strictly_proper(self) -> bool:
+        return self.d == 0.0
+
+    @property
+    def is_zero(self) -> bool:
+        """True when the system's output is identically zero (``C_fb = 0``)."""
+        return self.d == 0.0 and not (np.any(self.b) and np.any(self.c))
+
+    def frequency_response(self, omega) -> np.ndarray:
+        """``c ((z - 1) I - delta)^-1 b + d`` at ``z = exp(j omega Ts)`` [rad/s]."""
+        omega = np.asarray(omega, dtype=float)
+        shape = omega.shape
+        theta = omega.ravel() * self.sample_time
+        # z - 1 without cancellation: cos(theta) - 1 = -2 sin^2(theta / 2)
+        zm1 = -2.0 * np.sin(theta / 2) ** 2 + 1j * np.sin(theta)
+        n = self.order
+        if n == 0:
+            return np.full(shape, complex(self.d))
+        mats = zm1[:, None, None] * np.eye(n) - self.delta[None, :, :]
+        rhs = np.broadcast_to(self.b.astype(complex), (theta.size, n))[..., None]
+        x = np.linalg.solve(mats, rhs)[..., 0]
+        return (x @ self.c + self.d).reshape(shape)
+
+    def simulate(self, u: np.ndarray) -> np.ndarray:
+        """The response to ``u`` (N,) from rest (plain reference, O(N n^2) Python-free)."""
+        return simulate_delta(self.delta, self.b[:, None], self.c, np.array([self.d]),
+                              np.asarray(u, dtype=float)[:, None])  # fmt: skip
+
+    def entries(self) -> tuple[tuple[int, int, float], ...]:
+        """The non-zero entries of ``delta`` as ``(row, column, value)``; one zero entry when
+        there are none (the kernel's loops need at least one)."""
+        rows, cols = np.nonzero(self.delta)
+        out = tuple(
+            (int(i), int(j), float(self.delta[i, j])) for i, j in zip(rows, cols, strict=True)
+        )
+        return out or ((0, 0, 0.0),)
+
+
+def _augmented_expm(a: np.ndarray, b: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(delta, b_d)`` of the ZOH sampling of ``x' = A x + B u``: the exponential of
+    ``[[A Ts, I, B Ts], [0, 0, 0], [0, 0, 0]]`` holds ``phi_1(A Ts)`` and ``phi_1(A Ts) B Ts``."""
+    from scipy.linalg import expm  # only here: keeps scipy off the start-up path
+
+    n = a.shape[0]
+    aug = np.zeros((2 * n + 1, 2 * n + 1))
+    aug[:n, :n] = a * ts
+    aug[:n, n : 2 * n] = np.eye(n)
+    aug[:n, 2 * n] = b * ts
+    e = expm(aug)
+    phi1 = e[:n, n : 2 * n]
+    return (a * ts) @ phi1, e[:n, 2 * n]
+
+
+def zoh(a, b, c, d: float, sample_time: float) -> DeltaStateSpace:
+    """Exact sampling of a continuous ``(A, B, C, D)`` behind a zero-order hold."""
+    a, b, c = (np.atleast_2d(np.asarray(a, float)), np.asarray(b, float).ravel(),
+               np.asarray(c, float).ravel())  # fmt: skip
+    if b.size == 0:
+        return DeltaStateSpace(np.zeros((0, 0)), b, c, float(d), sample_time)
+    delta, bd = _augmented_expm(a, b, sample_time)
+    return DeltaStateSpace(delta, bd, c.copy(), float(d), sample_time)
+
+
+def tustin(a, b, c, d: float, sample_time: float) -> DeltaStateSpace:
+    """Bilinear (Tustin) sampling, no pre-warping: ``s = (2/Ts)(z - 1)/(z + 1)``."""
+    a, b, c = (np.atleast_2d(np.asarray(a, float)), np.asarray(b, float).ravel(),
+               np.asarray(c, float).ravel())  # fmt: skip
+    n = b.size
+    if n == 0:
+        return DeltaStateSpace(np.zeros((0, 0)), b, c, float(d), sample_time)
+    ima = np.eye(n) - a * (sample_time / 2)
+    delta = np.linalg.solve(ima, a * sample_time)  # A_d - I = (I - A Ts/2)^-1 A Ts
+    bd = np.linalg.solve(ima, b * sample_time)
+    cd = np.linalg.solve(ima.T, c)
+    return DeltaStateSpace(delta, bd, cd, float(d + 0.5 * c @ bd), sample_time)
+
+
+def companion(num, den) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """A continuous ``num(s)/den(s)`` (descending powers) as a controllable companion form,
+    balanced by a diagonal similarity of powers of two (exact): ``(A, B, C, D)``."""
+    from scipy.linalg import matrix_balance
+
+    num = np.trim_zeros(np.asarray(num, float), "f")
+    den = np.trim_zeros(np.asarray(den, float), "f")
+    num = num if num.size else np.zeros(1)
+    lead = den[0]
+    den, num = den / lead, num / lead
+    n = den.size - 1
+    num = np.pad(num, (n + 1 - num.size, 0))
+    d = float(num[0])
+    if n == 0:
+        return np.zeros((0, 0)), np.zeros(0), np.zeros(0), d
+    c = (num[1:] - d * den[1:])[::-1]  # C of x1' = x2, ..., xn' = -sum den_i x + u
+    a = np.zeros((n, n))
+    a[-1, :] = -den[1:][::-1]
+    a[:-1, 1:] = np.eye(n - 1)
+    b = np.zeros(n)
+    b[-1] = 1.0
+    _, (scale, _) = matrix_balance(a, permute=False, separate=True)
+    a = a * scale[None, :] / scale[:, None]  # T^-1 A T with T = diag(scale)
+    return a, b / scale, c * scale, d
+
+
+def rigid_body(mass: float, sample_time: float) -> DeltaStateSpace:
+    """``1/(m s^2)`` behind a ZOH, exactly (eq. 37): state (position, velocity)."""
+    ts = sample_time
+    delta = np.array([[0.0, ts], [0.0, 0.0]])
+    return DeltaStateSpace(delta, np.array([ts * ts / (2.0 * mass), ts / mass]),
+                           np.array([1.0, 0.0]), 0.0, ts)  # fmt: skip
+
+
+def parallel(*parts: DeltaStateSpace) -> DeltaStateSpace:
+    """The sum of ``parts`` (same input, outputs added): block-diagonal ``delta``."""
+    n = sum(p.order for p in parts)
+    delta = np.zeros((n, n))
+    i = 0
+    for p in parts:
+        delta[i : i + p.order, i : i + p.order] = p.delta
+        i += p.order
+    return DeltaStateSpace(delta, np.concatenate([p.b for p in parts]),
+                           np.concatenate([p.c for p in parts]), float(sum(p.d for p in parts)),
+                           parts[0].sample_time)  # fmt: skip
+
+
+def from_polynomials(num, den, sample_time: float) -> DeltaStateSpace:
+    """A discrete ``num(q^-1)/den(q^-1)`` as given (observable companion form): the user's own
+    coefficients, so this is the difference equation itself, digit for digit in its poles."""
+    num = np.asarray(num, float)
+    den = np.asarray(den, float)
+    num, den = num / den[0], den / den[0]
+    n = max(num.size, den.size) - 1
+    num, den = np.pad(num, (0, n + 1 - num.size)), np.pad(den, (0, n + 1 - den.size))
+    d = float(num[0])
+    if n == 0:
+        return DeltaStateSpace(np.zeros((0, 0)), np.zeros(0), np.zeros(0), d, sample_time)
+    # x_i(k+1) = x_{i+1}(k) - den_i y(k) + num_i u(k), y = x_1 + d u  (observer form)
+    ad = np.zeros((n, n))
+    ad[:, 0] = -den[1:]
+    ad[:-1, 1:] = np.eye(n - 1)
+    return DeltaStateSpace(ad - np.eye(n), num[1:] - den[1:] * d,
+                           np.eye(n)[0], d, sample_time)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class ClosedLoop:
+    """The loop of Fig. 1 as one delta state space ``X = [x_p; x_c]`` with inputs
+    ``w = [r_s, u_ff, v]`` and output ``y0`` (docs/theory.md §1b)."""
+
+    delta: np.ndarray  # (n, n)
+    b: np.ndarray  # (n, 3)
+    c: np.ndarray  # (n,)
+
+    def poles(self) -> np.ndarray:
+        """Closed-loop poles ``1 + eig(delta)`` in z."""
+        return 1.0 + np.linalg.eigvals(self.delta) if self.c.size else np.zeros(0)
+
+    def max_pole_magnitude(self) -> float:
+        """``max |1 + mu|`` over ``mu = eig(delta)``, from ``sqrt(1 + 2 Re mu + |mu|^2)`` so that
+        a pole at ``1 - 1e-6`` is not rounded onto the unit circle."""
+        if not self.c.size:
+            return 0.0
+        mu = np.linalg.eigvals(self.delta)
+        return float(np.max(np.sqrt(np.maximum(1.0 + (2 * mu.real + np.abs(mu) ** 2), 0.0))))
+
+    def stable(self) -> bool:
+        if not self.c.size:
+            return True
+        mu = np.linalg.eigvals(self.delta)
+        return bool(np.all(2 * mu.real + np.abs(mu) ** 2 < 0.0))
+
+    def response(self, r_shaped, u_ff, v) -> np.ndarray:
+        """``y0`` driven by the three inputs (each (N,)), from rest."""
+        w = np.ascontiguousarray(np.stack([r_shaped, u_ff, v], axis=1), dtype=float)
+        return simulate_delta(self.delta, self.b, self.c, np.zeros(3), w)
+
+
+def closed_loop(plant: DeltaStateSpace, controller: DeltaStateSpace) -> ClosedLoop:
+    """``y0 = c_p x_p``, ``e = r_s - y0 - v``, ``u = c_c x_c + d_c e + u_ff`` (the kernel's
+    order of operations, docs/theory.md §1); the plant must be strictly proper."""
+    cp, bp, bc, cc, dc = plant.c, plant.b, controller.b, controller.c, controller.d
+    n_p, n_c = plant.order, controller.order
+    n = n_p + n_c
+    delta = np.zeros((n, n))
+    delta[:n_p, :n_p] = plant.delta - dc * np.outer(bp, cp)
+    delta[:n_p, n_p:] = np.outer(bp, cc)
+    delta[n_p:, :n_p] = -np.outer(bc, cp)
+    delta[n_p:, n_p:] = controller.delta
+    b = np.zeros((n, 3))
+    b[:n_p, 0], b[:n_p, 1], b[:n_p, 2] = bp * dc, bp, -bp * dc
+    b[n_p:, 0], b[n_p:, 2] = bc, -bc
+    return ClosedLoop(delta, b, np.concatenate([cp, np.zeros(n_c)]))
+
+
+def simulate_delta(delta, b, c, d, w) -> np.ndarray:
+    """``y`` (N,) of ``x(k+1) = x + delta x + b w(k)``, ``y = c x + d w(k)`` from rest; ``b``
+    (n, m), ``w`` (N, m).  Compiled (a recursion over samples)."""
+    from ffopt.kernel.simulate import delta_response
+
+    return delta_response(np.ascontiguousarray(delta, dtype=float),
+                          np.ascontiguousarray(b, dtype=float),
+                          np.ascontiguousarray(c, dtype=float),
+                          np.ascontiguousarray(d, dtype=float),
+                          np.ascontiguousarray(w, dtype=float))  # fmt: skip
