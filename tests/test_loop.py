@@ -287,7 +287,11 @@ def test_kernel_rls_equals_plain_function_replayed_on_its_data(overrides):
 
     loop = prepare(paper_experiment(*overrides))
     res = simulate(loop)
-    p0, lam, limit, _, _ = loop.experiment.estimator.settings(loop.n_params)
+    from ffopt.estimators.base import regressor_rms
+
+    p0, lam, limit, _, _ = loop.experiment.estimator.settings(
+        loop.n_params, regressor_rms(loop.r_basis)
+    )
     theta, P = loop.feedforward.theta_init.copy(), p0
     replay = np.empty_like(res.theta)
     phi, _ = _regressors_from_signals(loop, res)  # from y_m, not the kernel's traces

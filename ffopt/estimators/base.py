@@ -124,18 +124,19 @@ class EstimatorDefaults:
 
 
 class RecursiveDefaults(EstimatorDefaults):
-    """What the recursive (online) estimators share: forgetting, ``P0 = p0 I`` and the bound on
-    ``trace(P)`` (docs/theory.md §4)."""
+    """What the recursive (online) estimators share: forgetting, the prior ``P0`` and the bound
+    on ``trace(P)`` (docs/theory.md §4)."""
 
     forgetting: float
     initial_covariance: float
     covariance_limit: float | None
+    prior: str
 
     recursive: ClassVar[bool] = True
 
     def describe(self) -> str:
         return (f"{self.mode} {self.short_label}, lambda {self.forgetting}, "
-                f"p0 {self.initial_covariance}")  # fmt: skip
+                f"p0 {self.initial_covariance} ({self.prior})")  # fmt: skip
 
     def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
         out = super().problems(basis_length)
@@ -144,13 +145,43 @@ class RecursiveDefaults(EstimatorDefaults):
                         "shrinks): remove it or set forgetting < 1"))  # fmt: skip
         return out
 
-    def covariance_bound(self, n_params: int) -> tuple:
-        """``(P0, trace limit)``: the limit defaults to ``trace(P0)`` with forgetting, none
-        without."""
+    def covariance_bound(self, n_params: int, regressor_rms=None) -> tuple:
+        """``(P0, trace limit)`` in the basis' own units.  ``prior: scaled`` (the default) is
+        ``P0 = p0 diag(1 / rms_j^2)`` with ``rms_j`` the RMS of the noise-free regressor
+        ``Psi_j(q) r`` (:func:`regressor_rms`; ones when not given), so that writing a basis
+        function in other units changes nothing but its parameter's units; ``prior:
+        identity`` is the paper's ``P0 = p0 I``.  The limit defaults to ``trace(P0)`` with
+        forgetting, none without."""
         import numpy as np
 
-        p0 = self.initial_covariance * np.eye(n_params)
+        rms = np.ones(n_params) if regressor_rms is None else np.asarray(regressor_rms, float)
+        scale = (
+            1.0 / rms**2 if getattr(self, "prior", "identity") == "scaled" else np.ones(n_params)
+        )
+        p0 = self.initial_covariance * np.diag(scale)
         limit = self.covariance_limit
         if limit is None:
             limit = np.inf if self.forgetting == 1.0 else float(np.trace(p0))
         return p0, float(limit)
+
+    def kernel_covariance(self, loop) -> tuple:
+        """``(P0, trace limit)`` in the kernel's coordinates (each regressor divided by
+        ``loop.regressor_scale``, so ``P_kernel = D P D``; ``ffopt.simulation.run``)."""
+        import numpy as np
+
+        sigma = getattr(loop, "regressor_scale", None)
+        sigma = np.ones(loop.n_params) if sigma is None else sigma
+        rms = regressor_rms(loop.r_basis) * sigma  # exact: sigma holds powers of two
+        p0, limit = self.covariance_bound(loop.n_params, rms)
+        p0_kernel = p0 * np.outer(sigma, sigma)
+        if np.isfinite(limit):
+            limit = limit * float(np.trace(p0_kernel) / np.trace(p0))
+        return p0_kernel, float(limit)
+
+
+def regressor_rms(r_basis):
+    """RMS of each noise-free regressor ``Psi_j(q) r`` over the record (1 where it is 0)."""
+    import numpy as np
+
+    rms = np.sqrt(np.mean(np.asarray(r_basis, float) ** 2, axis=0))
+    return np.where(rms > 0, rms, 1.0)

@@ -60,7 +60,12 @@ class RecursiveInstrumentalVariables(InstrumentDefaults, RecursiveDefaults):
     :mod:`ffopt.instruments`."""
 
     forgetting: float = setting(1.0, description="lambda", gt=0, le=1)
-    initial_covariance: float = setting(1e3, description="P0 = p0 I", gt=0)
+    initial_covariance: float = setting(1e3, description="p0 of the prior P0 (see prior)", gt=0)
+    prior: Literal["scaled", "identity"] = setting(
+        "scaled",
+        description="P0 = p0 diag(1/rms(Psi_j r)^2), invariant to each basis "
+        "function's units; identity: P0 = p0 I (the paper)",
+    )
     covariance_limit: float | None = setting(
         None, description="bound on trace(P) (default trace(P0)); needs forgetting < 1", gt=0
     )
@@ -81,7 +86,7 @@ class RecursiveInstrumentalVariables(InstrumentDefaults, RecursiveDefaults):
         return drive_recursive_iv
 
     def kernel_settings(self, loop) -> RecursiveIVSettings:
-        p0, limit = self.covariance_bound(loop.n_params)
+        p0, limit = self.kernel_covariance(loop)
         return RecursiveIVSettings(p0, float(self.forgetting), limit,
                                    *instrument_settings(self.instrument, loop),
                                    excitation_gate(loop.r_basis, self.update))  # fmt: skip

@@ -65,7 +65,12 @@ class RecursiveLeastSquares(RecursiveDefaults):
     """
 
     forgetting: float = setting(1.0, description="lambda", gt=0, le=1)
-    initial_covariance: float = setting(1e3, description="P0 = p0 I", gt=0)
+    initial_covariance: float = setting(1e3, description="p0 of the prior P0 (see prior)", gt=0)
+    prior: Literal["scaled", "identity"] = setting(
+        "scaled",
+        description="P0 = p0 diag(1/rms(Psi_j r)^2), invariant to each basis "
+        "function's units; identity: P0 = p0 I (the paper)",
+    )
     initial_window: int = setting(
         0, description="ls: samples for P(t0) = (Phi^T Phi)^-1; 0 uses P0 = p0 I", ge=0, le=10**9
     )
@@ -86,13 +91,13 @@ class RecursiveLeastSquares(RecursiveDefaults):
         return drive_rls
 
     def kernel_settings(self, loop) -> RLSSettings:
-        return self.settings(loop.n_params)._replace(
-            gate=excitation_gate(loop.r_basis, self.update)
-        )
+        p0, limit = self.kernel_covariance(loop)
+        return RLSSettings(p0, float(self.forgetting), limit, int(self.initial_window),
+                           excitation_gate(loop.r_basis, self.update))  # fmt: skip
 
-    def settings(self, n_params: int) -> RLSSettings:
-        """The driver's numbers for ``n_params`` parameters."""
-        p0, limit = self.covariance_bound(n_params)
+    def settings(self, n_params: int, regressor_rms=None) -> RLSSettings:
+        """The driver's numbers for ``n_params`` parameters in the basis' own units."""
+        p0, limit = self.covariance_bound(n_params, regressor_rms)
         return RLSSettings(p0, float(self.forgetting), limit, int(self.initial_window),
                            np.ones(1))  # fmt: skip
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -35,7 +35,38 @@ def _state_space_tuples(system) -> tuple[tuple, tuple, tuple]:
             tuple(float(v) for v in system.c))  # fmt: skip
 
 
+def kernel_coordinates(loop: PreparedLoop) -> PreparedLoop:
+    """The loop as the kernel runs it: each basis function ``psi_j`` divided by ``sigma_j``,
+    the power of two nearest the RMS of its noise-free regressor ``Psi_j(q) r``, and
+    ``theta_j`` multiplied by it (``u_ff`` unchanged).  The regressors then have RMS in [0.7,
+    1.4] whatever the units of the basis (acceleration, snap at 10 kHz: 1e1 against 1e13), so
+    ``P`` and the normal matrices stay well-conditioned; powers of two make the scaling exact,
+    and :func:`run_lanes` undoes it on every output."""
+    if loop.regressor_scale is not None:
+        return loop
+    from ffopt.estimators.base import regressor_rms
+
+    sigma = np.exp2(np.round(np.log2(regressor_rms(loop.r_basis))))
+    ff = loop.feedforward
+    design = replace(ff, basis=ff.basis / sigma[:, None], theta_init=ff.theta_init * sigma)
+    return replace(loop, feedforward=design, r_basis=np.ascontiguousarray(loop.r_basis / sigma),
+                   regressor_scale=sigma)  # fmt: skip
+
+
+def _to_user_units(out_traces: Traces, out_tasks: TaskRecord, sigma: np.ndarray) -> None:
+    """Undo :func:`kernel_coordinates` on the kernel's outputs, in place (exact)."""
+    out_traces.theta[...] /= sigma
+    out_tasks.theta[...] /= sigma
+    for name in out_traces._fields:
+        array = getattr(out_traces, name)
+        if name == "theta" or array.ndim != 3:
+            continue
+        # regressors and instruments are divided by sigma, P is D P D
+        array[...] = array / sigma**2 if name == "covariance_diagonal" else array * sigma
+
+
 def kernel_inputs(loop: PreparedLoop) -> KernelInputs:
+    loop = kernel_coordinates(loop)
     ff = loop.feedforward
     polys = (loop.discrete_plant.num, loop.discrete_plant.den, loop.discrete_feedback.num,
              loop.discrete_feedback.den, ff.shaper)  # fmt: skip
@@ -90,6 +121,7 @@ def run_lanes(
     buffers of a few samples and traces are not kept, so memory does not grow with the record
     length.
     """
+    loop = kernel_coordinates(loop)
     n, n_a = loop.n_samples, loop.n_params
     n_lanes = noise.shape[1]
     n_tasks = loop.reference.n_tasks
@@ -116,6 +148,7 @@ def run_lanes(
     ensure_fresh()  # no stale inlined stage is loaded from numba's cache
     driver = loop.experiment.estimator.driver()
     driver(inputs.coefficients, drive, signals, traces, tasks, inputs.settings, inputs.changes)
+    _to_user_units(traces, tasks, loop.regressor_scale)
     return LaneOutput(signals, traces, tasks, history)
 
 
