@@ -70,6 +70,12 @@ paper: $(STAMP)
 	    -q --force -o $(PAPER_DIR)/sweep-flexible.h5 --set name=sweep-flexible
 	$(BIN)/ffopt report $(PAPER_DIR)/flexible.h5 $(PAPER_DIR)/sweep-flexible.h5 \
 	    --out $(PAPER_DIR)/flexible --force
+	$(BIN)/ffopt run configs/wafer_stage.yaml -q --force -o $(PAPER_DIR)/wafer-stage-ls.h5 \
+	    --set name=wafer-stage-ls
+	$(BIN)/ffopt run configs/wafer_stage.yaml -q --force -o $(PAPER_DIR)/wafer-stage-iv.h5 \
+	    --set name=wafer-stage-iv --set estimator.method=iv
+	$(BIN)/ffopt report $(PAPER_DIR)/wafer-stage-ls.h5 $(PAPER_DIR)/wafer-stage-iv.h5 \
+	    --out $(PAPER_DIR)/wafer-stage --force
 	$(MAKE) paper-varying
 
 # A parameter-varying plant (the paper's last claim): the mass goes from 2 to 2.5 kg at task 5;

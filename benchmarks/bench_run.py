@@ -49,11 +49,17 @@ def kernel_ns_per_sample(loop, lanes: int, repeats: int = 5) -> float:
     return best / (loop.n_samples * lanes) * 1e9
 
 
+def _polynomials(loop) -> tuple[np.ndarray, ...]:
+    """The hand-written loop's q^-1 polynomials (plant, controller, shaper): the paper's own
+    form, which ffopt keeps as the stored description (docs/theory.md §1b)."""
+    return (loop.discrete_plant.num, loop.discrete_plant.den, loop.discrete_feedback.num,
+            loop.discrete_feedback.den, loop.feedforward.shaper)  # fmt: skip
+
+
 def main() -> None:
     from handwritten import paper_online_loop
 
     from ffopt.simulation import prepare
-    from ffopt.simulation.run import kernel_inputs
     from tests.conftest import paper_experiment
 
     python = sys.executable
@@ -74,8 +80,7 @@ def main() -> None:
         one, many = kernel_ns_per_sample(loop, 1), kernel_ns_per_sample(loop, 64)
         print(f"{mode:8} {one:20.1f} {many:27.1f}")
     loop = prepare(paper_experiment("noise.variance=1e-13"))
-    c = kernel_inputs(loop).coefficients
-    args = (*(np.array(p) for p in c[:5]), np.array(c[5][0]), loop.r_shaped,
+    args = (*_polynomials(loop), np.array(loop.feedforward.basis[0]), loop.r_shaped,
             loop.r_basis[:, 0].copy(), 3e-7 * np.random.default_rng(0).standard_normal(
                 loop.n_samples), loop.reference.task_starts, 1e3)  # fmt: skip
     paper_online_loop(*args)

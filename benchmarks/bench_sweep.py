@@ -67,14 +67,22 @@ def _hand_worker(args):
 
     from ffopt.simulation import prepare
     from ffopt.simulation.noise import keyed_normals
-    from ffopt.simulation.run import kernel_inputs
     from ffopt.sweep.worker import realization_key
     from tests.conftest import paper_experiment
 
     jobs = args
     loop = prepare(paper_experiment())
-    c = kernel_inputs(loop).coefficients
-    fixed = [np.array(p) for p in c[:5]] + [np.array(c[5][0])]
+    fixed = [
+        np.array(p)
+        for p in (
+            loop.discrete_plant.num,
+            loop.discrete_plant.den,
+            loop.discrete_feedback.num,
+            loop.discrete_feedback.den,
+            loop.feedforward.shaper,
+        )
+    ]
+    fixed.append(np.array(loop.feedforward.basis[0]))  # the paper's own q^-1 form
     r_basis = loop.r_basis[:, 0].copy()
     z = np.empty((1, loop.n_samples))
     for level, realization in jobs:
@@ -99,12 +107,12 @@ def hand_written_wall(realizations: int) -> float:
 def naive_python_ns_per_sample() -> float:
     """The paper loop as plain per-sample Python with numpy scalars, one realization."""
     from ffopt.simulation import prepare
-    from ffopt.simulation.run import kernel_inputs
     from tests.conftest import paper_experiment
 
     loop = prepare(paper_experiment())
-    pn, pd, cn, cd, sh, basis, _ = kernel_inputs(loop).coefficients
-    g = np.array(basis[0])
+    pn, pd = loop.discrete_plant.num, loop.discrete_plant.den
+    cn, cd = loop.discrete_feedback.num, loop.discrete_feedback.den
+    sh, g = loop.feedforward.shaper, np.array(loop.feedforward.basis[0])
     v = np.sqrt(1e-13) * np.random.default_rng(0).standard_normal(loop.n_samples)
     n = loop.n_samples
     u, y, ym, e, f = (np.zeros(n + 2) for _ in range(5))

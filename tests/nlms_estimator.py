@@ -79,7 +79,7 @@ def start(n_params, n_lanes, settings):
 @stage
 def estimate(n_lanes, n_params, n_taps, k, m, c, d, s, theta, work, settings):
     phi, ubar = work
-    regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s.y_m, s.u, m, d.mask, phi, ubar)
+    regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s, m, d.mask, phi, ubar)
     nlms_step(n_lanes, theta, phi, ubar, settings.step_size)
     return False
 

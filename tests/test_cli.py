@@ -40,7 +40,8 @@ def paper_text(**replace) -> str:
 
 def test_run_writes_the_contract_layout(tmp_path):
     out = tmp_path / "paper.h5"
-    res = invoke("run", PAPER, "--out", out)
+    # the paper's P0 = p0 I: its noise-free estimate is within 2e-6 after one task
+    res = invoke("run", PAPER, "--out", out, "--set", "estimator.prior=identity")
     assert res.exit_code == 0, res.output
     assert "crossover 5.199 Hz" in res.output and "per task" in res.output
     with h5py.File(out) as f:

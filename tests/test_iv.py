@@ -19,7 +19,9 @@ from tests.conftest import PAPER, paper_experiment
 
 runner = CliRunner()
 BATCH_IV = "estimator={mode: batch, method: iv}"
-ONLINE_IV = "estimator={mode: online, method: iv}"
+#: with the paper's prior P0 = p0 I, which the oracles below are written for (the default prior
+#: "scaled" is P0 = p0 diag(1/rms^2): docs/theory.md §1b)
+ONLINE_IV = "estimator={mode: online, method: iv, prior: identity}"
 DELAYED = "instrument: {kind: delayed, delay: 3}"
 OPEN_LOOP = ("feedback={kind: none}", "feedforward.theta_init=[1.5]")
 MASS_DAMPER = (

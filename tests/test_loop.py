@@ -24,6 +24,10 @@ TS = 1e-3
 C38 = ContinuousTransferFunction((1.9e8, 1.9e8 * 15.71), (1.0, 1.3e4, 3.2e6), "tustin")
 LIMITS = Limits(0.5, 10.0, 500.0, 5e4)
 
+#: the paper's prior P0 = p0 I, which the ridge oracles below are written for (the default
+#: prior "scaled" is P0 = p0 diag(1/rms^2): docs/theory.md §1b)
+PAPER_PRIOR = "estimator.prior=identity"
+
 
 def experiment(plant, feedback, basis, theta, estimator=None, variance=0.0, tasks=3, shaper=None):
     return Experiment(
@@ -126,7 +130,7 @@ def test_loop_agrees_with_python_control_over_random_plants(mass, damping, gain,
 
 # ------------------------------------------------------------------ paper claims (Section IV)
 def test_noise_free_online_reaches_theta0_within_first_task_and_error_vanishes():
-    loop = prepare(paper_experiment())
+    loop = prepare(paper_experiment(PAPER_PRIOR))
     res = simulate(loop)
     theta0 = loop.feedforward.theta_true.theta
     assert loop.feedforward.theta_true.exact
@@ -207,7 +211,7 @@ def _assert_same_regressors(loop, res, phi):
 
 
 def test_online_rls_in_loop_equals_recursive_oracle_on_the_recorded_data():
-    loop = prepare(paper_experiment("noise.variance=1e-13"))
+    loop = prepare(paper_experiment("noise.variance=1e-13", PAPER_PRIOR))
     res = simulate(loop)
     from ffopt.estimators import rls_update
 
@@ -242,8 +246,8 @@ def test_forgetting_acts_in_the_loop():
     # more; checked against the exponentially weighted LS oracle on regressors built here
     # (a kernel ignoring lambda would equal the lambda = 1 run and fail both)
     lam = 0.995
-    one = simulate(prepare(paper_experiment("noise.variance=1e-13", "tasks=2")))
-    loop = prepare(paper_experiment("noise.variance=1e-13", "tasks=2",
+    one = simulate(prepare(paper_experiment("noise.variance=1e-13", "tasks=2", PAPER_PRIOR)))
+    loop = prepare(paper_experiment("noise.variance=1e-13", "tasks=2", PAPER_PRIOR,
                                     f"estimator.forgetting={lam}"))  # fmt: skip
     res = simulate(loop)
     assert res.covariance_diagonal[-1, 0] > 10 * one.covariance_diagonal[-1, 0]

@@ -128,7 +128,7 @@ def start(n_params, n_lanes, settings):
 def estimate(n_lanes, n_params, n_taps, k, m, c, d, s, theta, work, settings):
     """Stage 3: the regressors, the instrument, then the IV sums of the task."""
     phi, ubar, z, cross, rhs = work
-    regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s.y_m, s.u, m, d.mask, phi, ubar)
+    regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s, m, d.mask, phi, ubar)
     instrument(n_lanes, n_taps, k, settings.z_det, settings.delay, settings.weight, d.basis,
                s.y_m, m, d.mask, z)  # fmt: skip
     iv_accumulate(n_lanes, cross, rhs, z, phi, ubar)

@@ -97,7 +97,7 @@ def start(n_params, n_lanes, settings):
 def estimate(n_lanes, n_params, n_taps, k, m, c, d, s, theta, work, settings):
     """Stage 3: the regressors, then the LS sums of the task."""
     phi, ubar, normal, rhs = work
-    regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s.y_m, s.u, m, d.mask, phi, ubar)
+    regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s, m, d.mask, phi, ubar)
     batch_accumulate(n_lanes, normal, rhs, phi, ubar)
     return False
 

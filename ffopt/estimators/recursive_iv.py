@@ -30,7 +30,6 @@ from ffopt.kernel.stages import (
     feedforward_and_error,
     instrument,
     lane_theta,
-    loop_states,
     mark_failures,
     next_task,
     plant_and_measure,
@@ -184,7 +183,6 @@ def drive_recursive_iv(c, d, s, traces, tasks, settings, changes):
     n_taps = len(c.basis[0])
     record = traces.theta.shape[0] == n_samples
     theta = lane_theta(c.theta_init, n_lanes)
-    x_p, x_c, inc = loop_states(c, n_lanes)
     P = np.empty((n_params, n_params, n_lanes))
     for i in range(n_params):
         for j in range(n_params):
@@ -207,9 +205,9 @@ def drive_recursive_iv(c, d, s, traces, tasks, settings, changes):
     for k in range(n_samples):
         m = d.history + k
         now = m & d.mask
-        plant_and_measure(n_lanes, c, d, s, k, m, now, changes, x_p, inc)
-        feedback(n_lanes, c, s, m, now, d.mask, x_c, inc)
-        regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s.y_m, s.u, m, d.mask, phi,
+        plant_and_measure(n_lanes, c, d, s, k, m, now, changes)
+        feedback(n_lanes, c, s, m, now, d.mask)
+        regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s, m, d.mask, phi,
                    ubar)  # fmt: skip
         instrument(n_lanes, n_taps, k, settings.z_det, settings.delay, settings.weight,
                    d.basis, s.y_m, m, d.mask, z)  # fmt: skip

@@ -258,7 +258,7 @@ def estimate(n_lanes, n_params, n_taps, k, m, c, d, s, theta, work, settings):
     (phi, ubar, P, p_phi, gain, error, inflation, _normal, _rhs, _window_open,
      active, open_count) = work  # fmt: skip
     inv_forgetting = 1.0 / settings.forgetting  # the same double as computed once
-    regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s.y_m, s.u, m, d.mask, phi, ubar)
+    regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s, m, d.mask, phi, ubar)
     rls_step(n_lanes, theta, P, phi, ubar, active, settings.gate[k], settings.forgetting,
              inv_forgetting, settings.covariance_limit, p_phi, gain, error,
              inflation)  # fmt: skip

@@ -42,7 +42,6 @@ from ffopt.kernel.stages import (
     feedback,
     feedforward_and_error,
     lane_theta,
-    loop_states,
     mark_failures,
     next_task,
     plant_and_measure,
@@ -62,7 +61,6 @@ def drive(c, d, s, traces, tasks, settings, changes):
     n_taps = len(c.basis[0])
     record_all = traces.theta.shape[0] == n_samples
     theta = lane_theta(c.theta_init, n_lanes)
-    x_p, x_c, inc = loop_states(c, n_lanes)
     work = start(n_params, n_lanes, settings)  # noqa: F821  (a hook: the estimator's state)
     sse = np.zeros(n_lanes)
     emax = np.zeros(n_lanes)
@@ -73,10 +71,8 @@ def drive(c, d, s, traces, tasks, settings, changes):
     for k in range(n_samples):
         m = d.history + k
         now = m & d.mask
-        plant_and_measure(
-            n_lanes, c, d, s, k, m, now, changes, x_p, inc
-        )  # 1: y0, y_m = y0 + v, e_fb
-        feedback(n_lanes, c, s, m, now, d.mask, x_c, inc)  # 2: u_fb = C_fb e_fb
+        plant_and_measure(n_lanes, c, d, s, k, m, now, changes)  # 1: y0, y_m = y0 + v, e_fb
+        feedback(n_lanes, c, s, m, now, d.mask)  # 2: u_fb = C_fb e_fb
         if estimate(n_lanes, n_params, n_taps, k, m, c, d, s, theta, work, settings):  # noqa: F821  3
             occasional(n_lanes, k, theta, work, settings)  # noqa: F821
         if record_all:

@@ -56,7 +56,8 @@ class Drive(NamedTuple):
 
 
 class Signals(NamedTuple):
-    """The loop's signals that feed back, each (L, R) (see the module docstring)."""
+    """The loop's signals that feed back, each (L, R) (see the module docstring), and the
+    states of plant and controller."""
 
     u: np.ndarray
     u_ff: np.ndarray
@@ -64,6 +65,12 @@ class Signals(NamedTuple):
     e_fb: np.ndarray
     y0: np.ndarray
     y_m: np.ndarray
+    #: the plant's and the controller's states (n_x, R) and one work array for both; here, not
+    #: allocated in the driver: arrays outside a named tuple were reference-counted every
+    #: sample (29 against 217 ns per sample at one lane)
+    plant_state: np.ndarray
+    feedback_state: np.ndarray
+    increment: np.ndarray
 
 
 #: Per-sample traces: ``theta`` (T, R, n_a), the parameter in use at sample k, then every

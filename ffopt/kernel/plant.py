@@ -26,29 +26,11 @@ import numpy as np
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
-def advance_state(n_lanes, entries, gain, x, inc, u, row, mask):
-    """``x += delta x + b u(row)`` for every lane: the increment is summed first and added to
-    the state last (the delta form keeps the digits of ``A_d - I``; :mod:`ffopt.statespace`).
-    ``entries`` are ``delta``'s non-zero ``(i, j, value)``, ``gain`` is ``b``; ``inc`` is a work
-    array at least ``x``'s size."""
-    for i in range(len(gain)):
-        bi = gain[i]
-        for r in range(n_lanes):
-            inc[i, r] = bi * u[row & mask, r]
-    for e in entries:
-        i, j, v = e
-        for r in range(n_lanes):
-            inc[i, r] += v * x[j, r]
-    for i in range(len(gain)):
-        for r in range(n_lanes):
-            x[i, r] += inc[i, r]
-
-
-@nb.njit(cache=True, error_model="numpy", inline="always")
-def plant_and_measure(n_lanes, c, d, s, k, m, now, changes, x, inc):
+def plant_and_measure(n_lanes, c, d, s, k, m, now, changes):
     """Stage 1: plant output, measurement (eq. 25) and feedback error, every lane.
 
-    A fixed plant is the delta state space of ``c`` with state ``x`` (n_x, R): first the state
+    A fixed plant is the delta state space of ``c`` with state ``s.plant_state`` (n_x, R):
+    first the state
     moves on with ``u(k-1)``, then ``y0(k) = c_p x(k)`` (strictly proper).  ``changes`` is
     None for a fixed plant, else the tuple ``(num, den, starts)`` of
     :mod:`ffopt.kernel.plant`.  It is a driver argument, so the test ``changes is None`` is
@@ -57,38 +39,69 @@ def plant_and_measure(n_lanes, c, d, s, k, m, now, changes, x, inc):
     mask = d.mask
     rs = d.r_shaped[k]
     scale = d.noise_scale
+    prev = (m - 1) & mask
+    # the controller's state: x_c(k) = x_c(k-1) + delta_c x_c(k-1) + b_c e_fb(k-1)  (stage 2's)
+    gain = c.feedback_input
+    rows, cols, values = c.feedback_entries
+    for i in range(len(gain)):
+        bi = gain[i]
+        for r in range(n_lanes):
+            s.increment[i, r] = bi * s.e_fb[prev, r]
+    for e in range(len(values)):
+        i, j, v = rows[e], cols[e], values[e]
+        for r in range(n_lanes):
+            s.increment[i, r] += v * s.feedback_state[j, r]
+    for i in range(len(gain)):
+        for r in range(n_lanes):
+            s.feedback_state[i, r] += s.increment[i, r]
     if changes is None:
-        advance_state(n_lanes, c.plant_entries, c.plant_input, x, inc, s.u, m - 1, mask)
+        # x_p += delta_p x_p + b_p u(k-1), the increment summed first and added to the state
+        # last (the delta form keeps the digits of A_d - I: ffopt.statespace).  Written here and
+        # read as fields of s at every use: a helper stage called in this branch (or the arrays
+        # bound to local names) left the whole Signals tuple reference-counted every sample
+        # (NRT_incref/decref were 62 % of the time: 217 against 29 ns per sample, one lane)
+        gain = c.plant_input
+        rows, cols, values = c.plant_entries
+        for i in range(len(gain)):
+            bi = gain[i]
+            for r in range(n_lanes):
+                s.increment[i, r] = bi * s.u[prev, r]
+        for e in range(len(values)):
+            i, j, v = rows[e], cols[e], values[e]
+            for r in range(n_lanes):
+                s.increment[i, r] += v * s.plant_state[j, r]
+        for i in range(len(gain)):
+            for r in range(n_lanes):
+                s.plant_state[i, r] += s.increment[i, r]
         out = c.plant_output
         for r in range(n_lanes):
             acc = 0.0
             for i in range(len(out)):
-                acc += out[i] * x[i, r]
+                acc += out[i] * s.plant_state[i, r]
             s.y0[now, r] = acc
             ym = acc + scale * d.noise[k, r]
             s.y_m[now, r] = ym
             s.e_fb[now, r] = rs - ym
     else:
-        delta, gain, out, starts = changes
+        delta, b_p, out, starts = changes
         p = 0  # the plant in force at sample k: the last start at or before k (u(k-1) acts on it)
         while p + 1 < starts.size and starts[p + 1] <= k - 1:
             p += 1
-        n = gain.shape[1]
-        prev = (m - 1) & mask
+        n = b_p.shape[1]
         for i in range(n):
             for r in range(n_lanes):
-                inc[i, r] = gain[p, i] * s.u[prev, r]
+                s.increment[i, r] = b_p[p, i] * s.u[prev, r]
             for j in range(n):
                 for r in range(n_lanes):
-                    inc[i, r] += delta[p, i, j] * x[j, r]
+                    s.increment[i, r] += delta[p, i, j] * s.plant_state[j, r]
         for i in range(n):
             for r in range(n_lanes):
-                x[i, r] += inc[i, r]
+                s.plant_state[i, r] += s.increment[i, r]
         q = p if p + 1 >= starts.size or starts[p + 1] > k else p + 1  # output map at k
         for r in range(n_lanes):
             acc = 0.0
             for i in range(n):
-                acc += out[q, i] * x[i, r]
+                acc += out[q, i] * s.plant_state[i, r]
             s.y0[now, r] = acc
             ym = acc + scale * d.noise[k, r]
             s.y_m[now, r] = ym

@@ -33,53 +33,47 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from ffopt.kernel.plant import advance_state
 from ffopt.kernel.plant import plant_and_measure as plant_and_measure  # stage 1, two plant kinds
 
 stage = nb.njit(cache=True, error_model="numpy", inline="always")
 
 
 @stage
-def feedback(n_lanes, c, s, m, now, mask, x, inc):
-    """Stage 2: ``u_fb = C_fb(q) e_fb``: ``u_fb(k) = c_c x_c(k) + d_c e_fb(k)``, then the
-    controller's state ``x_c`` (n_c, R) moves on with ``e_fb(k)``."""
+def feedback(n_lanes, c, s, m, now, mask):
+    """Stage 2: ``u_fb = C_fb(q) e_fb``: ``u_fb(k) = c_c x_c(k) + d_c e_fb(k)``.  The
+    controller's state ``x_c(k)`` was moved on with ``e_fb(k-1)`` at the start of the sample
+    (:func:`~ffopt.kernel.plant.plant_and_measure`): writing it here, after the plant's, left
+    the estimators' arrays reference-counted every sample (RLS 215 against 54 ns at one lane)."""
     out = c.feedback_output
     direct = c.feedback_direct
     for r in range(n_lanes):
         acc = direct * s.e_fb[now, r]
         for i in range(len(out)):
-            acc += out[i] * x[i, r]
+            acc += out[i] * s.feedback_state[i, r]
         s.u_fb[now, r] = acc
-    advance_state(n_lanes, c.feedback_entries, c.feedback_input, x, inc, s.e_fb, m, mask)
 
 
 @stage
-def loop_states(c, n_lanes):
-    """The plant's and the controller's states (n_x, R), and one work array for both."""
-    n_p, n_c = len(c.plant_input), len(c.feedback_input)
-    return (np.zeros((n_p, n_lanes)), np.zeros((n_c, n_lanes)),
-            np.zeros((max(n_p, n_c), n_lanes)))  # fmt: skip
-
-
-@stage
-def regressors(n_lanes, n_params, n_taps, basis, shaper, y_m, u, m, mask, phi, ubar):
+def regressors(n_lanes, n_params, n_taps, basis, shaper, s, m, mask, phi, ubar):
     """Stage 3: ``phi = Psi(q) y_m`` (eq. 27) into ``phi`` (n_a, R), ``ubar = B(q) u`` (eq. 13).
 
     ``basis`` is the (n_a, n_taps) array of :class:`~ffopt.kernel.layout.Drive`, with
     ``n_params`` and ``n_taps`` compile-time constants (tuple lengths): indexing the tuple of
     tuples by a loop variable instead copies the tuple every sample, which doubled the time of
-    RLS at one lane and four parameters.
+    RLS at one lane and four parameters.  ``y_m`` and ``u`` are read as fields of ``s``:
+    passed as arrays, they were reference-counted every sample once the stages before grew
+    (the controller's state update: RLS 215 against 54 ns per sample at one lane).
     """
     for j in range(n_params):
         for r in range(n_lanes):
             acc = 0.0
             for i in range(n_taps):
-                acc += basis[j, i] * y_m[(m - i) & mask, r]
+                acc += basis[j, i] * s.y_m[(m - i) & mask, r]
             phi[j, r] = acc
     for r in range(n_lanes):
         acc = 0.0
         for i in range(1, len(shaper)):  # B[0] == 0: past inputs only
-            acc += shaper[i] * u[(m - i) & mask, r]
+            acc += shaper[i] * s.u[(m - i) & mask, r]
         ubar[r] = acc
 
 

@@ -24,13 +24,15 @@ class KernelInputs:
     history: int
     settings: tuple
     changes: tuple | None = None
+    #: the loop in the kernel's coordinates (:func:`kernel_coordinates`), made once
+    loop: PreparedLoop | None = None
 
 
 def _state_space_tuples(system) -> tuple[tuple, tuple, tuple]:
     """``(entries, b, c)`` of a delta state space as tuples; a system without states gets one
     zero state (the kernel's loops need at least one)."""
     if system.order == 0:
-        return ((0, 0, 0.0),), (0.0,), (0.0,)
+        return ((0,), (0,), (0.0,)), (0.0,), (0.0,)
     return (system.entries(), tuple(float(v) for v in system.b),
             tuple(float(v) for v in system.c))  # fmt: skip
 
@@ -46,8 +48,15 @@ def kernel_coordinates(loop: PreparedLoop) -> PreparedLoop:
         return loop
     from ffopt.estimators.base import regressor_rms
 
-    sigma = np.exp2(np.round(np.log2(regressor_rms(loop.r_basis))))
-    ff = loop.feedforward
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        sigma = np.exp2(np.round(np.log2(regressor_rms(loop.r_basis))))
+        ff = loop.feedforward
+        sigma = np.where(np.isfinite(sigma) & (sigma > 0), sigma, 1.0)
+        if not (
+            np.all(np.isfinite(ff.theta_init * sigma))
+            and np.all(np.isfinite(ff.basis / sigma[:, None]))
+        ):
+            sigma = np.ones_like(sigma)  # extreme values: run in the user's units, as given
     design = replace(ff, basis=ff.basis / sigma[:, None], theta_init=ff.theta_init * sigma)
     return replace(loop, feedforward=design, r_basis=np.ascontiguousarray(loop.r_basis / sigma),
                    regressor_scale=sigma)  # fmt: skip
@@ -95,7 +104,7 @@ def kernel_inputs(loop: PreparedLoop) -> KernelInputs:
     estimator = loop.experiment.estimator
     history = max(max(p.size for p in polys), estimator.signal_history(ff.basis.shape[1]))
     settings = estimator.kernel_settings(loop)
-    return KernelInputs(coefficients, history, settings, changes)
+    return KernelInputs(coefficients, history, settings, changes, loop)
 
 
 @dataclass(frozen=True)
@@ -121,11 +130,11 @@ def run_lanes(
     buffers of a few samples and traces are not kept, so memory does not grow with the record
     length.
     """
-    loop = kernel_coordinates(loop)
+    inputs = inputs or kernel_inputs(loop)
+    loop = inputs.loop
     n, n_a = loop.n_samples, loop.n_params
     n_lanes = noise.shape[1]
     n_tasks = loop.reference.n_tasks
-    inputs = inputs or kernel_inputs(loop)
     history = inputs.history
     if record:
         length, mask = history + n, -1
@@ -135,7 +144,9 @@ def run_lanes(
     drive = Drive(loop.r_shaped, loop.r_basis, np.ascontiguousarray(loop.feedforward.basis,
                   dtype=float), np.ascontiguousarray(noise), float(noise_scale),
                   loop.reference.task_starts, history, mask)  # fmt: skip
-    signals = Signals(*(np.zeros((length, n_lanes)) for _ in Signals._fields))
+    n_p, n_c = len(inputs.coefficients.plant_input), len(inputs.coefficients.feedback_input)
+    states = {"plant_state": n_p, "feedback_state": n_c, "increment": max(n_p, n_c)}
+    signals = Signals(*(np.zeros((states.get(name, length), n_lanes)) for name in Signals._fields))
     rows = n if record else 1
     traces = Traces(*(np.zeros(trace_shape(name, rows, n_lanes, n_a)) for name in Traces._fields))
     tasks = TaskRecord(
@@ -164,7 +175,8 @@ def simulate(loop: PreparedLoop, noise: np.ndarray | None = None) -> RunResult:
     out = run_lanes(loop, noise[:, None], 1.0, record=True)
     h = out.history
     start = loop.reference.start  # simulated relative to the rest position: add it back
-    kernel = {name: a[h:, 0] for name, a in out.signals._asdict().items()}
+    kernel = {name: a[h:, 0] for name, a in out.signals._asdict().items() if a.shape[0] > h}
+    kernel = {name: kernel[name] for name in kernel if not name.endswith(("state", "increment"))}
     for name in ("y0", "y_m"):
         kernel[name] = kernel[name] + start
     kernel["r_shaped"] = loop.r_shaped + start  # the shaper has unit DC gain when start != 0

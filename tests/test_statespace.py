@@ -1,0 +1,188 @@
+"""The loop's numerical form at real sample rates (docs/theory.md §1b): audit cases, an
+independent modal simulation, theta0 from the structure and units-invariant estimators."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from scipy.linalg import expm
+
+from ffopt.config import build_experiment, load_config
+from ffopt.errors import ConditioningWarning
+from ffopt.simulation import prepare, simulate
+from ffopt.systems import (
+    ContinuousTransferFunction,
+    FlexibleMode,
+    FlexiblePlant,
+    RigidBodyMass,
+)
+
+CONTROLLER = ContinuousTransferFunction((1.9e8, 2.9849e9), (1.0, 1.3e4, 3.2e6), "tustin")
+TWO_MODES = (
+    "[{frequency: 60.0, damping: 0.02, gain: 0.1}, {frequency: 180.0, damping: 0.02, gain: 0.05}]"
+)
+
+
+def _flexible(*overrides: str):
+    return build_experiment(load_config("configs/flexible.yaml", overrides=list(overrides)))
+
+
+def _shift_form_modal(plant: FlexiblePlant, ts: float):
+    """Independent: each part's shift-form (A_d, B_d) by scipy's expm, written here."""
+    blocks = [(np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([0.0, 1.0 / plant.mass]),
+               np.array([1.0, 0.0]))]  # fmt: skip
+    for m in plant.modes:
+        w = 2 * np.pi * m.frequency
+        blocks.append((np.array([[0.0, 1.0], [-w * w, -2 * m.damping * w]]), np.array([0.0, 1.0]),
+                       np.array([m.gain, m.velocity_gain])))  # fmt: skip
+    out = []
+    for a, b, c in blocks:
+        aug = np.zeros((3, 3))
+        aug[:2, :2], aug[:2, 2] = a * ts, b * ts
+        e = expm(aug)
+        out.append((e[:2, :2], e[:2, 2], c))
+    return out
+
+
+def test_two_mode_loop_at_20_and_50_khz_is_stable_with_the_poles_of_the_state_space():
+    # the audit: np.roots of the expanded polynomials put the largest pole at 1.00047 (20 kHz)
+    # and 1.00504 (50 kHz); the state-space truth is 0.99958 and 0.99983
+    plant = FlexiblePlant(2.5, (FlexibleMode(60.0, 0.02, 0.1), FlexibleMode(180.0, 0.02, 0.05)))
+    for rate, truth in ((2e4, 0.99958), (5e4, 0.99983)):
+        ts = 1 / rate
+        loop = prepare(_flexible(f"sample_time={ts}", f"plant.modes={TWO_MODES}", "tasks=1",
+                                 "feedforward.shaper=rigid_body"))  # fmt: skip
+        assert loop.margins.closed_loop_stable
+        assert loop.margins.max_pole_magnitude == pytest.approx(truth, abs=1e-5)
+        # independent: eigenvalues of the shift-form closed loop built here from scipy's expm
+        parts = _shift_form_modal(plant, ts)
+        ctrl = CONTROLLER.state_space(ts)
+        n = 2 * len(parts)
+        ad = np.zeros((n, n))
+        bd, cd = np.zeros(n), np.zeros(n)
+        for i, (a, b, c) in enumerate(parts):
+            ad[2 * i : 2 * i + 2, 2 * i : 2 * i + 2], bd[2 * i : 2 * i + 2] = a, b
+            cd[2 * i : 2 * i + 2] = c
+        ac = np.eye(ctrl.order) + ctrl.delta
+        big = np.block([[ad - ctrl.d * np.outer(bd, cd), np.outer(bd, ctrl.c)],
+                        [-np.outer(ctrl.b, cd), ac]])  # fmt: skip
+        exact = np.max(np.abs(np.linalg.eigvals(big)))
+        assert loop.margins.max_pole_magnitude == pytest.approx(exact, abs=1e-9)
+
+
+def test_slow_poles_keep_their_dc_gain_and_stay_inside_the_unit_circle():
+    # (s + 0.1)^4 at 1 kHz: the expanded q^-1 polynomials give |z| = 1.0000312 and DC 1501
+    slow = ContinuousTransferFunction((1.0,), (1.0, 0.4, 0.06, 0.004, 1e-4), "zoh")
+    for ts in (1e-3, 1e-4, 2e-5):
+        ss = slow.state_space(ts)
+        dc = ss.frequency_response(np.array([0.0]))[0]
+        assert dc.real == pytest.approx(1e4, rel=1e-9) and abs(dc.imag) < 1e-9
+        poles = 1 + np.linalg.eigvals(ss.delta)
+        assert np.all(np.abs(poles) < 1)
+        # every pole is e^{-0.1 Ts}, to the accuracy a quadruple pole allows (eps^(1/4))
+        np.testing.assert_allclose(np.abs(poles), np.exp(-0.1 * ts), rtol=0, atol=1e-7 * ts / 1e-3)
+
+
+@pytest.mark.parametrize("ts", [1e-3, 1e-4, 5e-5, 2e-5])
+def test_theta0_is_exact_for_mass_spring_and_mass_damper_at_every_rate(ts):
+    mass = RigidBodyMass(2.0).difference_form(ts).theta
+    np.testing.assert_array_equal(mass, [0.0, 0.0, 2.0])  # exactly m, zeros by structure
+    spring = ContinuousTransferFunction((1.0,), (2.0, 5.0, 1e-4), "zoh").difference_form(ts)
+    assert spring.theta[0] == 1e-4  # A(1)/B(1) = the stiffness, exactly (the audit found 0)
+    damper = ContinuousTransferFunction((1.0,), (2.0, 5.0, 0.0), "zoh").difference_form(ts)
+    assert damper.theta[0] == 0.0 and damper.theta[1] == 5.0  # no spring; the damping exactly
+    # through the loop: theta0 of the spring with [position, velocity, acceleration]
+    exp = _flexible(f"sample_time={ts}", "plant={kind: transfer_function, num: [1.0], "
+                    "den: [2.0, 5.0, 1.0e-4]}", "feedforward.basis=[position, velocity, "
+                    "acceleration]", "feedforward.theta_init=[0.0, 0.0, 0.0]",
+                    "tasks=1")  # fmt: skip
+    loop = prepare(exp)
+    theta0 = loop.feedforward.theta_true.theta
+    assert theta0[0] == 1e-4
+    # against the coefficients: the basis times theta0 is A/B(1) (relative to |A|)
+    a = loop.feedforward.denominator
+    fit = theta0 @ loop.feedforward.basis
+    assert np.max(np.abs(fit - a)) < 1e-9 * np.max(np.abs(a))
+
+
+def test_plant_numerator_shaper_of_a_two_mode_plant_at_10_khz_is_flagged():
+    common = (f"plant.modes={TWO_MODES}", "sample_time=1e-4", "tasks=3")
+    with pytest.warns(ConditioningWarning, match="rigid_body"):
+        prepare(_flexible(*common))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ConditioningWarning)
+        res = simulate(prepare(_flexible(*common, "feedforward.shaper=rigid_body")))
+    # the rigid body's shaper learns the rigid-body mass (the plant numerator's: 2.13 kg)
+    assert res.tasks.theta[-1, 0] == pytest.approx(2.5, rel=0.01)
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(rate=st.floats(1e3, 5e4), mass=st.floats(0.5, 50.0),
+       f1=st.floats(0.02, 0.15), f2=st.floats(0.2, 0.4),
+       zeta=st.floats(0.005, 0.2), gain=st.floats(-0.1, 0.1))  # fmt: skip
+def test_flexible_plant_in_the_kernel_equals_an_independent_modal_simulation(
+    rate, mass, f1, f2, zeta, gain
+):
+    ts = 1.0 / rate
+    nyquist = rate / 2
+    modes = [FlexibleMode(f1 * nyquist, zeta, gain), FlexibleMode(f2 * nyquist, zeta, -gain / 2)]
+    text = ", ".join(f"{{frequency: {m.frequency!r}, damping: {m.damping!r}, gain: {m.gain!r}}}"
+                     for m in modes)  # fmt: skip
+    exp = _flexible(f"sample_time={ts!r}", f"plant={{kind: flexible, mass: {mass!r}, "
+                    f"modes: [{text}]}}", "feedback={kind: none}", "estimator={mode: none}",
+                    "tasks=1", f"feedforward.theta_init=[{mass!r}, 0.0]",
+                    "feedforward.shaper=rigid_body", "reference.dwell=0.05")  # fmt: skip
+    loop = prepare(exp)
+    res = simulate(loop)
+    parts = _shift_form_modal(FlexiblePlant(mass, tuple(modes)), ts)
+    u = res.u
+    y = np.zeros(u.size)
+    states = [np.zeros(2) for _ in parts]
+    for k in range(u.size):
+        y[k] = sum(c @ x for (_, _, c), x in zip(parts, states, strict=True))
+        states = [a @ x + b * u[k] for (a, b, _), x in zip(parts, states, strict=True)]
+    scale = np.max(np.abs(y))
+    assert np.max(np.abs(res.y0 - y)) <= 1e-9 * scale
+
+
+FLEXIBLE_18KG = (
+    "plant={kind: flexible, mass: 18.0, modes: [{frequency: 400.0, damping: 0.02, gain: 0.01}]}",
+    "noise.variance=1e-18",
+    "feedforward.shaper=rigid_body",
+)
+MASS_DAMPER = (
+    "plant={kind: transfer_function, num: [1.0], den: [2.0, 5.0, 0.0]}",
+    "noise.variance=0.0",
+)
+
+
+@pytest.mark.parametrize(("case", "order", "factor"), [
+    (FLEXIBLE_18KG, 4, 1e-12),  # the audit: snap x 1e-12 on an 18 kg stage, 1 nm noise
+    (MASS_DAMPER, 1, 1e-6),  # noise-free: velocity in other units
+])  # fmt: skip
+def test_scaling_a_basis_function_divides_its_online_estimate_and_leaves_the_others(
+    case, order, factor
+):
+    # the audit: snap of an 18 kg stage at 10 kHz written x 1e-12 moved the online snap
+    # estimate by 96 % and the mass by 0.2 % (P0 = p0 I is not invariant).  Recursive IV is
+    # not held to this yet: its recursion from a weak prior amplifies the round-off of the two
+    # (exactly equivalent) scalings to 1e-4 in the mass even without noise; it needs the
+    # initial window RLS has (the issue's remaining item)
+    ts = 1e-4
+    row = np.array([(-1.0) ** j * math.comb(order, j) for j in range(order + 1)]) / ts**order
+
+    def run(c):
+        text = ", ".join(f"{x:.17e}" for x in row * c)
+        cfg = load_config("configs/flexible.yaml", overrides=[
+            f"sample_time={ts}", "tasks=2", *case, "estimator={mode: online}",
+            f"feedforward.basis=[acceleration, [{text}]]"])  # fmt: skip
+        return simulate(prepare(build_experiment(cfg))).tasks.theta
+
+    plain, scaled = run(1.0), run(factor)
+    np.testing.assert_allclose(scaled[:, 0], plain[:, 0], rtol=1e-9)
+    np.testing.assert_allclose(scaled[:, 1] * factor, plain[:, 1], rtol=1e-9)
