@@ -114,7 +114,8 @@ def test_compiled_recursive_iv_step_equals_its_plain_twin(seed, n_a, lanes, forg
         phi = rng.standard_normal((n_a, lanes))
         z = phi + 0.3 * rng.standard_normal((n_a, lanes))
         ubar = rng.standard_normal(lanes)
-        recursive_iv_step(lanes, theta, P, phi, z, ubar, 1.0, forgetting, 1.0 / forgetting,
+        recursive_iv_step(lanes, theta, P, phi, z, ubar, np.ones(lanes), 1.0, forgetting,
+                          1.0 / forgetting,
                           50.0, *work, np.zeros(lanes), np.zeros(lanes),
                           np.zeros(lanes))  # fmt: skip
         ref = [recursive_iv_update(*ref[r], phi[:, r], z[:, r], ubar[r], forgetting, 50.0)
@@ -221,8 +222,8 @@ def test_batch_ls_spread_agrees_with_its_theory(tmp_path):
          "estimator.instrument: Input tag 'oracle'"),
         ("{mode: batch, instrument: {kind: reference}}",
          "estimator.instrument: is only used with method iv"),
-        ("{mode: online, method: iv, initial_window: 20}",
-         "estimator.initial_window: is only used with method ls"),
+        ("{mode: online, method: iv, initial_window: -1}",
+         "estimator.initial_window: Input should be greater than or equal to 0"),
         ("{mode: none, method: iv}", "estimator.method: is not a setting of mode 'none'"),
         ("{mode: batch, method: ivs}", "estimator.method: Input should be 'ls' or 'iv'"),
     ],
@@ -274,3 +275,20 @@ def test_recursive_iv_can_hold_through_dwells_too():
     still[0] = False
     held = np.nonzero(still)[0]
     np.testing.assert_array_equal(res.theta[held], res.theta[held - 1])
+
+
+def test_recursive_iv_initial_window_starts_from_the_windows_iv_estimate():
+    # without a window the paper's online IV swings to ~1900 kg in its first 20 ms (P0 = p0 I
+    # from theta_init = 0); with one, theta is held for the window and then starts from the
+    # window's own IV estimate (Z^T Phi)^-1 Z^T Ubar with P = (Z^T Phi)^-1, like RLS's
+    window = 200
+    loop = prepare(paper_experiment(ONLINE_IV, "tasks=1", "noise.variance=1e-13",
+                                    f"estimator.initial_window={window}"))  # fmt: skip
+    res = simulate(loop)
+    np.testing.assert_array_equal(res.theta[: window - 1, 0], 0.0)  # held at theta_init
+    z, phi, ubar = res.instrument[:window], res.phi[:window], res.ubar[:window]
+    oracle = np.linalg.solve(z.T @ phi, z.T @ ubar)  # independent: numpy's LAPACK solve
+    np.testing.assert_allclose(res.theta[window - 1], oracle, rtol=1e-9)
+    np.testing.assert_allclose(res.covariance_diagonal[window - 1],
+                               np.diag(np.linalg.inv(z.T @ phi)), rtol=1e-9)  # fmt: skip
+    assert abs(res.tasks.theta[0, 0] - 2.0) < 1e-3

@@ -25,6 +25,8 @@ from ffopt.estimators.base import RecursiveDefaults, setting
 from ffopt.estimators.batch_iv import InstrumentDefaults, instrument_settings
 from ffopt.estimators.rls import excitation_gate
 from ffopt.instruments import Instrument, ReferenceRegressor
+from ffopt.kernel.layout import FLAG_WINDOW_OPEN
+from ffopt.kernel.linalg import solve_general
 from ffopt.kernel.stages import (
     feedback,
     feedforward_and_error,
@@ -50,6 +52,7 @@ class RecursiveIVSettings(NamedTuple):
     delay: int
     weight: float  # 1.0 with a delayed part, 0.0 without
     gate: np.ndarray  # (N,) 1.0 where updates run (ffopt.estimators.rls.excitation_gate)
+    initial_window: int = 0  # samples of the IV window that sets theta(t0), P(t0); 0: none
 
 
 @dataclass(frozen=True)
@@ -73,6 +76,13 @@ class RecursiveInstrumentalVariables(InstrumentDefaults, RecursiveDefaults):
     update: Literal["always", "moving"] = setting(
         "always", description="update always, or only where Psi(q) r != 0 (not in dwells)"
     )  # ffopt.estimators.rls.excitation_gate
+    initial_window: int = setting(
+        0,
+        description="iv: samples for theta(t0) = (Z^T Phi)^-1 Z^T Ubar and P(t0) = "
+        "(Z^T Phi)^-1; 0 uses P0",
+        ge=0,
+        le=10**9,
+    )
 
     mode: ClassVar[str] = "online"
     method: ClassVar[str] = "iv"
@@ -88,7 +98,8 @@ class RecursiveInstrumentalVariables(InstrumentDefaults, RecursiveDefaults):
         p0, limit = self.kernel_covariance(loop)
         return RecursiveIVSettings(p0, float(self.forgetting), limit,
                                    *instrument_settings(self.instrument, loop),
-                                   excitation_gate(loop.r_basis, self.update))  # fmt: skip
+                                   excitation_gate(loop.r_basis, self.update),
+                                   int(self.initial_window))  # fmt: skip
 
 
 def recursive_iv_update(
@@ -126,10 +137,12 @@ def recursive_iv_update(
 
 
 @stage
-def recursive_iv_step(n_lanes, theta, P, phi, z, ubar, gate, forgetting, inv_forgetting,
+def recursive_iv_step(n_lanes, theta, P, phi, z, ubar, active, gate, forgetting, inv_forgetting,
                       covariance_limit, p_z, phi_p, gain, error, inflation):  # fmt: skip
     """The step of :func:`recursive_iv_update` for every lane, in place; work arrays ``p_z``,
-    ``phi_p`` (n_a, R), ``gain``, ``error``, ``inflation`` (R,)."""
+    ``phi_p`` (n_a, R), ``gain``, ``error``, ``inflation`` (R,); ``active[r]`` is 0.0 while
+    lane r's initial window is open (x * 1.0 is exact: without a window the step is the
+    twin's)."""
     n_params = phi.shape[0]
     for i in range(n_params):
         for r in range(n_lanes):
@@ -149,7 +162,7 @@ def recursive_iv_step(n_lanes, theta, P, phi, z, ubar, gate, forgetting, inv_for
         for i in range(n_params):
             q += phi[i, r] * p_z[i, r]  # phi' P z
             pred += phi[i, r] * theta[i, r]  # phi' theta
-        gain[r] = 1.0 / (forgetting + q) * gate  # gate 0.0: theta and P held (rls.py)
+        gain[r] = 1.0 / (forgetting + q) * active[r] * gate  # 0.0: theta and P held (rls.py)
         error[r] = ubar[r] - pred
     for i in range(n_params):
         for r in range(n_lanes):
@@ -160,12 +173,48 @@ def recursive_iv_step(n_lanes, theta, P, phi, z, ubar, gate, forgetting, inv_for
             for j in range(n_params):
                 P[i, j, r] -= p_z[i, r] * phi_p[j, r] * gain[r]  # P - K phi' P
             trace += P[i, i, r]
-        inflate = gate > 0.0 and trace * inv_forgetting <= covariance_limit
+        inflate = gate * active[r] > 0.0 and trace * inv_forgetting <= covariance_limit
         inflation[r] = inv_forgetting if inflate else 1.0
     for i in range(n_params):
         for j in range(n_params):
             for r in range(n_lanes):
                 P[i, j, r] *= inflation[r]  # / lambda; not symmetrised
+
+
+@nb.njit(cache=True, error_model="numpy")
+def iv_window_step(theta, P, phi, z, ubar, normal, rhs, window_open, active, k, window,
+                   n_open):  # fmt: skip
+    """The IV form of the paper's initial window (rls.initial_window_step): accumulate
+    ``Z^T Phi`` and ``Z^T Ubar`` of the lanes still open; once ``k + 1 >= window`` and the sums
+    are regular, ``theta(t0) = (Z^T Phi)^-1 Z^T Ubar`` and ``P(t0) = (Z^T Phi)^-1`` (the
+    recursion's exact state after those samples without a prior), and the lane opens for the
+    recursion.  Returns the number of lanes still open."""
+    n_params = phi.shape[0]
+    for r in range(phi.shape[1]):
+        if not window_open[r]:
+            continue
+        for i in range(n_params):
+            rhs[i, r] += z[i, r] * ubar[r]
+            for j in range(n_params):
+                normal[i, j, r] += z[i, r] * phi[j, r]
+        if k + 1 >= window:
+            estimate = theta[:, r].copy()
+            if solve_general(normal[:, :, r].copy(), rhs[:, r].copy(), estimate):
+                inverse = np.empty((n_params, n_params))
+                column = np.empty(n_params)
+                regular = True
+                for j in range(n_params):
+                    unit = np.zeros(n_params)
+                    unit[j] = 1.0
+                    regular = regular and solve_general(normal[:, :, r].copy(), unit, column)
+                    inverse[:, j] = column
+                if regular:
+                    theta[:, r] = estimate
+                    P[:, :, r] = inverse
+                    window_open[r] = False
+                    active[r] = 1.0
+                    n_open -= 1
+    return n_open
 
 
 # Recursive IV keeps a driver of its own: the template of ffopt.kernel.driver, with the same
@@ -196,6 +245,12 @@ def drive_recursive_iv(c, d, s, traces, tasks, settings, changes):
     error = np.zeros(n_lanes)
     inflation = np.zeros(n_lanes)
     inv_forgetting = 1.0 / settings.forgetting
+    window = settings.initial_window
+    normal = np.zeros((n_params, n_params, n_lanes))
+    rhs = np.zeros((n_params, n_lanes))
+    window_open = np.full(n_lanes, window > 0)
+    active = np.full(n_lanes, 0.0 if window > 0 else 1.0)
+    n_open = n_lanes if window > 0 else 0
     sse = np.zeros(n_lanes)
     emax = np.zeros(n_lanes)
     tasks.failed_at[:] = -1
@@ -211,9 +266,13 @@ def drive_recursive_iv(c, d, s, traces, tasks, settings, changes):
                    ubar)  # fmt: skip
         instrument(n_lanes, n_taps, k, settings.z_det, settings.delay, settings.weight,
                    d.basis, s.y_m, m, d.mask, z)  # fmt: skip
-        recursive_iv_step(n_lanes, theta, P, phi, z, ubar, settings.gate[k], settings.forgetting,
+        recursive_iv_step(n_lanes, theta, P, phi, z, ubar, active, settings.gate[k],
+                 settings.forgetting,
                  inv_forgetting,
                  settings.covariance_limit, p_z, phi_p, gain, error, inflation)  # fmt: skip
+        if n_open > 0:  # the initial window (after the held step, as in RLS)
+            n_open = iv_window_step(theta, P, phi, z, ubar, normal, rhs, window_open, active, k,
+                                    window, n_open)  # fmt: skip
         if record:
             record_regressors(n_params, n_lanes, traces, k, phi, ubar)
             record_instrument(n_params, n_lanes, traces, k, z)
@@ -226,6 +285,9 @@ def drive_recursive_iv(c, d, s, traces, tasks, settings, changes):
             if n_failed == n_lanes:
                 return n_failed
         if k + 1 == task_end:
+            for r in range(n_lanes):
+                if window_open[r]:
+                    tasks.flags[r, task] |= FLAG_WINDOW_OPEN
             task, task_end = next_task(n_params, n_lanes, tasks, task, theta, sse, emax,
                                        d.task_starts, task_end)  # fmt: skip
     return n_failed
