@@ -72,15 +72,6 @@ class DeltaStateSpace:
         return simulate_delta(self.delta, self.b[:, None], self.c, np.array([self.d]),
                               np.asarray(u, dtype=float)[:, None])  # fmt: skip
 
-    def entries(self) -> tuple[tuple[int, ...], tuple[int, ...], tuple[float, ...]]:
-        """The non-zero entries of ``delta`` as ``(rows, columns, values)``, row by row; one
-        zero entry when there are none (the kernel's loops need at least one)."""
-        rows, cols = np.nonzero(self.delta)
-        if not rows.size:
-            return (0,), (0,), (0.0,)
-        values = tuple(float(self.delta[i, j]) for i, j in zip(rows, cols, strict=True))
-        return tuple(int(i) for i in rows), tuple(int(j) for j in cols), values
-
 
 def _augmented_expm(a: np.ndarray, b: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
     """``(delta, b_d)`` of the ZOH sampling of ``x' = A x + B u``: the exponential of

@@ -24,16 +24,14 @@ class LoopCoefficients(NamedTuple):
     orders, every filter loop of fixed length).
 
     Plant and feedback controller are delta state spaces (:mod:`ffopt.statespace`,
-    ``x(k+1) = x(k) + delta x(k) + b u(k)``, ``y = c x + d u``): ``*_entries`` holds the
-    non-zero entries of ``delta`` as ``(row, column, value)``, ``*_input`` is ``b`` and
-    ``*_output`` is ``c``; the plant is strictly proper (``d = 0``).  A plant that changes during
+    ``x(k+1) = x(k) + delta x(k) + b u(k)``, ``y = c x + d u``): ``*_input`` is ``b`` and
+    ``*_output`` is ``c``, their ``delta`` is an array of :class:`Drive` (as the basis is);
+    the plant is strictly proper (``d = 0``).  A plant that changes during
     the run adds the drivers' ``changes`` argument (:mod:`ffopt.kernel.plant`).
     """
 
-    plant_entries: tuple
     plant_input: tuple
     plant_output: tuple
-    feedback_entries: tuple
     feedback_input: tuple
     feedback_output: tuple
     feedback_direct: float
@@ -53,6 +51,8 @@ class Drive(NamedTuple):
     task_starts: np.ndarray  # (n_tasks + 1,) int64, first sample of each task, then N
     history: int  # leading zero rows of every signal
     mask: int  # -1 for full records, L - 1 for ring buffers
+    plant_delta: np.ndarray  # (n_p, n_p) delta of the plant's state space (ffopt.statespace)
+    feedback_delta: np.ndarray  # (n_c, n_c) the controller's
 
 
 class Signals(NamedTuple):

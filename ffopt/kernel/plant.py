@@ -1,7 +1,8 @@
 """Stage 1 for a fixed plant and for a plant that changes during the run.
 
 A fixed plant reaches the kernel as its delta state space, tuples in ``LoopCoefficients``
-(``plant_entries``, ``plant_input``, ``plant_output``): every loop has a compile-time length.
+(``plant_input``, ``plant_output``; ``delta`` as ``Drive.plant_delta``): every loop has a
+compile-time length.
 A plant with changes reaches it as the driver argument ``changes = (delta, b, c, starts)``:
 ``delta`` (n_plants, n, n), ``b`` and ``c`` (n_plants, n), zero-padded to the largest order,
 and ``starts`` (n_plants,) int64, the first sample of each plant (``starts[0] == 0``); without
@@ -29,9 +30,10 @@ import numpy as np
 def plant_and_measure(n_lanes, c, d, s, k, m, now, changes):
     """Stage 1: plant output, measurement (eq. 25) and feedback error, every lane.
 
-    A fixed plant is the delta state space of ``c`` with state ``s.plant_state`` (n_x, R):
-    first the state
-    moves on with ``u(k-1)``, then ``y0(k) = c_p x(k)`` (strictly proper).  ``changes`` is
+    A fixed plant is the delta state space of ``c`` and ``d.plant_delta`` with state
+    ``s.plant_state`` (n_x, R): first the state moves on with ``u(k-1)``, then
+    ``y0(k) = c_p x(k)`` (strictly proper).  The controller's state moves on here too, with
+    ``e_fb(k-1)``.  ``changes`` is
     None for a fixed plant, else the tuple ``(num, den, starts)`` of
     :mod:`ffopt.kernel.plant`.  It is a driver argument, so the test ``changes is None`` is
     decided when the driver is compiled and the branch not taken is removed.
@@ -42,15 +44,13 @@ def plant_and_measure(n_lanes, c, d, s, k, m, now, changes):
     prev = (m - 1) & mask
     # the controller's state: x_c(k) = x_c(k-1) + delta_c x_c(k-1) + b_c e_fb(k-1)  (stage 2's)
     gain = c.feedback_input
-    rows, cols, values = c.feedback_entries
     for i in range(len(gain)):
         bi = gain[i]
         for r in range(n_lanes):
-            s.increment[i, r] = bi * s.e_fb[prev, r]
-    for e in range(len(values)):
-        i, j, v = rows[e], cols[e], values[e]
-        for r in range(n_lanes):
-            s.increment[i, r] += v * s.feedback_state[j, r]
+            acc = bi * s.e_fb[prev, r]
+            for j in range(len(gain)):
+                acc += d.feedback_delta[i, j] * s.feedback_state[j, r]
+            s.increment[i, r] = acc
     for i in range(len(gain)):
         for r in range(n_lanes):
             s.feedback_state[i, r] += s.increment[i, r]
@@ -61,15 +61,13 @@ def plant_and_measure(n_lanes, c, d, s, k, m, now, changes):
         # bound to local names) left the whole Signals tuple reference-counted every sample
         # (NRT_incref/decref were 62 % of the time: 217 against 29 ns per sample, one lane)
         gain = c.plant_input
-        rows, cols, values = c.plant_entries
         for i in range(len(gain)):
             bi = gain[i]
             for r in range(n_lanes):
-                s.increment[i, r] = bi * s.u[prev, r]
-        for e in range(len(values)):
-            i, j, v = rows[e], cols[e], values[e]
-            for r in range(n_lanes):
-                s.increment[i, r] += v * s.plant_state[j, r]
+                acc = bi * s.u[prev, r]
+                for j in range(len(gain)):
+                    acc += d.plant_delta[i, j] * s.plant_state[j, r]
+                s.increment[i, r] = acc
         for i in range(len(gain)):
             for r in range(n_lanes):
                 s.plant_state[i, r] += s.increment[i, r]

@@ -28,13 +28,12 @@ class KernelInputs:
     loop: PreparedLoop | None = None
 
 
-def _state_space_tuples(system) -> tuple[tuple, tuple, tuple]:
-    """``(entries, b, c)`` of a delta state space as tuples; a system without states gets one
-    zero state (the kernel's loops need at least one)."""
+def _state_space_tuples(system) -> tuple[tuple, tuple]:
+    """``(b, c)`` of a delta state space as tuples; a system without states gets one zero state
+    (the kernel's loops need at least one)."""
     if system.order == 0:
-        return ((0,), (0,), (0.0,)), (0.0,), (0.0,)
-    return (system.entries(), tuple(float(v) for v in system.b),
-            tuple(float(v) for v in system.c))  # fmt: skip
+        return (0.0,), (0.0,)
+    return tuple(float(v) for v in system.b), tuple(float(v) for v in system.c)
 
 
 def kernel_coordinates(loop: PreparedLoop) -> PreparedLoop:
@@ -72,6 +71,19 @@ def _to_user_units(out_traces: Traces, out_tasks: TaskRecord, sigma: np.ndarray)
             continue
         # regressors and instruments are divided by sigma, P is D P D
         array[...] = array / sigma**2 if name == "covariance_diagonal" else array * sigma
+
+
+def _deltas(loop: PreparedLoop, coefficients: LoopCoefficients) -> tuple[np.ndarray, ...]:
+    """``delta`` of plant and controller as (n, n) arrays, zero-padded to the orders of
+    ``coefficients`` (a system without states gets one zero state)."""
+    out = []
+    sizes = (len(coefficients.plant_input), len(coefficients.feedback_input))
+    for system, size in zip((loop.plant_state_space, loop.feedback_state_space), sizes,
+                            strict=True):  # fmt: skip
+        delta = np.zeros((size, size))
+        delta[: system.order, : system.order] = system.delta
+        out.append(np.ascontiguousarray(delta))
+    return tuple(out)
 
 
 def kernel_inputs(loop: PreparedLoop) -> KernelInputs:
@@ -143,7 +155,8 @@ def run_lanes(
         mask = length - 1
     drive = Drive(loop.r_shaped, loop.r_basis, np.ascontiguousarray(loop.feedforward.basis,
                   dtype=float), np.ascontiguousarray(noise), float(noise_scale),
-                  loop.reference.task_starts, history, mask)  # fmt: skip
+                  loop.reference.task_starts, history, mask,
+                  *_deltas(loop, inputs.coefficients))  # fmt: skip
     n_p, n_c = len(inputs.coefficients.plant_input), len(inputs.coefficients.feedback_input)
     states = {"plant_state": n_p, "feedback_state": n_c, "increment": max(n_p, n_c)}
     signals = Signals(*(np.zeros((states.get(name, length), n_lanes)) for name in Signals._fields))
