@@ -164,7 +164,8 @@ def print_task_table(run) -> None:
 
     t = run.tasks
     print_table(task_table(f"per task: {run.estimator}", t.theta, run.reference, t.rms_error,
-                           t.max_error, t.flags, run.reference_column))  # fmt: skip
+                           t.max_error, t.flags, run.reference_column,
+                           getattr(t, "condition", None)))  # fmt: skip
 
 
 @app.command()

@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ffopt.schema import DIGITS_LIMIT
+
 
 @dataclass(frozen=True)
 class TableData:
@@ -38,7 +40,8 @@ def relative_bias(values: np.ndarray, truth: np.ndarray) -> np.ndarray:
 
 def task_table(title: str, theta: np.ndarray, reference: np.ndarray | None,
                rms_error: np.ndarray, max_error: np.ndarray, flags: np.ndarray | None = None,
-               reference_name: str = "theta0") -> TableData:  # fmt: skip
+               reference_name: str = "theta0",
+               condition: np.ndarray | None = None) -> TableData:  # fmt: skip
     """Per task: theta (n_tasks, n_a), the reference for the bias ((n_a,) theta0, or per task
     (n_tasks, n_a), e.g. the noise-free estimate), relative bias, RMS and max error."""
     rows, notes = [], []
@@ -59,6 +62,11 @@ def task_table(title: str, theta: np.ndarray, reference: np.ndarray | None,
                          "(no excitation): previous estimate kept")  # fmt: skip
         if flag & 2:
             notes.append(f"task {j + 1}: the initial window is still open (no excitation yet)")
+        kappa = np.nan if condition is None else float(condition[j])
+        if kappa > DIGITS_LIMIT:
+            notes.append(f"task {j + 1}: the normal (IV) matrix has condition {kappa:.1e}: the "
+                         f"estimate keeps about {max(16 - np.log10(kappa), 0):.0f} significant "
+                         "digits")  # fmt: skip
     columns = ["task", "theta", reference_name, "relative bias", "RMS error [m]",
                "max error [m]"]  # fmt: skip
     return TableData(title, columns, rows, tuple(notes))

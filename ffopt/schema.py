@@ -93,7 +93,13 @@ TASKS: tuple[Dataset, ...] = tuple(Dataset("tasks", *row) for row in (
      "without noise (the bias reference where no theta0 exists)", False),
     ("theta_true", ("task", "parameter"), "theta", "theta0 of the plant in force at each "
      "task's end (plants that change during the run)", False),
+    ("condition", ("task",), "", "2-norm condition number of the task's normal (LS) or IV "
+     "matrix as the kernel solves it: the estimate keeps about 16 - log10 of it digits", False),
 ))  # fmt: skip
+
+#: A task's ``condition`` above this: its estimate keeps fewer than about 6 significant digits
+#: (a note in the CLI and the report; ffopt.simulation.conditioning).
+DIGITS_LIMIT = 1e10
 
 #: ``/model``: the loop actually simulated (q^-1 coefficients: ``c[i]`` multiplies x(k - i)).
 MODEL: tuple[Dataset, ...] = tuple(Dataset("model", *row) for row in (

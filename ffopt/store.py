@@ -344,6 +344,7 @@ def run_groups(result: RunResult, config_yaml: str) -> dict:
         "theta_noise_free": result.theta_noise_free,
         # theta0 of the plant at each task's end, where the plant changes
         "theta_true": truth if truth is not None and loop.changes else None,
+        "condition": result.tasks.condition,
     }
     experiment = loop.experiment
     attrs = {

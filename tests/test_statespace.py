@@ -186,3 +186,32 @@ def test_scaling_a_basis_function_divides_its_online_estimate_and_leaves_the_oth
     plain, scaled = run(1.0), run(factor)
     np.testing.assert_allclose(scaled[:, 0], plain[:, 0], rtol=1e-9)
     np.testing.assert_allclose(scaled[:, 1] * factor, plain[:, 1], rtol=1e-9)
+
+
+def test_task_condition_numbers_are_those_of_the_kernels_normal_matrices():
+    exp = _flexible("sample_time=1e-4", "tasks=2", "feedforward.shaper=rigid_body",
+                    "estimator={mode: online}", "noise.variance=1e-18")  # fmt: skip
+    loop = prepare(exp)
+    res = simulate(loop)
+    # independent: the recorded regressors, scaled by the powers of two written here
+    rms = np.sqrt(np.mean(loop.r_basis**2, axis=0))
+    phi = res.phi / np.exp2(np.round(np.log2(rms)))
+    starts = loop.reference.task_starts
+    for j in range(2):
+        part = phi[starts[j] : starts[j + 1]]
+        assert res.tasks.condition[j] == pytest.approx(np.linalg.cond(part.T @ part), rel=1e-6)
+
+
+def test_an_ill_conditioned_basis_is_noted_with_the_digits_it_keeps(tmp_path):
+    from typer.testing import CliRunner
+
+    from ffopt.cli import app
+
+    ts = 1e-3
+    near = ", ".join(f"{x:.17e}" for x in np.array([1.0, -2.0, 1.0 + 1e-9]) / ts**2)
+    res = CliRunner().invoke(app, ["run", "configs/paper.yaml", "-o", str(tmp_path / "c.h5"),
+                                   "--set", f"feedforward.basis=[acceleration, [{near}]]",
+                                   "--set", "feedforward.theta_init=[0.0, 0.0]",
+                                   "--set", "estimator={mode: batch}", "--set", "tasks=2"])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "significant digits" in res.output and "condition" in res.output

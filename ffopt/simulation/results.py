@@ -26,6 +26,8 @@ class TaskSummary:
     rms_error: np.ndarray
     max_error: np.ndarray
     flags: np.ndarray
+    #: condition number of each task's normal or IV matrix (ffopt.simulation.conditioning)
+    condition: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

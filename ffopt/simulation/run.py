@@ -9,6 +9,7 @@ import numpy as np
 from ffopt.kernel.cache import ensure_fresh
 from ffopt.kernel.layout import Drive, LoopCoefficients, Signals, TaskRecord, Traces, trace_shape
 from ffopt.schema import SIGNALS
+from ffopt.simulation.conditioning import task_conditions
 from ffopt.simulation.experiment import PreparedLoop
 from ffopt.simulation.noise import noise_signal
 from ffopt.simulation.results import RunResult, TaskSummary
@@ -209,6 +210,7 @@ def simulate(loop: PreparedLoop, noise: np.ndarray | None = None) -> RunResult:
         rms_error=np.sqrt(out.tasks.sse[0] / lengths),
         max_error=out.tasks.max_error[0],
         flags=out.tasks.flags[0],
+        condition=task_conditions(loop, kernel["y_m"] - start),
     )
     failed = int(out.tasks.failed_at[0])
     theta_noise_free = None

@@ -1,0 +1,48 @@
+"""How many digits each task's estimate can keep: the condition number of its normal (LS) or
+IV matrix, in the coordinates the kernel solves in (docs/theory.md §1b).
+
+Batch LS solves ``Phi^T Phi theta = Phi^T Ubar`` per task, IV ``Z^T Phi theta = Z^T Ubar``;
+the recursive estimators carry the same matrices in ``P^-1``.  Their 2-norm condition number
+``kappa`` bounds the relative error round-off can cause to about ``kappa * 1e-16``, so an
+estimate keeps about ``16 - log10(kappa)`` significant digits.  The regressors are those of the
+kernel (each divided by its power-of-two scale): the condition the solves actually see.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ffopt.schema import DIGITS_LIMIT as DIGITS_LIMIT  # fewer than ~6 digits above it
+from ffopt.simulation.experiment import PreparedLoop
+
+
+def task_conditions(loop: PreparedLoop, y_m: np.ndarray) -> np.ndarray | None:
+    """(n_tasks,) condition numbers of each task's normal or IV matrix, from the measured
+    output ``y_m`` (N,) of a run (relative to the rest position); None for an estimator
+    that does not estimate."""
+    from ffopt.simulation.run import kernel_coordinates
+
+    estimator = loop.experiment.estimator
+    if not estimator.estimates:
+        return None
+    kernel = kernel_coordinates(loop)
+    n = y_m.size
+    phi = np.stack([np.convolve(y_m, row)[:n] for row in kernel.feedforward.basis], axis=1)
+    instrument = getattr(estimator, "instrument", None)
+    z = phi
+    if instrument is not None:
+        from ffopt.estimators.batch_iv import instrument_settings
+
+        z_det, delay, weight = instrument_settings(instrument, kernel)
+        delayed = np.zeros_like(phi)
+        if weight:
+            delayed[delay:] = phi[: n - delay]
+        z = z_det + weight * delayed
+    starts = loop.reference.task_starts
+    out = np.full(starts.size - 1, np.nan)
+    for j in range(out.size):
+        part = slice(starts[j], starts[j + 1])
+        matrix = z[part].T @ phi[part]
+        if np.all(np.isfinite(matrix)):
+            out[j] = np.linalg.cond(matrix)
+    return out
