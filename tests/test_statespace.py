@@ -209,8 +209,12 @@ def test_an_ill_conditioned_basis_is_noted_with_the_digits_it_keeps(tmp_path):
 
     ts = 1e-3
     near = ", ".join(f"{x:.17e}" for x in np.array([1.0, -2.0, 1.0 + 1e-9]) / ts**2)
-    sets = [f"feedforward.basis=[acceleration, [{near}]]", "feedforward.theta_init=[0.0, 0.0]",
-            "estimator={mode: batch}", "tasks=2"]
+    sets = [
+        f"feedforward.basis=[acceleration, [{near}]]",
+        "feedforward.theta_init=[0.0, 0.0]",
+        "estimator={mode: batch}",
+        "tasks=2",
+    ]
     args = ["run", "configs/paper.yaml", "-o", str(tmp_path / "c.h5")]
     res = CliRunner().invoke(app, args + [a for s in sets for a in ("--set", s)])
     assert res.exit_code == 0, res.output
