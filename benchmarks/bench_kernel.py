@@ -5,7 +5,9 @@ instrument) and basis size n_a = 1, 2, 4 on the paper's
 plant and controller (noise variance 1e-13), the best of ``REPEATS`` calls of the compiled
 kernel for one realization and for 64 realizations in lockstep, in ns per sample-step.
 Compilation (or loading the cache) is excluded.  Bases: ``[acceleration]``,
-``[acceleration, velocity]``, ``[velocity, acceleration, jerk, snap]``.
+``[acceleration, velocity]``, ``[velocity, acceleration, jerk, snap]``.  Then
+``configs/wafer_stage.yaml`` (10 kHz, a rigid body and two modes, a sixth-order controller,
+[acceleration, snap]) with batch LS and batch IV, where the checkout has it.
 
 Single-lane timings are bimodal between processes on this VM (the same code runs at ~75 or
 ~150 ns/sample for n_a = 4, depending on where the allocator puts the lane state), so every
@@ -85,6 +87,14 @@ def measure(repeats: int) -> dict[str, tuple[float, float]]:
             )  # fmt: skip
             loop = prepare(exp)
             table[f"{mode}/{n_a}"] = (ns_per_step(loop, 1, repeats), ns_per_step(loop, 64, 3))
+    wafer = Path(sys.path[0]) / "configs" / "wafer_stage.yaml"
+    if wafer.exists():  # the 10 kHz wafer stage: two modes, a sixth-order controller
+        from ffopt.config import build_experiment, load_config
+
+        for method in ("ls", "iv"):
+            cfg = load_config(wafer, overrides=[f"estimator.method={method}"])
+            loop = prepare(build_experiment(cfg))
+            table[f"wafer-{method}/2"] = (ns_per_step(loop, 1, repeats), ns_per_step(loop, 64, 3))
     return table
 
 
