@@ -110,9 +110,10 @@ def naive_python_ns_per_sample() -> float:
     from tests.conftest import paper_experiment
 
     loop = prepare(paper_experiment())
-    pn, pd = loop.discrete_plant.num, loop.discrete_plant.den
-    cn, cd = loop.discrete_feedback.num, loop.discrete_feedback.den
-    sh, g = loop.feedforward.shaper, np.array(loop.feedforward.basis[0])
+    pn, pd, cn, cd, sh = (tuple(float(x) for x in c) for c in (
+        loop.discrete_plant.num, loop.discrete_plant.den, loop.discrete_feedback.num,
+        loop.discrete_feedback.den, loop.feedforward.shaper))  # fmt: skip
+    g = np.array(loop.feedforward.basis[0])
     v = np.sqrt(1e-13) * np.random.default_rng(0).standard_normal(loop.n_samples)
     n = loop.n_samples
     u, y, ym, e, f = (np.zeros(n + 2) for _ in range(5))
