@@ -44,15 +44,14 @@ def plant_and_measure(n_lanes, c, d, s, k, m, now, changes):
     prev = (m - 1) & mask
     # the controller's state: x_c(k) = x_c(k-1) + delta_c x_c(k-1) + b_c e_fb(k-1)  (stage 2's)
     gain = c.feedback_input
-    for i in range(len(gain)):
-        bi = gain[i]
-        for r in range(n_lanes):
-            acc = bi * s.e_fb[prev, r]
+    for r in range(n_lanes):  # one pass: the rows' loops have compile-time lengths (unrolled)
+        e = s.e_fb[prev, r]
+        for i in range(len(gain)):
+            acc = gain[i] * e
             for j in range(len(gain)):
                 acc += d.feedback_delta[i, j] * s.feedback_state[j, r]
             s.increment[i, r] = acc
-    for i in range(len(gain)):
-        for r in range(n_lanes):
+        for i in range(len(gain)):
             s.feedback_state[i, r] += s.increment[i, r]
     if changes is None:
         # x_p += delta_p x_p + b_p u(k-1), the increment summed first and added to the state
@@ -61,15 +60,14 @@ def plant_and_measure(n_lanes, c, d, s, k, m, now, changes):
         # bound to local names) left the whole Signals tuple reference-counted every sample
         # (NRT_incref/decref were 62 % of the time: 217 against 29 ns per sample, one lane)
         gain = c.plant_input
-        for i in range(len(gain)):
-            bi = gain[i]
-            for r in range(n_lanes):
-                acc = bi * s.u[prev, r]
+        for r in range(n_lanes):
+            u = s.u[prev, r]
+            for i in range(len(gain)):
+                acc = gain[i] * u
                 for j in range(len(gain)):
                     acc += d.plant_delta[i, j] * s.plant_state[j, r]
                 s.increment[i, r] = acc
-        for i in range(len(gain)):
-            for r in range(n_lanes):
+            for i in range(len(gain)):
                 s.plant_state[i, r] += s.increment[i, r]
         out = c.plant_output
         for r in range(n_lanes):
