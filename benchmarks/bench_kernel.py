@@ -45,16 +45,18 @@ MODES = {
 }
 
 
-def ns_per_step(loop, lanes: int, repeats: int) -> float:
+def ns_per_step(loop, lanes: int, repeats: int, scale: float = 3e-7) -> float:
+    """Best time per sample-step of ``lanes`` realizations with noise of standard deviation
+    ``scale`` (the paper's 1e-13 m^2 by default)."""
     from ffopt.simulation.run import kernel_inputs, run_lanes
 
     inputs = kernel_inputs(loop)
     z = np.random.default_rng(0).standard_normal((loop.n_samples, lanes))
-    run_lanes(loop, z, 3e-7, inputs=inputs)  # compile or load from the cache
+    run_lanes(loop, z, scale, inputs=inputs)  # compile or load from the cache
     best = np.inf
     for _ in range(repeats):
         start = time.perf_counter()
-        run_lanes(loop, z, 3e-7, inputs=inputs)
+        run_lanes(loop, z, scale, inputs=inputs)
         best = min(best, time.perf_counter() - start)
     return best / (loop.n_samples * lanes) * 1e9
 
@@ -94,7 +96,9 @@ def measure(repeats: int) -> dict[str, tuple[float, float]]:
         for method in ("ls", "iv"):
             cfg = load_config(wafer, overrides=[f"estimator.method={method}"])
             loop = prepare(build_experiment(cfg))
-            table[f"wafer-{method}/2"] = (ns_per_step(loop, 1, repeats), ns_per_step(loop, 64, 3))
+            scale = float(np.sqrt(loop.experiment.noise_variance))  # its own 1 nm, not the paper's
+            table[f"wafer-{method}/2"] = (ns_per_step(loop, 1, repeats, scale),
+                                          ns_per_step(loop, 64, 3, scale))  # fmt: skip
     return table
 
 

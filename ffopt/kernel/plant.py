@@ -25,6 +25,12 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+#: Up to this order a state update is one pass over the lanes with its rows unrolled inside
+#: (fastest for the paper's 2 + 2 states); above it, one pass per row, which the compiler
+#: vectorises over the lanes (the wafer stage's 6 + 6 states at 64 lanes: 17 against 39 ns per
+#: sample-step).  The choice is a compile-time constant (the tuples' lengths).
+FUSED_ORDER = 2
+
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
 def plant_and_measure(n_lanes, c, d, s, k, m, now, changes):
@@ -44,15 +50,27 @@ def plant_and_measure(n_lanes, c, d, s, k, m, now, changes):
     prev = (m - 1) & mask
     # the controller's state: x_c(k) = x_c(k-1) + delta_c x_c(k-1) + b_c e_fb(k-1)  (stage 2's)
     gain = c.feedback_input
-    for r in range(n_lanes):  # one pass: the rows' loops have compile-time lengths (unrolled)
-        e = s.e_fb[prev, r]
+    if len(gain) <= FUSED_ORDER:  # one pass over the lanes, the rows unrolled inside
+        for r in range(n_lanes):
+            e = s.e_fb[prev, r]
+            for i in range(len(gain)):
+                acc = gain[i] * e
+                for j in range(len(gain)):
+                    acc += d.feedback_delta[i, j] * s.feedback_state[j, r]
+                s.increment[i, r] = acc
+            for i in range(len(gain)):
+                s.feedback_state[i, r] += s.increment[i, r]
+    else:  # one pass per row: vectorised over the lanes
         for i in range(len(gain)):
-            acc = gain[i] * e
-            for j in range(len(gain)):
-                acc += d.feedback_delta[i, j] * s.feedback_state[j, r]
-            s.increment[i, r] = acc
+            bi = gain[i]
+            for r in range(n_lanes):
+                acc = bi * s.e_fb[prev, r]
+                for j in range(len(gain)):
+                    acc += d.feedback_delta[i, j] * s.feedback_state[j, r]
+                s.increment[i, r] = acc
         for i in range(len(gain)):
-            s.feedback_state[i, r] += s.increment[i, r]
+            for r in range(n_lanes):
+                s.feedback_state[i, r] += s.increment[i, r]
     if changes is None:
         # x_p += delta_p x_p + b_p u(k-1), the increment summed first and added to the state
         # last (the delta form keeps the digits of A_d - I: ffopt.statespace).  Written here and
@@ -60,15 +78,27 @@ def plant_and_measure(n_lanes, c, d, s, k, m, now, changes):
         # bound to local names) left the whole Signals tuple reference-counted every sample
         # (NRT_incref/decref were 62 % of the time: 217 against 29 ns per sample, one lane)
         gain = c.plant_input
-        for r in range(n_lanes):
-            u = s.u[prev, r]
+        if len(gain) <= FUSED_ORDER:
+            for r in range(n_lanes):
+                u = s.u[prev, r]
+                for i in range(len(gain)):
+                    acc = gain[i] * u
+                    for j in range(len(gain)):
+                        acc += d.plant_delta[i, j] * s.plant_state[j, r]
+                    s.increment[i, r] = acc
+                for i in range(len(gain)):
+                    s.plant_state[i, r] += s.increment[i, r]
+        else:
             for i in range(len(gain)):
-                acc = gain[i] * u
-                for j in range(len(gain)):
-                    acc += d.plant_delta[i, j] * s.plant_state[j, r]
-                s.increment[i, r] = acc
+                bi = gain[i]
+                for r in range(n_lanes):
+                    acc = bi * s.u[prev, r]
+                    for j in range(len(gain)):
+                        acc += d.plant_delta[i, j] * s.plant_state[j, r]
+                    s.increment[i, r] = acc
             for i in range(len(gain)):
-                s.plant_state[i, r] += s.increment[i, r]
+                for r in range(n_lanes):
+                    s.plant_state[i, r] += s.increment[i, r]
         out = c.plant_output
         for r in range(n_lanes):
             acc = 0.0
