@@ -166,7 +166,7 @@ class RecursiveDefaults(EstimatorDefaults):
 
     def kernel_covariance(self, loop) -> tuple:
         """``(P0, trace limit)`` in the kernel's coordinates (each regressor divided by
-        ``loop.regressor_scale``, so ``P_kernel = D P D``; ``ffopt.simulation.run``)."""
+        ``loop.regressor_scale``, so ``P_kernel = D P D``; ``ffopt.simulation.coordinates``)."""
         import numpy as np
 
         sigma = getattr(loop, "regressor_scale", None)

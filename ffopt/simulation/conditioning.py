@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from ffopt.schema import DIGITS_LIMIT as DIGITS_LIMIT  # fewer than ~6 digits above it
+from ffopt.simulation.coordinates import kernel_coordinates
 from ffopt.simulation.experiment import PreparedLoop
 
 
@@ -20,8 +21,6 @@ def task_conditions(loop: PreparedLoop, y_m: np.ndarray) -> np.ndarray | None:
     """(n_tasks,) condition numbers of each task's normal or IV matrix, from the measured
     output ``y_m`` (N,) of a run (relative to the rest position); None for an estimator
     that does not estimate."""
-    from ffopt.simulation.run import kernel_coordinates
-
     estimator = loop.experiment.estimator
     if not estimator.estimates:
         return None

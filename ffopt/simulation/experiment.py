@@ -128,7 +128,7 @@ class PreparedLoop:
     #: simulates and the margins, poles and theory are computed from
     plant_state_space: DeltaStateSpace | None = None
     feedback_state_space: DeltaStateSpace | None = None
-    #: set on the kernel's copy only (ffopt.simulation.run.kernel_coordinates): each
+    #: set on the kernel's copy only (ffopt.simulation.coordinates.kernel_coordinates): each
     #: regressor divided by this power of two; None in the user's units
     regressor_scale: np.ndarray | None = None
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -10,6 +10,7 @@ from ffopt.kernel.cache import ensure_fresh
 from ffopt.kernel.layout import Drive, LoopCoefficients, Signals, TaskRecord, Traces, trace_shape
 from ffopt.schema import SIGNALS
 from ffopt.simulation.conditioning import task_conditions
+from ffopt.simulation.coordinates import kernel_coordinates, to_user_units
 from ffopt.simulation.experiment import PreparedLoop
 from ffopt.simulation.noise import noise_signal
 from ffopt.simulation.results import RunResult, TaskSummary
@@ -35,43 +36,6 @@ def _state_space_tuples(system) -> tuple[tuple, tuple]:
     if system.order == 0:
         return (0.0,), (0.0,)
     return tuple(float(v) for v in system.b), tuple(float(v) for v in system.c)
-
-
-def kernel_coordinates(loop: PreparedLoop) -> PreparedLoop:
-    """The loop as the kernel runs it: each basis function ``psi_j`` divided by ``sigma_j``,
-    the power of two nearest the RMS of its noise-free regressor ``Psi_j(q) r``, and
-    ``theta_j`` multiplied by it (``u_ff`` unchanged).  The regressors then have RMS in [0.7,
-    1.4] whatever the units of the basis (acceleration, snap at 10 kHz: 1e1 against 1e13), so
-    ``P`` and the normal matrices stay well-conditioned; powers of two make the scaling exact,
-    and :func:`run_lanes` undoes it on every output."""
-    if loop.regressor_scale is not None:
-        return loop
-    from ffopt.estimators.base import regressor_rms
-
-    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
-        sigma = np.exp2(np.round(np.log2(regressor_rms(loop.r_basis))))
-        ff = loop.feedforward
-        sigma = np.where(np.isfinite(sigma) & (sigma > 0), sigma, 1.0)
-        if not (
-            np.all(np.isfinite(ff.theta_init * sigma))
-            and np.all(np.isfinite(ff.basis / sigma[:, None]))
-        ):
-            sigma = np.ones_like(sigma)  # extreme values: run in the user's units, as given
-    design = replace(ff, basis=ff.basis / sigma[:, None], theta_init=ff.theta_init * sigma)
-    return replace(loop, feedforward=design, r_basis=np.ascontiguousarray(loop.r_basis / sigma),
-                   regressor_scale=sigma)  # fmt: skip
-
-
-def _to_user_units(out_traces: Traces, out_tasks: TaskRecord, sigma: np.ndarray) -> None:
-    """Undo :func:`kernel_coordinates` on the kernel's outputs, in place (exact)."""
-    out_traces.theta[...] /= sigma
-    out_tasks.theta[...] /= sigma
-    for name in out_traces._fields:
-        array = getattr(out_traces, name)
-        if name == "theta" or array.ndim != 3:
-            continue
-        # regressors and instruments are divided by sigma, P is D P D
-        array[...] = array / sigma**2 if name == "covariance_diagonal" else array * sigma
 
 
 def _deltas(loop: PreparedLoop, coefficients: LoopCoefficients) -> tuple[np.ndarray, ...]:
@@ -173,7 +137,7 @@ def run_lanes(
     ensure_fresh()  # no stale inlined stage is loaded from numba's cache
     driver = loop.experiment.estimator.driver()
     driver(inputs.coefficients, drive, signals, traces, tasks, inputs.settings, inputs.changes)
-    _to_user_units(traces, tasks, loop.regressor_scale)
+    to_user_units(traces, tasks, loop.regressor_scale)
     return LaneOutput(signals, traces, tasks, history)
 
 
