@@ -18,6 +18,21 @@ class TableData:
     notes: tuple[str, ...] = ()
 
 
+def html_table(data: TableData) -> str:
+    """``data`` as a small HTML table (title, header, rows, notes): a notebook's view of a run
+    or sweep (``_repr_html_``)."""
+    from html import escape
+
+    head = "".join(f"<th>{escape(c)}</th>" for c in data.columns)
+    body = "".join("<tr>" + "".join(f"<td>{escape(v)}</td>" for v in row) + "</tr>"
+                   for row in data.rows)  # fmt: skip
+    notes = "".join(f"<p><i>note</i>: {escape(n)}</p>" for n in data.notes)
+    return (
+        f"<div><b>{escape(data.title)}</b><table><thead><tr>{head}</tr></thead>"
+        f"<tbody>{body}</tbody></table>{notes}</div>"
+    )
+
+
 def format_values(values) -> str:
     """Comma-separated values to 8 significant digits."""
     return ", ".join(f"{v:.8g}" for v in np.atleast_1d(values))

@@ -490,3 +490,26 @@ def test_overrides_on_a_loaded_config_apply_to_what_its_user_wrote():
     assert ffopt.load_config(cfg) == cfg  # nothing lost either
     sweep = ffopt.sweep_noise(cfg, [1e-13], 2, {"estimator.mode": "batch", "tasks": 2})
     assert sweep.procedure == "batch" and sweep.theta.shape[:2] == (1, 2)
+
+
+def test_notebook_views_and_margins_with_units(tmp_path):
+    cfg = ffopt.load_config(PAPER, {"tasks": 2})
+    text = repr(cfg)
+    assert text.startswith("Config(name='paper'") and "online ls" in text and len(text) < 120
+    assert "<pre>" in cfg._repr_html_() and "sample_time: 0.001" in cfg._repr_html_()
+    run = ffopt.simulate(cfg, out=tmp_path / "r.h5")
+    html = run._repr_html_()
+    assert html.count("<tr>") == 1 + 2 and "RMS error [m]" in html  # header + two tasks
+    margins = run.model.margins
+    assert margins["gain_margin_db"] == pytest.approx(20 * np.log10(margins["gain_margin"]))
+    assert margins["gain_margin_db"] == pytest.approx(34.8, abs=0.05)  # the CLI's "34.8 dB"
+    sweep = ffopt.sweep_noise(ffopt.load_config(PAPER, {"tasks": 2, "estimator.mode": "batch"}),
+                              [1e-13], 4)  # fmt: skip
+    assert "<table>" in sweep._repr_html_() and "1e-13" in sweep._repr_html_()
+
+
+def test_convergence_time_says_why_it_is_nan(tmp_path):
+    run = ffopt.simulate(ffopt.load_config(PAPER, {"tasks": 2}))
+    with pytest.warns(UserWarning, match=r"acceleration: at the end it is .* from the reference 2"):
+        assert np.isnan(run.convergence_time(1e-12)[0])
+    assert run.convergence_time(1e-3)[0] < 0.1  # converged: no warning needed

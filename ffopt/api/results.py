@@ -168,8 +168,9 @@ class Model(_Datasets):
     """The loop actually simulated (``/model``): discrete coefficients in the backward shift
     operator (``c[i]`` multiplies ``x(k - i)``), the feedforward basis and the loop analysis.
 
-    ``margins`` crossover [Hz], phase margin [deg], gain margin, phase crossover [Hz] and the
-    largest closed-loop pole magnitude (None in open loop); ``changes`` the plants after each
+    ``margins`` crossover [Hz], phase margin [deg], gain margin (``gain_margin``, a factor,
+    and ``gain_margin_db`` in dB, as the CLI prints it), phase crossover [Hz] and the largest
+    closed-loop pole magnitude (None in open loop); ``changes`` the plants after each
     change (datasets of ``/model/changes``), None for a fixed plant; ``descriptions`` what the
     plant, the feedback and the reference say of themselves (one line each).
     """
@@ -187,6 +188,9 @@ class Model(_Datasets):
     def from_group(cls, content: dict, descriptions: dict | None = None) -> Model:
         attrs = content["attrs"]
         margins = {m: float(attrs[m]) for m in MARGINS if m in attrs}
+        if "gain_margin" in margins:  # the factor, and in dB (the CLI's and report's unit)
+            gm = margins["gain_margin"]
+            margins["gain_margin_db"] = float(20.0 * np.log10(gm)) if gm > 0 else -np.inf
         changes = content.get("changes")
         described = {k: str(attrs[k]) for k in MODEL_DESCRIPTIONS if k in attrs}
         return cls(
@@ -308,6 +312,15 @@ class Run(_Described, _Record):
             loop=loop,
         )
 
+    def _repr_html_(self) -> str:
+        """A notebook's view: the per-task table, as ``ffopt run`` prints it."""
+        from ffopt.result_tables import html_table, task_table
+
+        t = self.tasks
+        return html_table(task_table(f"{self.name}: {self.how}", t.theta, self.reference,
+                                     t.rms_error, t.max_error, t.flags, self.reference_column,
+                                     getattr(t, "condition", None)))  # fmt: skip
+
     def __repr__(self) -> str:  # a notebook shows this, not every array
         return (f"Run(name={self.name!r}, estimator={self.estimator!r}, status={self.status!r}, "
                 f"tasks={self.tasks.count}, samples={self.signals.t.size}, "
@@ -351,7 +364,8 @@ class Run(_Described, _Record):
         """(n_a,) the time [s] from which the parameter in use stays within ``tolerance``
         (relative; absolute for a parameter whose reference is exactly 0) of the final
         reference (the last task's theta0, or noise-free estimate) until the end of the run;
-        0 if it always was, NaN if it is not at the end.  None without a reference."""
+        0 if it always was, NaN if it is not at the end (a warning then says how far it is, or
+        that theta is not finite).  None without a reference."""
         ref = self.reference
         if ref is None:
             return None
@@ -368,6 +382,21 @@ class Run(_Described, _Record):
                 out[p] = np.nan
             else:
                 out[p] = self.signals.t[bad[-1] + 1]
+        reasons = []
+        for p in np.flatnonzero(np.isnan(out)):
+            name = self.model.basis_names[p] if p < len(self.model.basis_names) else str(p)
+            last = float(theta[-1, p])
+            if not np.isfinite(last):
+                reasons.append(f"{name}: theta is not finite at the end (status {self.status})")
+            else:
+                off = abs(last - final[p]) / scale[p]
+                kind = "relative" if final[p] != 0.0 else "absolute"
+                reasons.append(f"{name}: at the end it is {off:.3g} ({kind}) from the reference "
+                               f"{final[p]:.8g}, outside the tolerance {tolerance:g}")  # fmt: skip
+        if reasons:
+            import warnings
+
+            warnings.warn("convergence_time is NaN: " + "; ".join(reasons), stacklevel=2)
         return out
 
     # ------------------------------------------------------------ output
@@ -515,6 +544,12 @@ class Sweep(_Described, _Record):
             description=estimator,
             groups=groups,
         )
+
+    def _repr_html_(self) -> str:
+        """A notebook's view: the summary table, as ``ffopt sweep`` prints it."""
+        from ffopt.result_tables import html_table, sweep_summary
+
+        return html_table(sweep_summary(self))
 
     def __repr__(self) -> str:  # a notebook shows this, not every array
         n_points, n_real, n_tasks, _ = self.theta.shape

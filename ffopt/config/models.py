@@ -42,6 +42,24 @@ class Config(_Model):
     noise: NoiseConfig
     estimator: estimator_union()  # generated from the registry (ffopt.config.estimators)
 
+    def __repr__(self) -> str:
+        """One short line (the resolved YAML is ``dump_config(cfg)``, or the notebook view)."""
+        est = self.estimator
+        method = getattr(est, "method", None)
+        return (f"Config(name={self.name!r}, plant={self.plant.kind}, "
+                f"estimator={est.mode}{' ' + method if method else ''}, tasks={self.tasks}, "
+                f"sample_time={self.sample_time:g}, noise={self.noise.variance:g})")  # fmt: skip
+
+    __str__ = __repr__
+
+    def _repr_html_(self) -> str:
+        """A notebook's view: the resolved YAML."""
+        from html import escape
+
+        from ffopt.config import dump_config
+
+        return f"<pre>{escape(dump_config(self))}</pre>"
+
     def problems(self, context: Context | None = None) -> Problems:
         """Every part's problems, each given what it may need of the rest (:class:`Context`)."""
         context = Context(sample_time=self.sample_time, tasks=self.tasks)

@@ -8,6 +8,7 @@ to 4.  Pure numpy: no I/O, no rendering.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,7 +66,9 @@ def run_findings(run: RunData) -> Finding:
         sentences.append(f"{what}: {'; '.join(parts)}.")
     sentences.append(f"RMS positioning error of the last task: {run.tasks['rms_error'][-1]:.3e}"
                      f" m (task 1: {run.tasks['rms_error'][0]:.3e} m).")  # fmt: skip
-    times = result.convergence_time(CONVERGENCE_TOLERANCE)
+    with warnings.catch_warnings():  # the sentence below says it in the report's words
+        warnings.simplefilter("ignore", UserWarning)
+        times = result.convergence_time(CONVERGENCE_TOLERANCE)
     if times is not None and run.estimates:  # a fixed parameter does not converge
         sentences.append(_convergence_sentence(run, times, word))
     return Finding(run.name, "run", tuple(sentences))
