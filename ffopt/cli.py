@@ -148,14 +148,16 @@ def print_loop_summary(loop) -> None:
 
 def print_table(data) -> None:
     """Render a :class:`ffopt.result_tables.TableData` with rich, then its notes."""
-    table = Table(title=data.title, title_justify="left")
+    from rich.markup import escape  # "[m]", "[kg]" are units, not rich's style tags
+
+    table = Table(title=escape(data.title), title_justify="left")
     for i, col in enumerate(data.columns):
-        table.add_column(col, justify="left" if i == 0 or col == "parameter" else "right")
+        table.add_column(escape(col), justify="left" if i == 0 or col == "parameter" else "right")
     for row in data.rows:
-        table.add_row(*row)
+        table.add_row(*(escape(cell) for cell in row))
     console.print(table)
     for note in data.notes:
-        console.print(f"[yellow]note[/yellow]: {note}")
+        console.print(f"[yellow]note[/yellow]: {escape(note)}")
 
 
 def print_task_table(run) -> None:
@@ -165,7 +167,7 @@ def print_task_table(run) -> None:
     t = run.tasks
     print_table(task_table(f"per task: {run.estimator}", t.theta, run.reference, t.rms_error,
                            t.max_error, t.flags, run.reference_column,
-                           getattr(t, "condition", None)))  # fmt: skip
+                           getattr(t, "condition", None), run.model.basis_names))  # fmt: skip
 
 
 @app.command()

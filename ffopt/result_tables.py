@@ -18,6 +18,15 @@ class TableData:
     notes: tuple[str, ...] = ()
 
 
+def parameter_units(basis_names) -> str | None:
+    """The parameters' units for a table header ("kg" or "kg, kg s^2"), None when a basis
+    function has none (an explicit coefficient list)."""
+    from ffopt.feedforward.basis import PARAMETER_UNITS
+
+    units = [PARAMETER_UNITS.get(str(n)) for n in basis_names]
+    return ", ".join(units) if units and all(units) else None
+
+
 def html_table(data: TableData) -> str:
     """``data`` as a small HTML table (title, header, rows, notes): a notebook's view of a run
     or sweep (``_repr_html_``)."""
@@ -56,7 +65,8 @@ def relative_bias(values: np.ndarray, truth: np.ndarray) -> np.ndarray:
 def task_table(title: str, theta: np.ndarray, reference: np.ndarray | None,
                rms_error: np.ndarray, max_error: np.ndarray, flags: np.ndarray | None = None,
                reference_name: str = "theta0",
-               condition: np.ndarray | None = None) -> TableData:  # fmt: skip
+               condition: np.ndarray | None = None,
+               basis_names: tuple[str, ...] = ()) -> TableData:  # fmt: skip
     """Per task: theta (n_tasks, n_a), the reference for the bias ((n_a,) theta0, or per task
     (n_tasks, n_a), e.g. the noise-free estimate), relative bias, RMS and max error."""
     rows, notes = [], []
@@ -82,8 +92,10 @@ def task_table(title: str, theta: np.ndarray, reference: np.ndarray | None,
             notes.append(f"task {j + 1}: the normal (IV) matrix has condition {kappa:.1e}: the "
                          f"estimate keeps about {max(16 - np.log10(kappa), 0):.0f} significant "
                          "digits")  # fmt: skip
-    columns = ["task", "theta", reference_name, "relative bias", "RMS error [m]",
-               "max error [m]"]  # fmt: skip
+    units = parameter_units(basis_names)
+    unit = f" [{units}]" if units else ""
+    columns = ["task", f"theta{unit}", f"{reference_name}{unit}", "relative bias",
+               "RMS error [m]", "max error [m]"]  # fmt: skip
     return TableData(title, columns, rows, tuple(notes))
 
 

@@ -291,3 +291,11 @@ def test_report_quiet_prints_only_the_page(tmp_path):
     assert invoke("run", PAPER, "-q", "--set", "tasks=1", "--out", out).exit_code == 0
     res = invoke("report", out, "-q", "--out", tmp_path / "rep")
     assert res.exit_code == 0 and res.output.strip() == str(tmp_path / "rep" / "report.html")
+
+
+def test_table_headers_carry_their_units(tmp_path):
+    # "[m]" and "[kg]" are units, not rich markup: before, rich swallowed them silently
+    res = invoke("run", PAPER, "-o", tmp_path / "u.h5", "--set", "tasks=1")
+    assert res.exit_code == 0, res.output
+    for header in ("theta [kg]", "theta0 [kg]", "RMS error [m]", "max error [m]"):
+        assert header in res.output

@@ -319,7 +319,8 @@ class Run(_Described, _Record):
         t = self.tasks
         return html_table(task_table(f"{self.name}: {self.how}", t.theta, self.reference,
                                      t.rms_error, t.max_error, t.flags, self.reference_column,
-                                     getattr(t, "condition", None)))  # fmt: skip
+                                     getattr(t, "condition", None),
+                                     self.model.basis_names))  # fmt: skip
 
     def __repr__(self) -> str:  # a notebook shows this, not every array
         return (f"Run(name={self.name!r}, estimator={self.estimator!r}, status={self.status!r}, "

@@ -13,7 +13,7 @@ def run_table(run: RunData) -> TableData:
     t = run.tasks
     reference, name = run.reference
     return task_table(title, t["theta"], reference, t["rms_error"], t["max_error"],
-                      t.get("flags"), name, t.get("condition"))  # fmt: skip
+                      t.get("flags"), name, t.get("condition"), run.basis_names)  # fmt: skip
 
 
 def config_summary(data: RunData | SweepData) -> list[tuple[str, str]]:
