@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import json
+import math
 import os
 import sys
 import time
@@ -123,6 +124,16 @@ def print_loop_summary(loop) -> None:
             f"gain margin {m.gain_margin_db:.1f} dB, closed loop stable "
             f"(max |pole| {m.max_pole_magnitude:.6f})"
         )
+        if len(m.crossovers_hz) > 1 or len(m.phase_crossovers_hz) > 1:  # the worst is above
+            cross = ", ".join(
+                f"{f:.1f} Hz ({pm:.1f} deg)"
+                for f, pm in zip(m.crossovers_hz, m.phase_margins_deg, strict=True)
+            )
+            gains = ", ".join(
+                f"{f:.1f} Hz ({20 * math.log10(g):.1f} dB)"
+                for f, g in zip(m.phase_crossovers_hz, m.gain_margins, strict=True)
+            )
+            console.print(f"  every crossover: {cross}; every phase crossover: {gains}")
     for change, seg in zip(exp.plant_changes, loop.changes, strict=True):
         when = (f"from task {change.from_task}" if change.from_task is not None
                 else f"at t = {change.at_time:g} s")  # fmt: skip

@@ -170,9 +170,12 @@ def closed_loop_poles(plant: DiscreteTF, controller: DiscreteTF) -> np.ndarray:
 class LoopMargins:
     """Classical margins of the loop gain ``L = P C_fb`` (discrete, up to Nyquist).
 
-    ``crossover_hz`` is the lowest frequency where ``|L| = 1``; ``phase_margin_deg`` is
-    ``180 + arg L`` there; ``gain_margin`` is ``1/|L|`` at the lowest phase crossover above the
-    gain crossover (``inf`` when the phase never reaches -180 degrees).
+    Every gain crossover (``|L| = 1``) with its phase margin ``180 + arg L``, and every phase
+    crossover (``arg L = -180`` mod 360) with its gain margin ``1/|L|`` (below 1 where lowering
+    the gain destabilises: a conditionally stable loop), in ascending frequency.  The scalars
+    are the worst of them, as python-control's ``stability_margins`` picks them: the phase
+    margin smallest in magnitude (at ``crossover_hz``) and the gain margin closest to 0 dB
+    (at ``phase_crossover_hz``; ``inf`` when the phase never reaches -180 degrees).
     """
 
     crossover_hz: float
@@ -181,6 +184,10 @@ class LoopMargins:
     phase_crossover_hz: float
     closed_loop_stable: bool
     max_pole_magnitude: float
+    crossovers_hz: tuple[float, ...] = ()
+    phase_margins_deg: tuple[float, ...] = ()
+    phase_crossovers_hz: tuple[float, ...] = ()
+    gain_margins: tuple[float, ...] = ()
 
     @property
     def gain_margin_db(self) -> float:
@@ -219,50 +226,47 @@ def loop_margins(plant, controller, points: int = 20000) -> LoopMargins:
         idx = np.nonzero(np.diff(np.sign(values - level)) != 0)[0]
         return idx
 
-    crossover = math.nan
-    phase_margin = math.nan
-    gain_idx = refine(np.log(np.maximum(magnitude, 1e-300)), 0.0)
-    if gain_idx.size:
-        i = gain_idx[0]
-        crossover = bisect(lambda w: np.log(abs(loop(w))), omega[i], omega[i + 1])
-        ph = np.interp(crossover, omega, phase)
-        # exact phase at the refined point, on the same branch as the unwrapped grid
-        exact = np.angle(loop(crossover))
-        ph = exact + 2 * math.pi * round((ph - exact) / (2 * math.pi))
-        # 180 deg plus the phase, taken modulo 360 into (-180, 180]: the unwrapped phase
-        # starts from np.angle at the lowest frequency, 360 deg off whenever the loop's
-        # low-frequency phase is below -180 deg (three integrators: PID on a mass)
-        phase_margin = 180.0 - ((180.0 - (math.degrees(ph) + 180.0)) % 360.0)
+    def phase_at(w):
+        """The exact phase at ``w``, on the branch of the unwrapped grid."""
+        exact = np.angle(loop(w))
+        ref = np.interp(w, omega, phase)
+        return exact + 2 * math.pi * round((ref - exact) / (2 * math.pi))
 
-    gain_margin = math.inf
-    phase_crossover = math.nan
-    # phase crossings of -180 deg (mod 360) above the gain crossover
+    # every gain crossover |L| = 1, each refined, with its phase margin: 180 deg plus the phase
+    # taken modulo 360 into (-180, 180] (the unwrapped phase starts from np.angle at the lowest
+    # frequency, 360 deg off whenever the low-frequency phase is below -180 deg: PID on a mass)
+    crossovers, phase_margins = [], []
+    for i in refine(np.log(np.maximum(magnitude, 1e-300)), 0.0):
+        w = bisect(lambda w: np.log(abs(loop(w))), omega[i], omega[i + 1])
+        crossovers.append(float(w / (2 * math.pi)))
+        phase_margins.append(float(180.0 - ((180.0 - (math.degrees(phase_at(w)) + 180.0)) % 360.0)))
+    # every phase crossover of -180 deg (mod 360), with its gain margin 1/|L| (below 1: a lower
+    # gain margin, a conditionally stable loop)
     shifted = (phase + math.pi) / (2 * math.pi)
-    crossing = np.nonzero(np.diff(np.floor(shifted)) != 0)[0]
-    if not math.isnan(crossover):
-        crossing = crossing[omega[crossing + 1] > crossover]
-    if crossing.size:
-        i = crossing[0]
-        level = (
-            math.floor(shifted[i + 1]) if shifted[i + 1] > shifted[i] else math.floor(shifted[i])
-        )
-
-        def phase_at(w):
-            exact = np.angle(loop(w))
-            ref = np.interp(w, omega, phase)
-            return exact + 2 * math.pi * round((ref - exact) / (2 * math.pi))
-
+    phase_crossovers, gain_margins = [], []
+    for i in np.nonzero(np.diff(np.floor(shifted)) != 0)[0]:
+        up = shifted[i + 1] > shifted[i]
+        level = math.floor(shifted[i + 1]) if up else math.floor(shifted[i])
         target = 2 * math.pi * level - math.pi
-        phase_crossover = bisect(lambda w: phase_at(w) - target, omega[i], omega[i + 1])
-        gain_margin = 1.0 / abs(loop(phase_crossover))
+        w = bisect(lambda w, t=target: phase_at(w) - t, omega[i], omega[i + 1])
+        phase_crossovers.append(float(w / (2 * math.pi)))
+        gain_margins.append(float(1.0 / abs(loop(w))))
+    # the worst of each, as python-control's stability_margins: the phase margin smallest in
+    # magnitude, the gain margin closest to 0 dB
+    pm_i = int(np.argmin(np.abs(phase_margins))) if phase_margins else None
+    gm_i = int(np.argmin(np.abs(np.log(gain_margins)))) if gain_margins else None
 
     loop_matrix = closed_loop(plant, controller)
     max_pole = loop_matrix.max_pole_magnitude()
     return LoopMargins(
-        crossover_hz=crossover / (2 * math.pi),
-        phase_margin_deg=phase_margin,
-        gain_margin=gain_margin,
-        phase_crossover_hz=phase_crossover / (2 * math.pi),
+        crossover_hz=math.nan if pm_i is None else crossovers[pm_i],
+        phase_margin_deg=math.nan if pm_i is None else phase_margins[pm_i],
+        gain_margin=math.inf if gm_i is None else gain_margins[gm_i],
+        phase_crossover_hz=math.nan if gm_i is None else phase_crossovers[gm_i],
         closed_loop_stable=loop_matrix.stable(),
         max_pole_magnitude=max_pole,
+        crossovers_hz=tuple(crossovers),
+        phase_margins_deg=tuple(phase_margins),
+        phase_crossovers_hz=tuple(phase_crossovers),
+        gain_margins=tuple(gain_margins),
     )

@@ -113,6 +113,12 @@ MODEL: tuple[Dataset, ...] = tuple(Dataset("model", *row) for row in (
      "plant", False),
     ("theta_projection", ("parameter",), "theta", "least-squares fit of the plant denominator "
      "by the basis", False),
+    ("crossovers_hz", ("crossover",), "Hz", "every gain crossover |L| = 1 (closed loop)", False),
+    ("phase_margins_deg", ("crossover",), "deg", "the phase margin at each crossover", False),
+    ("phase_crossovers_hz", ("phase_crossover",), "Hz", "every phase crossover of -180 deg",
+     False),
+    ("gain_margins", ("phase_crossover",), "", "the gain margin 1/|L| at each phase crossover "
+     "(a factor; below 1 where lowering the gain destabilises)", False),
 ))  # fmt: skip
 
 #: ``/model/changes``: the plants after each change (plants that change during the run).

@@ -271,6 +271,9 @@ def model_group(loop) -> dict:
         # never called theta0 when the basis does not span A
         "theta_projection": None if ff.theta_projection is None else ff.theta_projection.theta,
     }
+    margins = loop.margins
+    for name in ("crossovers_hz", "phase_margins_deg", "phase_crossovers_hz", "gain_margins"):
+        values[name] = None if margins is None else np.asarray(getattr(margins, name), float)
     group: dict = _by_schema(MODEL, values)
     attrs: dict = {
         "basis_names": list(ff.basis_names),

@@ -137,8 +137,7 @@ def test_margins_match_python_control_for_loops_with_integrators_and_resonances(
     assert m.phase_margin_deg == pytest.approx(pm[i], abs=1e-3)
     assert -180.0 < m.phase_margin_deg <= 180.0
     if np.isfinite(m.gain_margin):
-        j = int(np.argmin(np.abs(np.asarray(wpc) / (2 * np.pi) - m.phase_crossover_hz)))
-        assert m.gain_margin == pytest.approx(gm[j], rel=1e-4)
+        _assert_phase_crossing(loop, m.phase_crossover_hz, m.gain_margin, wpc, gm)
 
 
 def test_pid_on_a_mass_has_the_phase_margin_python_control_gives():
@@ -194,3 +193,53 @@ def test_zoh_with_integrators_and_resonances_matches_scipy(integrators, resonanc
     error = np.abs(mine - theirs)
     assert np.all(error <= tolerance * np.abs(theirs) + 1e-9 * np.max(np.abs(theirs)))
     assert ours.num[0] == 0.0  # strictly proper, as the loop needs
+
+
+def _loop_at(loop, hz):
+    """python-control's value of the discrete loop at ``hz``."""
+    return complex(loop(np.exp(2j * np.pi * hz * TS)))
+
+
+def _assert_phase_crossing(loop, hz, gain_margin, wpc, gm):
+    """``hz`` is one of python-control's phase crossovers with its gain margin, or, where its
+    frd fallback misses one (a lightly damped resonance), a crossing checked here: arg L on
+    either side straddles -180 deg and 1/|L| there is ``gain_margin``."""
+    j = int(np.argmin(np.abs(np.asarray(wpc) / (2 * np.pi) - hz)))
+    if abs(wpc[j] / (2 * np.pi) / hz - 1) < 1e-5:
+        assert gain_margin == pytest.approx(gm[j], rel=1e-4)
+        return
+    below, above = (np.angle(_loop_at(loop, hz * f)) for f in (1 - 1e-4, 1 + 1e-4))
+    assert np.cos(below) < 0 and np.cos(above) < 0 and np.sign(np.sin(below)) != np.sign(
+        np.sin(above))  # fmt: skip
+    assert gain_margin == pytest.approx(1 / abs(_loop_at(loop, hz)), rel=1e-4)
+
+
+@pytest.mark.parametrize("case", LOOPS)
+def test_every_crossover_and_the_worst_margins_are_python_controls(case):
+    # independent: python-control's stability_margins on the same discrete loop, every
+    # crossing (returnall=True) and its worst-case pick (the default).  Two conventions differ:
+    # python-control lists a crossing at an undamped zero of L (|L| ~ 0, where the phase
+    # jumps by 180 deg), and its frd fallback misses the crossing at a lightly damped
+    # resonance, which is checked directly instead
+    pn, pd, cn, cd = LOOPS[case]
+    p = ContinuousTransferFunction(pn, pd, "zoh").discretize(TS)
+    c = ContinuousTransferFunction(cn, cd, "tustin").discretize(TS)
+    m = loop_margins(p, c)
+    loop = ct.tf(p.num, p.den, TS) * ct.tf(c.num, c.den, TS)
+    gm, pm, _, wpc, wgc, _ = ct.stability_margins(loop, returnall=True)
+    band = (1e-5 * np.pi / TS, np.pi / TS * (1 - 1e-9))  # our grid: python-control may add 0
+    inside = (np.asarray(wgc) > band[0]) & (np.asarray(wgc) < band[1])
+    order = np.argsort(np.asarray(wgc)[inside])
+    np.testing.assert_allclose(m.crossovers_hz, np.asarray(wgc)[inside][order] / (2 * np.pi),
+                               rtol=1e-5)  # fmt: skip
+    np.testing.assert_allclose(m.phase_margins_deg, np.asarray(pm)[inside][order], atol=1e-3)
+    for hz, margin in zip(m.phase_crossovers_hz, m.gain_margins, strict=True):
+        _assert_phase_crossing(loop, hz, margin, wpc, gm)
+    theirs = [w / (2 * np.pi) for w, g in zip(wpc, gm, strict=True)
+              if band[0] < w < band[1] and g < 1e3]  # not at a zero of L  # fmt: skip
+    for hz in theirs:
+        assert np.min(np.abs(np.asarray(m.phase_crossovers_hz) / hz - 1)) < 1e-5
+    assert m.phase_margin_deg == pytest.approx(pm[inside][order][np.argmin(np.abs(
+        m.phase_margins_deg))], abs=1e-3)  # fmt: skip
+    ours = np.abs(np.log(m.gain_margins)) if m.gain_margins else np.array([np.inf])
+    assert np.isinf(m.gain_margin) or abs(np.log(m.gain_margin)) == np.min(ours)
