@@ -23,10 +23,8 @@ import numpy as np
 
 from ffopt.estimators.base import RecursiveDefaults, setting
 from ffopt.estimators.batch_iv import InstrumentDefaults, instrument_settings
-from ffopt.estimators.rls import excitation_gate
+from ffopt.estimators.rls import excitation_gate, flag_open_windows, initial_window_step
 from ffopt.instruments import Instrument, ReferenceRegressor
-from ffopt.kernel.layout import FLAG_WINDOW_OPEN
-from ffopt.kernel.linalg import solve_general
 from ffopt.kernel.stages import (
     feedback,
     feedforward_and_error,
@@ -181,42 +179,6 @@ def recursive_iv_step(n_lanes, theta, P, phi, z, ubar, active, gate, forgetting,
                 P[i, j, r] *= inflation[r]  # / lambda; not symmetrised
 
 
-@nb.njit(cache=True, error_model="numpy")
-def iv_window_step(theta, P, phi, z, ubar, normal, rhs, window_open, active, k, window,
-                   n_open):  # fmt: skip
-    """The IV form of the paper's initial window (rls.initial_window_step): accumulate
-    ``Z^T Phi`` and ``Z^T Ubar`` of the lanes still open; once ``k + 1 >= window`` and the sums
-    are regular, ``theta(t0) = (Z^T Phi)^-1 Z^T Ubar`` and ``P(t0) = (Z^T Phi)^-1`` (the
-    recursion's exact state after those samples without a prior), and the lane opens for the
-    recursion.  Returns the number of lanes still open."""
-    n_params = phi.shape[0]
-    for r in range(phi.shape[1]):
-        if not window_open[r]:
-            continue
-        for i in range(n_params):
-            rhs[i, r] += z[i, r] * ubar[r]
-            for j in range(n_params):
-                normal[i, j, r] += z[i, r] * phi[j, r]
-        if k + 1 >= window:
-            estimate = theta[:, r].copy()
-            if solve_general(normal[:, :, r].copy(), rhs[:, r].copy(), estimate):
-                inverse = np.empty((n_params, n_params))
-                column = np.empty(n_params)
-                regular = True
-                for j in range(n_params):
-                    unit = np.zeros(n_params)
-                    unit[j] = 1.0
-                    regular = regular and solve_general(normal[:, :, r].copy(), unit, column)
-                    inverse[:, j] = column
-                if regular:
-                    theta[:, r] = estimate
-                    P[:, :, r] = inverse
-                    window_open[r] = False
-                    active[r] = 1.0
-                    n_open -= 1
-    return n_open
-
-
 # Recursive IV keeps a driver of its own: the template of ffopt.kernel.driver, with the same
 # stages as hooks, ran it at 150 against 58 ns per sample at one lane and 5.6 against 4.5 ns per
 # sample-step at 64 (benchmarks/bench_kernel.py, n_a = 1): about ten reference-count increments
@@ -271,8 +233,8 @@ def drive_recursive_iv(c, d, s, traces, tasks, settings, changes):
                  inv_forgetting,
                  settings.covariance_limit, p_z, phi_p, gain, error, inflation)  # fmt: skip
         if n_open > 0:  # the initial window (after the held step, as in RLS)
-            n_open = iv_window_step(theta, P, phi, z, ubar, normal, rhs, window_open, active, k,
-                                    window, n_open)  # fmt: skip
+            n_open = initial_window_step(theta, P, z, phi, ubar, normal, rhs, window_open,
+                                         active, k, window, n_open, False)  # fmt: skip
         if record:
             record_regressors(n_params, n_lanes, traces, k, phi, ubar)
             record_instrument(n_params, n_lanes, traces, k, z)
@@ -285,9 +247,7 @@ def drive_recursive_iv(c, d, s, traces, tasks, settings, changes):
             if n_failed == n_lanes:
                 return n_failed
         if k + 1 == task_end:
-            for r in range(n_lanes):
-                if window_open[r]:
-                    tasks.flags[r, task] |= FLAG_WINDOW_OPEN
+            flag_open_windows(window_open, tasks.flags, task)
             task, task_end = next_task(n_params, n_lanes, tasks, task, theta, sse, emax,
                                        d.task_starts, task_end)  # fmt: skip
     return n_failed

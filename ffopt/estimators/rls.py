@@ -22,12 +22,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar, Literal, NamedTuple
 
+import numba as nb
 import numpy as np
 
 from ffopt.estimators.base import RecursiveDefaults, setting
 from ffopt.kernel.driver import instantiate
 from ffopt.kernel.layout import FLAG_WINDOW_OPEN
-from ffopt.kernel.linalg import inverse_normal_matrix, solve_normal_equations
+from ffopt.kernel.linalg import inverse_normal_matrix, solve_general, solve_normal_equations
 from ffopt.kernel.stages import record_covariance, record_regressors, regressors, stage
 
 
@@ -207,32 +208,54 @@ def rls_step(n_lanes, theta, P, phi, ubar, active, gate, forgetting, inv_forgett
                 P[j, i, r] = value
 
 
-@stage
-def initial_window_step(theta, P, phi, ubar, normal, rhs, window_open, active, k, window,
-                        n_open):  # fmt: skip
-    """The paper's start ``P(t0) = (Phi^T Phi)^-1``: accumulate the window's LS sums of the
-    lanes still open; once ``k + 1 >= window`` and the sums are regular, set theta to the
-    window's LS estimate and P to the inverse, and open the lane for RLS.  Returns the number
-    of lanes still open."""
+@nb.njit(cache=True, error_model="numpy")
+def initial_window_step(theta, P, z, phi, ubar, normal, rhs, window_open, active, k, window,
+                        n_open, symmetric):  # fmt: skip
+    """The paper's start ``P(t0) = (Z^T Phi)^-1``, for RLS (``z = phi``, ``symmetric``:
+    ``Phi^T Phi``, solved by Cholesky) and recursive IV (``z`` the instrument, a general
+    solve): accumulate the window's sums of the lanes still open; once ``k + 1 >= window`` and
+    the sums are regular, set theta to the window's estimate and P to the inverse (the
+    recursion's exact state after those samples without a prior), and open the lane for the
+    recursion.  Returns the number of lanes still open."""
     n_params = phi.shape[0]
     for r in range(phi.shape[1]):
         if not window_open[r]:
             continue
         for i in range(n_params):
-            rhs[i, r] += phi[i, r] * ubar[r]
+            rhs[i, r] += z[i, r] * ubar[r]
             for j in range(n_params):
-                normal[i, j, r] += phi[i, r] * phi[j, r]
+                normal[i, j, r] += z[i, r] * phi[j, r]
         if k + 1 >= window:
             estimate = theta[:, r].copy()
-            if solve_normal_equations(normal[:, :, r].copy(), rhs[:, r].copy(), estimate):
+            inverse = np.empty((n_params, n_params))
+            if symmetric:
+                regular = solve_normal_equations(normal[:, :, r].copy(), rhs[:, r].copy(),
+                                                 estimate)  # fmt: skip
+                if regular:
+                    inverse_normal_matrix(normal[:, :, r].copy(), inverse)
+            else:
+                regular = solve_general(normal[:, :, r].copy(), rhs[:, r].copy(), estimate)
+                column = np.empty(n_params)
+                for j in range(n_params):  # (Z^T Phi)^-1, column by column
+                    unit = np.zeros(n_params)
+                    unit[j] = 1.0
+                    regular = regular and solve_general(normal[:, :, r].copy(), unit, column)
+                    inverse[:, j] = column
+            if regular:
                 theta[:, r] = estimate
-                inverse = np.empty((n_params, n_params))
-                inverse_normal_matrix(normal[:, :, r].copy(), inverse)
                 P[:, :, r] = inverse
                 window_open[r] = False
                 active[r] = 1.0
                 n_open -= 1
     return n_open
+
+
+@stage
+def flag_open_windows(window_open, flags, task):
+    """Flag the lanes whose initial window is still open at the task's end."""
+    for r in range(window_open.size):
+        if window_open[r]:
+            flags[r, task] |= FLAG_WINDOW_OPEN
 
 
 @stage
@@ -270,8 +293,9 @@ def occasional(n_lanes, k, theta, work, settings):
     """The initial window's step while a lane's window is open (:func:`initial_window_step`)."""
     (phi, ubar, P, _p_phi, _gain, _error, _inflation, normal, rhs, window_open,
      active, open_count) = work  # fmt: skip
-    open_count[0] = initial_window_step(theta, P, phi, ubar, normal, rhs, window_open, active, k,
-                                        settings.initial_window, open_count[0])  # fmt: skip
+    open_count[0] = initial_window_step(theta, P, phi, phi, ubar, normal, rhs, window_open,
+                                        active, k, settings.initial_window, open_count[0],
+                                        True)  # fmt: skip
 
 
 @stage
@@ -283,10 +307,7 @@ def record(n_params, n_lanes, traces, k, work):
 @stage
 def close(theta, work, flags, task, settings):
     """Flag the lanes whose initial window is still open at the task's end."""
-    window_open = work[9]
-    for r in range(window_open.size):
-        if window_open[r]:
-            flags[r, task] |= FLAG_WINDOW_OPEN
+    flag_open_windows(work[9], flags, task)
 
 
 #: Procedure 2: the loop of Fig. 1 with an RLS step at every sample.
