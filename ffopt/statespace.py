@@ -24,6 +24,7 @@ Sections:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -187,22 +188,25 @@ class ClosedLoop:
     b: np.ndarray  # (n, 3)
     c: np.ndarray  # (n,)
 
+    @cached_property
+    def _mu(self) -> np.ndarray:
+        """``eig(delta)``: the poles less one, computed once."""
+        return np.linalg.eigvals(self.delta) if self.c.size else np.zeros(0, complex)
+
     def poles(self) -> np.ndarray:
         """Closed-loop poles ``1 + eig(delta)`` in z."""
-        return 1.0 + np.linalg.eigvals(self.delta) if self.c.size else np.zeros(0)
+        return 1.0 + self._mu
 
     def max_pole_magnitude(self) -> float:
         """``max |1 + mu|`` over ``mu = eig(delta)``, from ``sqrt(1 + 2 Re mu + |mu|^2)`` so that
         a pole at ``1 - 1e-6`` is not rounded onto the unit circle."""
-        if not self.c.size:
+        mu = self._mu
+        if not mu.size:
             return 0.0
-        mu = np.linalg.eigvals(self.delta)
         return float(np.max(np.sqrt(np.maximum(1.0 + (2 * mu.real + np.abs(mu) ** 2), 0.0))))
 
     def stable(self) -> bool:
-        if not self.c.size:
-            return True
-        mu = np.linalg.eigvals(self.delta)
+        mu = self._mu
         return bool(np.all(2 * mu.real + np.abs(mu) ** 2 < 0.0))
 
     def response(self, r_shaped, u_ff, v) -> np.ndarray:

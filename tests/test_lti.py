@@ -123,23 +123,6 @@ LOOPS = {
 }  # fmt: skip
 
 
-@pytest.mark.parametrize("case", LOOPS)
-def test_margins_match_python_control_for_loops_with_integrators_and_resonances(case):
-    pn, pd, cn, cd = LOOPS[case]
-    p = ContinuousTransferFunction(pn, pd, "zoh").discretize(TS)
-    c = ContinuousTransferFunction(cn, cd, "tustin").discretize(TS)
-    m = loop_margins(p, c)
-    loop = ct.tf(p.num, p.den, TS) * ct.tf(c.num, c.den, TS)
-    gm, pm, _, wpc, wgc, _ = ct.stability_margins(loop, returnall=True)
-    # our crossover is the first gain crossing; python-control lists them all
-    i = int(np.argmin(np.abs(np.asarray(wgc) / (2 * np.pi) - m.crossover_hz)))
-    assert m.crossover_hz == pytest.approx(wgc[i] / (2 * np.pi), rel=1e-5)
-    assert m.phase_margin_deg == pytest.approx(pm[i], abs=1e-3)
-    assert -180.0 < m.phase_margin_deg <= 180.0
-    if np.isfinite(m.gain_margin):
-        _assert_phase_crossing(loop, m.phase_crossover_hz, m.gain_margin, wpc, gm)
-
-
 def test_pid_on_a_mass_has_the_phase_margin_python_control_gives():
     # three integrators: the low-frequency loop phase is -270 deg, where an unwrap started
     # from np.angle (+90 deg) put the margin 360 deg off (407.3 instead of 47.3)
@@ -233,6 +216,12 @@ def test_every_crossover_and_the_worst_margins_are_python_controls(case):
     np.testing.assert_allclose(m.crossovers_hz, np.asarray(wgc)[inside][order] / (2 * np.pi),
                                rtol=1e-5)  # fmt: skip
     np.testing.assert_allclose(m.phase_margins_deg, np.asarray(pm)[inside][order], atol=1e-3)
+    assert all(-180.0 < margin <= 180.0 for margin in m.phase_margins_deg)
+    worst = int(np.argmin(np.abs(m.phase_margins_deg)))
+    assert (m.crossover_hz, m.phase_margin_deg) == (
+        m.crossovers_hz[worst],
+        m.phase_margins_deg[worst],
+    )
     for hz, margin in zip(m.phase_crossovers_hz, m.gain_margins, strict=True):
         _assert_phase_crossing(loop, hz, margin, wpc, gm)
     theirs = [w / (2 * np.pi) for w, g in zip(wpc, gm, strict=True)

@@ -20,7 +20,8 @@ from ffopt.simulation.experiment import PreparedLoop
 def task_conditions(loop: PreparedLoop, y_m: np.ndarray) -> np.ndarray | None:
     """(n_tasks,) condition numbers of each task's normal or IV matrix, from the measured
     output ``y_m`` (N,) of a run (relative to the rest position); None for an estimator
-    that does not estimate."""
+    that does not estimate.  ``loop`` may already be in the kernel's coordinates
+    (``KernelInputs.loop``): then they are not made again."""
     estimator = loop.experiment.estimator
     if not estimator.estimates:
         return None

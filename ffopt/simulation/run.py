@@ -150,11 +150,12 @@ def simulate(loop: PreparedLoop, noise: np.ndarray | None = None) -> RunResult:
     n = loop.n_samples
     if noise is None:
         noise = noise_signal(exp.noise_variance, n, exp.seed)
-    out = run_lanes(loop, noise[:, None], 1.0, record=True)
+    inputs = kernel_inputs(loop)  # once, for the run and its noise-free twin
+    out = run_lanes(loop, noise[:, None], 1.0, record=True, inputs=inputs)
     h = out.history
     start = loop.reference.start  # simulated relative to the rest position: add it back
-    kernel = {name: a[h:, 0] for name, a in out.signals._asdict().items() if a.shape[0] > h}
-    kernel = {name: kernel[name] for name in kernel if not name.endswith(("state", "increment"))}
+    kernel = {d.name: getattr(out.signals, d.name)[h:, 0] for d in SIGNALS
+              if d.name in Signals._fields}  # the loop's signals, not the states  # fmt: skip
     for name in ("y0", "y_m"):
         kernel[name] = kernel[name] + start
     kernel["r_shaped"] = loop.r_shaped + start  # the shaper has unit DC gain when start != 0
@@ -174,13 +175,13 @@ def simulate(loop: PreparedLoop, noise: np.ndarray | None = None) -> RunResult:
         rms_error=np.sqrt(out.tasks.sse[0] / lengths),
         max_error=out.tasks.max_error[0],
         flags=out.tasks.flags[0],
-        condition=task_conditions(loop, kernel["y_m"] - start),
+        condition=task_conditions(inputs.loop, kernel["y_m"] - start),
     )
     failed = int(out.tasks.failed_at[0])
     theta_noise_free = None
     if loop.theta_true_per_task() is None:  # no theta0: the noise-free run is the reference
         if np.any(noise):
-            clean = run_lanes(loop, np.zeros((n, 1)), 0.0)
+            clean = run_lanes(loop, np.zeros((n, 1)), 0.0, inputs=inputs)
             theta_noise_free = clean.tasks.theta[0]
         else:
             theta_noise_free = tasks.theta.copy()
