@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import functools
 import json
-import math
 import os
 import sys
 import time
@@ -130,8 +129,8 @@ def print_loop_summary(loop) -> None:
                 for f, pm in zip(m.crossovers_hz, m.phase_margins_deg, strict=True)
             )
             gains = ", ".join(
-                f"{f:.1f} Hz ({20 * math.log10(g):.1f} dB)"
-                for f, g in zip(m.phase_crossovers_hz, m.gain_margins, strict=True)
+                f"{f:.1f} Hz ({g:.1f} dB)"
+                for f, g in zip(m.phase_crossovers_hz, m.gain_margins_db, strict=True)
             )
             console.print(f"  every crossover: {cross}; every phase crossover: {gains}")
     for change, seg in zip(exp.plant_changes, loop.changes, strict=True):

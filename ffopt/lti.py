@@ -191,7 +191,16 @@ class LoopMargins:
 
     @property
     def gain_margin_db(self) -> float:
-        return 20.0 * math.log10(self.gain_margin) if self.gain_margin > 0 else -math.inf
+        return decibels(self.gain_margin)
+
+    @property
+    def gain_margins_db(self) -> tuple[float, ...]:
+        return tuple(decibels(g) for g in self.gain_margins)
+
+
+def decibels(gain: float) -> float:
+    """``20 log10(gain)``; -inf for a gain of 0."""
+    return 20.0 * math.log10(gain) if gain > 0 else -math.inf
 
 
 def loop_margins(plant, controller, points: int = 20000) -> LoopMargins:

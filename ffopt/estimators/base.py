@@ -155,9 +155,7 @@ class RecursiveDefaults(EstimatorDefaults):
         import numpy as np
 
         rms = np.ones(n_params) if regressor_rms is None else np.asarray(regressor_rms, float)
-        scale = (
-            1.0 / rms**2 if getattr(self, "prior", "identity") == "scaled" else np.ones(n_params)
-        )
+        scale = 1.0 / rms**2 if self.prior == "scaled" else np.ones(n_params)
         p0 = self.initial_covariance * np.diag(scale)
         limit = self.covariance_limit
         if limit is None:

@@ -320,7 +320,7 @@ def prepare(experiment: Experiment) -> PreparedLoop:
     feedback = experiment.feedback.discretize(ts)
     plant_ss = experiment.plant.state_space(ts)
     feedback_ss = experiment.feedback.state_space(ts)
-    open_loop = not np.any(feedback.num) or feedback_ss.is_zero  # C_fb = 0, however written
+    open_loop = feedback_ss.is_zero  # C_fb = 0, however it was written
     shaper, denominator = _shaper(experiment, plant)
     basis = basis_matrix(experiment.basis, ts)
     theta_init = np.asarray(experiment.theta_init, dtype=float)
