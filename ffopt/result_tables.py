@@ -87,6 +87,9 @@ def task_table(title: str, theta: np.ndarray, reference: np.ndarray | None,
                          "(no excitation): previous estimate kept")  # fmt: skip
         if flag & 2:
             notes.append(f"task {j + 1}: the initial window is still open (no excitation yet)")
+        if flag & 4:
+            notes.append(f"task {j + 1}: the output-error iterations did not converge (the "
+                         "best point found kept)")  # fmt: skip
         kappa = np.nan if condition is None else float(condition[j])
         if kappa > DIGITS_LIMIT:
             notes.append(f"task {j + 1}: the normal (IV) matrix has condition {kappa:.1e}: the "

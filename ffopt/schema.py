@@ -88,7 +88,8 @@ TASKS: tuple[Dataset, ...] = tuple(Dataset("tasks", *row) for row in (
     ("rms_error", ("task",), "m", "RMS of the positioning error over the task"),
     ("max_error", ("task",), "m", "largest |positioning error| over the task"),
     ("flags", ("task",), "", "bit 1: batch update singular (previous estimate kept); bit 2: "
-     "online initial window still open"),
+     "online initial window still open; bit 3: output-error iterations did not converge (the best "
+     "point found kept)"),
     ("theta_noise_free", ("task", "parameter"), "theta", "the same experiment's estimates "
      "without noise (the bias reference where no theta0 exists)", False),
     ("theta_true", ("task", "parameter"), "theta", "theta0 of the plant in force at each "

@@ -18,6 +18,7 @@ from ffopt.estimators.batch_iv import (
     instrumental_variables,
 )
 from ffopt.estimators.batch_ls import BatchLeastSquares, accumulate, least_squares
+from ffopt.estimators.batch_oe import BatchOutputError, output_error_fit
 from ffopt.estimators.none import NoEstimator
 from ffopt.estimators.recursive_iv import RecursiveInstrumentalVariables, recursive_iv_update
 from ffopt.estimators.rls import RecursiveLeastSquares, RLSFilter, RLSSettings, rls_update
@@ -27,6 +28,7 @@ ESTIMATORS: list[type] = [
     NoEstimator,
     BatchLeastSquares,
     BatchInstrumentalVariables,
+    BatchOutputError,
     RecursiveLeastSquares,
     RecursiveInstrumentalVariables,
 ]
@@ -64,6 +66,7 @@ __all__ = [
     "ESTIMATORS",
     "BatchInstrumentalVariables",
     "BatchLeastSquares",
+    "BatchOutputError",
     "Estimator",
     "NoEstimator",
     "RLSFilter",
@@ -74,6 +77,7 @@ __all__ = [
     "accumulate_iv",
     "instrumental_variables",
     "least_squares",
+    "output_error_fit",
     "recursive_iv_update",
     "register",
     "registered",

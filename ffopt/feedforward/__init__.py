@@ -1,6 +1,12 @@
 """Feedforward parameterisation (Definition 2): input shaper C_r = B, C_ff = Psi^T theta."""
 
-from ffopt.feedforward.basis import BasisFunction, DifferenceBasis, PolynomialBasis, basis_matrix
+from ffopt.feedforward.basis import (
+    BasisFunction,
+    DifferenceBasis,
+    PolynomialBasis,
+    basis_matrix,
+    difference_matrix,
+)
 from ffopt.feedforward.parameterization import (
     FeedforwardDesign,
     TrueParameter,
@@ -16,6 +22,7 @@ __all__ = [
     "PolynomialBasis",
     "TrueParameter",
     "basis_matrix",
+    "difference_matrix",
     "normalized_plant",
     "structural_parameter",
     "true_parameter",

@@ -25,6 +25,11 @@ class BasisFunction(Protocol):
         """Coefficients ``a_n^j`` of eq. (29): ``psi_n = sum_j a_n^j q^-j``."""
         ...
 
+    def difference_coefficients(self, sample_time: float) -> np.ndarray:
+        """The same filter in powers of ``w = 1 - q^-1`` (as many coefficients): what the
+        output-error model simulates (ffopt.kernel.output_error)."""
+        ...
+
 
 @dataclass(frozen=True)
 class DifferenceBasis:
@@ -38,6 +43,11 @@ class DifferenceBasis:
         c = np.array([(-1.0) ** j * comb(n, j) for j in range(n + 1)])
         return c / sample_time**n
 
+    def difference_coefficients(self, sample_time: float) -> np.ndarray:
+        out = np.zeros(self.order + 1)
+        out[self.order] = 1.0 / sample_time**self.order  # exactly w^n / Ts^n
+        return out
+
 
 @dataclass(frozen=True)
 class PolynomialBasis:
@@ -49,6 +59,17 @@ class PolynomialBasis:
     def coefficients(self, sample_time: float) -> np.ndarray:
         return np.asarray(self.values, dtype=float)
 
+    def difference_coefficients(self, sample_time: float) -> np.ndarray:
+        return to_difference(self.coefficients(sample_time))
+
+
+def to_difference(coefficients: np.ndarray) -> np.ndarray:
+    """q^-1 coefficients ``c_l`` in powers of ``w = 1 - q^-1``: ``q^-l = (1 - w)^l``, so the
+    coefficient of ``w^n`` is ``(-1)^n sum_l C(l, n) c_l``."""
+    c = np.asarray(coefficients, dtype=float)
+    return np.array([(-1.0) ** n * sum(comb(lag, n) * c[lag] for lag in range(n, c.size))
+                     for n in range(c.size)])  # fmt: skip
+
 
 def basis_matrix(basis: tuple[BasisFunction, ...], sample_time: float) -> np.ndarray:
     """Stack the basis coefficients into ``(n_a, L)``, zero-padded: row n is ``Gamma_a[:, n]^T``.
@@ -57,4 +78,11 @@ def basis_matrix(basis: tuple[BasisFunction, ...], sample_time: float) -> np.nda
     """
     rows = [np.asarray(b.coefficients(sample_time), dtype=float) for b in basis]
     length = max(r.size for r in rows)
+    return np.array([np.pad(r, (0, length - r.size)) for r in rows])
+
+
+def difference_matrix(basis: tuple[BasisFunction, ...], sample_time: float) -> np.ndarray:
+    """:func:`basis_matrix` in powers of ``w = 1 - q^-1``, ``(n_a, L)`` zero-padded alike."""
+    rows = [np.asarray(b.difference_coefficients(sample_time), dtype=float) for b in basis]
+    length = max(max(r.size for r in rows), basis_matrix(basis, sample_time).shape[1])
     return np.array([np.pad(r, (0, length - r.size)) for r in rows])

@@ -86,3 +86,6 @@ class FeedforwardDesign:
     theta_projection: TrueParameter | None = None
     #: ``a``: A normalised to the shaper (``ubar = a(q) y0`` exactly), None when unknown
     denominator: np.ndarray | None = None
+    #: the basis in powers of ``w = 1 - q^-1``, (n_a, L) like ``basis`` (the output-error
+    #: model's form, ffopt.kernel.output_error)
+    difference_basis: np.ndarray | None = None

@@ -99,3 +99,4 @@ class TaskRecord(NamedTuple):
 #: Per-task flags.
 FLAG_SINGULAR = 1  # batch: the normal (or IV) matrix is singular, previous estimate kept
 FLAG_WINDOW_OPEN = 2  # online: the initial window has not closed by the task's end
+FLAG_NOT_CONVERGED = 4  # output error: the iterations did not converge (best point kept)

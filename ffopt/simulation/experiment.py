@@ -14,6 +14,7 @@ from ffopt.feedforward import (
     FeedforwardDesign,
     TrueParameter,
     basis_matrix,
+    difference_matrix,
     normalized_plant,
     structural_parameter,
     true_parameter,
@@ -334,6 +335,7 @@ def prepare(experiment: Experiment) -> PreparedLoop:
         theta_true=projection if projection is not None and projection.exact else None,
         theta_projection=projection,
         denominator=denominator,
+        difference_basis=difference_matrix(experiment.basis, ts),
     )
     _warn_if_ill_conditioned(shaper, experiment)
     reference = experiment.reference.sample(ts)

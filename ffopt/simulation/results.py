@@ -19,7 +19,8 @@ class TaskSummary:
 
     ``theta`` (n_tasks, n_a): online, theta at the task's last sample; batch, the least-squares
     estimate from that task's data (used during the next task).  ``flags``: bit 1, batch
-    ``Phi^T Phi`` singular (previous estimate kept); bit 2, online initial window still open.
+    ``Phi^T Phi`` singular (previous estimate kept); bit 2, online initial window still open;
+    bit 3, output-error iterations not converged (the schema's ``/tasks/flags``).
     """
 
     theta: np.ndarray
