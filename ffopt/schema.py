@@ -94,6 +94,8 @@ TASKS: tuple[Dataset, ...] = tuple(Dataset("tasks", *row) for row in (
      "without noise (the bias reference where no theta0 exists)", False),
     ("theta_true", ("task", "parameter"), "theta", "theta0 of the plant in force at each "
      "task's end (plants that change during the run)", False),
+    ("crb_std", ("task", "parameter"), "theta", "Cramer-Rao bound of the task's estimate as "
+     "a standard deviation, with the run's estimates in use (docs/theory.md §7)", False),
     ("condition", ("task",), "", "2-norm condition number of the task's normal (LS) or IV "
      "matrix as the kernel solves it: the estimate keeps about 16 - log10 of it digits", False),
 ))  # fmt: skip
@@ -175,6 +177,9 @@ SWEEP: tuple[Dataset, ...] = tuple(Dataset("sweep", *row) for row in (
      "(noise sweeps with a theory)", False),
     ("theory_curve", ("curve", "task", "parameter"), "theta", "the theory's mean on that grid",
      False),
+    ("crb_std", _STAT, "theta", "Cramer-Rao bound of each task's estimate as a standard "
+     "deviation (docs/theory.md §7), NaN where the basis does not span the plant", False),
+    ("efficiency", _STAT, "1", "theta_std / crb_std: 1 for an efficient estimator", False),
 ))  # fmt: skip
 
 #: The short names of :class:`ffopt.Sweep` for its statistics (``sweep.mean`` is

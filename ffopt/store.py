@@ -348,6 +348,7 @@ def run_groups(result: RunResult, config_yaml: str) -> dict:
         # theta0 of the plant at each task's end, where the plant changes
         "theta_true": truth if truth is not None and loop.changes else None,
         "condition": result.tasks.condition,
+        "crb_std": result.tasks.crb_std,
     }
     experiment = loop.experiment
     attrs = {
@@ -363,6 +364,12 @@ def run_groups(result: RunResult, config_yaml: str) -> dict:
     }
     return {"attrs": attrs, "signals": _by_schema(SIGNALS, result.signals),
             "model": model_group(loop), "tasks": _by_schema(TASKS, tasks)}  # fmt: skip
+
+
+def _ratio(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a / b``, NaN where ``b`` is 0 or not finite."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where((b > 0) & np.isfinite(b), a / np.where(b > 0, b, 1.0), np.nan)
 
 
 def sweep_groups(outcome) -> dict:
@@ -405,6 +412,8 @@ def sweep_groups(outcome) -> dict:
         "theta_true": theta_true,
         "theory_curve_variance": None if curve is None else curve[0],
         "theory_curve": None if curve is None else curve[1],
+        "crb_std": outcome.crb_std,
+        "efficiency": None if outcome.crb_std is None else _ratio(stats.std, outcome.crb_std),
     }  # fmt: skip
     experiment = plan.experiment
     attrs = {

@@ -186,6 +186,7 @@ def simulate(config, overrides: Overrides = None, *, out: str | os.PathLike | No
     from ffopt.simulation import prepare
     from ffopt.simulation import simulate as simulate_loop
     from ffopt.store import reserved, run_groups, write_groups
+    from ffopt.theory.bound import run_bound
 
     force = _flag("force", force)
     cfg = load_config(config, overrides)
@@ -193,7 +194,10 @@ def simulate(config, overrides: Overrides = None, *, out: str | os.PathLike | No
         if out is not None:  # held from before computing to the rename: one writer wins
             stack.enter_context(reserved(out, force))
         loop = prepare(build_experiment(cfg))
-        groups = run_groups(simulate_loop(loop), dump_config(cfg))
+        result = simulate_loop(loop)
+        bound = run_bound(result)  # the theory's, beside the run
+        result = dataclasses.replace(result, tasks=dataclasses.replace(result.tasks, crb_std=bound))
+        groups = run_groups(result, dump_config(cfg))
         if out is not None:
             write_groups(Path(out), groups, force)
     return Run.from_groups(groups, path=None if out is None else Path(out), loop=loop)

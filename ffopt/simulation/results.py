@@ -29,6 +29,9 @@ class TaskSummary:
     flags: np.ndarray
     #: condition number of each task's normal or IV matrix (ffopt.simulation.conditioning)
     condition: np.ndarray | None = None
+    #: Cramer-Rao bound of each task's estimate (n_tasks, n_a), with the run's estimates in use
+    #: (ffopt.theory.bound.run_bound); None where it was not computed or does not apply
+    crb_std: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

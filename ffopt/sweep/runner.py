@@ -17,7 +17,7 @@ from ffopt.sweep.executors import run_dask, run_local
 from ffopt.sweep.plan import SweepPlan
 from ffopt.sweep.statistics import LevelStatistics, level_statistics
 from ffopt.sweep.worker import ShardResult, prepared, run_shard, warm_up
-from ffopt.theory import BiasPrediction, applies, predict
+from ffopt.theory import BiasPrediction, applies, cramer_rao_std, in_use_after, predict
 
 
 @dataclass(frozen=True)
@@ -40,6 +40,9 @@ class SweepOutcome:
     #: the theory's mean on a dense log grid over the swept variances, ``(grid (M,), mean (M,
     #: n_tasks, n_a))``, stored for the report's figures; None where no theory applies
     theory_curve: tuple[np.ndarray, np.ndarray] | None = None
+    #: (L, n_tasks, n_a) the Cramer-Rao bound of each task (docs/theory.md §7), NaN where the
+    #: basis does not span the plant; None for an estimator that does not estimate
+    crb_std: np.ndarray | None = None
 
     @property
     def loop(self) -> PreparedLoop:
@@ -175,7 +178,8 @@ def run_sweep(
     curve = theory_curve(loops[0], plan.levels) if plan.noise_sweep else None
     outcome = SweepOutcome(plan, loops, theta, rms, failed, stats, theory, theory_std,
                            theta_noise_free, tuple(notes), resumed,
-                           len(missing), output, curve)  # fmt: skip
+                           len(missing), output, curve,
+                           bounds(loops, plan.levels, theta_noise_free))  # fmt: skip
     store.write_sweep(outcome.output, outcome, force=force)
     left = store.remove_shards(folder)  # the result is written: cleaning up cannot fail it
     if left:
@@ -203,6 +207,16 @@ def _noise_free(experiment) -> np.ndarray:
     """(n_tasks, n_a): the per-task estimates of the experiment without noise."""
     loop, inputs = prepared(experiment)
     return run_lanes(loop, np.zeros((loop.n_samples, 1)), 0.0, inputs=inputs).tasks.theta[0]
+
+
+def bounds(loops, levels, theta_noise_free) -> np.ndarray | None:
+    """(L, n_tasks, n_a): each point's Cramer-Rao bound, with the feedforward the noise-free
+    run had in use in each task (the data the estimator sees, to first order); None for an
+    estimator that does not estimate."""
+    if not loops[0].experiment.estimator.estimates:
+        return None
+    return np.stack([cramer_rao_std(loop, float(v), in_use_after(loop, clean))
+                     for loop, v, clean in zip(loops, levels, theta_noise_free, strict=True)])  # fmt: skip
 
 
 #: Points of the stored theory curve (a noise sweep's figures draw it as a line).

@@ -90,6 +90,18 @@ def in_use_after(loop: PreparedLoop, estimates: np.ndarray) -> np.ndarray:
     return out
 
 
+def run_bound(result) -> np.ndarray | None:
+    """The Cramer-Rao bound of each task of a run (:class:`ffopt.simulation.RunResult`), with
+    the run's own estimates in use (the bound given the data's feedforward; within a task of
+    an online estimator the feedforward in force at its start stands for it); None where no
+    bound applies or the estimator does not estimate."""
+    loop = result.loop
+    if not loop.experiment.estimator.estimates or not bound_applies(loop):
+        return None
+    in_use = in_use_after(loop, result.tasks.theta)
+    return cramer_rao_std(loop, float(loop.experiment.noise_variance), in_use)
+
+
 def predict_batch_oe(loop: PreparedLoop, variance: float, spread: bool = True) -> BiasPrediction:
     """Procedure 1 with the output-error estimate: the maximum-likelihood estimate is
     consistent (mean theta0) and efficient, so to first order its spread is the bound, with
