@@ -92,13 +92,15 @@ def test_estimator_contract(estimator):
     from types import SimpleNamespace
 
     for n_a in (1, 3):
+        design = SimpleNamespace(basis=np.ones((n_a, 3)), difference_basis=np.ones((n_a, 3)))
         loop = SimpleNamespace(n_params=n_a, r_shaped=np.ones(20), r_basis=np.ones((20, n_a)),
-                               feedforward=SimpleNamespace(basis=np.ones((n_a, 3))))  # fmt: skip
+                               feedforward=design,
+                               reference=SimpleNamespace(task_starts=np.array([0, 10, 20])))  # fmt: skip
         settings = estimator.kernel_settings(loop)
         assert isinstance(settings, tuple)
         for value in settings:
-            if isinstance(value, np.ndarray):
-                assert value.shape in ((n_a, n_a), (20, n_a), (20,), (1,))
+            if isinstance(value, np.ndarray):  # per parameter, per sample, or the basis's form
+                assert value.shape in ((n_a, n_a), (20, n_a), (20,), (1,), (n_a, 3))
     modes = {c.mode for c in ESTIMATOR_KINDS}
     assert estimator.label and estimator.mode in modes and estimator.short_label
     assert estimator.describe().startswith(estimator.mode) or not estimator.estimates

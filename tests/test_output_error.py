@@ -1,0 +1,153 @@
+"""The output-error estimator and the Cramer-Rao bound (docs/theory.md §7): the bound against
+finite differences of a plain simulation written here, the compiled fit against its plain
+twin, known truth at 1-50 kHz, and Monte Carlo against the bound."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.signal import lfilter, lfiltic
+
+import ffopt
+from ffopt.estimators import output_error_fit
+from ffopt.kernel.output_error import fit_lanes
+from ffopt.simulation import prepare, simulate
+from ffopt.theory import cramer_rao_std, in_use_after
+from tests.conftest import paper_experiment
+
+BATCH_OE = "estimator={mode: batch, method: oe}"
+MASS_DAMPER = (
+    "plant={kind: transfer_function, num: [1.0], den: [2.0, 5.0, 0.0]}",
+    "feedforward.basis=[velocity, acceleration]",
+    "feedforward.theta_init=[0.0, 0.0]",
+)
+CASES = [(), MASS_DAMPER]
+IDS = ["paper", "mass-damper"]
+
+
+def _plain_model_output(theta, past, x, basis):
+    """``A(q) y = x`` by scipy's lfilter in q^-1 (A = basis^T theta), from the outputs before
+    the task ``past`` = y(-n) .. y(-1): an implementation independent of ffopt's."""
+    a = basis.T @ theta
+    zi = lfiltic([1.0], a, y=past[::-1])
+    return lfilter([1.0], a, x, zi=zi)[0]
+
+
+@pytest.mark.parametrize("case", CASES, ids=IDS)
+def test_bound_equals_finite_differences_of_a_plain_simulation(case):
+    """Fisher information from central differences of lfilter's output with respect to theta
+    and the outputs before each task (another parameterisation of the initial state: the
+    bound on theta does not depend on it) along the noise-free loop."""
+    loop = prepare(paper_experiment("estimator={mode: batch, method: ls}", *case, "tasks=3"))
+    clean = simulate(loop)  # noise-free: LS recovers theta0 after the first task
+    variance = 1e-13
+    bound = cramer_rao_std(loop, variance, in_use_after(loop, clean.tasks.theta))
+    ff = loop.feedforward
+    theta0, basis = ff.theta_true.theta, ff.basis
+    n = basis.shape[1] - 1
+    x = lfilter(ff.shaper, [1.0], clean.u)  # B(q) u, from the run's own input
+    y0 = np.concatenate([np.zeros(n), clean.y0])
+    starts = loop.reference.task_starts
+    for j in range(loop.reference.n_tasks):
+        lo, hi = int(starts[j]), int(starts[j + 1])
+        past = y0[lo : lo + n]  # y(lo - n) .. y(lo - 1)
+        params = np.concatenate([theta0, past])
+
+        def output(p, lo=lo, hi=hi):
+            return _plain_model_output(p[: theta0.size], p[theta0.size :], x[lo:hi], basis)
+
+        # the plain model reproduces the loop's output: to 1e-10 m of 0.1 m, lfilter's q^-1
+        # recursion rounding with poles at z = 1 (ffopt's difference form holds 3e-16)
+        np.testing.assert_allclose(output(params), clean.y0[lo:hi], rtol=0, atol=1e-10)
+        jac = np.empty((hi - lo, params.size))
+        for i in range(params.size):
+            # the output is linear in the past outputs (any step is exact there: a large one
+            # keeps lfilter's rounding out), smooth in theta: a relative step of 1e-4 leaves
+            # truncation (h^2) and lfilter's rounding (1e-12 / h) both near 1e-8
+            h = 1e-4 * abs(params[i]) if i < theta0.size else 1e-2
+            up, down = params.copy(), params.copy()
+            up[i] += h
+            down[i] -= h
+            jac[:, i] = (output(up) - output(down)) / (2 * h)
+        # (J^T J)^-1 through the SVD of the column-scaled J: the columns (theta, outputs) differ
+        # by orders of magnitude and J^T J would square that
+        scale = np.linalg.norm(jac, axis=0)
+        _, sv, vt = np.linalg.svd(jac / scale, full_matrices=False)
+        cov = variance * ((vt.T / sv**2) @ vt) / np.outer(scale, scale)
+        np.testing.assert_allclose(bound[j], np.sqrt(np.diag(cov)[: theta0.size]), rtol=1e-6)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_compiled_fit_equals_its_plain_twin(seed):
+    """fit_lanes (every lane at once) and output_error_fit (numpy, one record) on three lanes
+    of one task's data with different noise, from a start 1 % off."""
+    loop = prepare(paper_experiment(BATCH_OE, *MASS_DAMPER, "tasks=2", "noise.variance=1e-12"))
+    res = simulate(loop)
+    ff = loop.feedforward
+    gw, theta0 = ff.difference_basis, ff.theta_true.theta
+    n = gw.shape[1] - 1
+    lo, hi = (int(v) for v in loop.reference.task_starts[1:3])
+    x = lfilter(ff.shaper, [1.0], res.u)[lo:hi]
+    rng = np.random.default_rng(seed)
+    lanes = 3
+    y_m = res.y0[lo - n : hi, None] + 1e-6 * rng.standard_normal((hi - lo + n, lanes))
+    start = theta0 * (1 + 0.01 * rng.standard_normal((lanes, theta0.size)))
+    theta = np.ascontiguousarray(start.T)
+    converged = np.zeros(lanes, dtype=np.bool_)
+    x_lanes = np.zeros((hi - lo + n, lanes))
+    x_lanes[n:] = x[:, None]
+    fit_lanes(gw, theta, x_lanes, np.ascontiguousarray(y_m), n, hi - lo, 20, converged)
+    assert converged.all()
+    for r in range(lanes):
+        twin, ok = output_error_fit(gw, start[r], x, y_m[n:, r], y_m[:n, r])
+        assert ok
+        np.testing.assert_allclose(theta[:, r], twin, rtol=1e-10)
+        assert np.max(np.abs(twin / theta0 - 1)) < 1e-4  # within the noise of the truth
+
+
+@pytest.mark.parametrize("sample_time", [1e-3, 1e-4, 2e-5], ids=["1kHz", "10kHz", "50kHz"])
+@pytest.mark.parametrize("case", CASES, ids=IDS)
+def test_noise_free_output_error_recovers_theta0(case, sample_time):
+    """Known truth: without noise every task's OE estimate is theta0 (the first from
+    theta_init 0, with no feedforward) at the sample rates users run."""
+    loop = prepare(paper_experiment(BATCH_OE, *case, "tasks=2", f"sample_time={sample_time}"))
+    res = simulate(loop)
+    theta0 = loop.feedforward.theta_true.theta
+    assert not res.tasks.flags.any()
+    np.testing.assert_allclose(res.tasks.theta, np.tile(theta0, (2, 1)), rtol=1e-9)
+
+
+@pytest.mark.parametrize("case", CASES, ids=IDS)
+def test_output_error_is_unbiased_and_reaches_the_bound(tmp_path, case):
+    """Monte Carlo, closed loop, 1e-15 .. 1e-12, tasks 2 and 3: the mean within 3.5 standard
+    errors of theta0 and the spread within [0.85, 1.2] x the Cramer-Rao bound (the sample
+    standard deviation of 300 realizations is itself uncertain by about 4 %)."""
+    overrides = {"tasks": 3, "estimator": {"mode": "batch", "method": "oe"}}
+    if case:
+        overrides.update({"plant": {"kind": "transfer_function", "num": [1.0],
+                                    "den": [2.0, 5.0, 0.0]},
+                          "feedforward.basis": ["velocity", "acceleration"],
+                          "feedforward.theta_init": [0.0, 0.0]})  # fmt: skip
+    sweep = ffopt.sweep_noise(ffopt.example("paper"), [1e-15, 1e-13, 1e-12], realizations=300,
+                              overrides=overrides, out=tmp_path / "oe.h5")  # fmt: skip
+    theta0 = sweep.theta_true
+    later = slice(1, None)
+    error = np.abs(sweep.mean[:, later] - theta0)
+    assert np.all(error <= 3.5 * sweep.standard_error[:, later])
+    ratio = sweep.std[:, later] / sweep.crb_std[:, later]
+    assert np.all((ratio > 0.85) & (ratio < 1.2)), ratio
+    np.testing.assert_allclose(sweep.efficiency, sweep.std / sweep.crb_std, rtol=1e-12)
+    again = ffopt.read(tmp_path / "oe.h5")  # stored, and read back as written
+    np.testing.assert_array_equal(again.crb_std, sweep.crb_std)
+
+
+def test_a_run_stores_the_bound_of_each_task(tmp_path):
+    run = ffopt.simulate(ffopt.example("paper"), {"tasks": 2, "noise.variance": 1e-13,
+                         "estimator": {"mode": "batch", "method": "oe"}},
+                         out=tmp_path / "run.h5")  # fmt: skip
+    stored = ffopt.read(tmp_path / "run.h5")
+    assert stored.tasks.crb_std.shape == (2, 1)
+    # task 2 with theta in use near theta0: the bound of the paper's case at 1e-13
+    # (9.49e-7 kg, independent finite differences above)
+    np.testing.assert_allclose(stored.tasks.crb_std[1], 9.486e-7, rtol=1e-3)
+    assert run.tasks.crb_std is not None
