@@ -74,6 +74,11 @@ class Estimator(Protocol):
         """Past samples of the loop's signals the driver reads (``n_taps``: the basis length)."""
         ...
 
+    def model_problems(self, spans_plant: bool) -> list[tuple[tuple, str]]:
+        """(path under ``estimator``, message) for settings that cannot work with this loop:
+        ``spans_plant`` says whether the basis spans every plant of the run."""
+        ...
+
     def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
         """(path under ``estimator``, message) for settings that cannot work with a basis of
         ``basis_length`` taps; checked with the rest of the experiment's consistency."""
@@ -121,6 +126,9 @@ class EstimatorDefaults:
 
     def signal_history(self, n_taps: int) -> int:
         return n_taps
+
+    def model_problems(self, spans_plant: bool) -> list[tuple[tuple, str]]:
+        return []
 
 
 class RecursiveDefaults(EstimatorDefaults):

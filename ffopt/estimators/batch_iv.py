@@ -55,6 +55,10 @@ class InstrumentDefaults:
     def signal_history(self, n_taps: int) -> int:
         return n_taps + self.instrument.lookback
 
+    def model_problems(self, spans_plant: bool) -> list[tuple[tuple, str]]:
+        out = super().model_problems(spans_plant)
+        return out + [(("instrument", *p), m) for p, m in self.instrument.model_problems(spans_plant)]
+
 
 @dataclass(frozen=True)
 class BatchInstrumentalVariables(InstrumentDefaults, EstimatorDefaults):

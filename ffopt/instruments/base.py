@@ -33,6 +33,11 @@ class Instrument(Protocol):
         """(path under ``estimator.instrument``, message) for settings that make it invalid."""
         ...
 
+    def model_problems(self, spans_plant: bool) -> list[tuple[tuple, str]]:
+        """As :meth:`problems`, for what depends on the loop: whether the basis spans every
+        plant of the run (theta0 exists)."""
+        ...
+
     def for_kernel(self, r_shaped: np.ndarray, basis: np.ndarray) -> KernelInstrument:
         """The kernel's form, given ``C_r r`` (N,) and the (n_a, L) basis matrix."""
         ...

@@ -2,7 +2,9 @@
 
 The equation error ``-(a(q) v)(k)`` spans ``v(k) .. v(k - L + 1)`` (``L`` the basis length) and
 ``z(k)`` spans ``v(k - d) .. v(k - d - L + 1)`` plus older noise through the loop, so the two are
-uncorrelated exactly when ``d >= L``.
+uncorrelated exactly when ``d >= L`` and the basis spans the plant.  Where it does not, the
+equation error also holds ``(A - Psi theta)(q) y0``, whose noise part ``S v`` is correlated
+with ``y_m(k - d)`` at every lag: the instrument is refused there (:meth:`model_problems`).
 """
 
 from __future__ import annotations
@@ -41,6 +43,15 @@ class DelayedRegressor:
                 f"the smallest valid delay is {basis_length}",
             )
         ]
+
+    def model_problems(self, spans_plant: bool) -> list[tuple[tuple, str]]:
+        if spans_plant:
+            return []
+        return [(("kind",), "delayed needs a basis that spans the plant (theta0 exists): "
+                 "otherwise the equation error holds (A - Psi theta)(q) y0 terms driven by "
+                 "S v, which correlate with y_m(k - d) for every d, and the estimate is biased "
+                 "in proportion to the noise variance; use instrument: reference, or a basis "
+                 "that spans the plant")]  # fmt: skip
 
     def for_kernel(self, r_shaped: np.ndarray, basis: np.ndarray) -> KernelInstrument:
         return KernelInstrument(np.zeros((r_shaped.size, basis.shape[0])), int(self.delay))

@@ -23,6 +23,9 @@ class ReferenceRegressor:
     def describe(self) -> str:
         return "reference"
 
+    def model_problems(self, spans_plant: bool) -> list[tuple[tuple, str]]:
+        return []  # deterministic: uncorrelated with the noise whatever the basis
+
     def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
         return []
 

@@ -358,6 +358,13 @@ def prepare(experiment: Experiment) -> PreparedLoop:
             margins=_checked_margins(changed_ss, feedback_ss, open_loop, f"plant.changes.{i}: "),
             state_space=changed_ss,
         ))  # fmt: skip
+    spans = design.theta_true is not None and all(
+        c.theta_projection is not None and c.theta_projection.exact for c in changes)
+    problems = [(("estimator", *path), message)
+                for path, message in experiment.estimator.model_problems(spans)]  # fmt: skip
+    if problems:
+        lines = [f"{'.'.join(map(str, path))}: {message}" for path, message in problems]
+        raise InputError(lines[0], lines=lines)
     return PreparedLoop(
         experiment=experiment,
         discrete_plant=plant,

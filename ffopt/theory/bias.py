@@ -51,7 +51,7 @@ from ffopt.theory.responses import (
     noise_sums,
     regression_target,
 )
-from ffopt.theory.spread import least_squares_std
+from ffopt.theory.spread import least_squares_covariance, propagated, sensitivity
 
 
 def predicted_estimate(
@@ -113,8 +113,16 @@ def predict_batch_ls(loop: PreparedLoop, variance: float, spread: bool = True) -
         in_use[j] = current
         predicted[j] = predicted_estimate(loop, variance, in_use, responses, range(j, j + 1))[j]
         current = predicted[j]
-    if spread:
-        std = least_squares_std(loop, variance, in_use, predicted, responses)
-    else:
-        std = np.full(predicted.shape, np.nan)
-    return BiasPrediction(predicted, std, theta_true)
+    if not spread:
+        return BiasPrediction(predicted, np.full(predicted.shape, np.nan), theta_true)
+    within = least_squares_covariance(loop, variance, in_use, predicted, responses)
+    jacobians = np.zeros_like(within)
+    for j in range(1, n_tasks):  # the mean's sensitivity to the estimate in use (§4)
+
+        def mean_of(theta, j=j):
+            trial = in_use.copy()
+            trial[j:] = theta
+            return predicted_estimate(loop, variance, trial, responses, range(j, j + 1))[j]
+
+        jacobians[j] = sensitivity(mean_of, in_use[j], predicted[j])
+    return BiasPrediction(predicted, propagated(within, jacobians), theta_true)
