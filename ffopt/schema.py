@@ -100,6 +100,10 @@ TASKS: tuple[Dataset, ...] = tuple(Dataset("tasks", *row) for row in (
      "matrix as the kernel solves it: the estimate keeps about 16 - log10 of it digits", False),
 ))  # fmt: skip
 
+#: The theory's ``noise_share`` above this: the noise is no longer small against the normal
+#: (IV) matrix the first-order theory linearises around (a note in the sweep; docs/theory.md §4).
+THEORY_SHARE_LIMIT = 0.1
+
 #: A task's ``condition`` above this: its estimate keeps fewer than about 6 significant digits
 #: (a note in the CLI and the report; ffopt.simulation.conditioning).
 DIGITS_LIMIT = 1e10
@@ -176,6 +180,9 @@ SWEEP: tuple[Dataset, ...] = tuple(Dataset("sweep", *row) for row in (
     ("theory_curve_variance", ("curve",), "m^2", "a dense log grid over the swept variances "
      "(noise sweeps with a theory)", False),
     ("theory_curve", ("curve", "task", "parameter"), "theta", "the theory's mean on that grid",
+     False),
+    ("theory_noise_share", ("level", "task"), "1", "the noise's first-order share of the "
+     "normal (IV) matrix the theory linearises around; above 0.1 the theory does not apply",
      False),
     ("crb_std", _STAT, "theta", "Cramer-Rao bound of each task's estimate as a standard "
      "deviation (docs/theory.md §7), NaN where the basis does not span the plant", False),

@@ -413,6 +413,7 @@ def sweep_groups(outcome) -> dict:
         "theory_curve_variance": None if curve is None else curve[0],
         "theory_curve": None if curve is None else curve[1],
         "crb_std": outcome.crb_std,
+        "theory_noise_share": outcome.theory_noise_share,
         "efficiency": None if outcome.crb_std is None else _ratio(stats.std, outcome.crb_std),
     }  # fmt: skip
     experiment = plan.experiment

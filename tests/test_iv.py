@@ -225,7 +225,7 @@ def test_batch_ls_spread_agrees_with_its_theory(tmp_path):
         ("{mode: online, method: iv, initial_window: -1}",
          "estimator.initial_window: Input should be greater than or equal to 0"),
         ("{mode: none, method: iv}", "estimator.method: is not a setting of mode 'none'"),
-        ("{mode: batch, method: ivs}", "estimator.method: Input should be 'ls' or 'iv'"),
+        ("{mode: batch, method: ivs}", "estimator.method: Input should be 'ls', 'iv' or 'oe'"),
     ],
 )  # fmt: skip
 def test_bad_iv_input_exits_2(tmp_path, estimator, message):

@@ -54,3 +54,35 @@ def test_delayed_instrument_is_refused_where_the_basis_does_not_span_the_plant()
         ffopt.simulate(cfg)
     prepare(paper_experiment("estimator={mode: batch, method: iv, instrument: {kind: delayed, "
                              "delay: 3}}"))  # the paper's basis spans its plant: accepted
+
+
+def test_delayed_instruments_second_order_bias_is_predicted(tmp_path):
+    """The paper case with z = Psi(q) y_m(k - 3) at 3e-12: the instrument's noise times the
+    regressor's (20 % of Z^T Phi at 1e-11) biases the mean by +0.71 %, which the theory
+    predicts (theory/spread.py product_bias); 20000 realizations put theta0 about 6 standard
+    errors away and the theory within 3.5."""
+    estimator = {"mode": "batch", "method": "iv", "instrument": {"kind": "delayed", "delay": 3}}
+    sweep = ffopt.sweep_noise(ffopt.example("paper"), [3e-12], realizations=20000,
+                              overrides={"tasks": 1, "estimator": estimator},
+                              out=tmp_path / "d.h5")  # fmt: skip
+    theory, mean, se = sweep.theory[0, 0, 0], sweep.mean[0, 0, 0], sweep.standard_error[0, 0, 0]
+    assert 0.006 < theory / 2.0 - 1 < 0.008
+    assert abs(mean - theory) < 3.5 * se
+    assert abs(mean - 2.0) > 3.5 * se  # the bias is real: theta0 is not the mean
+    assert sweep.theory_noise_share[0, 0] < 0.1
+
+
+def test_a_note_says_where_the_first_order_theory_does_not_apply(tmp_path):
+    """The flexible plant with [acceleration, snap] and IV: at 1e-21 the theory holds (the
+    spread above within 3 standard errors), at 1e-15 the snap regressor's noise is ten times
+    its signal and the theory is off 5-250x: the share says so, and a note names the level."""
+    with pytest.warns(UserWarning, match=r"does not apply at noise variance 1e-15"):
+        sweep = ffopt.sweep_noise(ffopt.example("flexible"), [1e-21, 1e-15], realizations=20,
+                                  overrides={"tasks": 2,
+                                             "estimator": {"mode": "batch", "method": "iv"}},
+                                  out=tmp_path / "f.h5")  # fmt: skip
+    share = sweep.theory_noise_share
+    assert np.all(share[0] < 0.1) and np.all(share[1] > 1)
+    assert any("1e-15" in n for n in sweep.notes)
+    paper = _sweep(tmp_path, "paper", 1e-12, {"estimator": {"mode": "batch"}})
+    assert np.all(paper.theory_noise_share < 1e-3) and not paper.notes

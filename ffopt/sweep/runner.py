@@ -11,6 +11,7 @@ import numpy as np
 
 from ffopt import store
 from ffopt.errors import InputError
+from ffopt.schema import THEORY_SHARE_LIMIT
 from ffopt.simulation.experiment import PreparedLoop
 from ffopt.simulation.run import run_lanes
 from ffopt.sweep.executors import run_dask, run_local
@@ -43,6 +44,9 @@ class SweepOutcome:
     #: (L, n_tasks, n_a) the Cramer-Rao bound of each task (docs/theory.md §7), NaN where the
     #: basis does not span the plant; None for an estimator that does not estimate
     crb_std: np.ndarray | None = None
+    #: (L, n_tasks) the noise's share of the matrix the theory linearises around
+    #: (ffopt.theory.spread.noise_share); None where no theory computes it
+    theory_noise_share: np.ndarray | None = None
 
     @property
     def loop(self) -> PreparedLoop:
@@ -175,11 +179,12 @@ def run_sweep(
                      "time-invariant loop)")  # fmt: skip
     theory = np.stack([p.theta for p in predictions])
     theory_std = np.stack([p.std for p in predictions])
+    shares = _shares(predictions, plan.levels, n_tasks, notes)
     curve = theory_curve(loops[0], plan.levels) if plan.noise_sweep else None
     outcome = SweepOutcome(plan, loops, theta, rms, failed, stats, theory, theory_std,
                            theta_noise_free, tuple(notes), resumed,
                            len(missing), output, curve,
-                           bounds(loops, plan.levels, theta_noise_free))  # fmt: skip
+                           bounds(loops, plan.levels, theta_noise_free), shares)  # fmt: skip
     store.write_sweep(outcome.output, outcome, force=force)
     left = store.remove_shards(folder)  # the result is written: cleaning up cannot fail it
     if left:
@@ -207,6 +212,26 @@ def _noise_free(experiment) -> np.ndarray:
     """(n_tasks, n_a): the per-task estimates of the experiment without noise."""
     loop, inputs = prepared(experiment)
     return run_lanes(loop, np.zeros((loop.n_samples, 1)), 0.0, inputs=inputs).tasks.theta[0]
+
+
+def _shares(predictions, levels, n_tasks: int, notes: list[str]) -> np.ndarray | None:
+    """(L, n_tasks) noise shares of the theory, with a note naming the levels where it is too
+    large for the first-order theory; None where no prediction computes them."""
+    if all(p.noise_share is None for p in predictions):
+        return None
+    shares = np.stack([np.full(n_tasks, np.nan) if p.noise_share is None else p.noise_share
+                       for p in predictions])  # fmt: skip
+    with np.errstate(invalid="ignore"):
+        over = np.nanmax(np.where(np.isfinite(shares), shares, np.nan), axis=1,
+                         initial=0.0) > THEORY_SHARE_LIMIT  # fmt: skip
+    if np.any(over):
+        worst = [f"{v:g} ({100 * np.nanmax(row):.0f} %)" for v, row, bad
+                 in zip(levels, shares, over, strict=True) if bad]  # fmt: skip
+        notes.append("first-order theory does not apply at noise variance "
+                     f"{', '.join(worst)}: the noise is more than "
+                     f"{100 * THEORY_SHARE_LIMIT:.0f} % of the normal (IV) matrix it linearises "
+                     "around (/sweep/theory_noise_share)")  # fmt: skip
+    return shares
 
 
 def bounds(loops, levels, theta_noise_free) -> np.ndarray | None:

@@ -51,7 +51,12 @@ from ffopt.theory.responses import (
     noise_sums,
     regression_target,
 )
-from ffopt.theory.spread import least_squares_covariance, propagated, sensitivity
+from ffopt.theory.spread import (
+    inherited_share,
+    least_squares_covariance,
+    propagated,
+    sensitivity,
+)
 
 
 def predicted_estimate(
@@ -115,7 +120,7 @@ def predict_batch_ls(loop: PreparedLoop, variance: float, spread: bool = True) -
         current = predicted[j]
     if not spread:
         return BiasPrediction(predicted, np.full(predicted.shape, np.nan), theta_true)
-    within = least_squares_covariance(loop, variance, in_use, predicted, responses)
+    within, shares = least_squares_covariance(loop, variance, in_use, predicted, responses)
     jacobians = np.zeros_like(within)
     for j in range(1, n_tasks):  # the mean's sensitivity to the estimate in use (§4)
 
@@ -125,4 +130,5 @@ def predict_batch_ls(loop: PreparedLoop, variance: float, spread: bool = True) -
             return predicted_estimate(loop, variance, trial, responses, range(j, j + 1))[j]
 
         jacobians[j] = sensitivity(mean_of, in_use[j], predicted[j])
-    return BiasPrediction(predicted, propagated(within, jacobians), theta_true)
+    return BiasPrediction(predicted, propagated(within, jacobians), theta_true,
+                          inherited_share(shares, jacobians))

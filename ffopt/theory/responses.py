@@ -73,6 +73,9 @@ class BiasPrediction:
     theta: np.ndarray
     std: np.ndarray
     theta_true: np.ndarray
+    #: per task, the noise's share of the normal (IV) matrix the theory linearises around
+    #: (ffopt.theory.spread.noise_share); None where not computed
+    noise_share: np.ndarray | None = None
 
 
 def deterministic_response(
