@@ -95,7 +95,7 @@ TASKS: tuple[Dataset, ...] = tuple(Dataset("tasks", *row) for row in (
     ("theta_true", ("task", "parameter"), "theta", "theta0 of the plant in force at each "
      "task's end (plants that change during the run)", False),
     ("crb_std", ("task", "parameter"), "theta", "Cramer-Rao bound of the task's estimate as "
-     "a standard deviation, with the run's estimates in use (docs/theory.md §7)", False),
+     "a standard deviation, with the run's estimates in use (docs/theory.md §8)", False),
     ("condition", ("task",), "", "2-norm condition number of the task's normal (LS) or IV "
      "matrix as the kernel solves it: the estimate keeps about 16 - log10 of it digits", False),
 ))  # fmt: skip
@@ -185,7 +185,7 @@ SWEEP: tuple[Dataset, ...] = tuple(Dataset("sweep", *row) for row in (
      "normal (IV) matrix the theory linearises around; above 0.1 the theory does not apply",
      False),
     ("crb_std", _STAT, "theta", "Cramer-Rao bound of each task's estimate as a standard "
-     "deviation (docs/theory.md §7), NaN where the basis does not span the plant", False),
+     "deviation (docs/theory.md §8), NaN where the basis does not span the plant", False),
     ("efficiency", _STAT, "1", "theta_std / crb_std: 1 for an efficient estimator", False),
 ))  # fmt: skip
 

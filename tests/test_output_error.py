@@ -1,4 +1,4 @@
-"""The output-error estimator and the Cramer-Rao bound (docs/theory.md §7): the bound against
+"""The output-error estimator and the Cramer-Rao bound (docs/theory.md §8): the bound against
 finite differences of a plain simulation written here, the compiled fit against its plain
 twin, known truth at 1-50 kHz, and Monte Carlo against the bound."""
 

@@ -21,6 +21,7 @@ from ffopt.estimators.batch_ls import BatchLeastSquares, accumulate, least_squar
 from ffopt.estimators.batch_oe import BatchOutputError, output_error_fit
 from ffopt.estimators.none import NoEstimator
 from ffopt.estimators.recursive_iv import RecursiveInstrumentalVariables, recursive_iv_update
+from ffopt.estimators.recursive_oe import RecursiveOutputError, recursive_oe_update
 from ffopt.estimators.rls import RecursiveLeastSquares, RLSFilter, RLSSettings, rls_update
 
 #: Every estimator kind, by (mode, method); within a mode the first is the default method.
@@ -31,6 +32,7 @@ ESTIMATORS: list[type] = [
     BatchOutputError,
     RecursiveLeastSquares,
     RecursiveInstrumentalVariables,
+    RecursiveOutputError,
 ]
 
 
@@ -73,12 +75,14 @@ __all__ = [
     "RLSSettings",
     "RecursiveInstrumentalVariables",
     "RecursiveLeastSquares",
+    "RecursiveOutputError",
     "accumulate",
     "accumulate_iv",
     "instrumental_variables",
     "least_squares",
     "output_error_fit",
     "recursive_iv_update",
+    "recursive_oe_update",
     "register",
     "registered",
     "registry_version",

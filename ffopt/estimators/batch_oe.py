@@ -1,5 +1,5 @@
 """Batch-to-batch output error: Procedure 1 with the maximum-likelihood estimate of each task
-(docs/theory.md §7).
+(docs/theory.md §8).
 
 With white measurement noise the task's data are the output-error model ``y_m = B/A(theta) u
 + v``, ``A = sum_i theta_i psi_i``; its least-squares fit in the output,

@@ -1,6 +1,6 @@
 """The output-error model ``A(theta)(q) y = B(q) u`` in difference form, compiled: its
 simulation, its sensitivities and the Gauss-Newton (Levenberg-Marquardt) fit of a task
-(docs/theory.md §7).
+(docs/theory.md §8).
 
 ``A(q) = sum_i theta_i psi_i(q)`` is written in powers of ``w = 1 - q^-1``: ``A = sum_j
 alpha_j w^j`` with ``alpha = G_w^T theta`` (``G_w``: the basis in difference form,
@@ -28,7 +28,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from ffopt.kernel.linalg import solve_normal_equations
+from ffopt.kernel.linalg import inverse_normal_matrix, solve_normal_equations
 
 _inline = nb.njit(cache=True, error_model="numpy", inline="always")
 _compiled = nb.njit(cache=True, error_model="numpy")
@@ -120,7 +120,9 @@ def initial_differences(past, n):
 @_compiled
 def _pass(gw, params, x, y_m, n_hist, count, jtj, jte, sse):
     """Sum of squares, ``J^T J`` and ``J^T e`` of every lane at ``params`` (n_p, R) over the
-    task's ``count`` samples (rows ``n_hist ..`` of ``x`` and ``y_m``, (T, R))."""
+    task's ``count`` samples (rows ``n_hist ..`` of ``x`` and ``y_m``, (T, R)); returns the
+    filters' states after the last sample, (1 + n_p, n, R): the model's ``d`` and its
+    derivatives with respect to each parameter."""
     n_a = gw.shape[0]
     n = gw.shape[1] - 1
     n_p = n_a + n
@@ -186,6 +188,7 @@ def _pass(gw, params, x, y_m, n_hist, count, jtj, jte, sse):
         for q in range(p):
             for r in range(n_lanes):
                 jtj[p, q, r] = jtj[q, p, r]
+    return states
 
 
 @_compiled
@@ -195,7 +198,8 @@ def fit_lanes(gw, theta, x, y_m, n_hist, count, max_iterations, converged):
     measured output's differences before the task.  ``x``, ``y_m`` (T, R) hold the task's
     ``B(q) u`` and ``y_m`` from row ``n_hist`` (= n) on, the ``n`` samples of ``y_m`` before
     it above.  ``converged[r]`` says whether lane r met the convergence test; a lane that did
-    not keeps its best point (no worse than the start).  Returns the iterations used."""
+    not keeps its best point (no worse than the start).  Returns ``(params, jtj)``: the fitted
+    ``(theta, d(start - 1))`` (n_p, R) and ``J^T J`` there (n_p, n_p, R)."""
     n_a = gw.shape[0]
     n = gw.shape[1] - 1
     n_p = n_a + n
@@ -272,4 +276,37 @@ def fit_lanes(gw, theta, x, y_m, n_hist, count, max_iterations, converged):
     for r in range(n_lanes):
         for i in range(n_a):
             theta[i, r] = params[i, r]
-    return iterations
+    return params, jtj
+
+
+@_compiled
+def window_end(gw, params, x, y_m, n_hist, count, state, P):
+    """From a fit of the first ``count`` samples (``params`` of :func:`fit_lanes`): the model's
+    state after them ``d(count - 1)`` into ``state`` (n, R) and the covariance of ``(theta,
+    d(count - 1))`` into ``P`` (n_p, n_p, R), ``T (J^T J)^-1 T^T`` with ``T`` the Jacobian of
+    ``(theta, d(start - 1)) -> (theta, d(count - 1))`` (the sensitivities' final states).
+    Returns False for lanes whose ``J^T J`` is singular (``ok`` as an array)."""
+    n_a = gw.shape[0]
+    n = gw.shape[1] - 1
+    n_p = n_a + n
+    n_lanes = params.shape[1]
+    jtj = np.empty((n_p, n_p, n_lanes))
+    jte = np.empty((n_p, n_lanes))
+    sse = np.empty(n_lanes)
+    states = _pass(gw, params, x, y_m, n_hist, count, jtj, jte, sse)
+    ok = np.zeros(n_lanes, dtype=np.bool_)
+    inverse = np.empty((n_p, n_p))
+    jac = np.zeros((n_p, n_p))
+    for r in range(n_lanes):
+        if not inverse_normal_matrix(jtj[:, :, r].copy(), inverse):
+            continue
+        for i in range(n_a):
+            jac[i, :] = 0.0
+            jac[i, i] = 1.0
+        for j in range(n):
+            state[j, r] = states[0, j, r]
+            for q in range(n_p):
+                jac[n_a + j, q] = states[1 + q, j, r]
+        P[:, :, r] = jac @ inverse @ jac.T
+        ok[r] = True
+    return ok

@@ -1,5 +1,5 @@
 """What the results show, in sentences generated from the data: the report's opening section
-(definitions in docs/theory.md §7).
+(definitions in docs/theory.md §8).
 
 Every number is formatted exactly as in the report's tables (:mod:`ffopt.result_tables`), so
 a reader can find it there: estimates to 8 significant digits, relative biases and RMS errors

@@ -41,7 +41,7 @@ class SweepOutcome:
     #: the theory's mean on a dense log grid over the swept variances, ``(grid (M,), mean (M,
     #: n_tasks, n_a))``, stored for the report's figures; None where no theory applies
     theory_curve: tuple[np.ndarray, np.ndarray] | None = None
-    #: (L, n_tasks, n_a) the Cramer-Rao bound of each task (docs/theory.md §7), NaN where the
+    #: (L, n_tasks, n_a) the Cramer-Rao bound of each task (docs/theory.md §8), NaN where the
     #: basis does not span the plant; None for an estimator that does not estimate
     crb_std: np.ndarray | None = None
     #: (L, n_tasks) the noise's share of the matrix the theory linearises around

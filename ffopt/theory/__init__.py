@@ -1,5 +1,5 @@
 """First-order theory of the batch estimates under measurement noise (paper Section III,
-docs/theory.md §3-§4, §7): the corrected bias theorem for LS, the IV mean, their spread, and
+docs/theory.md §3-§4, §8): the corrected bias theorem for LS, the IV mean, their spread, and
 the Cramer-Rao bound every estimator is measured against (the output-error estimate's theory).
 
 ``responses`` (what they share) <- ``spread`` (spread, IV) <- ``bias`` (LS); ``bound``

@@ -1,5 +1,5 @@
 """The Cramer-Rao bound of each task, and the output-error estimator's theory (docs/theory.md
-§7).
+§8).
 
 A task's data are an output-error model: ``y_m = B/A(theta) u + v`` with ``A = sum_i theta_i
 psi_i`` and white Gaussian ``v`` of variance sigma^2.  In closed loop ``u(k)`` depends on the
