@@ -151,3 +151,78 @@ def test_a_run_stores_the_bound_of_each_task(tmp_path):
     # (9.49e-7 kg, independent finite differences above)
     np.testing.assert_allclose(stored.tasks.crb_std[1], 9.486e-7, rtol=1e-3)
     assert run.tasks.crb_std is not None
+
+
+# ---------------------------------------------------------------- online output error
+ONLINE_OE = "estimator={mode: online, method: oe}"
+
+
+@pytest.mark.parametrize("forgetting", [1.0, 0.999])
+def test_compiled_online_step_equals_its_plain_twin(forgetting):
+    """oe_rpem_step (every lane, in place) and recursive_oe_update (numpy) over 500 samples of
+    the mass-damper's data on two lanes with different noise, from a state and covariance
+    near the truth."""
+    from ffopt.estimators import recursive_oe_update
+    from ffopt.estimators.recursive_oe import oe_rpem_step
+
+    loop = prepare(paper_experiment("estimator={mode: none}", *MASS_DAMPER, "tasks=1",
+                                    "feedforward.theta_init=[5.0, 2.0]"))  # fmt: skip
+    res = simulate(loop)
+    ff = loop.feedforward
+    gw, theta0 = ff.difference_basis, ff.theta_true.theta
+    n_a, n = gw.shape[0], gw.shape[1] - 1
+    x_in = lfilter(ff.shaper, [1.0], res.u)
+    rng = np.random.default_rng(7)
+    lanes, steps = 2, 500
+    y_m = res.y0[:steps, None] + 1e-6 * rng.standard_normal((steps, lanes))
+    P0 = np.diag([1e-2, 1e-4, 1e-12, 1e-14])
+    theta = np.tile((theta0 * 1.001)[:, None], (1, lanes))
+    x = np.zeros((n, lanes))
+    P = np.repeat(P0[:, :, None], lanes, axis=2)
+    twins = [(theta[:, r].copy(), x[:, r].copy(), P0.copy()) for r in range(lanes)]
+    work = [np.zeros((n_a + n, n_a + n, lanes)), np.zeros((n_a + n, n_a + n, lanes)),
+            np.zeros((n_a + n, lanes))]  # fmt: skip
+    limit = np.full(lanes, np.inf)
+    for k in range(steps):
+        ubar = np.full(lanes, x_in[k])
+        oe_rpem_step(lanes, theta, x, P, ubar, y_m, k, gw, 1.0, forgetting, 1.0 / forgetting,
+                     limit, *work, np.ones(lanes, dtype=np.bool_))  # fmt: skip
+        twins = [recursive_oe_update(*twins[r], x_in[k], y_m[k, r], gw, forgetting)
+                 for r in range(lanes)]  # fmt: skip
+    for r in range(lanes):
+        np.testing.assert_allclose(theta[:, r], twins[r][0], rtol=1e-12)
+        np.testing.assert_allclose(x[:, r], twins[r][1], rtol=1e-10, atol=1e-15)
+        np.testing.assert_allclose(P[:, :, r], twins[r][2], rtol=1e-8, atol=1e-20)
+
+
+@pytest.mark.parametrize("sample_time", [1e-3, 1e-4], ids=["1kHz", "10kHz"])
+@pytest.mark.parametrize("case", CASES, ids=IDS)
+def test_noise_free_online_output_error_recovers_theta0(case, sample_time):
+    """Known truth: from theta_init 0 (no model at all), after the first task's window the
+    recursion holds theta0 at every sample."""
+    loop = prepare(paper_experiment(ONLINE_OE, *case, "tasks=3", f"sample_time={sample_time}"))
+    res = simulate(loop)
+    theta0 = loop.feedforward.theta_true.theta
+    assert not res.tasks.flags.any()
+    np.testing.assert_allclose(res.tasks.theta, np.tile(theta0, (3, 1)), rtol=1e-9)
+    after = res.signals["theta"][loop.reference.task_starts[1] + 1 :]
+    np.testing.assert_allclose(after, np.broadcast_to(theta0, after.shape), rtol=1e-9)
+
+
+@pytest.mark.parametrize("case", CASES, ids=IDS)
+def test_online_output_error_is_unbiased(tmp_path, case):
+    """Monte Carlo, closed loop, 1e-15 .. 1e-12: the online estimate at the end of tasks 2 and
+    3 within 3.5 standard errors of theta0, and its spread below the first task's bound (it
+    has used more than one task's data)."""
+    overrides = {"tasks": 3, "estimator": {"mode": "online", "method": "oe"}}
+    if case:
+        overrides.update({"plant": {"kind": "transfer_function", "num": [1.0],
+                                    "den": [2.0, 5.0, 0.0]},
+                          "feedforward.basis": ["velocity", "acceleration"],
+                          "feedforward.theta_init": [0.0, 0.0]})  # fmt: skip
+    sweep = ffopt.sweep_noise(ffopt.example("paper"), [1e-15, 1e-13, 1e-12], realizations=300,
+                              overrides=overrides, out=tmp_path / "ooe.h5")  # fmt: skip
+    later = slice(1, None)
+    error = np.abs(sweep.mean[:, later] - sweep.theta_true)
+    assert np.all(error <= 3.5 * sweep.standard_error[:, later])
+    assert np.all(sweep.std[:, later] < sweep.crb_std[:, :1])
