@@ -331,14 +331,17 @@ def sweep_rms_figure(sweeps: list[SweepData], task: int = -1) -> Figure:
 
 
 def method_comparison_figure(group: list[SweepData], task: int = -1, p: int = 0) -> Figure:
-    """LS against IV on one experiment: |relative bias|, spread and RMS positioning error
-    against the noise variance, one line per method (Monte Carlo; theory dashed)."""
+    """LS, IV and OE on one experiment: |relative bias|, spread, efficiency (Monte Carlo sd over
+    the Cramer-Rao bound, 1 for an efficient estimator) and RMS positioning error against the
+    noise variance, one line per method (Monte Carlo; theory dashed)."""
+    bounded = any(_efficiency(sw) is not None for sw in group)
     fig = Figure(figsize=(WIDTH, 3.4), layout="constrained")
-    axes = fig.subplots(1, 3)
+    axes = list(fig.subplots(1, 4 if bounded else 3))
     for ax in axes:
         _swept_axis(ax, group[0])
         ax.set_yscale("log")
         ax.grid(alpha=0.3, which="both")
+    rms_axis = axes[-1]
     for sw in group:
         x = sw.x
         bias = np.abs(sw.mean[:, task, p] / sw.reference[:, task, p] - 1)
@@ -347,12 +350,27 @@ def method_comparison_figure(group: list[SweepData], task: int = -1, p: int = 0)
         if np.any(np.isfinite(sw.theory_std[:, task, p])):
             axes[1].plot(x, sw.theory_std[:, task, p], "--", color=line.get_color(),
                          label=f"{sw.method}: theory")  # fmt: skip
-        axes[2].plot(x, sw.rms_error_mean[:, task], "o-", color=line.get_color(),
-                     label=sw.method)  # fmt: skip
+        efficiency = _efficiency(sw)
+        if bounded and efficiency is not None:
+            axes[2].plot(x, efficiency[:, task, p], "o-", color=line.get_color(),
+                         label=sw.method)  # fmt: skip
+        rms_axis.plot(x, sw.rms_error_mean[:, task], "o-", color=line.get_color(),
+                      label=sw.method)  # fmt: skip
     axes[0].set_title("|relative bias|", fontsize=10)
     axes[1].set_title("standard deviation", fontsize=10)
-    axes[2].set_title(f"RMS error, task {task % group[0].rms_error_mean.shape[1] + 1} [m]",
-                      fontsize=10)  # fmt: skip
+    if bounded:
+        axes[2].axhline(1.0, color="0.4", lw=0.8, ls=":")
+        axes[2].set_title("sd / Cramér-Rao bound", fontsize=10)
+    rms_axis.set_title(f"RMS error, task {task % group[0].rms_error_mean.shape[1] + 1} [m]",
+                       fontsize=10)  # fmt: skip
     for ax in axes:
         ax.legend(fontsize=7)
     return fig
+
+
+def _efficiency(sw: SweepData) -> np.ndarray | None:
+    """The sweep's stored ``/sweep/efficiency`` where it has finite values, else None."""
+    value = getattr(sw.result, "efficiency", None)
+    if value is None or not np.any(np.isfinite(value)):
+        return None
+    return value

@@ -160,7 +160,9 @@ def comparison_findings(group: list[SweepData]) -> Finding:
     column = "noise variance" if group[0].noise_sweep else group[0].parameter
     for label in dict.fromkeys((last, first)):
         rows = [r for r in table.rows if r[0] == label]
-        parts = [f"{r[1]} relative bias {r[2]}, sd {r[3]}" for r in rows]
+        parts = [f"{r[1]} relative bias {r[2]}, sd {r[3]}"
+                 + (f" ({r[5]}x the Cramér-Rao bound)" if r[5] != "n/a" else "")
+                 + f", RMS error {r[6]} m" for r in rows]  # fmt: skip
         sentences.append(f"At {column} {label}: " + "; ".join(parts) + ".")
     return Finding(" vs ".join(sw.name for sw in group), "comparison", tuple(sentences))
 

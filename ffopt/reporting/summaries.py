@@ -57,7 +57,8 @@ def comparison_groups(sweeps: list[SweepData]) -> list[list[SweepData]]:
 
 
 def method_comparison(group: list[SweepData], task: int = -1, p: int = 0) -> TableData:
-    """Per noise level and method: relative bias, spread (Monte Carlo and theory), RMS error."""
+    """Per noise level and method: relative bias, spread (Monte Carlo and theory), the spread
+    over the Cramer-Rao bound (where the sweep stored one), RMS error."""
     n_tasks = group[0].mean.shape[1]
     name = group[0].basis_names[p] if group[0].basis_names else f"theta{p + 1}"
     title = (f"{' vs '.join(sw.method for sw in group)}: {name} after task "
@@ -67,11 +68,15 @@ def method_comparison(group: list[SweepData], task: int = -1, p: int = 0) -> Tab
         for i, label in enumerate(sw.labels):
             bias = bias_text(sw.mean[i, task, p], sw.reference[i, task, p])
             theory_sd = sw.theory_std[i, task, p]
+            efficiency = getattr(sw.result, "efficiency", None)
+            ratio = np.nan if efficiency is None else float(efficiency[i, task, p])
             rows.append([label, sw.method, bias, f"{sw.std[i, task, p]:.3e}",
                          f"{theory_sd:.3e}" if np.isfinite(theory_sd) else "n/a",
+                         f"{ratio:.3g}" if np.isfinite(ratio) else "n/a",
                          f"{sw.rms_error_mean[i, task]:.3e}", sw.x[i]])  # fmt: skip
     rows.sort(key=lambda r: (r[-1], r[1]))
     rows = [r[:-1] for r in rows]
     column = "noise variance [m²]" if group[0].noise_sweep else group[0].parameter
-    columns = [column, "method", "relative bias", "sd", "sd (theory)", "RMS error [m]"]
+    columns = [column, "method", "relative bias", "sd", "sd (theory)", "sd / bound",
+               "RMS error [m]"]
     return TableData(title, columns, rows)
