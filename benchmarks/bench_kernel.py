@@ -1,7 +1,7 @@
 """Kernel time per sample-step: estimator x number of parameters x lanes.
 
-For each estimator (none, batch LS, online RLS, batch IV, online RIV; IV with the reference
-instrument) and basis size n_a = 1, 2, 4 on the paper's
+For each estimator (none, batch LS, online RLS, batch IV, online RIV, batch OE, online OE; IV
+with the reference instrument) and basis size n_a = 1, 2, 4 on the paper's
 plant and controller (noise variance 1e-13), the best of ``REPEATS`` calls of the compiled
 kernel for one realization and for 64 realizations in lockstep, in ns per sample-step.
 Compilation (or loading the cache) is excluded.  Bases: ``[acceleration]``,
@@ -42,6 +42,8 @@ MODES = {
     "online": ("estimator={mode: online}",),
     "batch-iv": ("estimator={mode: batch, method: iv}",),
     "online-iv": ("estimator={mode: online, method: iv}",),
+    "batch-oe": ("estimator={mode: batch, method: oe}",),
+    "online-oe": ("estimator={mode: online, method: oe}",),
 }
 
 
@@ -128,6 +130,14 @@ def main() -> None:
         for n_a in BASES:
             iv, ls = table[f"online-iv/{n_a}"], table[f"online/{n_a}"]
             print(f"  n_a = {n_a}: {iv[0] / ls[0]:.2f}x at 1 lane, {iv[1] / ls[1]:.2f}x at 64")
+    for name, base, word in (("batch-oe", "batch", "batch OE / batch LS"),
+                             ("online-oe", "online", "online OE / online RLS")):
+        if f"{name}/1" in table:
+            print(f"\n{word}, time per sample-step:")
+            for n_a in BASES:
+                oe, ls = table[f"{name}/{n_a}"], table[f"{base}/{n_a}"]
+                print(f"  n_a = {n_a}: {oe[0] / ls[0]:.2f}x at 1 lane, {oe[1] / ls[1]:.2f}x "
+                      "at 64")
     if args.json:
         args.json.write_text(json.dumps(table, indent=1))
 

@@ -180,8 +180,8 @@ def test_compiled_online_step_equals_its_plain_twin(forgetting):
     x = np.zeros((n, lanes))
     P = np.repeat(P0[:, :, None], lanes, axis=2)
     twins = [(theta[:, r].copy(), x[:, r].copy(), P0.copy()) for r in range(lanes)]
-    work = [np.zeros((n_a + n, n_a + n, lanes)), np.zeros((n_a + n, n_a + n, lanes)),
-            np.zeros((n_a + n, lanes))]  # fmt: skip
+    work = [np.zeros((n_a + n, n_a + n, lanes)), np.zeros((n + 1, lanes)),
+            np.zeros((n_a + n, lanes)), np.zeros((4, lanes))]  # fmt: skip
     limit = np.full(lanes, np.inf)
     for k in range(steps):
         ubar = np.full(lanes, x_in[k])

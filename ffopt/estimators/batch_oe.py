@@ -105,7 +105,7 @@ def output_error_fit(gw, theta_start, x, y_m, y_past, max_iterations=20):
         scale = 1.0 / np.sqrt(np.diag(jtj))
         scaled = jtj * np.outer(scale, scale)
         step = scale * np.linalg.solve(scaled, jte * scale)
-        if step @ jte <= oe.RELATIVE_DECREASE * sse + floor:
+        if step @ jte <= oe.RELATIVE_DECREASE * sse / x.size + floor:
             return params[:n_a], True
         damped = scaled + damping * np.eye(n_a + n)
         trial = params + scale * np.linalg.solve(damped, jte * scale)

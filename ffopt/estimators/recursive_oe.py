@@ -131,16 +131,16 @@ def recursive_oe_update(theta, x, P, ubar, y_m, gw, forgetting=1.0, covariance_l
     n_a, n = gw.shape[0], gw.shape[1] - 1
     n_p = n_a + n
     alpha = gw.T @ theta
-    alpha_sum = float(np.sum(alpha))
+    inv = 1.0 / float(np.sum(alpha))  # 1 / A(0)
     tail = np.cumsum(x[::-1])[::-1] if n else np.zeros(0)  # tail_j = sum_{i >= j} x_i
-    g = (ubar - float(alpha[:n] @ tail)) / alpha_sum
+    g = (ubar - float(alpha[:n] @ tail)) * inv
     x_pred = g + tail
     psi = gw[:, :n] @ x_pred + gw[:, n] * g  # psi_i(q) y(k)
     F = np.eye(n_p)
     prefix = np.cumsum(alpha[:n]) if n else np.zeros(0)
     for j in range(n):
-        F[n_a + j, :n_a] = -psi / alpha_sum  # d x-_j / d theta
-        F[n_a + j, n_a:] = (np.arange(n) >= j) - prefix / alpha_sum  # d x-_j / d x_m
+        F[n_a + j, :n_a] = -psi * inv  # d x-_j / d theta
+        F[n_a + j, n_a:] = (np.arange(n) >= j) - prefix * inv  # d x-_j / d x_m
     P_pred = F @ P @ F.T
     y_pred = x_pred[0] if n else g
     h = n_a  # the row of y = x-_0
@@ -157,87 +157,141 @@ def recursive_oe_update(theta, x, P, ubar, y_m, gw, forgetting=1.0, covariance_l
 
 @stage
 def oe_rpem_step(n_lanes, theta, x, P, ubar, y_m, now, gw, gate, forgetting, inv_forgetting,
-                 covariance_limit, F, P_pred, gain, active):  # fmt: skip
-    """:func:`recursive_oe_update` for every lane whose window has closed (``active``), in
-    place (``y_m`` the signal buffer, row ``now``; ``covariance_limit`` per lane); work
-    arrays ``F``, ``P_pred`` (n_p, n_p, R) and ``gain`` (n_p, R)."""
+                 covariance_limit, FP, alpha, grad, scratch, active):  # fmt: skip
+    """:func:`recursive_oe_update` for every lane, lanes innermost, in place (``y_m`` the signal
+    buffer, row ``now``; ``covariance_limit`` per lane).  Lanes whose window has not closed
+    (``active`` False) keep theta and P (their gain is zero, their 1/A made finite).
+
+    ``F = [[I, 0], [1 g', U - 1 c']]`` (``U`` the upper triangle of ones: ``d x-_j / d x_m =
+    [m >= j] - c_m``, ``c_m = sum_{l <= m} alpha_l / A(0)``; ``g_i = -psi_i(q) y / A(0)``) is
+    never formed: ``(F P)_{x_j, k} = t_k + sum_{m >= j} P_{x_m, k}`` with ``t_k = g' P_{theta,
+    k} - c' P_{x, k}``, and ``(F P) F'`` the same on the other side.  Work arrays: ``FP``
+    (n_p, n_p, R), ``alpha`` (n + 1, R), ``grad`` (n_p, R: g, then c), ``scratch`` (4, R)."""
     n_a = theta.shape[0]
     n = x.shape[0]
     n_p = n_a + n
+    inv, step, tail, acc = 0, 1, 2, 3  # rows of scratch
+    for j in range(n + 1):  # alpha = G_w' theta, and 1 / A(0) (1 where the lane is idle)
+        for r in range(n_lanes):
+            alpha[j, r] = 0.0
+        for i in range(n_a):
+            for r in range(n_lanes):
+                alpha[j, r] += gw[i, j] * theta[i, r]
     for r in range(n_lanes):
-        if not active[r]:
-            continue
-        alpha_sum = 0.0
-        for j in range(n + 1):
-            a = 0.0
-            for i in range(n_a):
-                a += gw[i, j] * theta[i, r]
-            alpha_sum += a
-        acc = ubar[r]
-        tail = 0.0
-        prefix = 0.0
-        for j in range(n - 1, -1, -1):
-            tail += x[j, r]
-            a = 0.0
-            for i in range(n_a):
-                a += gw[i, j] * theta[i, r]
-            acc -= a * tail
-            x[j, r] = tail  # tail_j for now
-        g = acc / alpha_sum
+        scratch[acc, r] = 0.0
+    for j in range(n + 1):
+        for r in range(n_lanes):
+            scratch[acc, r] += alpha[j, r]
+    for r in range(n_lanes):
+        scratch[inv, r] = 1.0 / (scratch[acc, r] if active[r] else 1.0)
+        scratch[step, r] = ubar[r]
+        scratch[tail, r] = 0.0
+    for j in range(n - 1, -1, -1):  # the model's step (oe_step): x- = g + tails
+        for r in range(n_lanes):
+            scratch[tail, r] += x[j, r]
+            scratch[step, r] -= alpha[j, r] * scratch[tail, r]
+            x[j, r] = scratch[tail, r]
+    for r in range(n_lanes):
+        scratch[step, r] *= scratch[inv, r]
+    for j in range(n):
+        for r in range(n_lanes):
+            x[j, r] += scratch[step, r]
+    for i in range(n_a):  # g_i = -psi_i(q) y(k) / A(0)
+        for r in range(n_lanes):
+            grad[i, r] = gw[i, n] * scratch[step, r]
         for j in range(n):
-            x[j, r] += g  # x-_j = g + tail_j
-        for i in range(n_a):  # d x-_j / d theta_i, the same for every j
-            psi = gw[i, n] * g
-            for j in range(n):
-                psi += gw[i, j] * x[j, r]
-            for j in range(n):
-                F[n_a + j, i, r] = -psi / alpha_sum
-        for m in range(n):  # d x-_j / d x_m = [m >= j] - sum_{l <= m} alpha_l / alpha_sum
-            a = 0.0
-            for i in range(n_a):
-                a += gw[i, m] * theta[i, r]
-            prefix += a
-            for j in range(n):
-                F[n_a + j, n_a + m, r] = (1.0 if m >= j else 0.0) - prefix / alpha_sum
-        for i in range(n_a):
-            for j in range(n_p):
-                F[i, j, r] = 1.0 if i == j else 0.0
-        for i in range(n_p):  # F P into P_pred, then P- = (F P) F' into P
-            for k in range(n_p):
-                acc = 0.0
-                for m in range(n_p):
-                    acc += F[i, m, r] * P[m, k, r]
-                P_pred[i, k, r] = acc
-        for i in range(n_p):
-            for j in range(n_p):
-                acc = 0.0
-                for k in range(n_p):
-                    acc += P_pred[i, k, r] * F[j, k, r]
-                P[i, j, r] = acc
-        h = n_a
-        y_pred = x[0, r] if n > 0 else g
-        s = forgetting + P[h, h, r]
-        error = y_m[now, r] - y_pred
-        for i in range(n_p):
-            gain[i, r] = P[i, h, r] / s * gate
-            P_pred[0, i, r] = P[h, i, r]  # row h of P-, kept: the downdate overwrites it
-        for i in range(n_a):
-            theta[i, r] += gain[i, r] * error
-        for j in range(n):
-            x[j, r] += gain[n_a + j, r] * error
-        trace = 0.0
-        for i in range(n_p):
-            for j in range(n_p):
-                P[i, j, r] -= gain[i, r] * P_pred[0, j, r]  # P- - K h' P-
-        for i in range(n_a):
-            trace += P[i, i, r]
-        inflate = gate > 0.0 and trace * inv_forgetting <= covariance_limit[r]
-        inflation = inv_forgetting if inflate else 1.0
-        for i in range(n_p):
-            for j in range(i, n_p):
-                value = 0.5 * (P[i, j, r] + P[j, i, r]) * inflation
+            for r in range(n_lanes):
+                grad[i, r] += gw[i, j] * x[j, r]
+        for r in range(n_lanes):
+            grad[i, r] *= -scratch[inv, r]
+    for r in range(n_lanes):
+        scratch[acc, r] = 0.0
+    for m in range(n):  # c_m = sum_{l <= m} alpha_l / A(0)
+        for r in range(n_lanes):
+            scratch[acc, r] += alpha[m, r]
+            grad[n_a + m, r] = scratch[acc, r] * scratch[inv, r]
+    _left(n_lanes, n_a, n, n_p, P, FP, grad, scratch)  # FP = F P
+    _right(n_lanes, n_a, n, n_p, FP, P, grad, scratch)  # P- = (F P) F', into P
+    h = n_a  # the row of y = x-_0
+    for r in range(n_lanes):
+        y_pred = x[0, r] if n > 0 else scratch[step, r]
+        scratch[tail, r] = (y_m[now, r] - y_pred) * gate  # the error, zero where held
+        scratch[acc, r] = (1.0 if active[r] else 0.0) / (forgetting + P[h, h, r])
+    for i in range(n_p):
+        for r in range(n_lanes):
+            FP[0, i, r] = P[h, i, r]  # row h of P-, kept: the downdate overwrites it
+    for i in range(n_a):
+        for r in range(n_lanes):
+            theta[i, r] += P[i, h, r] * scratch[acc, r] * scratch[tail, r]
+    for j in range(n):
+        for r in range(n_lanes):
+            x[j, r] += P[n_a + j, h, r] * scratch[acc, r] * scratch[tail, r]
+    for i in range(n_p):  # K = P- h / (lambda + h' P- h), gated, into grad
+        for r in range(n_lanes):
+            grad[i, r] = FP[0, i, r] * scratch[acc, r] * gate
+    for r in range(n_lanes):  # trace(P_theta) after the downdate decides the inflation
+        scratch[step, r] = 0.0
+    for i in range(n_a):
+        for r in range(n_lanes):
+            scratch[step, r] += P[i, i, r] - grad[i, r] * FP[0, i, r]
+    for r in range(n_lanes):
+        inflate = gate > 0.0 and scratch[step, r] * inv_forgetting <= covariance_limit[r]
+        scratch[step, r] = inv_forgetting if inflate else 1.0
+    for i in range(n_p):  # P = (P- - K h' P-) / lambda, its symmetric part, once per pair
+        for j in range(i, n_p):
+            for r in range(n_lanes):
+                value = (P[i, j, r] - 0.5 * (grad[i, r] * FP[0, j, r]
+                                             + grad[j, r] * FP[0, i, r])) * scratch[step, r]
                 P[i, j, r] = value
                 P[j, i, r] = value
+
+
+@stage
+def _left(n_lanes, n_a, n, n_p, P, FP, grad, scratch):
+    """``FP = F P`` (:func:`oe_rpem_step`): theta's rows as they are, the state's rows
+    ``t_k + sum_{m >= j} P_{x_m, k}``."""
+    for k in range(n_p):
+        for r in range(n_lanes):
+            scratch[3, r] = 0.0
+        for i in range(n_a):
+            for r in range(n_lanes):
+                scratch[3, r] += grad[i, r] * P[i, k, r]
+        for m in range(n):
+            for r in range(n_lanes):
+                scratch[3, r] -= grad[n_a + m, r] * P[n_a + m, k, r]
+        for i in range(n_a):
+            for r in range(n_lanes):
+                FP[i, k, r] = P[i, k, r]
+        for r in range(n_lanes):
+            scratch[2, r] = scratch[3, r]
+        for j in range(n - 1, -1, -1):
+            for r in range(n_lanes):
+                scratch[2, r] += P[n_a + j, k, r]
+                FP[n_a + j, k, r] = scratch[2, r]
+
+
+@stage
+def _right(n_lanes, n_a, n, n_p, FP, out, grad, scratch):
+    """``out = (F P) F'``: theta's columns as they are, the state's ``u_i + sum_{m >= j}
+    (FP)_{i, x_m}`` with ``u_i = (FP)_{i, theta} g - (FP)_{i, x} c``."""
+    for i in range(n_p):
+        for r in range(n_lanes):
+            scratch[3, r] = 0.0
+        for k in range(n_a):
+            for r in range(n_lanes):
+                scratch[3, r] += FP[i, k, r] * grad[k, r]
+        for m in range(n):
+            for r in range(n_lanes):
+                scratch[3, r] -= FP[i, n_a + m, r] * grad[n_a + m, r]
+        for k in range(n_a):
+            for r in range(n_lanes):
+                out[i, k, r] = FP[i, k, r]
+        for r in range(n_lanes):
+            scratch[2, r] = scratch[3, r]
+        for j in range(n - 1, -1, -1):
+            for r in range(n_lanes):
+                scratch[2, r] += FP[i, n_a + j, r]
+                out[i, n_a + j, r] = scratch[2, r]
 
 
 @stage
@@ -250,7 +304,7 @@ def start(n_params, n_lanes, settings):
     rows = settings.rows
     return (np.zeros((n_params, n_lanes)), np.zeros(n_lanes), np.zeros((n_p, n_p, n_lanes)),
             np.zeros((n, n_lanes)), np.zeros((n_p, n_p, n_lanes)),
-            np.zeros((n_p, n_p, n_lanes)), np.zeros((n_p, n_lanes)),
+            np.zeros((n + 1, n_lanes)), np.zeros((n_p, n_lanes)), np.zeros((4, n_lanes)),
             np.zeros((n_params, n_lanes)), np.zeros((n_params, n_params, n_lanes)),
             np.zeros((n_params, n_lanes)), np.zeros((rows, n_lanes)),
             np.zeros((rows, n_lanes)), np.zeros(1, dtype=np.int64),
@@ -261,7 +315,7 @@ def start(n_params, n_lanes, settings):
 def estimate(n_lanes, n_params, n_taps, k, m, c, d, s, theta, work, settings):
     """Stage 3: the regressors (recorded); in the window its IV sums and buffers (True at its
     last sample: the fit is due), after it the prediction-error step."""
-    (phi, ubar, P, x, F, P_pred, gain, z, cross, rhs, x_buf, y_buf, count, active,
+    (phi, ubar, P, x, FP, alpha, grad, scratch, z, cross, rhs, x_buf, y_buf, count, active,
      limit) = work  # fmt: skip
     regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s, m, d.mask, phi, ubar)
     if count[0] < settings.window:
@@ -276,8 +330,8 @@ def estimate(n_lanes, n_params, n_taps, k, m, c, d, s, theta, work, settings):
         count[0] += 1
         return count[0] == settings.window
     oe_rpem_step(n_lanes, theta, x, P, ubar, s.y_m, m & d.mask, settings.difference_basis,
-                 settings.gate[k], settings.forgetting, 1.0 / settings.forgetting, limit, F,
-                 P_pred, gain, active)  # fmt: skip
+                 settings.gate[k], settings.forgetting, 1.0 / settings.forgetting, limit, FP,
+                 alpha, grad, scratch, active)  # fmt: skip
     return False
 
 
@@ -285,8 +339,8 @@ def estimate(n_lanes, n_params, n_taps, k, m, c, d, s, theta, work, settings):
 def occasional(n_lanes, k, theta, work, settings):
     """The window's end: IV, the batch fit from it, then theta, the model's state and P
     (:func:`ffopt.kernel.output_error.window_end`) start the recursion."""
-    (_phi, _ubar, P, x, _F, _P_pred, _gain, _z, cross, rhs, x_buf, y_buf, count, active,
-     limit) = work  # fmt: skip
+    (_phi, _ubar, P, x, _FP, _alpha, _grad, _scratch, _z, cross, rhs, x_buf, y_buf, count,
+     active, limit) = work  # fmt: skip
     gw = settings.difference_basis
     n_params = theta.shape[0]
     n = x.shape[0]
@@ -316,7 +370,7 @@ def record(n_params, n_lanes, traces, k, work):
 @stage
 def close(theta, work, flags, task, settings):
     """Flag the lanes whose window has not closed (or whose fit was singular)."""
-    active = work[13]
+    active = work[14]
     for r in range(active.size):
         if not active[r]:
             flags[r, task] |= FLAG_WINDOW_OPEN

@@ -35,13 +35,16 @@ _compiled = nb.njit(cache=True, error_model="numpy")
 
 #: Levenberg-Marquardt: the damping's start, its factors, and the level at which a lane whose
 #: steps keep failing stops (its last accepted point stands).
-DAMPING_START = 1e-3
+DAMPING_START = 1e-6
 DAMPING_DOWN = 0.1
 DAMPING_UP = 10.0
 DAMPING_GIVE_UP = 1e8
 #: A lane has converged when the Gauss-Newton step predicts a decrease of the sum of squares
-#: below this share of it (or below the rounding floor of the task's outputs).
-RELATIVE_DECREASE = 1e-12
+#: below this share of it per sample (or below the rounding floor of the task's outputs).
+#: The decrease is ``dtheta' J'J dtheta``; with ``sigma^2 ~ SSE / N`` the remaining step is
+#: then below 1e-3 of the estimate's own standard deviation (``(dtheta / sd)^2 = gain N /
+#: SSE``), far below anything a Monte Carlo can see.
+RELATIVE_DECREASE = 1e-6
 
 
 @_inline
@@ -140,50 +143,56 @@ def _pass(gw, params, x, y_m, n_hist, count, jtj, jte, sse):
         for r in range(n_lanes):
             states[0, m, r] = params[n_a + m, r]
             states[1 + n_a + m, m, r] = 1.0
+    inv_sum = 1.0 / alpha_sum  # one division per lane, not per filter and sample
     g = np.empty((1 + n_p, n_lanes))
-    row = np.empty((n_p, n_lanes))
+    tail = np.empty(n_lanes)
+    out = np.empty((1 + n_p, n_lanes))  # each filter's output y(k) (its d_0(k), or g for n = 0)
+    e = np.empty(n_lanes)
     jtj[:] = 0.0
     jte[:] = 0.0
     sse[:] = 0.0
     for k in range(n_hist, n_hist + count):
+        for r in range(n_lanes):
+            g[0, r] = x[k, r]
         for f in range(1 + n_p):
-            if f == 0:
-                for r in range(n_lanes):
-                    g[0, r] = x[k, r]
-            elif f <= n_a:
-                i = f - 1
-                for r in range(n_lanes):
-                    acc = gw[i, n] * g[0, r]
-                    for j in range(n):
-                        acc += gw[i, j] * states[0, j, r]
-                    g[f, r] = -acc
-            else:
+            if f >= 1 + n_a:  # the free responses
                 for r in range(n_lanes):
                     g[f, r] = 0.0
-            # the step of oe_step, lanes innermost
+            # oe_step, lanes innermost: tails from the top, then the new differences
             for r in range(n_lanes):
-                acc = g[f, r]
-                tail = 0.0
-                for j in range(n - 1, -1, -1):
-                    tail += states[f, j, r]
-                    acc -= alpha[j, r] * tail
-                    states[f, j, r] = tail
-                step = acc / alpha_sum[r]
-                for j in range(n):
-                    states[f, j, r] += step
-                g[f, r] = step
-        for p in range(n_p):
+                tail[r] = 0.0
+            for j in range(n - 1, -1, -1):
+                for r in range(n_lanes):
+                    tail[r] += states[f, j, r]
+                    g[f, r] -= alpha[j, r] * tail[r]
+                    states[f, j, r] = tail[r]
             for r in range(n_lanes):
-                row[p, r] = states[1 + p, 0, r] if n > 0 else g[1 + p, r]
+                g[f, r] *= inv_sum[r]
+            for j in range(n):
+                for r in range(n_lanes):
+                    states[f, j, r] += g[f, r]
+            if n > 0:
+                for r in range(n_lanes):
+                    out[f, r] = states[f, 0, r]
+            else:
+                for r in range(n_lanes):
+                    out[f, r] = g[f, r]
+            if f == 0:  # the theta sensitivities' drives: -psi_i(q) y(k)
+                for i in range(n_a):
+                    for r in range(n_lanes):
+                        g[1 + i, r] = -gw[i, n] * g[0, r]
+                    for j in range(n):
+                        for r in range(n_lanes):
+                            g[1 + i, r] -= gw[i, j] * states[0, j, r]
         for r in range(n_lanes):
-            e = y_m[k, r] - (states[0, 0, r] if n > 0 else g[0, r])
-            sse[r] += e * e
-            for p in range(n_p):
-                jte[p, r] += row[p, r] * e
+            e[r] = y_m[k, r] - out[0, r]
+            sse[r] += e[r] * e[r]
         for p in range(n_p):
+            for r in range(n_lanes):
+                jte[p, r] += out[1 + p, r] * e[r]
             for q in range(p, n_p):
                 for r in range(n_lanes):
-                    jtj[p, q, r] += row[p, r] * row[q, r]
+                    jtj[p, q, r] += out[1 + p, r] * out[1 + q, r]
     for p in range(n_p):
         for q in range(p):
             for r in range(n_lanes):
@@ -243,7 +252,7 @@ def fit_lanes(gw, theta, x, y_m, n_hist, count, max_iterations, converged):
             gain = 0.0
             for p in range(n_p):
                 gain += step[p] * jte[p, r]
-            if gain <= RELATIVE_DECREASE * sse[r] + floor[r]:
+            if gain <= RELATIVE_DECREASE * sse[r] / count + floor[r]:
                 done[r] = True
                 converged[r] = True
                 continue
