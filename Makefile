@@ -40,8 +40,9 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_kernel.py
 	$(BIN)/python benchmarks/bench_sweep.py
 
-# The paper's Figs. 4 and 5 and its bias claim, and the cure by instrumental variables: four runs,
-# three sweeps (batch LS, online RLS, batch IV), one report; then a flexible plant (eq. 36) with
+# The paper's Figs. 4 and 5 and its bias claim, the cure by instrumental variables and the
+# efficient estimate by output error: four runs, four sweeps (batch LS, online RLS, batch IV,
+# batch OE: their comparison against the Cramer-Rao bound), one report; then a flexible plant (eq. 36) with
 # a basis that does not span it: two runs, a sweep, a report in runs/paper/flexible/.
 # Regenerates runs/paper/ (its previous contents are replaced: --force).
 PAPER_DIR := runs/paper
@@ -59,9 +60,13 @@ paper: $(STAMP)
 	    --realizations 400 -q --force -o $(PAPER_DIR)/sweep-online.h5 --set name=bias-sweep-online
 	$(BIN)/ffopt sweep noise configs/paper_iv_sweep.yaml --levels $(SWEEP_LEVELS) \
 	    --realizations 400 -q --force -o $(PAPER_DIR)/sweep-batch-iv.h5
+	$(BIN)/ffopt sweep noise configs/paper_iv_sweep.yaml --levels $(SWEEP_LEVELS) \
+	    --realizations 400 -q --force -o $(PAPER_DIR)/sweep-batch-oe.h5 \
+	    --set name=bias-sweep-batch-oe --set estimator.method=oe
 	$(BIN)/ffopt report $(PAPER_DIR)/online-noise-free.h5 $(PAPER_DIR)/online-noisy.h5 \
 	    $(PAPER_DIR)/batch-noisy.h5 $(PAPER_DIR)/online-iv-noisy.h5 $(PAPER_DIR)/sweep-batch.h5 \
-	    $(PAPER_DIR)/sweep-online.h5 $(PAPER_DIR)/sweep-batch-iv.h5 --out $(PAPER_DIR) --force
+	    $(PAPER_DIR)/sweep-online.h5 $(PAPER_DIR)/sweep-batch-iv.h5 \
+	    $(PAPER_DIR)/sweep-batch-oe.h5 --out $(PAPER_DIR) --force
 	$(BIN)/ffopt run configs/flexible.yaml -q --force -o $(PAPER_DIR)/flexible.h5
 	$(BIN)/ffopt run configs/flexible.yaml -q --force -o $(PAPER_DIR)/flexible-acceleration.h5 \
 	    --set name=flexible-acceleration --set 'feedforward.basis=[acceleration]' \
@@ -79,8 +84,8 @@ paper: $(STAMP)
 	$(MAKE) paper-varying
 
 # A parameter-varying plant (the paper's last claim): the mass goes from 2 to 2.5 kg at task 5;
-# online vs batch, forgetting through dwells with and without conditional updating, and a
-# sweep over lambda (tracking after the change against noise-induced spread).
+# online vs batch vs online output error, forgetting through dwells with and without
+# conditional updating, and a sweep over lambda (tracking after the change against noise-induced spread).
 VARYING_DIR := $(PAPER_DIR)/varying
 paper-varying: $(STAMP)
 	mkdir -p $(VARYING_DIR)
@@ -90,11 +95,14 @@ paper-varying: $(STAMP)
 	    --set name=batch --set 'estimator={mode: batch}'
 	$(BIN)/ffopt run configs/paper_mass_change.yaml -q --force -o $(VARYING_DIR)/online-always.h5 \
 	    --set name=online-always --set estimator.update=always
+	$(BIN)/ffopt run configs/paper_mass_change.yaml -q --force -o $(VARYING_DIR)/online-oe.h5 \
+	    --set name=online-oe --set 'estimator={mode: online, method: oe, forgetting: 0.99}'
 	$(BIN)/ffopt sweep param estimator.forgetting configs/paper_mass_change.yaml \
 	    --values 0.95,0.97,0.98,0.99,0.995,0.999 --realizations 200 -q --force \
 	    -o $(VARYING_DIR)/sweep-forgetting.h5
 	$(BIN)/ffopt report $(VARYING_DIR)/online.h5 $(VARYING_DIR)/batch.h5 \
-	    $(VARYING_DIR)/sweep-forgetting.h5 --out $(VARYING_DIR) --force
+	    $(VARYING_DIR)/online-oe.h5 $(VARYING_DIR)/sweep-forgetting.h5 --out $(VARYING_DIR) \
+	    --force
 	$(BIN)/ffopt report $(VARYING_DIR)/online.h5 $(VARYING_DIR)/online-always.h5 \
 	    --out $(VARYING_DIR)/dwell --force
 

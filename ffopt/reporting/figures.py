@@ -335,10 +335,17 @@ def method_comparison_figure(group: list[SweepData], task: int = -1, p: int = 0)
     the Cramer-Rao bound, 1 for an efficient estimator) and RMS positioning error against the
     noise variance, one line per method (Monte Carlo; theory dashed)."""
     bounded = any(_efficiency(sw) is not None for sw in group)
-    fig = Figure(figsize=(WIDTH, 3.4), layout="constrained")
-    axes = list(fig.subplots(1, 4 if bounded else 3))
-    for ax in axes:
+    if bounded:  # four panels: two rows, the swept axis labelled on the lower one
+        fig = Figure(figsize=(WIDTH, 6.2), layout="constrained")
+        grid = fig.subplots(2, 2, sharex=True)
+        axes = [grid[0, 0], grid[0, 1], grid[1, 0], grid[1, 1]]
+    else:
+        fig = Figure(figsize=(WIDTH, 3.4), layout="constrained")
+        axes = list(fig.subplots(1, 3))
+    for i, ax in enumerate(axes):
         _swept_axis(ax, group[0])
+        if bounded and i < 2:
+            ax.set_xlabel("")
         ax.set_yscale("log")
         ax.grid(alpha=0.3, which="both")
     rms_axis = axes[-1]
@@ -363,8 +370,17 @@ def method_comparison_figure(group: list[SweepData], task: int = -1, p: int = 0)
         axes[2].set_title("sd / Cramér-Rao bound", fontsize=10)
     rms_axis.set_title(f"RMS error, task {task % group[0].rms_error_mean.shape[1] + 1} [m]",
                        fontsize=10)  # fmt: skip
-    for ax in axes:
-        ax.legend(fontsize=7)
+    if bounded:  # one legend for the methods (colours), the theory's in its own panel
+        handles, labels = axes[0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="outside lower center", ncol=len(group), fontsize=8)
+        if any(line.get_linestyle() == "--" for line in axes[1].lines):
+            from matplotlib.lines import Line2D
+
+            axes[1].legend([Line2D([], [], color="0.3", ls="--")], ["first-order theory"],
+                           fontsize=7)  # fmt: skip
+    else:
+        for ax in axes:
+            ax.legend(fontsize=7)
     return fig
 
 
