@@ -130,14 +130,15 @@ def main() -> None:
         for n_a in BASES:
             iv, ls = table[f"online-iv/{n_a}"], table[f"online/{n_a}"]
             print(f"  n_a = {n_a}: {iv[0] / ls[0]:.2f}x at 1 lane, {iv[1] / ls[1]:.2f}x at 64")
-    for name, base, word in (("batch-oe", "batch", "batch OE / batch LS"),
-                             ("online-oe", "online", "online OE / online RLS")):
+    for name, base, word in (
+        ("batch-oe", "batch", "batch OE / batch LS"),
+        ("online-oe", "online", "online OE / online RLS"),
+    ):
         if f"{name}/1" in table:
             print(f"\n{word}, time per sample-step:")
             for n_a in BASES:
                 oe, ls = table[f"{name}/{n_a}"], table[f"{base}/{n_a}"]
-                print(f"  n_a = {n_a}: {oe[0] / ls[0]:.2f}x at 1 lane, {oe[1] / ls[1]:.2f}x "
-                      "at 64")
+                print(f"  n_a = {n_a}: {oe[0] / ls[0]:.2f}x at 1 lane, {oe[1] / ls[1]:.2f}x at 64")
     if args.json:
         args.json.write_text(json.dumps(table, indent=1))
 

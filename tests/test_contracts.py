@@ -93,9 +93,9 @@ def test_estimator_contract(estimator):
 
     for n_a in (1, 3):
         design = SimpleNamespace(basis=np.ones((n_a, 3)), difference_basis=np.ones((n_a, 3)))
+        tasks = SimpleNamespace(task_starts=np.array([0, 10, 20]))
         loop = SimpleNamespace(n_params=n_a, r_shaped=np.ones(20), r_basis=np.ones((20, n_a)),
-                               feedforward=design,
-                               reference=SimpleNamespace(task_starts=np.array([0, 10, 20])))  # fmt: skip
+                               feedforward=design, reference=tasks)  # fmt: skip
         settings = estimator.kernel_settings(loop)
         assert isinstance(settings, tuple)
         for value in settings:

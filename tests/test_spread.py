@@ -17,8 +17,9 @@ SD_ERROR = 1 / np.sqrt(2 * (REALIZATIONS - 1))
 
 
 def _sweep(tmp_path, example, level, overrides):
+    overrides = {"tasks": 3, **overrides}
     return ffopt.sweep_noise(ffopt.example(example), [level], realizations=REALIZATIONS,
-                             overrides={"tasks": 3, **overrides}, out=tmp_path / "s.h5")  # fmt: skip
+                             overrides=overrides, out=tmp_path / "s.h5")  # fmt: skip
 
 
 @pytest.mark.parametrize(
@@ -26,8 +27,15 @@ def _sweep(tmp_path, example, level, overrides):
     [
         # open-loop LS from theta_init 1.5: the estimate in use carries its spread into the next
         # task's (without the inherited term, task 2/3 theory 0.64x/0.37x the Monte Carlo sd)
-        ("paper", 1e-12, {"feedback": {"kind": "none"}, "feedforward.theta_init": [1.5],
-                          "estimator": {"mode": "batch"}}),
+        (
+            "paper",
+            1e-12,
+            {
+                "feedback": {"kind": "none"},
+                "feedforward.theta_init": [1.5],
+                "estimator": {"mode": "batch"},
+            },
+        ),
         # batch IV on a basis that does not span the plant: the mean follows the parameter in
         # use (without the term, task 2 theory 0.1x the Monte Carlo sd)
         ("flexible", 1e-21, {"estimator": {"mode": "batch", "method": "iv"}}),
@@ -48,12 +56,21 @@ def test_delayed_instrument_is_refused_where_the_basis_does_not_span_the_plant()
     a spanning basis is accepted."""
     flexible = ffopt.example("flexible")
     estimator = {"mode": "batch", "method": "iv", "instrument": {"kind": "delayed", "delay": 3}}
-    cfg = ffopt.load_config(flexible, {"feedforward.basis": ["acceleration"],
-                                       "feedforward.theta_init": [0.0], "estimator": estimator})
+    cfg = ffopt.load_config(
+        flexible,
+        {
+            "feedforward.basis": ["acceleration"],
+            "feedforward.theta_init": [0.0],
+            "estimator": estimator,
+        },
+    )
     with pytest.raises(InputError, match=r"estimator\.instrument\.kind: delayed needs a basis"):
         ffopt.simulate(cfg)
-    prepare(paper_experiment("estimator={mode: batch, method: iv, instrument: {kind: delayed, "
-                             "delay: 3}}"))  # the paper's basis spans its plant: accepted
+    prepare(
+        paper_experiment(
+            "estimator={mode: batch, method: iv, instrument: {kind: delayed, delay: 3}}"
+        )
+    )  # the paper's basis spans its plant: accepted
 
 
 def test_delayed_instruments_second_order_bias_is_predicted(tmp_path):

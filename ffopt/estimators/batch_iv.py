@@ -57,7 +57,8 @@ class InstrumentDefaults:
 
     def model_problems(self, spans_plant: bool) -> list[tuple[tuple, str]]:
         out = super().model_problems(spans_plant)
-        return out + [(("instrument", *p), m) for p, m in self.instrument.model_problems(spans_plant)]
+        inner = self.instrument.model_problems(spans_plant)
+        return out + [(("instrument", *p), m) for p, m in inner]
 
 
 @dataclass(frozen=True)

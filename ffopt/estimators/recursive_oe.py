@@ -240,8 +240,9 @@ def oe_rpem_step(n_lanes, theta, x, P, ubar, y_m, now, gw, gate, forgetting, inv
     for i in range(n_p):  # P = (P- - K h' P-) / lambda, its symmetric part, once per pair
         for j in range(i, n_p):
             for r in range(n_lanes):
-                value = (P[i, j, r] - 0.5 * (grad[i, r] * FP[0, j, r]
-                                             + grad[j, r] * FP[0, i, r])) * scratch[step, r]
+                value = (
+                    P[i, j, r] - 0.5 * (grad[i, r] * FP[0, j, r] + grad[j, r] * FP[0, i, r])
+                ) * scratch[step, r]
                 P[i, j, r] = value
                 P[j, i, r] = value
 
@@ -308,7 +309,8 @@ def start(n_params, n_lanes, settings):
             np.zeros((n_params, n_lanes)), np.zeros((n_params, n_params, n_lanes)),
             np.zeros((n_params, n_lanes)), np.zeros((rows, n_lanes)),
             np.zeros((rows, n_lanes)), np.zeros(1, dtype=np.int64),
-            np.zeros(n_lanes, dtype=np.bool_), np.full(n_lanes, settings.covariance_limit))  # fmt: skip
+            np.zeros(n_lanes, dtype=np.bool_),
+            np.full(n_lanes, settings.covariance_limit))  # fmt: skip
 
 
 @stage

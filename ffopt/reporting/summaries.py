@@ -77,6 +77,13 @@ def method_comparison(group: list[SweepData], task: int = -1, p: int = 0) -> Tab
     rows.sort(key=lambda r: (r[-1], r[1]))
     rows = [r[:-1] for r in rows]
     column = "noise variance [m²]" if group[0].noise_sweep else group[0].parameter
-    columns = [column, "method", "relative bias", "sd", "sd (theory)", "sd / bound",
-               "RMS error [m]"]
+    columns = [
+        column,
+        "method",
+        "relative bias",
+        "sd",
+        "sd (theory)",
+        "sd / bound",
+        "RMS error [m]",
+    ]
     return TableData(title, columns, rows)

@@ -32,8 +32,12 @@ def kernel_coordinates(loop: PreparedLoop) -> PreparedLoop:
         ):
             sigma = np.ones_like(sigma)  # extreme values: run in the user's units, as given
     difference = None if ff.difference_basis is None else ff.difference_basis / sigma[:, None]
-    design = replace(ff, basis=ff.basis / sigma[:, None], theta_init=ff.theta_init * sigma,
-                     difference_basis=difference)
+    design = replace(
+        ff,
+        basis=ff.basis / sigma[:, None],
+        theta_init=ff.theta_init * sigma,
+        difference_basis=difference,
+    )
     return replace(loop, feedforward=design, r_basis=np.ascontiguousarray(loop.r_basis / sigma),
                    regressor_scale=sigma)  # fmt: skip
 

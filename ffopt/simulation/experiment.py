@@ -359,7 +359,8 @@ def prepare(experiment: Experiment) -> PreparedLoop:
             state_space=changed_ss,
         ))  # fmt: skip
     spans = design.theta_true is not None and all(
-        c.theta_projection is not None and c.theta_projection.exact for c in changes)
+        c.theta_projection is not None and c.theta_projection.exact for c in changes
+    )
     problems = [(("estimator", *path), message)
                 for path, message in experiment.estimator.model_problems(spans)]  # fmt: skip
     if problems:

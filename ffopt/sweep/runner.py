@@ -240,8 +240,9 @@ def bounds(loops, levels, theta_noise_free) -> np.ndarray | None:
     estimator that does not estimate."""
     if not loops[0].experiment.estimator.estimates:
         return None
+    points = zip(loops, levels, theta_noise_free, strict=True)
     return np.stack([cramer_rao_std(loop, float(v), in_use_after(loop, clean))
-                     for loop, v, clean in zip(loops, levels, theta_noise_free, strict=True)])  # fmt: skip
+                     for loop, v, clean in points])  # fmt: skip
 
 
 #: Points of the stored theory curve (a noise sweep's figures draw it as a line).

@@ -17,9 +17,9 @@ __all__ = [
     "bound_applies",
     "cramer_rao_std",
     "in_use_after",
-    "predict_batch_oe",
     "predict",
     "predict_batch_iv",
     "predict_batch_ls",
+    "predict_batch_oe",
     "predicted_estimate",
 ]

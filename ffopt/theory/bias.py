@@ -130,5 +130,6 @@ def predict_batch_ls(loop: PreparedLoop, variance: float, spread: bool = True) -
             return predicted_estimate(loop, variance, trial, responses, range(j, j + 1))[j]
 
         jacobians[j] = sensitivity(mean_of, in_use[j], predicted[j])
-    return BiasPrediction(predicted, propagated(within, jacobians), theta_true,
-                          inherited_share(shares, jacobians))
+    return BiasPrediction(
+        predicted, propagated(within, jacobians), theta_true, inherited_share(shares, jacobians)
+    )

@@ -85,8 +85,15 @@ def _fourth_moment(ha, hb, hc, hd, span: int) -> float:
     """``Cov(sum_k (a v)(k) (b v)(k), sum_k (c v)(k) (d v)(k))`` per sigma^4 over ``span``
     samples of stationary Gaussian v: ``sum_tau (span - |tau|) [R_ac R_bd + R_ad R_bc](tau)``."""
     weight = span - np.abs(np.arange(-(span - 1), span))
-    return float(np.sum(weight * (_lag_products(ha, hc, span) * _lag_products(hb, hd, span)
-                                  + _lag_products(ha, hd, span) * _lag_products(hb, hc, span))))
+    return float(
+        np.sum(
+            weight
+            * (
+                _lag_products(ha, hc, span) * _lag_products(hb, hd, span)
+                + _lag_products(ha, hd, span) * _lag_products(hb, hc, span)
+            )
+        )
+    )
 
 
 def _second_order(hx: list[np.ndarray], hy: np.ndarray, span: int) -> np.ndarray:
@@ -168,11 +175,16 @@ def product_bias(variance: float, M: np.ndarray, cov: np.ndarray) -> np.ndarray:
     side's: ``-M^-1 E[N2 M^-1 f2] = -sigma^4 M^-1 sum_jk (M^-1)_jk Cov(N2_ij, f2_k)`` (for the
     delayed instrument: about ``theta Var(N2) / M^2``, +1 % at 3e-12 on the paper case)."""
     m_inv = np.linalg.inv(M)
-    return -variance**2 * (m_inv @ np.einsum("ijk,jk->i", cov, m_inv))
+    return -(variance**2) * (m_inv @ np.einsum("ijk,jk->i", cov, m_inv))
 
 
-def noise_share(variance: float, M: np.ndarray, w_matrix: np.ndarray, cov: np.ndarray,
-                product_var: np.ndarray | None = None) -> float:
+def noise_share(
+    variance: float,
+    M: np.ndarray,
+    w_matrix: np.ndarray,
+    cov: np.ndarray,
+    product_var: np.ndarray | None = None,
+) -> float:
     """How far the first-order theory can be trusted: the size of the estimate's second-order
     deviation against its first-order one, per parameter, at worst.
 
@@ -372,5 +384,9 @@ def predict_batch_iv(loop: PreparedLoop, variance: float, spread: bool = True) -
         within[j] = _covariance(variance, M, z, hx, r_det, hy, lo, hi, w_f)
         shares[j] = noise_share(variance, M, weights, within[j], product_var)
     std = propagated(within, jacobians) if spread else np.full((n_tasks, n_a), np.nan)
-    return BiasPrediction(mean, std, tt.theta if tt is not None else np.full(n_a, np.nan),
-                          inherited_share(shares, jacobians))
+    return BiasPrediction(
+        mean,
+        std,
+        tt.theta if tt is not None else np.full(n_a, np.nan),
+        inherited_share(shares, jacobians),
+    )
