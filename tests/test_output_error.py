@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.signal import lfilter, lfiltic
 
 import ffopt
@@ -226,3 +228,19 @@ def test_online_output_error_is_unbiased(tmp_path, case):
     error = np.abs(sweep.mean[:, later] - sweep.theta_true)
     assert np.all(error <= 3.5 * sweep.standard_error[:, later])
     assert np.all(sweep.std[:, later] < sweep.crb_std[:, :1])
+
+
+@settings(max_examples=8, deadline=None)
+@given(mass=st.floats(0.5, 20.0), damping=st.one_of(st.just(0.0), st.floats(0.01, 50.0)),
+       sample_time=st.sampled_from([1e-3, 2e-4, 1e-4, 2e-5]), online=st.booleans())  # fmt: skip
+def test_noise_free_output_error_recovers_any_mass_damper(mass, damping, sample_time, online):
+    """Property: for any mass-damper 1/(m s^2 + c s) with the basis [velocity, acceleration]
+    at 1-50 kHz, batch and online OE recover theta0 without noise."""
+    mode = "online" if online else "batch"
+    loop = prepare(paper_experiment(f"estimator={{mode: {mode}, method: oe}}", *MASS_DAMPER,
+                                    f"plant.den=[{mass!r}, {damping!r}, 0.0]", "tasks=2",
+                                    f"sample_time={sample_time!r}"))  # fmt: skip
+    res = simulate(loop)
+    theta0 = loop.feedforward.theta_true.theta
+    scale = np.abs(theta0).max()  # the damping may be 0: compare on the parameters' scale
+    np.testing.assert_allclose(res.tasks.theta[-1], theta0, rtol=0, atol=1e-9 * scale)

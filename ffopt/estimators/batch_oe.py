@@ -101,18 +101,21 @@ def output_error_fit(gw, theta_start, x, y_m, y_past, max_iterations=20):
 
     sse, jtj, jte = evaluate(params)
     damping = oe.DAMPING_START
+    eye = np.eye(n_a + n)
     for _ in range(max_iterations + 1):
         scale = 1.0 / np.sqrt(np.diag(jtj))
         scaled = jtj * np.outer(scale, scale)
-        step = scale * np.linalg.solve(scaled, jte * scale)
+        step = scale * np.linalg.solve(scaled + oe.DAMPING_FLOOR * eye, jte * scale)
         if step @ jte <= oe.RELATIVE_DECREASE * sse / x.size + floor:
             return params[:n_a], True
-        damped = scaled + damping * np.eye(n_a + n)
-        trial = params + scale * np.linalg.solve(damped, jte * scale)
+        trial = params + scale * np.linalg.solve(scaled + damping * eye, jte * scale)
         t_sse, t_jtj, t_jte = evaluate(trial)
         if t_sse <= sse:
+            stalled = sse - t_sse <= oe.STAGNATION * sse + floor
             params, sse, jtj, jte = trial, t_sse, t_jtj, t_jte
-            damping = max(damping * oe.DAMPING_DOWN, 1e-12)
+            if stalled:
+                return params[:n_a], True
+            damping = max(damping * oe.DAMPING_DOWN, oe.DAMPING_FLOOR)
         else:
             damping *= oe.DAMPING_UP
             if damping > oe.DAMPING_GIVE_UP:

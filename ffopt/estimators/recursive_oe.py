@@ -160,7 +160,7 @@ def oe_rpem_step(n_lanes, theta, x, P, ubar, y_m, now, gw, gate, forgetting, inv
                  covariance_limit, FP, alpha, grad, scratch, active):  # fmt: skip
     """:func:`recursive_oe_update` for every lane, lanes innermost, in place (``y_m`` the signal
     buffer, row ``now``; ``covariance_limit`` per lane).  Lanes whose window has not closed
-    (``active`` False) keep theta and P (their gain is zero, their 1/A made finite).
+    (``active`` False) keep theta and P (their model is zero: state at rest, gain zero).
 
     ``F = [[I, 0], [1 g', U - 1 c']]`` (``U`` the upper triangle of ones: ``d x-_j / d x_m =
     [m >= j] - c_m``, ``c_m = sum_{l <= m} alpha_l / A(0)``; ``g_i = -psi_i(q) y / A(0)``) is
@@ -171,19 +171,19 @@ def oe_rpem_step(n_lanes, theta, x, P, ubar, y_m, now, gw, gate, forgetting, inv
     n = x.shape[0]
     n_p = n_a + n
     inv, step, tail, acc = 0, 1, 2, 3  # rows of scratch
-    for j in range(n + 1):  # alpha = G_w' theta, and 1 / A(0) (1 where the lane is idle)
+    for j in range(n + 1):  # alpha = G_w' theta, and 1 / A(0); zero where the lane is idle
         for r in range(n_lanes):
             alpha[j, r] = 0.0
         for i in range(n_a):
             for r in range(n_lanes):
-                alpha[j, r] += gw[i, j] * theta[i, r]
+                alpha[j, r] += gw[i, j] * theta[i, r] * (1.0 if active[r] else 0.0)
     for r in range(n_lanes):
         scratch[acc, r] = 0.0
     for j in range(n + 1):
         for r in range(n_lanes):
             scratch[acc, r] += alpha[j, r]
-    for r in range(n_lanes):
-        scratch[inv, r] = 1.0 / (scratch[acc, r] if active[r] else 1.0)
+    for r in range(n_lanes):  # an idle lane's state stays at rest and its P at zero
+        scratch[inv, r] = 1.0 / scratch[acc, r] if active[r] else 0.0
         scratch[step, r] = ubar[r]
         scratch[tail, r] = 0.0
     for j in range(n - 1, -1, -1):  # the model's step (oe_step): x- = g + tails

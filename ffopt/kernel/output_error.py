@@ -45,6 +45,12 @@ DAMPING_GIVE_UP = 1e8
 #: then below 1e-3 of the estimate's own standard deviation (``(dtheta / sd)^2 = gain N /
 #: SSE``), far below anything a Monte Carlo can see.
 RELATIVE_DECREASE = 1e-6
+#: ... or when an accepted step lowered the sum of squares by less than this share of it.
+STAGNATION = 1e-12
+#: The least damping (relative to the diagonal of ``J^T J``), also in the convergence test's
+#: step: an over-parameterised model (a basis richer than the plant) has initial-state
+#: directions the data cannot tell apart.
+DAMPING_FLOOR = 1e-10
 
 
 @_inline
@@ -244,10 +250,14 @@ def fit_lanes(gw, theta, x, y_m, n_hist, count, max_iterations, converged):
             trial[:, r] = params[:, r]
             if done[r]:
                 continue
-            # Gauss-Newton step: is there anything left to gain?
+            # Gauss-Newton step: is there anything left to gain?  (A floor of damping keeps
+            # initial-state directions the task cannot tell apart from making it singular.)
             normal = jtj[:, :, r]
-            if not solve_normal_equations(normal, jte[:, r].copy(), step):
-                done[r] = True  # some parameter not excited: the best point stands
+            damped[:, :] = normal
+            for p in range(n_p):
+                damped[p, p] += DAMPING_FLOOR * normal[p, p]
+            if not solve_normal_equations(damped, jte[:, r].copy(), step):
+                done[r] = True  # some parameter not excited at all: the best point stands
                 continue
             gain = 0.0
             for p in range(n_p):
@@ -273,11 +283,14 @@ def fit_lanes(gw, theta, x, y_m, n_hist, count, max_iterations, converged):
             if done[r]:
                 continue
             if t_sse[r] <= sse[r]:  # accepted: less damping
+                if sse[r] - t_sse[r] <= STAGNATION * sse[r] + floor[r]:
+                    done[r] = True  # no progress left but rounding's
+                    converged[r] = True
                 params[:, r] = trial[:, r]
                 jtj[:, :, r] = t_jtj[:, :, r]
                 jte[:, r] = t_jte[:, r]
                 sse[r] = t_sse[r]
-                damping[r] = max(damping[r] * DAMPING_DOWN, 1e-12)
+                damping[r] = max(damping[r] * DAMPING_DOWN, DAMPING_FLOOR)
             else:  # rejected (or not finite): more damping
                 damping[r] *= DAMPING_UP
                 if damping[r] > DAMPING_GIVE_UP:
@@ -307,7 +320,10 @@ def window_end(gw, params, x, y_m, n_hist, count, state, P):
     inverse = np.empty((n_p, n_p))
     jac = np.zeros((n_p, n_p))
     for r in range(n_lanes):
-        if not inverse_normal_matrix(jtj[:, :, r].copy(), inverse):
+        normal = jtj[:, :, r].copy()
+        for p in range(n_p):
+            normal[p, p] += DAMPING_FLOOR * normal[p, p]
+        if not inverse_normal_matrix(normal, inverse):
             continue
         for i in range(n_a):
             jac[i, :] = 0.0

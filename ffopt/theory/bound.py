@@ -10,8 +10,8 @@ the likelihood factors sample by sample and the Fisher information of ``(theta, 
 
 along the noise-free loop, ``d`` the plant's state at the task start (its output's
 differences, nuisance parameters estimated with theta).  The bound of theta is the theta
-block of ``F^-1``: ``sigma^2 [(J^T J)^-1]_theta``, solved here by QR of the column-scaled
-``J`` (no normal equations).  It exists where the model is right, i.e. where the basis spans
+block of ``F^-1``: ``sigma^2 [(J^T J)^-1]_theta``, solved here as the Schur complement by
+SVD and QR of the column-scaled blocks (no normal equations).  It exists where the model is right, i.e. where the basis spans
 the plant (``A = G^T theta0``); elsewhere the output-error estimate converges to a best fit
 and no bound applies (NaN).
 """
@@ -54,11 +54,21 @@ def task_jacobians(loop: PreparedLoop, in_use: np.ndarray) -> list[np.ndarray]:
     return out
 
 
-def information_inverse(jac: np.ndarray) -> np.ndarray:
-    """``(J^T J)^-1`` by QR of the column-scaled ``J`` (columns of any units)."""
-    scale = np.linalg.norm(jac, axis=0)
+def theta_information_inverse(jac: np.ndarray, n_a: int) -> np.ndarray:
+    """The theta block of ``(J^T J)^-1``, ``(J_theta'^T J_theta')^-1`` with ``J_theta'`` the
+    theta columns with their projection on the initial-state columns removed (the Schur
+    complement, by SVD and QR of column-scaled blocks: no normal equations).  Initial-state
+    directions the task cannot tell apart (a basis richer than the plant: a model order the
+    data do not fix) drop out instead of making it singular."""
+    j_theta, j_state = jac[:, :n_a], jac[:, n_a:]
+    if j_state.shape[1]:
+        scale = np.linalg.norm(j_state, axis=0)
+        u, sv, _ = np.linalg.svd(j_state / np.where(scale > 0, scale, 1.0), full_matrices=False)
+        u = u[:, sv > 1e-12 * sv[0]] if sv.size and sv[0] > 0 else u[:, :0]
+        j_theta = j_theta - u @ (u.T @ j_theta)
+    scale = np.linalg.norm(j_theta, axis=0)
     scale = np.where(scale > 0, scale, 1.0)
-    r = np.linalg.qr(jac / scale, mode="r")
+    r = np.linalg.qr(j_theta / scale, mode="r")
     r_inv = np.linalg.solve(r, np.eye(r.shape[0]))
     return (r_inv @ r_inv.T) / np.outer(scale, scale)
 
@@ -73,11 +83,11 @@ def cramer_rao_std(loop: PreparedLoop, variance: float, in_use: np.ndarray) -> n
     for j, jac in enumerate(task_jacobians(loop, in_use)):
         with np.errstate(all="ignore"):
             try:
-                cov = information_inverse(jac)
+                cov = theta_information_inverse(jac, n_a)
             except np.linalg.LinAlgError:  # a parameter the task does not excite
                 out[j] = np.inf
                 continue
-        out[j] = np.sqrt(variance * np.diag(cov)[:n_a])
+        out[j] = np.sqrt(variance * np.diag(cov))
     return out
 
 
