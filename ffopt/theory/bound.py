@@ -11,9 +11,9 @@ the likelihood factors sample by sample and the Fisher information of ``(theta, 
 along the noise-free loop, ``d`` the plant's state at the task start (its output's
 differences, nuisance parameters estimated with theta).  The bound of theta is the theta
 block of ``F^-1``: ``sigma^2 [(J^T J)^-1]_theta``, solved here as the Schur complement by
-SVD and QR of the column-scaled blocks (no normal equations).  It exists where the model is right, i.e. where the basis spans
-the plant (``A = G^T theta0``); elsewhere the output-error estimate converges to a best fit
-and no bound applies (NaN).
+SVD and QR of the column-scaled blocks (no normal equations).  It exists where the model is
+right, i.e. where the basis spans the plant (``A = G^T theta0``); elsewhere the output-error
+estimate converges to a best fit and no bound applies (NaN).
 """
 
 from __future__ import annotations
