@@ -96,7 +96,7 @@ def test_a_new_estimator_is_one_module_from_yaml_to_the_report(tmp_path):
     from ffopt.estimators import registered
 
     base = {"tasks": 3, "estimator": {"mode": "online", "method": "nlms", "step_size": 0.5}}
-    with pytest.raises(InputError, match="Input should be 'ls' or 'iv'"):
+    with pytest.raises(InputError, match="Input should be 'ls', 'iv' or 'oe'"):
         ffopt.load_config(ROOT / "configs/paper.yaml", base)  # not registered: unknown
     with registered(NormalisedLMS):
         with pytest.raises(InputError, match=r"estimator\.step_size: Input should be less than 2"):
@@ -123,7 +123,7 @@ def test_a_new_estimator_is_one_module_from_yaml_to_the_report(tmp_path):
     text = result.html.read_text()
     assert "online NLMS" in text and "online NLMS, step 0.5" in text
     # the registration ended with the block: the config no longer knows it
-    with pytest.raises(InputError, match="Input should be 'ls' or 'iv'"):
+    with pytest.raises(InputError, match="Input should be 'ls', 'iv' or 'oe'"):
         ffopt.load_config(ROOT / "configs/paper.yaml", base)
 
 

@@ -217,14 +217,16 @@ def test_least_squares_and_iv_sweeps_of_one_experiment_are_compared(files, tmp_p
     assert res.exit_code == 0, res.output
     result = build_report([files["sweep"], iv], tmp_path / "r")
     fig = result.figures["methods_1"]
-    bias_ax, sd_ax, rms_ax = fig.axes
+    bias_ax, sd_ax, efficiency_ax, rms_ax = fig.axes  # sd / Cramer-Rao bound third
     labels = [ln.get_label() for ln in bias_ax.lines]
     assert labels == ["LS", "IV (reference)"]
     with h5py.File(iv) as f:
         mean, truth = f["sweep/theta_mean"][:, -1, 0], f["sweep/theta_true"][0]
         theory_sd = f["sweep/theory_std"][:, -1, 0]
         rms = f["sweep/rms_error_mean"][:, -1]
+        efficiency = f["sweep/efficiency"][:, -1, 0]
     np.testing.assert_allclose(bias_ax.lines[1].get_ydata(), np.abs(mean / truth - 1))
+    np.testing.assert_allclose(efficiency_ax.lines[1].get_ydata(), efficiency)
     iv_theory = next(ln for ln in sd_ax.lines if ln.get_label() == "IV (reference): theory")
     np.testing.assert_allclose(iv_theory.get_ydata(), theory_sd)
     np.testing.assert_allclose(rms_ax.lines[1].get_ydata(), rms)
