@@ -61,8 +61,10 @@ def main() -> None:
             print(f"{name:11} {big:7.2f} s  whole {whole[name]:6.2f} ns/sample-step  "
                   f"marginal {marginal[name]:6.2f} ns/sample-step", flush=True)  # fmt: skip
     for word, table in (("whole command", whole), ("marginal", marginal)):
-        print(f"{word}: batch OE / batch LS {table['batch OE'] / table['batch LS']:.2f}x, "
-              f"online OE / online RLS {table['online OE'] / table['online RLS']:.2f}x")
+        print(
+            f"{word}: batch OE / batch LS {table['batch OE'] / table['batch LS']:.2f}x, "
+            f"online OE / online RLS {table['online OE'] / table['online RLS']:.2f}x"
+        )
     print(f"({steps:.2e} and {small_steps:.2e} sample-steps)")
 
 

@@ -244,3 +244,15 @@ def test_noise_free_output_error_recovers_any_mass_damper(mass, damping, sample_
     theta0 = loop.feedforward.theta_true.theta
     scale = np.abs(theta0).max()  # the damping may be 0: compare on the parameters' scale
     np.testing.assert_allclose(res.tasks.theta[-1], theta0, rtol=0, atol=1e-9 * scale)
+
+
+def test_no_bound_and_a_note_where_the_basis_does_not_span_the_plant(tmp_path):
+    """The flexible plant with [acceleration, snap]: the output-error model is wrong, so no
+    bound is stored (NaN) and the sweep says why, while the estimates are still made."""
+    with pytest.warns(UserWarning, match="does not span the plant"):
+        sweep = ffopt.sweep_noise(ffopt.example("flexible"), [1e-19], realizations=4,
+                                  overrides={"tasks": 2, "estimator": {"mode": "batch",
+                                                                       "method": "oe"}},
+                                  out=tmp_path / "f.h5")  # fmt: skip
+    assert np.all(np.isnan(sweep.crb_std)) and np.all(np.isnan(sweep.theory))
+    assert np.all(np.isfinite(sweep.theta))

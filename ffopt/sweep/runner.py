@@ -177,6 +177,7 @@ def run_sweep(
     if any(loop.changes for loop in loops) and loops[0].experiment.estimator.theory:
         notes.append("no theory: the plant changes during the run (the theory is for a "
                      "time-invariant loop)")  # fmt: skip
+    notes.extend(dict.fromkeys(p.note for p in predictions if p.note))
     theory = np.stack([p.theta for p in predictions])
     theory_std = np.stack([p.std for p in predictions])
     shares = _shares(predictions, plan.levels, n_tasks, notes)

@@ -119,7 +119,9 @@ def predict_batch_oe(loop: PreparedLoop, variance: float, spread: bool = True) -
     n_tasks, n_a = loop.reference.n_tasks, loop.n_params
     nan = np.full((n_tasks, n_a), np.nan)
     if not bound_applies(loop):
-        return BiasPrediction(nan, nan, np.full(n_a, np.nan))
+        why = ("no theory for output error where the basis does not span the plant: the model "
+               "is wrong, no bound exists, and its sandwich spread is not computed")  # fmt: skip
+        return BiasPrediction(nan, nan, np.full(n_a, np.nan), note=why)
     theta0 = loop.feedforward.theta_true.theta
     mean = np.tile(theta0, (n_tasks, 1))
     std = cramer_rao_std(loop, variance, in_use_after(loop, mean)) if spread else nan

@@ -76,6 +76,8 @@ class BiasPrediction:
     #: per task, the noise's share of the normal (IV) matrix the theory linearises around
     #: (ffopt.theory.spread.noise_share); None where not computed
     noise_share: np.ndarray | None = None
+    #: why there is no prediction where the theory applies but cannot predict (a sweep note)
+    note: str | None = None
 
 
 def deterministic_response(
