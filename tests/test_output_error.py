@@ -247,12 +247,18 @@ def test_noise_free_output_error_recovers_any_mass_damper(mass, damping, sample_
 
 
 def test_no_bound_and_a_note_where_the_basis_does_not_span_the_plant(tmp_path):
-    """The flexible plant with [acceleration, snap]: the output-error model is wrong, so no
-    bound is stored (NaN) and the sweep says why, while the estimates are still made."""
+    """A mass-damper with the acceleration basis alone (no velocity term): the output-error
+    model is wrong, so no bound is stored (NaN) and the sweep says why, while the estimates
+    are still made: the best fit, about the noise-free one (1.57 / 1.50 kg, the damping's share
+    absorbed; the mass is 2 kg)."""
+    overrides = {
+        "tasks": 2,
+        "estimator": {"mode": "batch", "method": "oe"},
+        "plant": {"kind": "transfer_function", "num": [1.0], "den": [2.0, 5.0, 0.0]},
+    }
     with pytest.warns(UserWarning, match="does not span the plant"):
-        sweep = ffopt.sweep_noise(ffopt.example("flexible"), [1e-19], realizations=4,
-                                  overrides={"tasks": 2, "estimator": {"mode": "batch",
-                                                                       "method": "oe"}},
-                                  out=tmp_path / "f.h5")  # fmt: skip
+        sweep = ffopt.sweep_noise(ffopt.example("paper"), [1e-13], realizations=4,
+                                  overrides=overrides, out=tmp_path / "f.h5")  # fmt: skip
     assert np.all(np.isnan(sweep.crb_std)) and np.all(np.isnan(sweep.theory))
-    assert np.all(np.isfinite(sweep.theta))
+    np.testing.assert_allclose(sweep.theta[0], np.broadcast_to(sweep.theta_noise_free,
+                               sweep.theta[0].shape), rtol=1e-4)  # fmt: skip
