@@ -187,8 +187,8 @@ def test_compiled_online_step_equals_its_plain_twin(forgetting):
     limit = np.full(lanes, np.inf)
     for k in range(steps):
         ubar = np.full(lanes, x_in[k])
-        oe_rpem_step(lanes, theta, x, P, ubar, y_m, k, gw, 1.0, forgetting, 1.0 / forgetting,
-                     limit, *work, np.ones(lanes, dtype=np.bool_))  # fmt: skip
+        oe_rpem_step(lanes, n_a, n, theta, x, P, ubar, y_m, k, gw, 1.0, forgetting,
+                     1.0 / forgetting, limit, *work, np.ones(lanes, dtype=np.bool_))  # fmt: skip
         twins = [recursive_oe_update(*twins[r], x_in[k], y_m[k, r], gw, forgetting)
                  for r in range(lanes)]  # fmt: skip
     for r in range(lanes):

@@ -156,8 +156,8 @@ def recursive_oe_update(theta, x, P, ubar, y_m, gw, forgetting=1.0, covariance_l
 
 
 @stage
-def oe_rpem_step(n_lanes, theta, x, P, ubar, y_m, now, gw, gate, forgetting, inv_forgetting,
-                 covariance_limit, FP, alpha, grad, scratch, active):  # fmt: skip
+def oe_rpem_step(n_lanes, n_a, n, theta, x, P, ubar, y_m, now, gw, gate, forgetting,
+                 inv_forgetting, covariance_limit, FP, alpha, grad, scratch, active):  # fmt: skip
     """:func:`recursive_oe_update` for every lane, lanes innermost, in place (``y_m`` the signal
     buffer, row ``now``; ``covariance_limit`` per lane).  Lanes whose window has not closed
     (``active`` False) keep theta and P (their model is zero: state at rest, gain zero).
@@ -167,8 +167,6 @@ def oe_rpem_step(n_lanes, theta, x, P, ubar, y_m, now, gw, gate, forgetting, inv
     never formed: ``(F P)_{x_j, k} = t_k + sum_{m >= j} P_{x_m, k}`` with ``t_k = g' P_{theta,
     k} - c' P_{x, k}``, and ``(F P) F'`` the same on the other side.  Work arrays: ``FP``
     (n_p, n_p, R), ``alpha`` (n + 1, R), ``grad`` (n_p, R: g, then c), ``scratch`` (4, R)."""
-    n_a = theta.shape[0]
-    n = x.shape[0]
     n_p = n_a + n
     inv, step, tail, acc = 0, 1, 2, 3  # rows of scratch
     for j in range(n + 1):  # alpha = G_w' theta, and 1 / A(0); zero where the lane is idle
@@ -331,7 +329,8 @@ def estimate(n_lanes, n_params, n_taps, k, m, c, d, s, theta, work, settings):
             y_buf[row, r] = s.y_m[now, r]
         count[0] += 1
         return count[0] == settings.window
-    oe_rpem_step(n_lanes, theta, x, P, ubar, s.y_m, m & d.mask, settings.difference_basis,
+    oe_rpem_step(n_lanes, n_params, n_taps - 1, theta, x, P, ubar, s.y_m, m & d.mask,
+                 settings.difference_basis,
                  settings.gate[k], settings.forgetting, 1.0 / settings.forgetting, limit, FP,
                  alpha, grad, scratch, active)  # fmt: skip
     return False
