@@ -246,19 +246,27 @@ def test_noise_free_output_error_recovers_any_mass_damper(mass, damping, sample_
     np.testing.assert_allclose(res.tasks.theta[-1], theta0, rtol=0, atol=1e-9 * scale)
 
 
-def test_no_bound_and_a_note_where_the_basis_does_not_span_the_plant(tmp_path):
+def test_where_the_basis_does_not_span_the_plant_the_sandwich_spread_holds_and_is_no_bound(
+    tmp_path,
+):
     """A mass-damper with the acceleration basis alone (no velocity term): the output-error
-    model is wrong, so no bound is stored (NaN) and the sweep says why, while the estimates
-    are still made: the best fit, about the noise-free one (1.57 / 1.50 kg, the damping's share
-    absorbed; the mass is 2 kg)."""
+    model is wrong, so no bound is stored (NaN) and a note says the theory is a sandwich
+    spread around the noise-free best fit (1.565 / 1.501 kg, the damping's share absorbed;
+    the mass is 2 kg).  Monte Carlo, 300 realizations, 1e-14 .. 1e-12, tasks 1-3: the mean
+    within 3.5 standard errors of that fit, the spread within [0.85, 1.2] x the sandwich."""
     overrides = {
-        "tasks": 2,
+        "tasks": 3,
         "estimator": {"mode": "batch", "method": "oe"},
         "plant": {"kind": "transfer_function", "num": [1.0], "den": [2.0, 5.0, 0.0]},
     }
-    with pytest.warns(UserWarning, match="does not span the plant"):
-        sweep = ffopt.sweep_noise(ffopt.example("paper"), [1e-13], realizations=4,
-                                  overrides=overrides, out=tmp_path / "f.h5")  # fmt: skip
-    assert np.all(np.isnan(sweep.crb_std)) and np.all(np.isnan(sweep.theory))
-    np.testing.assert_allclose(sweep.theta[0], np.broadcast_to(sweep.theta_noise_free,
-                               sweep.theta[0].shape), rtol=1e-4)  # fmt: skip
+    with pytest.warns(UserWarning, match="not a bound"):
+        sweep = ffopt.sweep_noise(ffopt.example("paper"), [1e-14, 1e-13, 1e-12],
+                                  realizations=300, overrides=overrides,
+                                  out=tmp_path / "f.h5")  # fmt: skip
+    assert np.all(np.isnan(sweep.crb_std))
+    # the theory's fit and the noise-free run's are the same best fit, each converged to
+    # far below the spread (1e-8 against 3e-7 kg at 1e-14)
+    assert np.all(np.abs(sweep.theory - sweep.theta_noise_free) < 0.1 * sweep.theory_std)
+    assert np.all(np.abs(sweep.mean - sweep.theory) <= 3.5 * sweep.standard_error)
+    ratio = sweep.std / sweep.theory_std
+    assert np.all((ratio > 0.85) & (ratio < 1.2)), ratio

@@ -13,7 +13,8 @@ differences, nuisance parameters estimated with theta).  The bound of theta is t
 block of ``F^-1``: ``sigma^2 [(J^T J)^-1]_theta``, solved here as the Schur complement by
 SVD and QR of the column-scaled blocks (no normal equations).  It exists where the model is
 right, i.e. where the basis spans the plant (``A = G^T theta0``); elsewhere the output-error
-estimate converges to a best fit and no bound applies (NaN).
+estimate converges to a best fit and no bound applies (NaN; its own first-order sandwich
+spread is :func:`misspecified_spread`).
 """
 
 from __future__ import annotations
@@ -112,17 +113,99 @@ def run_bound(result) -> np.ndarray | None:
     return cramer_rao_std(loop, float(loop.experiment.noise_variance), in_use)
 
 
+#: The sweep's note where the output-error model is wrong.
+MISSPECIFIED = (
+    "output error where the basis does not span the plant: the theory's mean is the "
+    "noise-free best fit and its spread a first-order sandwich, not a bound (no "
+    "Cramer-Rao bound exists for a wrong model)"
+)
+
+
 def predict_batch_oe(loop: PreparedLoop, variance: float, spread: bool = True) -> BiasPrediction:
-    """Procedure 1 with the output-error estimate: the maximum-likelihood estimate is
-    consistent (mean theta0) and efficient, so to first order its spread is the bound, with
-    theta0 in use after the first task.  NaN where the basis does not span the plant."""
+    """Procedure 1 with the output-error estimate.  Where the basis spans the plant the
+    maximum-likelihood estimate is consistent (mean theta0) and efficient, so to first order
+    its spread is the bound, with theta0 in use after the first task; where it does not, the
+    noise-free best fit and its sandwich spread (:func:`misspecified_spread`, not a bound)."""
     n_tasks, n_a = loop.reference.n_tasks, loop.n_params
     nan = np.full((n_tasks, n_a), np.nan)
+    ff = loop.feedforward
     if not bound_applies(loop):
-        why = ("no theory for output error where the basis does not span the plant: the model "
-               "is wrong, no bound exists, and its sandwich spread is not computed")  # fmt: skip
-        return BiasPrediction(nan, nan, np.full(n_a, np.nan), note=why)
+        if ff.denominator is None or ff.difference_basis is None or loop.changes:
+            return BiasPrediction(nan, nan, np.full(n_a, np.nan))
+        mean, std = misspecified_spread(loop, variance, spread)
+        return BiasPrediction(mean, std, np.full(n_a, np.nan), note=MISSPECIFIED)
     theta0 = loop.feedforward.theta_true.theta
     mean = np.tile(theta0, (n_tasks, 1))
     std = cramer_rao_std(loop, variance, in_use_after(loop, mean)) if spread else nan
     return BiasPrediction(mean, std, theta0)
+
+
+def misspecified_spread(loop: PreparedLoop, variance: float,
+                        spread: bool = True) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """The output-error estimate where the basis does not span the plant: each task's
+    noise-free fit ``p* = (theta*, d*)`` (the previous task's theta* in use) and its
+    first-order spread, the sandwich ``sigma^2 H^-1 W W^T H^-1`` with ``H = J^T J`` at p* and
+    ``W_i(n) = sum_k J_i(k) h_e(k - n)``: the output error's noise part is no longer white,
+    ``e_v = S v - (a / A*)(S - 1) v`` per unit noise (``v`` exactly where ``A* = A``), plus
+    what a task inherits from the estimate in use (``J Cov J^T``, as for LS).  Not a bound:
+    the model is wrong, and the Hessian's residual term is left out."""
+    from ffopt.kernel.output_error import fit_lanes
+    from ffopt.theory.spread import correlation, propagated, sensitivity
+
+    ff = loop.feedforward
+    gw, a = ff.difference_basis, ff.denominator
+    n = gw.shape[1] - 1
+    n_tasks, n_a = loop.reference.n_tasks, loop.n_params
+    starts = loop.reference.task_starts
+    responses = loop_responses(loop)
+
+    def fit(j, in_use, start):
+        """Task j's noise-free fit with ``in_use``: (params, B(q) u, impulse response of S)."""
+        y_det, s = deterministic_response(loop, in_use, responses)
+        x = np.convolve(y_det, a)[: y_det.size]  # B(q) u = a(q) y0 exactly
+        lo, hi = int(starts[j]), int(starts[j + 1])
+        padded = np.concatenate([np.zeros(n), y_det])
+        y_buf = np.ascontiguousarray(padded[lo : hi + n, None])
+        x_buf = np.zeros((hi - lo + n, 1))
+        x_buf[n:, 0] = x[lo:hi]
+        theta = np.array(start, dtype=float)[:, None].copy()
+        converged = np.zeros(1, dtype=np.bool_)
+        params, _ = fit_lanes(gw, theta, x_buf, y_buf, n, hi - lo, 200, converged)
+        return params[:, 0], x, s
+
+    in_use = np.tile(ff.theta_init.astype(float), (n_tasks, 1))
+    mean = np.empty((n_tasks, n_a))
+    within = np.zeros((n_tasks, n_a, n_a))
+    jacobians = np.zeros((n_tasks, n_a, n_a))
+    start = ff.theta_projection.theta if ff.theta_projection is not None else ff.theta_init
+    for j in range(n_tasks):
+        params, x, s = fit(j, in_use, start)
+        mean[j] = params[:n_a]
+        if spread:
+            lo, hi = int(starts[j]), int(starts[j + 1])
+            alpha = alpha_of(gw, mean[j])
+            _, jac = oe_response(alpha, gw, np.ascontiguousarray(x[lo:hi]),
+                                 np.ascontiguousarray(params[n_a:]))  # fmt: skip
+            unit = np.zeros(s.size)
+            unit[0] = 1.0
+            model_noise, _ = oe_response(alpha, gw, np.convolve(s - unit, a)[: s.size],
+                                         np.zeros(n))  # fmt: skip
+            h_e = s - model_noise  # the output error per unit noise
+            full = np.zeros((hi, jac.shape[1]))
+            full[lo:hi] = jac
+            w = np.stack([correlation(full[:, i], h_e, lo, hi) for i in range(jac.shape[1])])
+            h_inv = np.linalg.pinv(jac.T @ jac)
+            within[j] = (variance * (h_inv @ (w @ w.T) @ h_inv))[:n_a, :n_a]
+            if j > 0:  # the fit follows the estimate in use
+                fitted = mean[j].copy()
+
+                def mean_of(theta, j=j, start=fitted):
+                    trial = in_use.copy()
+                    trial[j:] = theta
+                    return fit(j, trial, start)[0][:n_a]
+
+                jacobians[j] = sensitivity(mean_of, in_use[j], mean[j])
+        in_use[j + 1 :] = mean[j]
+        start = mean[j]
+    std = propagated(within, jacobians) if spread else np.full((n_tasks, n_a), np.nan)
+    return mean, std
