@@ -119,19 +119,25 @@ def test_noise_free_output_error_recovers_theta0(case, sample_time):
     np.testing.assert_allclose(res.tasks.theta, np.tile(theta0, (2, 1)), rtol=1e-9)
 
 
-@pytest.mark.parametrize("case", CASES, ids=IDS)
-def test_output_error_is_unbiased_and_reaches_the_bound(tmp_path, case):
-    """Monte Carlo, closed loop, 1e-15 .. 1e-12, tasks 2 and 3: the mean within 3.5 standard
-    errors of theta0 and the spread within [0.85, 1.2] x the Cramer-Rao bound (the sample
-    standard deviation of 300 realizations is itself uncertain by about 4 %)."""
-    overrides = {"tasks": 3, "estimator": {"mode": "batch", "method": "oe"}}
+def _monte_carlo(tmp_path, mode: str, case: tuple):
+    """300 realizations of OE (``mode``) on the paper case or the mass-damper, 3 tasks, at
+    1e-15, 1e-13, 1e-12."""
+    overrides = {"tasks": 3, "estimator": {"mode": mode, "method": "oe"}}
     if case:
         overrides.update({"plant": {"kind": "transfer_function", "num": [1.0],
                                     "den": [2.0, 5.0, 0.0]},
                           "feedforward.basis": ["velocity", "acceleration"],
                           "feedforward.theta_init": [0.0, 0.0]})  # fmt: skip
-    sweep = ffopt.sweep_noise(ffopt.example("paper"), [1e-15, 1e-13, 1e-12], realizations=300,
-                              overrides=overrides, out=tmp_path / "oe.h5")  # fmt: skip
+    return ffopt.sweep_noise(ffopt.example("paper"), [1e-15, 1e-13, 1e-12], realizations=300,
+                             overrides=overrides, out=tmp_path / f"{mode}.h5")  # fmt: skip
+
+
+@pytest.mark.parametrize("case", CASES, ids=IDS)
+def test_output_error_is_unbiased_and_reaches_the_bound(tmp_path, case):
+    """Monte Carlo, closed loop, 1e-15 .. 1e-12, tasks 2 and 3: the mean within 3.5 standard
+    errors of theta0 and the spread within [0.85, 1.2] x the Cramer-Rao bound (the sample
+    standard deviation of 300 realizations is itself uncertain by about 4 %)."""
+    sweep = _monte_carlo(tmp_path, "batch", case)
     theta0 = sweep.theta_true
     later = slice(1, None)
     error = np.abs(sweep.mean[:, later] - theta0)
@@ -139,7 +145,7 @@ def test_output_error_is_unbiased_and_reaches_the_bound(tmp_path, case):
     ratio = sweep.std[:, later] / sweep.crb_std[:, later]
     assert np.all((ratio > 0.85) & (ratio < 1.2)), ratio
     np.testing.assert_allclose(sweep.efficiency, sweep.std / sweep.crb_std, rtol=1e-12)
-    again = ffopt.read(tmp_path / "oe.h5")  # stored, and read back as written
+    again = ffopt.read(sweep.path)  # stored, and read back as written
     np.testing.assert_array_equal(again.crb_std, sweep.crb_std)
 
 
@@ -216,14 +222,7 @@ def test_online_output_error_is_unbiased(tmp_path, case):
     """Monte Carlo, closed loop, 1e-15 .. 1e-12: the online estimate at the end of tasks 2 and
     3 within 3.5 standard errors of theta0, and its spread below the first task's bound (it
     has used more than one task's data)."""
-    overrides = {"tasks": 3, "estimator": {"mode": "online", "method": "oe"}}
-    if case:
-        overrides.update({"plant": {"kind": "transfer_function", "num": [1.0],
-                                    "den": [2.0, 5.0, 0.0]},
-                          "feedforward.basis": ["velocity", "acceleration"],
-                          "feedforward.theta_init": [0.0, 0.0]})  # fmt: skip
-    sweep = ffopt.sweep_noise(ffopt.example("paper"), [1e-15, 1e-13, 1e-12], realizations=300,
-                              overrides=overrides, out=tmp_path / "ooe.h5")  # fmt: skip
+    sweep = _monte_carlo(tmp_path, "online", case)
     later = slice(1, None)
     error = np.abs(sweep.mean[:, later] - sweep.theta_true)
     assert np.all(error <= 3.5 * sweep.standard_error[:, later])

@@ -147,11 +147,7 @@ class RecursiveDefaults(EstimatorDefaults):
                 f"p0 {self.initial_covariance} ({self.prior})")  # fmt: skip
 
     def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
-        out = super().problems(basis_length)
-        if self.covariance_limit is not None and self.forgetting == 1.0:
-            out.append((("covariance_limit",), "has no effect with forgetting = 1 (P only "
-                        "shrinks): remove it or set forgetting < 1"))  # fmt: skip
-        return out
+        return super().problems(basis_length) + covariance_limit_problems(self)
 
     def covariance_bound(self, n_params: int, regressor_rms=None) -> tuple:
         """``(P0, trace limit)`` in the basis' own units.  ``prior: scaled`` (the default) is
@@ -183,6 +179,15 @@ class RecursiveDefaults(EstimatorDefaults):
         if np.isfinite(limit):
             limit = limit * float(np.trace(p0_kernel) / np.trace(p0))
         return p0_kernel, float(limit)
+
+
+def covariance_limit_problems(settings) -> list[tuple[tuple, str]]:
+    """A ``covariance_limit`` given with ``forgetting = 1``, where it has no effect (every
+    estimator with forgetting and a bound on ``trace(P)``)."""
+    if settings.covariance_limit is not None and settings.forgetting == 1.0:
+        return [(("covariance_limit",), "has no effect with forgetting = 1 (P only shrinks): "
+                 "remove it or set forgetting < 1")]  # fmt: skip
+    return []
 
 
 def regressor_rms(r_basis):

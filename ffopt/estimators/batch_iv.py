@@ -108,6 +108,16 @@ def iv_accumulate(n_lanes, cross, rhs, z, phi, ubar):
 
 
 @stage
+def instrument_sums(n_lanes, n_taps, k, m, d, s, settings, phi, ubar, z, cross, rhs):
+    """After the regressors: the instrument ``z(k)`` (``settings.z_det``, ``delay``,
+    ``weight``: :class:`IVSettings`' fields, which every IV-started estimator carries) and the
+    task's IV sums."""
+    instrument(n_lanes, n_taps, k, settings.z_det, settings.delay, settings.weight, d.basis,
+               s.y_m, m, d.mask, z)  # fmt: skip
+    iv_accumulate(n_lanes, cross, rhs, z, phi, ubar)
+
+
+@stage
 def iv_solve(theta, cross, rhs, flags, task):
     """The IV estimate for every lane after its task; singular lanes keep theta and are
     flagged.  Resets the sums for the next task."""
@@ -134,9 +144,7 @@ def estimate(n_lanes, n_params, n_taps, k, m, c, d, s, theta, work, settings):
     """Stage 3: the regressors, the instrument, then the IV sums of the task."""
     phi, ubar, z, cross, rhs = work
     regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s, m, d.mask, phi, ubar)
-    instrument(n_lanes, n_taps, k, settings.z_det, settings.delay, settings.weight, d.basis,
-               s.y_m, m, d.mask, z)  # fmt: skip
-    iv_accumulate(n_lanes, cross, rhs, z, phi, ubar)
+    instrument_sums(n_lanes, n_taps, k, m, d, s, settings, phi, ubar, z, cross, rhs)
     return False
 
 

@@ -27,14 +27,15 @@ from ffopt.estimators.base import EstimatorDefaults, setting
 from ffopt.estimators.batch_iv import (
     InstrumentDefaults,
     instrument_settings,
-    iv_accumulate,
+    instrument_sums,
     iv_solve,
+    record,  # the IV estimator's traces: regressors and instrument
 )
 from ffopt.instruments import Instrument, ReferenceRegressor
 from ffopt.kernel.driver import instantiate, no_occasional
 from ffopt.kernel.layout import FLAG_NOT_CONVERGED
 from ffopt.kernel.output_error import fit_lanes, initial_differences, oe_response
-from ffopt.kernel.stages import instrument, record_instrument, record_regressors, regressors, stage
+from ffopt.kernel.stages import regressors, stage
 
 
 class OESettings(NamedTuple):
@@ -141,22 +142,19 @@ def estimate(n_lanes, n_params, n_taps, k, m, c, d, s, theta, work, settings):
     buffers."""
     phi, ubar, z, cross, rhs, x_task, y_task, count = work
     regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s, m, d.mask, phi, ubar)
-    instrument(n_lanes, n_taps, k, settings.z_det, settings.delay, settings.weight, d.basis,
-               s.y_m, m, d.mask, z)  # fmt: skip
-    iv_accumulate(n_lanes, cross, rhs, z, phi, ubar)
-    row = settings.difference_basis.shape[1] - 1 + count[0]
-    now = m & d.mask
-    for r in range(n_lanes):
-        x_task[row, r] = ubar[r]
-        y_task[row, r] = s.y_m[now, r]
+    instrument_sums(n_lanes, n_taps, k, m, d, s, settings, phi, ubar, z, cross, rhs)
+    buffer_sample(n_lanes, settings.difference_basis.shape[1] - 1 + count[0], m & d.mask, s,
+                  ubar, x_task, y_task)  # fmt: skip
     count[0] += 1
     return False
 
 
 @stage
-def record(n_params, n_lanes, traces, k, work):
-    record_regressors(n_params, n_lanes, traces, k, work[0], work[1])
-    record_instrument(n_params, n_lanes, traces, k, work[2])
+def buffer_sample(n_lanes, row, now, s, ubar, x_buf, y_buf):
+    """This sample's ``B(q) u`` and ``y_m`` into row ``row`` of the fit's buffers (T, R)."""
+    for r in range(n_lanes):
+        x_buf[row, r] = ubar[r]
+        y_buf[row, r] = s.y_m[now, r]
 
 
 @stage

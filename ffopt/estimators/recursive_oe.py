@@ -37,21 +37,16 @@ from typing import ClassVar, Literal, NamedTuple
 
 import numpy as np
 
-from ffopt.estimators.base import EstimatorDefaults, setting
-from ffopt.estimators.batch_iv import InstrumentDefaults, instrument_settings, iv_accumulate
-from ffopt.estimators.rls import excitation_gate
+from ffopt.estimators.base import EstimatorDefaults, covariance_limit_problems, setting
+from ffopt.estimators.batch_iv import InstrumentDefaults, instrument_settings, instrument_sums
+from ffopt.estimators.batch_oe import buffer_sample
+from ffopt.estimators.rls import excitation_gate, record  # record: RLS's traces (phi, diag P)
 from ffopt.instruments import Instrument, ReferenceRegressor
 from ffopt.kernel.driver import instantiate
 from ffopt.kernel.layout import FLAG_WINDOW_OPEN
 from ffopt.kernel.linalg import solve_general
 from ffopt.kernel.output_error import fit_lanes, window_end
-from ffopt.kernel.stages import (
-    instrument,
-    record_covariance,
-    record_regressors,
-    regressors,
-    stage,
-)
+from ffopt.kernel.stages import regressors, stage
 
 
 class OnlineOESettings(NamedTuple):
@@ -103,11 +98,7 @@ class RecursiveOutputError(InstrumentDefaults, EstimatorDefaults):
         return f"online OE, lambda {self.forgetting}, window {window}"
 
     def problems(self, basis_length: int) -> list[tuple[tuple, str]]:
-        out = super().problems(basis_length)
-        if self.covariance_limit is not None and self.forgetting == 1.0:
-            out.append((("covariance_limit",), "has no effect with forgetting = 1 (P only "
-                        "shrinks): remove it or set forgetting < 1"))  # fmt: skip
-        return out
+        return super().problems(basis_length) + covariance_limit_problems(self)
 
     def driver(self):
         return drive_online_oe
@@ -319,14 +310,8 @@ def estimate(n_lanes, n_params, n_taps, k, m, c, d, s, theta, work, settings):
      limit) = work  # fmt: skip
     regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s, m, d.mask, phi, ubar)
     if count[0] < settings.window:
-        instrument(n_lanes, n_taps, k, settings.z_det, settings.delay, settings.weight,
-                   d.basis, s.y_m, m, d.mask, z)  # fmt: skip
-        iv_accumulate(n_lanes, cross, rhs, z, phi, ubar)
-        row = x.shape[0] + count[0]
-        now = m & d.mask
-        for r in range(n_lanes):
-            x_buf[row, r] = ubar[r]
-            y_buf[row, r] = s.y_m[now, r]
+        instrument_sums(n_lanes, n_taps, k, m, d, s, settings, phi, ubar, z, cross, rhs)
+        buffer_sample(n_lanes, x.shape[0] + count[0], m & d.mask, s, ubar, x_buf, y_buf)
         count[0] += 1
         return count[0] == settings.window
     oe_rpem_step(n_lanes, n_params, n_taps - 1, theta, x, P, ubar, s.y_m, m & d.mask,
@@ -360,12 +345,6 @@ def occasional(n_lanes, k, theta, work, settings):
             for i in range(n_params):
                 trace += P[i, i, r]
             limit[r] = trace
-
-
-@stage
-def record(n_params, n_lanes, traces, k, work):
-    record_regressors(n_params, n_lanes, traces, k, work[0], work[1])
-    record_covariance(n_params, n_lanes, traces, k, work[2])
 
 
 @stage

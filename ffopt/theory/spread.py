@@ -285,20 +285,15 @@ def least_squares_covariance(
     return out, shares
 
 
-def delayed_moments(g: np.ndarray, a: np.ndarray, s: np.ndarray, delay: int, lo: int,
+def delayed_moments(h_z: list[np.ndarray], h_phi: list[np.ndarray], h_u: np.ndarray, lo: int,
                     hi: int) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """The delayed instrument's second-order moments over a task, per unit noise variance:
-    ``E[Z_v^T Phi_v]`` and ``E[Z_v^T Ubar_v]`` (the noise parts), with ``z_v = psi_i S v``
-    delayed by ``d``, ``phi_v = psi_j S v`` and ``ubar_v = a(q) y0_v = a (S - 1) v``
-    (docs/theory.md §4).  Uncorrelated only where ``S = 1`` beyond lag d; in closed loop ``S``
+    ``E[Z_v^T Phi_v]`` and ``E[Z_v^T Ubar_v]`` (the noise parts), with ``h_z`` = ``psi_i S``
+    delayed by ``d``, ``h_phi`` = ``psi_j S`` and ``h_u = a (S - 1)`` (``ubar_v = a(q) y0_v``;
+    docs/theory.md §4).  Uncorrelated only where ``S = 1`` beyond lag d; in closed loop ``S``
     has a tail, and the IV mean moves by ``O(sigma^2)`` (the ratio of expectations, as for
     LS).  Exact for the finite record: sample k holds the terms ``m <= k``."""
-    n = s.size
-    h_phi = [_fftconvolve(row, s)[:n] for row in g]  # psi_j S
-    h_z = [np.concatenate([np.zeros(delay), h[: n - delay]]) for h in h_phi]
-    unit = np.zeros(n)
-    unit[0] = 1.0
-    h_u = _fftconvolve(a, s - unit)[:n]
+    n = h_u.size
     count = np.maximum(0, hi - np.maximum(lo, np.arange(n)))  # samples k in the task with k >= m
     n_a = len(h_phi)
     shift = np.array([[np.sum(h_z[i] * h_phi[j] * count) for j in range(n_a)]
@@ -326,10 +321,22 @@ def predict_batch_iv(loop: PreparedLoop, variance: float, spread: bool = True) -
     shares = np.full(n_tasks, np.nan)
     jacobians = np.zeros((n_tasks, n_a, n_a))
     in_use = np.empty((n_tasks, n_a))
+    # the noise's filters, the same in every task: psi_i S, the instrument's (psi_i S delayed
+    # for the delayed instrument, none for a deterministic one) and ubar's, a (S - 1)
+    s = responses.s
+    h_phi = [_fftconvolve(g[i], s)[:n] for i in range(n_a)]
+    hx = [np.zeros(1) for _ in range(n_a)]
+    if kernel.delay >= 0:
+        d = kernel.delay
+        hx = [np.concatenate([np.zeros(d), h[: n - d]]) for h in h_phi]
+        unit = np.zeros(n)
+        unit[0] = 1.0
+        h_u = _fftconvolve(a, s - unit)[:n]
 
     def task_of(j, in_use):
-        """Task j's IV matrix, instrument, noise-free output and mean with ``in_use``."""
-        y_det, s = deterministic_response(loop, in_use, responses)
+        """Task j's IV matrix, instrument, noise-free output and regressor, and mean with
+        ``in_use``."""
+        y_det, _ = deterministic_response(loop, in_use, responses)
         phi_det = lagged(y_det, taps) @ g.T
         z = kernel.deterministic.copy()
         if kernel.delay >= 0:  # z = Psi y_m(k - d): delayed phi_det plus delayed psi_i S v
@@ -337,33 +344,26 @@ def predict_batch_iv(loop: PreparedLoop, variance: float, spread: bool = True) -
         lo, hi = int(starts[j]), int(starts[j + 1])
         M = z[lo:hi].T @ phi_det[lo:hi]  # Z^T Phi_det
         if kernel.delay >= 0:  # the instrument's noise meets the regressor's and ubar's
-            shift, rhs_shift = delayed_moments(g, a, s, kernel.delay, lo, hi)
+            shift, rhs_shift = delayed_moments(hx, h_phi, h_u, lo, hi)
             rhs = z[lo:hi].T @ np.convolve(y_det, a)[lo:hi]
             theta = np.linalg.solve(M + variance * shift, rhs + variance * rhs_shift)
         elif tt is not None:
             theta = tt.theta
         else:
             theta = np.linalg.solve(M, z[lo:hi].T @ np.convolve(y_det, a)[lo:hi])
-        return M, z, y_det, s, theta
+        return M, z, y_det, phi_det, theta
 
     current = loop.feedforward.theta_init.astype(float)
     for j in range(n_tasks):
         in_use[j:] = current  # tasks after j do not affect task j (causal), but keep them finite
-        M, z, y_det, s, first = task_of(j, in_use)
+        M, z, y_det, phi_det, first = task_of(j, in_use)
         lo, hi = int(starts[j]), int(starts[j + 1])
-        hx = [np.zeros(1) for _ in range(n_a)]
-        if kernel.delay >= 0:
-            d = kernel.delay
-            hx = [np.concatenate([np.zeros(d), _fftconvolve(g[i], s)[: n - d]])
-                  for i in range(n_a)]  # fmt: skip
         # residual at the mean: (a - abar)(q) y_det - a(q) v + (a - abar)(q) S v
         delta = a - g.T @ first
         hy = _fftconvolve(delta, s)[:n]
         hy[:taps] -= a
         r_det = np.convolve(y_det, delta)[:n]
         w_f = residual_weights(z, hx, r_det, hy, lo, hi)
-        h_phi = [_fftconvolve(g[i], s)[:n] for i in range(n_a)]  # psi_i S
-        phi_det = lagged(y_det, taps) @ g.T
         weights = matrix_weights(z, hx, phi_det, h_phi, lo, hi)
         mean[j] = first + second_order_bias(variance, M, weights, w_f)
         product_var = None
