@@ -50,6 +50,12 @@ def _report_warnings(caught: list) -> None:
             typer.echo(f"note: {text}", err=True)
 
 
+def debugging() -> bool:
+    """``FFOPT_DEBUG`` asks for tracebacks only when it says so (``1``, ``true``, ``yes``):
+    ``FFOPT_DEBUG=0`` or ``false`` keeps the one-line messages."""
+    return os.environ.get("FFOPT_DEBUG", "").strip().lower() in {"1", "true", "yes"}
+
+
 def handles_errors(command):
     """Translate the domain exception into its exit status, message lines on stderr; anything
     unexpected is one line and exit status 1, never a traceback (``FFOPT_DEBUG=1`` shows it)."""
@@ -85,7 +91,7 @@ def handles_errors(command):
             typer.echo("out of memory; lower FFOPT_MEMORY_LIMIT or the size of the run", err=True)
             raise typer.Exit(1) from None
         except Exception as exc:
-            if os.environ.get("FFOPT_DEBUG"):
+            if debugging():
                 raise
             message = str(exc).splitlines()[0] if str(exc) else ""
             hint = "the input may be numerically degenerate; FFOPT_DEBUG=1 shows the traceback"

@@ -44,3 +44,8 @@ class OutputBusy(InputError):
 class ConditioningWarning(UserWarning):
     """A result that double precision cannot give to many digits (an ill-conditioned shaper or
     normal matrix): the CLI prints it as a note, the API as a warning."""
+
+
+class CompilerNote(UserWarning):
+    """Something about the compiler's set-up the user should know (a fallback cache folder):
+    the CLI prints it as a note."""

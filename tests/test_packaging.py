@@ -4,6 +4,7 @@ folder can list, write and run an example and run the doctests, with no reposito
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -64,6 +65,9 @@ def _build_wheel(folder: Path) -> Path:
 
 
 def test_the_wheel_runs_an_example_and_the_doctests_in_an_empty_folder(tmp_path):
+    """Installed read-only (no ``__pycache__`` can be made beside the sources, as in a system
+    site-packages) with a HOME that cannot hold a cache either: numba's compiled cache falls
+    back to the temporary folder, with a note, instead of "cannot cache function"."""
     wheel = _build_wheel(tmp_path / "dist")
     names = zipfile.ZipFile(wheel).namelist()
     assert any(n.endswith("dist-info/licenses/LICENSE") for n in names)
@@ -71,9 +75,15 @@ def test_the_wheel_runs_an_example_and_the_doctests_in_an_empty_folder(tmp_path)
     site = tmp_path / "site"  # the wheel alone; its dependencies from this environment
     subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target",
                     str(site), str(wheel)], check=True, capture_output=True)  # fmt: skip
-    empty = tmp_path / "empty"
+    for cache in list(site.rglob("__pycache__")):  # a file where numba's cache would go
+        shutil.rmtree(cache)
+    for package in (site / "ffopt").rglob("__init__.py"):
+        (package.parent / "__pycache__").write_text("")
+    empty, temporary = tmp_path / "empty", tmp_path / "tmp"
     empty.mkdir()
-    env = {**os.environ, "PYTHONPATH": str(site), "NUMBA_CACHE_DIR": str(tmp_path / "nbcache")}
+    temporary.mkdir()
+    env = {k: v for k, v in os.environ.items() if k not in {"NUMBA_CACHE_DIR", "XDG_CACHE_HOME"}}
+    env |= {"PYTHONPATH": str(site), "HOME": os.devnull, "TMPDIR": str(temporary)}
 
     def run(*args):
         return subprocess.run([sys.executable, *args], cwd=empty, env=env, capture_output=True,
@@ -84,6 +94,9 @@ def test_the_wheel_runs_an_example_and_the_doctests_in_an_empty_folder(tmp_path)
     assert run("-m", "ffopt", "example", "paper", "--out", "my.yaml").returncode == 0
     ran = run("-m", "ffopt", "run", "my.yaml", "-q", "--set", "tasks=2", "-o", "my.h5")
     assert ran.returncode == 0 and ran.stdout.strip() == "my.h5", ran.stderr
+    fallback = temporary / f"ffopt-numba-cache-{os.getuid()}"
+    assert f"note: the installation and HOME cannot hold numba's compiled cache; using {fallback}" in ran.stderr
+    assert list(fallback.rglob("*.nbi"))  # the compiled kernel is cached there
     doctests = run("-m", "pytest", "-q", "-p", "no:cacheprovider", "--doctest-modules",
                    "-o", "doctest_optionflags=NORMALIZE_WHITESPACE ELLIPSIS NUMBER",
                    str(site / "ffopt" / "__init__.py"), str(site / "ffopt" / "api"))  # fmt: skip

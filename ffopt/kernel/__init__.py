@@ -14,3 +14,7 @@ source changes, so a stale stage can never be loaded from the cache of a driver 
 It runs before the first driver is called (:func:`ffopt.simulation.run.run_lanes`), not at
 import.
 """
+
+from ffopt.kernel.environment import prepare_compiler
+
+prepare_compiler()  # before any compiled function is defined (see its module)

@@ -5,6 +5,9 @@ environment variable ``FFOPT_MEMORY_LIMIT`` (bytes, or with a suffix K, M, G, T)
 from __future__ import annotations
 
 import os
+import re
+
+from ffopt.errors import InputError
 
 #: Bytes per sample of a run, beyond 8 bytes per parameter-signal: the stored signals (t, r,
 #: r_shaped, u, u_ff, u_fb, y0, y_m, v, error, task), the kernel's full records of six loop
@@ -13,18 +16,32 @@ RUN_BYTES_PER_SAMPLE = 8 * (11 + 6) * 2
 RUN_BYTES_PER_PARAMETER_SAMPLE = 8 * 4 * 2  # theta, phi, diag P, instrument
 
 
+#: ``FFOPT_MEMORY_LIMIT``: a positive number of bytes, or one with a binary suffix K, M, G, T
+#: (``16G``, ``512M``, ``1.5G``); nothing else.
+LIMIT_PATTERN = re.compile(r"(?P<number>[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?P<unit>[KMGT]?)")
+LIMIT_SCALE = {"": 1, "K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
+
+
 def memory_limit() -> tuple[int, str]:
-    """The byte limit and where it comes from."""
+    """The byte limit and where it comes from.
+
+    Raises
+    ------
+    InputError
+        ``FFOPT_MEMORY_LIMIT`` is set but is not a positive byte count (``16G``, ``512M``,
+        ``1000000``): a limit that is silently ignored would let a run the user meant to cap go
+        ahead.
+    """
     text = os.environ.get("FFOPT_MEMORY_LIMIT")
-    if text:
-        scale = {"K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
-        unit = text[-1].upper()
-        try:
-            value = float(text[:-1]) * scale[unit] if unit in scale else float(text)
-        except ValueError:
-            value = None
-        if value is not None and value > 0:
-            return int(value), "FFOPT_MEMORY_LIMIT"
+    if text is not None and text.strip():
+        match = LIMIT_PATTERN.fullmatch(text.strip().upper())
+        value = float(match["number"]) * LIMIT_SCALE[match["unit"]] if match else 0.0
+        if not (1 <= value < 2**63):
+            raise InputError(
+                f"FFOPT_MEMORY_LIMIT: {text!r} is not a memory limit; give bytes or a number "
+                "with K, M, G or T (binary: 16G, 512M, 1.5G)"
+            )
+        return int(value), "FFOPT_MEMORY_LIMIT"
     total = _machine_memory()
     return total // 4, f"a quarter of this machine's {total / 2**30:.1f} GiB"
 
