@@ -39,11 +39,17 @@ SetOpt = Annotated[
 ]
 
 
+#: Warnings meant for developers, not users: never printed as notes.
+QUIET_WARNINGS = (ResourceWarning, DeprecationWarning, PendingDeprecationWarning, ImportWarning)
+
+
 def _report_warnings(caught: list) -> None:
     """Warnings of the numerics (overflow in a marginal loop, log axes without positive data)
     become one-line notes on stderr, each once, instead of multi-line warnings."""
     seen = set()
     for w in caught:
+        if issubclass(w.category, QUIET_WARNINGS):
+            continue
         text = str(w.message).splitlines()[0] if str(w.message) else w.category.__name__
         if text not in seen:
             seen.add(text)

@@ -228,6 +228,11 @@ def loop_margins(plant, controller, points: int = 20000) -> LoopMargins:
         return plant.frequency_response(w) * controller.frequency_response(w)
 
     response = loop(omega)
+    if not np.all(np.isfinite(response)):
+        raise OverflowError(
+            "the loop's frequency response is not finite: plant and feedback gains over- or "
+            "underflow double precision; use physical values (mass, gains, frequencies)"
+        )
     magnitude = np.abs(response)
     phase = np.unwrap(np.angle(response))
 

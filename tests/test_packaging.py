@@ -95,7 +95,10 @@ def test_the_wheel_runs_an_example_and_the_doctests_in_an_empty_folder(tmp_path)
     ran = run("-m", "ffopt", "run", "my.yaml", "-q", "--set", "tasks=2", "-o", "my.h5")
     assert ran.returncode == 0 and ran.stdout.strip() == "my.h5", ran.stderr
     fallback = temporary / f"ffopt-numba-cache-{os.getuid()}"
-    assert f"note: the installation and HOME cannot hold numba's compiled cache; using {fallback}" in ran.stderr
+    assert (
+        f"note: the installation and HOME cannot hold numba's compiled cache; using {fallback}"
+        in ran.stderr
+    )
     assert list(fallback.rglob("*.nbi"))  # the compiled kernel is cached there
     doctests = run("-m", "pytest", "-q", "-p", "no:cacheprovider", "--doctest-modules",
                    "-o", "doctest_optionflags=NORMALIZE_WHITESPACE ELLIPSIS NUMBER",

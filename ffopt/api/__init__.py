@@ -59,10 +59,39 @@ def _override_texts(overrides: Overrides) -> list[str]:
     if overrides is None:
         return []
     if isinstance(overrides, Mapping):
+        if not all(isinstance(key, str) for key in overrides):
+            raise InputError("overrides: the keys of a mapping are dotted config keys (text)")
         return [f"{key}={_yaml_text(value)}" for key, value in overrides.items()]
     if isinstance(overrides, str):
         return [overrides]
-    return [str(item) for item in overrides]
+    if not isinstance(overrides, Sequence) or not all(isinstance(i, str) for i in overrides):
+        raise InputError("overrides: expected a mapping of dotted keys to values or a list of "
+                         f"'key=value' texts, not {_kind(overrides)}")  # fmt: skip
+    return list(overrides)
+
+
+def _kind(value: Any) -> str:
+    """A value as a message names it: its type, and the value when it is short."""
+    text = repr(value)
+    return f"{type(value).__name__} {text}" if len(text) <= 40 else type(value).__name__
+
+
+def _path(option: str, value, *, optional: bool = False):
+    """A file path (text or ``os.PathLike``) as given (a trailing ``/`` still says "folder"),
+    or :class:`InputError` naming ``option``."""
+    if value is None and optional:
+        return None
+    if isinstance(value, str | os.PathLike) and isinstance(os.fspath(value), str):
+        if os.fspath(value) in ("", "."):
+            raise InputError(f"{option}: an empty path")
+        return value
+    raise InputError(f"{option}: expected a file path, not {_kind(value)}")
+
+
+def _callback(option: str, value) -> Callable | None:
+    if value is not None and not callable(value):
+        raise InputError(f"{option}: expected a function (or None), not {_kind(value)}")
+    return value
 
 
 def _yaml_text(value: Any) -> str:
@@ -88,7 +117,7 @@ def _loader(config, overrides: Overrides) -> Callable[[list[str]], Any]:
                                                  [*texts, *extra])  # fmt: skip
     if isinstance(config, Mapping):
         return lambda extra: config_from_mapping(dict(config), "<mapping>", [*texts, *extra])
-    if isinstance(config, str | os.PathLike):
+    if isinstance(config, str | os.PathLike) and not isinstance(config, bytes):
         return lambda extra: load_file(Path(config), [*texts, *extra])
     raise InputError(f"config: expected a file path, a mapping or a Config, not "
                      f"{type(config).__name__}")  # fmt: skip
@@ -134,6 +163,7 @@ def load_config(config, overrides: Overrides = None, *, check_loop: bool = False
     ...     print(exc.lines[0])
     <mapping>: sample_time: Input should be greater than 0
     """
+    check_loop = _flag("check_loop", check_loop)
     cfg = _loader(config, overrides)([])
     if check_loop:
         from ffopt.config import build_experiment
@@ -189,6 +219,7 @@ def simulate(config, overrides: Overrides = None, *, out: str | os.PathLike | No
     from ffopt.theory.bound import run_bound
 
     force = _flag("force", force)
+    out = _path("out", out, optional=True)
     cfg = load_config(config, overrides)
     with contextlib.ExitStack() as stack:
         if out is not None:  # held from before computing to the rename: one writer wins
@@ -217,7 +248,7 @@ def read(path: str | os.PathLike) -> Run | Sweep:
     """
     from ffopt import store
 
-    path = Path(path)
+    path = Path(_path("path", path))
     kind = store.file_kind(path)
     if kind not in ("run", "sweep"):
         raise InputError(f"{path}: unsupported result kind {kind!r} (expected run or sweep)")
@@ -266,8 +297,10 @@ def _check_sweep_options(realizations, jobs, shard_size, executor, scheduler) ->
         jobs = _count("--jobs", jobs, 1)
     if shard_size is not None:
         shard_size = _count("--shard-size", shard_size, 1)
-    if executor not in ("local", "dask"):
+    if not isinstance(executor, str) or executor not in ("local", "dask"):
         raise InputError(f"--executor: {executor!r} is not one of local, dask")
+    if scheduler is not None and not isinstance(scheduler, str):
+        raise InputError(f"--scheduler: expected an address (text), not {_kind(scheduler)}")
     if scheduler is not None and executor != "dask":
         raise InputError("--scheduler: only used with --executor dask")
     return realizations, jobs, shard_size
@@ -338,6 +371,8 @@ def _levels(levels) -> Any:
 
 def _listed(option: str, value, what: str) -> list:
     """``value`` as a list, or :class:`InputError` naming ``option`` and what it takes."""
+    if isinstance(value, bytes | bytearray | Mapping):  # iterable, but not a list of items
+        raise InputError(f"{option}: expected {what}, not {type(value).__name__}")
     try:
         return list(value)
     except TypeError:
@@ -402,6 +437,9 @@ def sweep_noise(config, levels: str | Iterable[float], realizations: int,
     realizations, jobs, shard_size = _check_sweep_options(realizations, jobs, shard_size,
                                                           executor, scheduler)  # fmt: skip
     force = _flag("force", force)
+    out = _path("out", out, optional=True)
+    on_loop, on_start, on_progress = (_callback(name, f) for name, f in (
+        ("on_loop", on_loop), ("on_start", on_start), ("on_progress", on_progress)))  # fmt: skip
     cfg = for_noise_sweep(load_config(config, overrides))
     experiment = build_experiment(cfg)
     loop, _ = prepared(experiment)
@@ -420,12 +458,26 @@ def _value_texts(values, log: bool) -> list[str]:
         return parse_values(values, log)
     if log:
         raise InputError("log: only with a range 'lo:hi:n'")
-    texts = [_yaml_text(v) for v in values]
+    texts = [
+        _yaml_text(v) for v in _listed("values", values, "a text such as 1,2,3 or a list of values")
+    ]
     if not texts or len(texts) > MAX_VALUES:
         raise InputError(f"values: between 1 and {MAX_VALUES} values, not {len(texts)}")
     if len(set(texts)) != len(texts):
         raise InputError("values: values must be distinct")
     return texts
+
+
+def _prepared_value(experiment, key: str, text: str):
+    """One value's prepared loop; a loop that fails (unstable) is named by its value."""
+    from ffopt.errors import FfoptError
+    from ffopt.sweep.worker import prepared
+
+    try:
+        return prepared(experiment)[0]
+    except FfoptError as exc:
+        lines = [f"{key.strip()} = {text} (--values): {line}" for line in exc.lines]
+        raise type(exc)(lines[0], lines=lines) from None
 
 
 def sweep_param(config, key: str, values: str | Iterable, realizations: int,
@@ -471,10 +523,15 @@ on_progress
     from ffopt.sweep import make_plan
     from ffopt.sweep.worker import prepared
 
-    texts = _value_texts(values, log)
+    if not isinstance(key, str):
+        raise InputError(f"key: expected a dotted config key (text), not {_kind(key)}")
+    texts = _value_texts(values, _flag("log", log))
     realizations, jobs, shard_size = _check_sweep_options(realizations, jobs, shard_size,
                                                           executor, scheduler)  # fmt: skip
     force = _flag("force", force)
+    out = _path("out", out, optional=True)
+    on_loop, on_start, on_progress = (_callback(name, f) for name, f in (
+        ("on_loop", on_loop), ("on_start", on_start), ("on_progress", on_progress)))  # fmt: skip
     load = _loader(config, overrides)
     base = load([])
     first = prepared(build_experiment(base))[0]  # refuse what cannot fit before preparing all
@@ -486,7 +543,7 @@ on_progress
                          f"({source}); sweep fewer values")  # fmt: skip
     points = configs_for_values(load, key, texts)
     experiments = tuple(build_experiment(cfg) for cfg, _ in points)
-    loops = [prepared(e)[0] for e in experiments]
+    loops = [_prepared_value(e, key, text) for e, text in zip(experiments, texts, strict=True)]
     if len({(lp.reference.n_tasks, lp.n_params) for lp in loops}) > 1:
         raise InputError(f"{key}: its values give runs with different numbers of tasks or "
                          "parameters, which one sweep cannot hold side by side")  # fmt: skip
@@ -537,4 +594,6 @@ def report(results: Run | Sweep | str | os.PathLike | Iterable, out: str | os.Pa
     for item in results:
         if not isinstance(item, Run | Sweep | str | os.PathLike):
             raise InputError(f"results: {item!r} is not a run, a sweep or a result file path")
-    return build_report(results, Path(out), fmt, force, read=read)  # paths read there
+    if not isinstance(fmt, str):
+        raise InputError(f"fmt: expected a figure format such as 'png', not {_kind(fmt)}")
+    return build_report(results, _path("out", out), fmt, force, read=read)  # paths read there

@@ -221,11 +221,18 @@ def config_from_mapping(data: Any, source: str = "<mapping>",
 
 def _validated(data: Any, lines: dict, source: str, overrides: list[str]) -> Config:
     """Apply ``overrides``, validate; every problem located at its line (or ``--set``)."""
+    if not isinstance(data, dict):
+        what = (
+            "empty" if data is None else f"a {type(data).__name__}, not a mapping of keys to values"
+        )
+        raise InputError(f"{source}: the config is {what}")
     data, touched = apply_overrides(data, overrides)
 
     def where(path: tuple, message: str) -> str:
-        set_here = any(t[: len(path)] == path for t in touched) if path else False
-        if set_here or any(path[:n] in touched for n in range(1, len(path) + 1)):
+        below = [t for t in touched if t[: len(path)] == path] if path else []
+        if len(below) == 1:  # the one --set key under the part that is wrong
+            return f"--set {dotted(below[0])}: {message}"
+        if below or any(path[:n] in touched for n in range(1, len(path) + 1)):
             return f"--set {dotted(path)}: {message}"
         for n in range(len(path), -1, -1):
             if path[:n] in lines:

@@ -86,8 +86,13 @@ def _walk(node, path: tuple, lines: dict, seen: set) -> None:
     if isinstance(node, yaml.MappingNode):
         first: dict = {}
         for key, value in node.value:
+            if not isinstance(key, yaml.ScalarNode):  # `? [a, b]`: a list or mapping as a key
+                kind = "list" if isinstance(key, yaml.SequenceNode) else "mapping"
+                raise yaml.MarkedYAMLError(
+                    problem=f"a key must be a name, not a {kind}", problem_mark=key.start_mark
+                )
             name = key.value
-            if isinstance(key, yaml.ScalarNode) and name in first:
+            if name in first:
                 raise yaml.MarkedYAMLError(
                     problem=f"duplicate key {name!r} (first on line {first[name]})",
                     problem_mark=key.start_mark,

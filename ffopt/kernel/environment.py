@@ -36,7 +36,9 @@ def check_thread_count() -> None:
     except ValueError:
         count = 0
     if count < 1:
-        raise InputError(f"NUMBA_NUM_THREADS: {text!r} is not a thread count; give 1 or more, or unset it")
+        raise InputError(
+            f"NUMBA_NUM_THREADS: {text!r} is not a thread count; give 1 or more, or unset it"
+        )
 
 
 def check_working_folder() -> None:
@@ -45,7 +47,8 @@ def check_working_folder() -> None:
         os.getcwd()
     except FileNotFoundError:
         raise InputError(
-            "the working folder no longer exists (it was deleted or moved); change to an existing folder"
+            "the working folder no longer exists (it was deleted or moved); "
+            "change to an existing folder"
         ) from None
 
 

@@ -107,7 +107,7 @@ def sweep_findings(sweep: SweepData, task: int = -1) -> Finding:
         column = bias[:, p]
         finite = np.flatnonzero(np.isfinite(column))
         if finite.size == 0:
-            sentences.append(f"{who}: no relative bias (the reference is zero).")
+            sentences.append(f"{who}: no relative bias ({_why_no_bias(sweep, task, p)}).")
             continue
         lo = finite[np.argmin(column[finite])]
         hi = finite[np.argmax(column[finite])]
@@ -122,6 +122,16 @@ def sweep_findings(sweep: SweepData, task: int = -1) -> Finding:
         sentences.append(f"{lost} realization(s) diverged at {diverged} point(s) and are "
                          "excluded.")  # fmt: skip
     return Finding(sweep.name, "sweep", tuple(sentences))
+
+
+def _why_no_bias(sweep: SweepData, task: int, p: int) -> str:
+    """Why no point has a finite relative bias: no realization stayed finite, or the
+    reference is zero (or not finite)."""
+    if sweep.count.size and not np.any(sweep.count > 0):
+        return "every realization diverged"
+    if not np.any(np.isfinite(sweep.mean[:, task, p])):
+        return "no finite Monte Carlo mean"
+    return "the reference is zero"
 
 
 def _theory_sentence(sweep: SweepData, task: int, after: str, labels: list[str]) -> str:

@@ -280,6 +280,13 @@ def input_problems(experiment: Experiment) -> list[tuple[tuple, str]]:
         message = f"has {n_theta} values but feedforward.basis has {n_basis} functions"
         problems.append((("feedforward", "theta_init"), message))
     plant = experiment.plant.discretize(experiment.sample_time)
+    coefficients = np.concatenate([plant.num, plant.den])
+    if not np.all(np.isfinite(coefficients)) or not np.any(plant.num):
+        message = (
+            "the sampled plant is numerically zero or not finite (its coefficients under- or "
+            "overflow double precision): use physical values (mass, gains, frequencies)"
+        )
+        return [*problems, (("plant",), message)]
     if not plant.strictly_proper:
         message = "the discrete plant must be strictly proper (num[0] == 0): the loop computes "
         problems.append((("plant", "num"), message + "y(k) before u(k)"))
@@ -427,15 +434,31 @@ def _theta_reference(
     return exact if exact is not None else true_parameter(denominator, basis)
 
 
+def _instability(magnitude: float) -> str:
+    """The unstable loop's largest pole magnitude in words: digits enough to show it is not
+    below 1, and a pole on the unit circle called marginal."""
+    if not math.isfinite(magnitude):
+        return "unstable: a closed-loop pole is not finite (the loop over- or underflows)"
+    if magnitude > 1 + 1e-6:
+        return f"unstable: largest closed-loop pole magnitude {magnitude:.6g} > 1"
+    if magnitude == 1.0:
+        return ("marginally stable at best: a closed-loop pole on the unit circle (magnitude 1 "
+                "to double precision)")  # fmt: skip
+    sign = "+" if magnitude > 1 else "-"
+    return (f"marginally stable or unstable: largest closed-loop pole magnitude 1 {sign} "
+            f"{abs(magnitude - 1):.2g}, on the unit circle to within rounding")  # fmt: skip
+
+
 def _checked_margins(plant: DeltaStateSpace, feedback: DeltaStateSpace, open_loop: bool,
                      where: str) -> LoopMargins | None:  # fmt: skip
     """The loop's margins with this plant (None in open loop); RunFailure if it is unstable."""
     if open_loop:
         return None
-    margins = loop_margins(plant, feedback)
+    try:
+        margins = loop_margins(plant, feedback)
+    except OverflowError as exc:
+        raise InputError(f"{where}plant, feedback: {exc}") from None
     if not margins.closed_loop_stable:
-        raise RunFailure(
-            f"{where}the closed loop is unstable: largest closed-loop pole magnitude "
-            f"{margins.max_pole_magnitude:.6g} >= 1 (check plant and feedback)"
-        )
+        raise RunFailure(f"{where}the closed loop is {_instability(margins.max_pole_magnitude)} "
+                         "(check plant and feedback)")  # fmt: skip
     return margins

@@ -1,0 +1,228 @@
+"""Hostile input, third round: the environment (memory limit, debug switch, numba's thread
+count, a deleted working folder), YAML that is not a config, values that overflow the loop,
+messages that name what is wrong, and API arguments of every wrong type.  Each case: the
+documented exit status, one clear line, no traceback, nothing written."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import warnings
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from ffopt.cli import app
+from tests.conftest import PAPER
+
+runner = CliRunner()
+SMALL = ("--set", "tasks=1")
+
+
+def run_cli(*args):
+    res = runner.invoke(app, [str(a) for a in args])
+    assert "Traceback" not in res.output, res.output
+    assert res.exception is None or isinstance(res.exception, SystemExit), res.exception
+    return res
+
+
+def ffopt_process(*args, cwd=None, env=None, timeout=300):
+    """The CLI in a fresh process (what numba reads at import is read again)."""
+    return subprocess.run([sys.executable, "-m", "ffopt", *map(str, args)], cwd=cwd,
+                          env={**os.environ, **(env or {})}, capture_output=True, text=True,
+                          timeout=timeout)  # fmt: skip
+
+
+# ------------------------------------------------------------------ the environment
+@pytest.mark.parametrize(
+    "text", ["inf", "1e999", "1GB", "1Gi", "-1", "abc", "0", "nan", "1e3", "0.1"]
+)
+def test_a_memory_limit_that_is_not_a_byte_count_is_refused_by_name(monkeypatch, tmp_path, text):
+    monkeypatch.setenv("FFOPT_MEMORY_LIMIT", text)
+    res = run_cli("run", PAPER, "-q", *SMALL, "-o", tmp_path / "m.h5")
+    assert res.exit_code == 2, res.output
+    assert res.output.strip().splitlines() == [
+        f"FFOPT_MEMORY_LIMIT: {text!r} is not a memory limit; give bytes or a number with K, M, "
+        "G or T (binary: 16G, 512M, 1.5G)"
+    ]
+    assert not (tmp_path / "m.h5").exists()
+
+
+@pytest.mark.parametrize(("text", "limit"), [("16G", 16 * 2**30), ("512m", 512 * 2**20),
+                                             ("1.5G", 3 * 2**29), ("123456789", 123456789),
+                                             (" 2T ", 2 * 2**40)])  # fmt: skip
+def test_memory_limits_in_bytes_or_with_a_binary_suffix_are_read_exactly(monkeypatch, text, limit):
+    from ffopt.simulation.budget import memory_limit
+
+    monkeypatch.setenv("FFOPT_MEMORY_LIMIT", text)
+    assert memory_limit() == (limit, "FFOPT_MEMORY_LIMIT")
+
+
+@pytest.mark.parametrize(("value", "traceback"), [("0", False), ("false", False), ("no", False),
+                                                  ("", False), ("1", True), ("yes", True),
+                                                  ("TRUE", True)])  # fmt: skip
+def test_ffopt_debug_shows_tracebacks_only_when_it_says_yes(monkeypatch, value, traceback):
+    from ffopt.cli import debugging
+
+    monkeypatch.setenv("FFOPT_DEBUG", value)
+    assert debugging() is traceback
+
+
+@pytest.mark.parametrize("threads", ["0", "-3", "two"])
+def test_numba_thread_counts_below_one_are_refused_by_name(tmp_path, threads):
+    res = ffopt_process("run", PAPER, "-q", *SMALL, "-o", tmp_path / "t.h5",
+                        env={"NUMBA_NUM_THREADS": threads})  # fmt: skip
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.strip() == (f"NUMBA_NUM_THREADS: {threads!r} is not a thread count; give 1 "
+                                  "or more, or unset it")  # fmt: skip
+    assert not (tmp_path / "t.h5").exists()
+
+
+def test_a_deleted_working_folder_is_named_not_a_bare_file_not_found(tmp_path):
+    gone = tmp_path / "gone"
+    gone.mkdir()
+    script = (f"import os, sys; os.chdir({str(gone)!r}); os.rmdir({str(gone)!r}); "
+              f"sys.argv = ['ffopt', 'run', {str(PAPER)!r}, '-q', '--set', 'tasks=1', '-o', "
+              f"{str(tmp_path / 'g.h5')!r}]; from ffopt.cli import main; main()")  # fmt: skip
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=300)  # fmt: skip
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.strip() == ("the working folder no longer exists (it was deleted or moved); "
+                                  "change to an existing folder")  # fmt: skip
+
+
+def test_developer_warnings_are_not_printed_as_notes(monkeypatch, tmp_path):
+    import ffopt.api
+
+    real = ffopt.api.simulate
+
+    def leaky(*args, **kwargs):
+        warnings.warn("unclosed file <_io.BufferedReader name='x'>", ResourceWarning, stacklevel=1)
+        warnings.warn("old API", DeprecationWarning, stacklevel=1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(ffopt.api, "simulate", leaky)
+    res = run_cli("run", PAPER, "-q", *SMALL, "-o", tmp_path / "w.h5")
+    assert res.exit_code == 0 and res.output.strip() == str(tmp_path / "w.h5"), res.output
+
+
+# ------------------------------------------------------------------ YAML that is not a config
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("? [a, b]\n: 1\n", "c.yaml:1: (yaml): a key must be a name, not a list"),
+        ("name: x\nplant:\n  ? {m: 1}\n  : 2\n",
+         "c.yaml:3: (yaml): a key must be a name, not a mapping"),
+        ("- 1\n- 2\n", "c.yaml: the config is a list, not a mapping of keys to values"),
+        ("just text\n", "c.yaml: the config is a str, not a mapping of keys to values"),
+        ("", "c.yaml: the config is empty"),
+        ("# only a comment\n", "c.yaml: the config is empty"),
+    ],
+)  # fmt: skip
+def test_yaml_that_is_not_a_mapping_is_refused_with_file_and_line(tmp_path, monkeypatch, text,
+                                                                  message):  # fmt: skip
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "c.yaml").write_text(text)
+    res = run_cli("validate", "c.yaml")
+    assert res.exit_code == 2 and res.output.strip().splitlines()[0] == message, res.output
+
+
+# ------------------------------------------------------------------ values the loop cannot hold
+def test_a_plant_that_overflows_double_precision_is_blamed_on_the_plant(tmp_path):
+    res = run_cli("validate", PAPER, "--set", "plant.mass=1e308")
+    assert res.exit_code == 2
+    assert res.output.startswith(
+        "--set plant.mass: the sampled plant is numerically zero or not "
+        "finite (its coefficients under- or overflow double precision)"
+    )
+    res = run_cli("validate", PAPER, "--set", "plant.mass=1e-308")  # the loop's response overflows
+    assert (
+        res.exit_code == 2
+        and "plant, feedback: the loop's frequency response is not finite" in res.output
+    )
+
+
+def test_a_pole_on_the_unit_circle_is_called_marginal_not_1_ge_1(tmp_path):
+    res = run_cli("run", PAPER, "-q", *SMALL, "--set", "plant.mass=1e300", "-o", tmp_path / "u.h5")
+    assert res.exit_code == 1
+    assert "marginally stable at best: a closed-loop pole on the unit circle" in res.output
+    assert ">= 1" not in res.output and not (tmp_path / "u.h5").exists()
+
+
+def test_the_instability_message_keeps_the_digits_that_matter():
+    from ffopt.simulation.experiment import _instability
+
+    assert _instability(1 + 3e-12).endswith("1 + 3e-12, on the unit circle to within rounding")
+    assert _instability(1.25) == "unstable: largest closed-loop pole magnitude 1.25 > 1"
+    assert "not finite" in _instability(float("inf"))
+
+
+def test_a_parameter_sweep_names_the_value_whose_loop_is_unstable(tmp_path):
+    res = run_cli("sweep", "param", "plant.mass", PAPER, "--values", "2,1e300", "--realizations",
+                  "2", "-q", *SMALL, "-o", tmp_path / "s.h5")  # fmt: skip
+    assert res.exit_code == 1, res.output
+    assert res.output.startswith("plant.mass = 1e300 (--values): the closed loop is marginally")
+    assert not (tmp_path / "s.h5").exists() and not (tmp_path / "s.h5.parts").exists()
+
+
+def test_no_bias_because_every_realization_diverged_says_so():
+    from types import SimpleNamespace
+
+    from ffopt.reporting.findings import _why_no_bias
+
+    nan = np.full((2, 1, 1), np.nan)
+    diverged = SimpleNamespace(count=np.zeros(2, int), mean=nan)
+    assert _why_no_bias(diverged, 0, 0) == "every realization diverged"
+    zero = SimpleNamespace(count=np.full(2, 5), mean=np.ones((2, 1, 1)))
+    assert _why_no_bias(zero, 0, 0) == "the reference is zero"
+
+
+# ------------------------------------------------------------------ the Python API
+def _api_calls(tmp):
+    """(the argument the message must name, the call) for every wrong type of every argument."""
+    out = str(tmp / "x.h5")
+    nasty = [5, 1.5, True, b"x", object(), np.array([1.0, 2.0]), float("nan"), -1]
+    for bad in nasty:
+        yield "out", lambda f, b=bad: f.simulate(PAPER, {"tasks": 1}, out=b)
+        yield "overrides", lambda f, b=bad: f.simulate(PAPER, b, out=out)
+        yield "path", lambda f, b=bad: f.read(b)
+        yield "key", lambda f, b=bad: f.sweep_param(PAPER, b, "1,2", 2, out=out)
+        if not isinstance(bad, np.ndarray):  # an array of values is a list of values
+            yield "values", lambda f, b=bad: f.sweep_param(PAPER, "plant.mass", b, 2, out=out)
+        yield (
+            "on_progress",
+            lambda f, b=bad: f.sweep_noise(PAPER, "1e-13", 2, {"tasks": 1}, out=out, on_progress=b),
+        )
+        yield "overrides", lambda f, b=bad: f.load_config(PAPER, b)
+        yield "out", lambda f, b=bad: f.report(str(PAPER), b)
+        yield "config", lambda f, b=bad: f.simulate(b)
+        if not isinstance(bad, bool):
+            yield (
+                "--executor",
+                lambda f, b=bad: f.sweep_noise(PAPER, "1e-13", 2, out=out, executor=b),
+            )
+            yield (
+                "log",
+                lambda f, b=bad: f.sweep_param(PAPER, "plant.mass", "1:2:2", 2, log=b, out=out),
+            )
+            yield "check_loop", lambda f, b=bad: f.load_config(PAPER, check_loop=b)
+    yield "overrides", lambda f: f.load_config(PAPER, {5: 1})
+    yield "config", lambda f: f.simulate(str(PAPER).encode())
+
+
+def test_api_arguments_of_every_wrong_type_are_input_errors_that_name_them(tmp_path, monkeypatch):
+    """Every call with a wrong type (about 100) raises InputError naming the argument, never
+    TypeError, AttributeError or ValueError from inside, and writes nothing."""
+    import ffopt
+    from ffopt.errors import InputError
+
+    monkeypatch.chdir(tmp_path)
+    calls = list(_api_calls(tmp_path))
+    assert len(calls) > 90
+    for argument, call in calls:
+        with pytest.raises(InputError) as caught:
+            call(ffopt)
+        assert str(caught.value).startswith(f"{argument}: "), (argument, str(caught.value))
+        assert list(tmp_path.iterdir()) == [], argument
