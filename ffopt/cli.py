@@ -525,4 +525,15 @@ def version() -> None:
 
 
 def main() -> None:
-    app()
+    """The ``ffopt`` command.  After Ctrl-C (exit 130) every clean-up has already run in the
+    command's own ``finally`` blocks, so the process ends at once: interpreter shutdown would
+    otherwise join the worker pool's threads, where a second Ctrl-C prints a traceback from
+    ``threading._shutdown``."""
+    try:
+        app()
+    except SystemExit as exc:
+        if exc.code == 130:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(130)
+        raise

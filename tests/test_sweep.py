@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import os
 import signal
 import subprocess
@@ -292,7 +294,8 @@ def test_ctrl_c_exits_130_and_keeps_the_committed_shards(tmp_path):
     parts = Path(str(out) + ".parts")
     proc = subprocess.Popen([sys.executable, "-m", "ffopt", *args, "-o", str(out)], env=env,
                             cwd=tmp_path, start_new_session=True, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_interruptible)  # fmt: skip
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and len(list(parts.glob("*.npz"))) < 2:
         if proc.poll() is not None:
@@ -304,6 +307,62 @@ def test_ctrl_c_exits_130_and_keeps_the_committed_shards(tmp_path):
     assert proc.returncode == 130, stderr
     assert "Traceback" not in stderr
     assert not out.exists() and len(list(parts.glob("*.npz"))) >= 2  # shards kept to resume
+
+
+def _interruptible() -> None:
+    """In the child: Ctrl-C as a terminal delivers it (a shell running the suite in the
+    background hands its children SIGINT ignored, and Python keeps it so)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def test_ctrl_c_in_long_shards_ends_within_two_seconds_and_a_second_one_quietly(tmp_path):
+    """Shards of 2560 realizations x 200 tasks take about 10 s each: Ctrl-C still ends the
+    sweep within 2 s (the workers in flight are terminated, not waited for), and a second
+    Ctrl-C right after it neither prints a traceback nor hangs; no worker is left."""
+    args = ["sweep", "noise", str(PAPER), "--levels", "1e-13,2e-13", "--realizations", "5120",
+            "--set", "tasks=200", "--shard-size", "2560", "--jobs", "2", "-q"]  # fmt: skip
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    out = tmp_path / "long.h5"
+    for second in (False, True):
+        proc = subprocess.Popen([sys.executable, "-m", "ffopt", *args, "-o", str(out)], env=env,
+                                cwd=tmp_path, start_new_session=True, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True,
+                                preexec_fn=_interruptible)  # fmt: skip
+        workers = []
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and len(workers) < 2 and proc.poll() is None:
+            workers = _children(proc.pid)
+            time.sleep(0.05)
+        assert proc.poll() is None and len(workers) == 2, "no workers started"
+        time.sleep(1.0)  # the workers are inside their first shard
+        start = time.monotonic()
+        os.killpg(proc.pid, signal.SIGINT)
+        if second:
+            time.sleep(0.02)
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGINT)
+        _, stderr = proc.communicate(timeout=60)
+        took = time.monotonic() - start
+        assert proc.returncode == 130 and took < 2.0, (took, stderr)
+        assert "Traceback" not in stderr and "Exception ignored" not in stderr, stderr
+        assert not any(_alive(pid) for pid in workers)
+        assert not out.exists()
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
+    except OSError:
+        return []
+    return [int(c) for c in text.split()]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
 
 
 def _always_dies(experiment, spec):

@@ -51,14 +51,47 @@ def _die_with_parent(parent: int) -> None:
     threading.Thread(target=watch, daemon=True).start()
 
 
+#: Seconds a terminated worker is given to exit before it is killed.
+STOP_GRACE = 1.0
+
+
 def _stop(pool: ProcessPoolExecutor) -> None:
-    """Cancel the queued shards and end the workers now: leaving the pool's block otherwise
-    waits for every queued shard (the rest of the sweep) before Ctrl-C or a failed commit is
-    reported.  Only the shards in flight are lost; committed ones are kept."""
-    pool.shutdown(wait=False, cancel_futures=True)
-    for process in list((getattr(pool, "_processes", None) or {}).values()):
-        if process.is_alive():  # the executor has no public way to end its workers
-            process.terminate()
+    """Cancel the queued shards and end the workers now, the ones in a long shard included:
+    leaving the pool's block otherwise waits for every queued shard (the rest of the sweep),
+    and interpreter exit for the shards in flight, before Ctrl-C or a failed commit is
+    reported.  Only the shards in flight are lost; committed ones are kept.
+
+    The workers are taken before ``shutdown``, which forgets them; each gets SIGTERM, then
+    SIGKILL after :data:`STOP_GRACE` seconds.  A second Ctrl-C meanwhile is ignored, so the
+    stop itself is never cut short.
+    """
+    workers = list((getattr(pool, "_processes", None) or {}).values())
+    with _ignoring_interrupts():
+        pool.shutdown(wait=False, cancel_futures=True)
+        for process in workers:  # the executor has no public way to end its workers
+            if process.is_alive():
+                process.terminate()
+        deadline = time.monotonic() + STOP_GRACE
+        for process in workers:
+            process.join(max(0.0, deadline - time.monotonic()))
+            if process.is_alive():
+                process.kill()
+                process.join(STOP_GRACE)
+
+
+class _ignoring_interrupts:
+    """SIGINT ignored inside the block (main thread only; elsewhere a no-op)."""
+
+    def __enter__(self):
+        self.previous = None
+        if threading.current_thread() is threading.main_thread():
+            self.previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        return self
+
+    def __exit__(self, *exc):
+        if self.previous is not None:
+            signal.signal(signal.SIGINT, self.previous)
+        return False
 
 
 def run_local(
