@@ -6,6 +6,7 @@ Exit statuses: 0 success; 2 bad input (config, options, refused overwrite); 1 a 
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import os
@@ -78,6 +79,9 @@ def handles_errors(command):
                 _report_warnings(caught)
 
     def guarded(*args, **kwargs):
+        for stream in (sys.stdout, sys.stderr):  # file names that are not UTF-8 print as given
+            with contextlib.suppress(AttributeError, ValueError):
+                stream.reconfigure(errors="surrogateescape")
         try:
             return command(*args, **kwargs)
         except FfoptError as exc:

@@ -50,6 +50,21 @@ class Dataset:
     def path(self) -> str:
         return f"{self.group}/{self.name}"
 
+    @property
+    def kind(self) -> str:
+        """What its values are: ``"integer"``, ``"text"`` (or numbers: ``"text or number"``)
+        or ``"real"`` (:data:`INTEGER`, :data:`TEXT`)."""
+        if self.path in INTEGER:
+            return "integer"
+        return TEXT.get(self.path, "real")
+
+
+#: Datasets of whole numbers (indices, counts, flags); every other number is real.
+INTEGER = frozenset({"signals/task", "tasks/start", "tasks/flags", "model/changes/start",
+                     "model/changes/task", "sweep/failed_at", "sweep/count"})  # fmt: skip
+#: Datasets that hold text (the swept key; a parameter sweep's values may be words).
+TEXT = {"sweep/parameter": "text", "sweep/values": "text or number"}
+
 
 def _signals(*rows) -> tuple[Dataset, ...]:
     return tuple(Dataset("signals", *row) for row in rows)

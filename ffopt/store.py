@@ -493,21 +493,109 @@ def file_kind(path: Path) -> str:
     return str(kind)
 
 
-def read_groups(path: Path) -> dict:
-    """Everything in a result file as nested dicts of numpy arrays and attributes."""
+#: Every dataset the schema declares, by path: all that :func:`read_groups` reads.
+DECLARED = {d.path: d for group in (SIGNALS, TASKS, MODEL, CHANGES, SWEEP) for d in group}
+#: Largest attribute read (the resolved config is a page of YAML, a note a line).
+MAX_ATTRIBUTE_BYTES = 1 << 22
+#: Largest text dataset read (the swept values as words, the swept key).
+MAX_TEXT_ITEMS = 100_000
 
-    def load(group):
-        out = {"attrs": {k: _text(v) for k, v in group.attrs.items()}}
-        for key, item in group.items():
-            out[key] = load(item) if isinstance(item, h5py.Group) else _text(item[()])
+
+def read_groups(path: Path, limit: float | None = None, check=None) -> dict:
+    """A result file as nested dicts of numpy arrays and attributes, read defensively.
+
+    Only what the schema declares is read; before any dataset is loaded:
+
+    * soft and external links are refused (an ffopt result holds its own data; an external
+      link would read another file, a dangling one reads as nothing);
+    * a group where a dataset belongs is refused; datasets ffopt does not know are left
+      unread (compressed, one could be any size);
+    * the declared datasets' total size, from their shapes, must stay below ``limit`` bytes,
+      attributes below :data:`MAX_ATTRIBUTE_BYTES` each;
+    * ``check`` (e.g. the schema's shape check) sees every dataset as a zero-memory array of
+      its stored shape and dtype, so a shape that contradicts the rest is refused unread.
+
+    :class:`InputError` names the file and the dataset.
+    """
+
+    def walk(group, prefix: str) -> dict:
+        out = {"attrs": attributes(group, prefix)}
+        for key in group:
+            name = prefix + key
+            link = group.get(key, getlink=True)
+            if isinstance(link, h5py.SoftLink | h5py.ExternalLink):
+                kind = "an external" if isinstance(link, h5py.ExternalLink) else "a soft"
+                raise InputError(f"{path}: {name} is {kind} link; an ffopt result holds its "
+                                 "own data")  # fmt: skip
+            item = group.get(key)
+            if isinstance(item, h5py.Group):
+                if name in DECLARED:
+                    raise InputError(f"{path}: {name} is a group where a dataset belongs")
+                out[key] = walk(item, name + "/")
+            elif isinstance(item, h5py.Dataset) and name in DECLARED:
+                out[key] = item
         return out
+
+    def attributes(group, prefix: str) -> dict:
+        out = {}
+        for key in group.attrs:
+            info = group.attrs.get_id(key)
+            if info.get_storage_size() > MAX_ATTRIBUTE_BYTES:
+                raise InputError(f"{path}: attribute {prefix}{key} is larger than "
+                                 f"{MAX_ATTRIBUTE_BYTES >> 20} MiB")  # fmt: skip
+            out[key] = _text(group.attrs[key])
+        return out
+
+    def datasets(tree: dict, prefix: str = "") -> Iterator[tuple[dict, str, h5py.Dataset]]:
+        for key, value in tree.items():
+            if isinstance(value, dict) and key != "attrs":
+                yield from datasets(value, prefix + key + "/")
+            elif isinstance(value, h5py.Dataset):
+                yield tree, prefix + key, value
 
     try:
         with h5py.File(path, "r") as f:
-            return load(f)
-    except (OSError, KeyError, RuntimeError, ValueError) as exc:
+            tree = walk(f, "")
+            found = list(datasets(tree))
+            total = sum(float(d.size) * d.dtype.itemsize for _, _, d in found)
+            if limit is not None and total > limit:
+                raise InputError(f"{path}: its datasets would take {total / 2**30:.3g} GiB in "
+                                 f"memory, above the limit of {limit / 2**30:.3g} GiB (set "
+                                 "FFOPT_MEMORY_LIMIT to change it)")  # fmt: skip
+            for _, name, d in found:
+                if d.dtype.kind in "OSU" and d.size > MAX_TEXT_ITEMS:
+                    raise InputError(f"{path}: {name} holds {d.size} texts, more than "
+                                     f"{MAX_TEXT_ITEMS}")  # fmt: skip
+            if check is not None:
+                placeholders = _placeholders(tree)
+                try:
+                    check(placeholders)
+                except ValueError as exc:
+                    raise InputError(f"{path}: damaged ffopt result ({exc})") from None
+            for parent, name, d in found:
+                parent[name.rsplit("/", 1)[-1]] = _text(d[()])
+            return tree
+    except (OSError, KeyError, RuntimeError, ValueError, TypeError) as exc:
         message = str(exc).splitlines()[0] if str(exc) else exc.__class__.__name__
         raise InputError(f"{path}: damaged HDF5 file ({message})") from None
+
+
+def _placeholders(tree: dict) -> dict:
+    """``tree`` with each dataset as an array of its shape and dtype that takes no memory
+    (every element the same zero), text datasets read (they are small)."""
+    out = {}
+    for key, value in tree.items():
+        if isinstance(value, dict) and key != "attrs":
+            out[key] = _placeholders(value)
+        elif isinstance(value, h5py.Dataset):
+            if value.dtype.kind in "OSU" or value.dtype.fields is not None:
+                out[key] = _text(value[()])
+            else:
+                zero = np.zeros(1, dtype=value.dtype)
+                out[key] = np.lib.stride_tricks.as_strided(zero, value.shape, (0,) * value.ndim)
+        else:
+            out[key] = value
+    return out
 
 
 def _text(value):
@@ -533,11 +621,48 @@ def atomic_write_bytes(path: Path, write, force: bool = True, data=None) -> None
     path = Path(path)
     check_writable(path, force)
     path.parent.mkdir(parents=True, exist_ok=True)
-    remove_stale_temporaries(path)
     if data is None:
         buffer = io.BytesIO()
         write(buffer)
         data = buffer.getbuffer()
+    tmp = _written_temporary(path, data)
+    try:
+        _place(tmp, path, force)
+        _sync_folder(path.parent)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def write_files_together(folder: Path, contents: dict[str, bytes], force: bool) -> list[Path]:
+    """Write every file of ``contents`` (name -> bytes) into ``folder``, all or none: each is
+    written and synced as a temporary beside its target first, and only when all are on disk
+    are they renamed into place (renames need no space).  A full disk, a name that cannot be
+    written or Ctrl-C leaves none of them (and no temporary) behind."""
+    folder = Path(folder)
+    targets = [folder / name for name in contents]
+    for target in targets:
+        check_writable(target, force)
+    folder.mkdir(parents=True, exist_ok=True)
+    temporaries: list[str] = []
+    try:
+        for target, data in zip(targets, contents.values(), strict=True):
+            temporaries.append(_written_temporary(target, data))
+        for tmp, target in zip(temporaries, targets, strict=True):
+            _place(tmp, target, force)
+        _sync_folder(folder)
+    finally:
+        for tmp in temporaries:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+    return targets
+
+
+def _written_temporary(path: Path, data) -> str:
+    """``data`` in a new temporary beside ``path``, written fully and synced (removed again on
+    any failure); temporaries of killed writers are removed first."""
+    remove_stale_temporaries(path)
     tmp = _temporary_name(path)
     try:
         fd = os.open(tmp, os.O_WRONLY | os.O_TRUNC)
@@ -547,29 +672,37 @@ def atomic_write_bytes(path: Path, write, force: bool = True, data=None) -> None
         finally:
             os.close(fd)
         _as_user_file(tmp)
-        if force:
-            os.replace(tmp, path)
-        else:  # never replaces a file that appeared since the check: link fails if it exists
-            try:
-                os.link(tmp, path)
-            except FileExistsError:
-                raise InputError(f"{path}: already exists; pass --force to overwrite it") from None
-            except OSError:  # a file system without hard links: the check above must do
-                if path.exists():
-                    raise InputError(f"{path}: already exists; pass --force to overwrite "
-                                     "it") from None  # fmt: skip
-                os.replace(tmp, path)
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(tmp)
-        dir_fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+    return tmp
+
+
+def _place(tmp: str, path: Path, force: bool) -> None:
+    """Rename the temporary ``tmp`` to ``path``; without ``force`` never over a file that
+    appeared since the check (a hard link fails if it exists)."""
+    if force:
+        os.replace(tmp, path)
+        return
+    try:
+        os.link(tmp, path)
+    except FileExistsError:
+        raise InputError(f"{path}: already exists; pass --force to overwrite it") from None
+    except OSError:  # a file system without hard links: the check before must do
+        if path.exists():
+            raise InputError(f"{path}: already exists; pass --force to overwrite it") from None
+        os.replace(tmp, path)
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(tmp)
+
+
+def _sync_folder(folder: Path) -> None:
+    dir_fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
 
 
 def shard_dir(output: Path) -> Path:

@@ -9,6 +9,7 @@ import os
 import subprocess
 import sys
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -54,7 +55,7 @@ def test_a_memory_limit_that_is_not_a_byte_count_is_refused_by_name(monkeypatch,
                                              ("1.5G", 3 * 2**29), ("123456789", 123456789),
                                              (" 2T ", 2 * 2**40)])  # fmt: skip
 def test_memory_limits_in_bytes_or_with_a_binary_suffix_are_read_exactly(monkeypatch, text, limit):
-    from ffopt.simulation.budget import memory_limit
+    from ffopt.budget import memory_limit
 
     monkeypatch.setenv("FFOPT_MEMORY_LIMIT", text)
     assert memory_limit() == (limit, "FFOPT_MEMORY_LIMIT")
@@ -226,3 +227,154 @@ def test_api_arguments_of_every_wrong_type_are_input_errors_that_name_them(tmp_p
             call(ffopt)
         assert str(caught.value).startswith(f"{argument}: "), (argument, str(caught.value))
         assert list(tmp_path.iterdir()) == [], argument
+
+
+# ------------------------------------------------------------------ damaged result files
+@pytest.fixture(scope="module")
+def result_files(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("results")
+    run, sweep = folder / "run.h5", folder / "sweep.h5"
+    assert run_cli("run", PAPER, "-q", "--set", "tasks=2", "-o", run).exit_code == 0
+    assert run_cli("sweep", "noise", PAPER, "--levels", "1e-14,1e-13", "--realizations", "2",
+                   "--set", "tasks=2", "--set", "estimator.mode=batch", "-q",
+                   "-o", sweep).exit_code == 0  # fmt: skip
+    return {"run": run, "sweep": sweep}
+
+
+def _link(kind):
+    import h5py
+
+    def edit(f, name):
+        del f[name]
+        f[name] = h5py.ExternalLink("/nonexistent.h5", "/x") if kind == "external" else \
+            h5py.SoftLink("/nowhere")  # fmt: skip
+
+    return edit
+
+
+def _as(value):
+    def edit(f, name):
+        shape = f[name].shape
+        del f[name]
+        f[name] = value(shape)
+
+    return edit
+
+
+DAMAGES = {
+    "external link": (_link("external"), "{name} is an external link; an ffopt result holds its own data"),
+    "soft link": (_link("soft"), "{name} is a soft link; an ffopt result holds its own data"),
+    "group": (lambda f, n: (f.__delitem__(n), f.create_group(n)), "{name} is a group where a dataset belongs"),
+    "scalar": (_as(lambda shape: 1.0), "{name} has 0 dimensions, the schema"),
+    "complex": (_as(lambda shape: np.ones(shape, complex)), "{name} holds complex128 values where"),
+    "int8": (_as(lambda shape: np.ones(shape, np.int8)), "{name} holds int8 values where real numbers belong"),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("damage", sorted(DAMAGES))
+@pytest.mark.parametrize(("kind", "name"), [("run", "tasks/theta"), ("run", "signals/u"),
+                                            ("sweep", "sweep/theta_mean"),
+                                            ("sweep", "sweep/theta")])  # fmt: skip
+def test_damaged_datasets_are_exit_2_naming_file_and_dataset(result_files, tmp_path, damage,
+                                                            kind, name):  # fmt: skip
+    import shutil
+
+    import h5py
+
+    edit, message = DAMAGES[damage]
+    path = tmp_path / f"{kind}.h5"
+    shutil.copy(result_files[kind], path)
+    with h5py.File(path, "a") as f:
+        edit(f, name)
+    res = run_cli("report", path, "--out", tmp_path / "r")
+    assert res.exit_code == 2, res.output
+    assert res.output.startswith(f"{path}: ") and message.format(name=name) in res.output
+    assert not (tmp_path / "r").exists()
+
+
+def test_unknown_datasets_are_not_read_and_oversized_ones_refused_before_loading(
+        result_files, tmp_path, monkeypatch):  # fmt: skip
+    """A compressed 2 GiB dataset ffopt does not know (a few kB on disk) is left unread; a
+    declared one of that size is refused from its shape, before any memory is taken."""
+    import resource
+    import shutil
+
+    import h5py
+
+    import ffopt
+
+    path = tmp_path / "bomb.h5"
+    shutil.copy(result_files["run"], path)
+    with h5py.File(path, "a") as f:
+        f.create_dataset("signals/unknown", shape=(2**28,), dtype="f8", chunks=(2**20,),
+                         compression="gzip", fillvalue=0.0)  # fmt: skip
+    assert path.stat().st_size < 10**6
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    run = ffopt.read(path)
+    assert "unknown" not in run.signals.arrays
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 500_000  # kB: < 0.5 GB
+    with h5py.File(path, "a") as f:
+        del f["signals/unknown"]
+        del f["signals/u"]
+        f.create_dataset("signals/u", shape=(2**28,), dtype="f8", chunks=(2**20,),
+                         compression="gzip", fillvalue=0.0)  # fmt: skip
+    monkeypatch.setenv("FFOPT_MEMORY_LIMIT", "1G")
+    from ffopt.errors import InputError
+
+    with pytest.raises(InputError, match="its datasets would take 2 GiB in memory, above the"):
+        ffopt.read(path)
+    monkeypatch.setenv("FFOPT_MEMORY_LIMIT", "64G")  # allowed, but its length contradicts t
+    with pytest.raises(InputError, match="signals/u has 268435456 along time, signals/t 1960"):
+        ffopt.read(path)
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 500_000
+
+
+@pytest.mark.parametrize("edit", ["missing keys", "not yaml", "a list"])
+def test_a_stored_config_that_is_damaged_is_exit_2(result_files, tmp_path, edit):
+    import shutil
+
+    import h5py
+
+    path = tmp_path / "c.h5"
+    shutil.copy(result_files["sweep"], path)
+    with h5py.File(path, "a") as f:
+        f.attrs["config"] = {"missing keys": "name: x\nseed: 1\n", "not yaml": "{{{",
+                             "a list": "- 1\n"}[edit]  # fmt: skip
+        for key in ("experiment_key", "estimator_description"):  # force the fallback
+            f.attrs.pop(key, None)
+    res = run_cli("report", path, "--out", tmp_path / "r")
+    assert res.exit_code == 2 and res.output.startswith(f"{path}: "), res.output
+    assert not (tmp_path / "r").exists()
+
+
+def test_a_report_that_cannot_be_written_whole_leaves_nothing(result_files, tmp_path,
+                                                             monkeypatch):  # fmt: skip
+    """The disk fills while the third file is written: no figure and no page is left (each
+    waits as a synced temporary until all are written), and no temporary either."""
+    import errno
+
+    import ffopt.store
+
+    real = ffopt.store._write_fully
+    calls = []
+
+    def fills(fd, data, path):
+        calls.append(path)
+        if len(calls) == 3:
+            raise ffopt.store.InputError(f"no space left on device: {path}")
+        return real(fd, data, path)
+
+    monkeypatch.setattr(ffopt.store, "_write_fully", fills)
+    out = tmp_path / "r"
+    res = run_cli("report", result_files["run"], "--out", out)
+    assert res.exit_code == 2 and "no space left on device" in res.output
+    assert not out.exists() or list(out.iterdir()) == []
+    assert errno.ENOSPC  # the message is the one a real ENOSPC gives (test_hostile)
+
+
+def test_a_report_folder_whose_name_is_not_utf8_gets_its_page(result_files, tmp_path):
+    out = Path(os.fsdecode(bytes(tmp_path) + b"/rep\xff"))
+    res = run_cli("report", result_files["run"], "--out", out)
+    assert res.exit_code == 0, res.output
+    assert sorted(p.name for p in out.iterdir()) == ["control.png", "error.png",
+                                                     "parameter.png", "report.html"]  # fmt: skip

@@ -252,7 +252,9 @@ def read(path: str | os.PathLike) -> Run | Sweep:
     kind = store.file_kind(path)
     if kind not in ("run", "sweep"):
         raise InputError(f"{path}: unsupported result kind {kind!r} (expected run or sweep)")
-    groups = store.read_groups(path)
+    from ffopt.budget import memory_limit
+
+    groups = store.read_groups(path, limit=memory_limit()[0], check=check_shapes)
     try:
         check_shapes(groups)
         if kind == "run":
@@ -308,7 +310,7 @@ def _check_sweep_options(realizations, jobs, shard_size, executor, scheduler) ->
 
 def _check_sweep_budget(loop, plan, jobs: int) -> None:
     """Refuse, before any work, a sweep whose results or workers would not fit in memory."""
-    from ffopt.simulation.budget import gib, memory_limit, sweep_bytes
+    from ffopt.budget import gib, memory_limit, sweep_bytes
     from ffopt.sweep.plan import LANES
 
     need = sweep_bytes(plan.n_samples, loop.n_params, plan.levels.size, plan.realizations,
@@ -519,7 +521,7 @@ on_progress
     ('estimator.forgetting', [0.99, 1.0], (2, 3, 2, 1))
     """
     from ffopt.config import build_experiment, configs_for_values, dump_config
-    from ffopt.simulation.budget import gib, memory_limit, prepared_bytes
+    from ffopt.budget import gib, memory_limit, prepared_bytes
     from ffopt.sweep import make_plan
     from ffopt.sweep.worker import prepared
 

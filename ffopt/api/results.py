@@ -18,6 +18,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from ffopt.errors import InputError
 from ffopt.result_tables import relative_bias
 from ffopt.schema import GROUPS, MARGINS, SWEEP, SWEEP_ALIASES
 
@@ -50,7 +51,8 @@ class _Record:
 
 
 #: Datasets that may hold text (the rest are numbers).
-_TEXT = {"sweep/values", "sweep/parameter"}
+#: numpy dtype kinds each schema kind accepts.
+_KINDS = {"integer": "iu", "real": "f", "text": "OSU", "text or number": "OSUfiu"}
 
 
 def check_shapes(groups: dict) -> None:
@@ -69,10 +71,14 @@ def check_shapes(groups: dict) -> None:
             if d.name not in content:
                 continue
             value = np.asarray(content[d.name])
-            if value.dtype.kind not in "fiub" and d.path not in _TEXT:
-                what = "text" if value.dtype.kind in "OSU" else str(value.dtype)
-                raise ValueError(f"{d.path} holds {what} where numbers belong")
-            if value.ndim > len(d.dims):
+            allowed = _KINDS[d.kind]
+            if value.dtype.kind not in allowed:
+                what = "text" if value.dtype.kind in "OSU" else f"{value.dtype} values"
+                belong = {"integer": "whole numbers", "real": "real numbers"}.get(d.kind, d.kind)
+                raise ValueError(f"{d.path} holds {what} where {belong} belong")
+            # a constant leading dimension (of a sweep's levels) may be left out, nothing else
+            fewest = len(d.dims) - 1 if d.dims[:1] == ("level",) else len(d.dims)
+            if not fewest <= value.ndim <= len(d.dims):
                 raise ValueError(f"{d.path} has {value.ndim} dimensions, the schema "
                                  f"{len(d.dims)} ({', '.join(d.dims) or 'a scalar'})")  # fmt: skip
             for dim, size in zip(d.dims[len(d.dims) - value.ndim :], value.shape, strict=True):
@@ -222,7 +228,10 @@ def _description(attrs: dict, config_yaml: str) -> tuple[dict, dict]:
         return estimator, {}
     from ffopt.config import build_experiment, config_from_text
 
-    described = build_experiment(config_from_text(config_yaml, "<stored config>")).describe()
+    try:
+        described = build_experiment(config_from_text(config_yaml, "config")).describe()
+    except InputError as exc:  # a file's own config: damaged, not the user's input
+        raise ValueError(f"its stored config is not valid: {exc.lines[0]}") from None
     return ({k: described[k] for k in ESTIMATOR_DESCRIPTION},
             {k: described[k] for k in MODEL_DESCRIPTIONS})  # fmt: skip
 

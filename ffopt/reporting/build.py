@@ -179,15 +179,13 @@ def build_report(results: list, out_dir: Path, fmt: str = "png", force: bool = F
                           "large to plot)", stacklevel=2)  # fmt: skip
             continue
         rendered[name] = (content, png)
-    out_dir.mkdir(parents=True, exist_ok=True)
     tables = [run_table(r) for r in runs] + [sweep_summary(s) for s in sweeps]
     tables += [method_comparison(group) for group in comparison_groups(sweeps)]
-    files = []
+    contents: dict[str, bytes] = {}  # file name -> bytes: everything made before any is written
     sections = []
     for name, (content, png) in rendered.items():
-        path = out_dir / f"{name}.{fmt}"
-        store.atomic_write_bytes(path, lambda fh, c=content: fh.write(c), force=force)
-        files.append(path)
+        file_name = f"{name}.{fmt}"
+        contents[file_name] = content
         if fmt == "svg":
             body = content.decode()
             body = body[body.index("<svg") :]
@@ -196,7 +194,7 @@ def build_report(results: list, out_dir: Path, fmt: str = "png", force: bool = F
                 f"<img alt='{name}' src='data:image/png;base64,{base64.b64encode(png).decode()}'>"
             )
             if fmt == "pdf":
-                body += f"<p><a href='{path.name}'>{path.name}</a></p>"
+                body += f"<p><a href='{file_name}'>{file_name}</a></p>"
         caption = _caption(name, sweeps)
         sections.append(f"<figure>{body}<figcaption>{html.escape(caption)}"
                         f"</figcaption></figure>")  # fmt: skip
@@ -210,6 +208,6 @@ def build_report(results: list, out_dir: Path, fmt: str = "png", force: bool = F
         f"<details class='inputs' id='inputs'><summary>Inputs</summary>{_inputs_html(data)}"
         "</details></body></html>"
     )
-    store.atomic_write_bytes(page, lambda fh: fh.write(document.encode()), force=force)
-    files.append(page)
+    contents[page.name] = document.encode("utf-8", "replace")  # file names undecodable as text
+    files = store.write_files_together(out_dir, contents, force)
     return ReportResult(figs, files, page, tables, found)

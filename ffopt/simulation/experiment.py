@@ -199,8 +199,8 @@ def _shaper(experiment: Experiment, plant: DiscreteTF) -> tuple[np.ndarray, np.n
 
 
 def _budget_problem(experiment: Experiment) -> tuple[tuple, str] | None:
-    """The run's length and memory, before anything is allocated (ffopt.simulation.budget)."""
-    from ffopt.simulation.budget import gib, memory_limit, run_bytes
+    """The run's length and memory, before anything is allocated (ffopt.budget)."""
+    from ffopt.budget import gib, memory_limit, run_bytes
 
     ts = experiment.sample_time
     try:
