@@ -520,8 +520,8 @@ on_progress
     >>> sweep.parameter, sweep.values.tolist(), sweep.theta.shape
     ('estimator.forgetting', [0.99, 1.0], (2, 3, 2, 1))
     """
-    from ffopt.config import build_experiment, configs_for_values, dump_config
     from ffopt.budget import gib, memory_limit, prepared_bytes
+    from ffopt.config import build_experiment, configs_for_values, dump_config
     from ffopt.sweep import make_plan
     from ffopt.sweep.worker import prepared
 
