@@ -261,13 +261,16 @@ def _as(value):
     return edit
 
 
+OWN_DATA = "an ffopt result holds its own data"
 DAMAGES = {
-    "external link": (_link("external"), "{name} is an external link; an ffopt result holds its own data"),
-    "soft link": (_link("soft"), "{name} is a soft link; an ffopt result holds its own data"),
-    "group": (lambda f, n: (f.__delitem__(n), f.create_group(n)), "{name} is a group where a dataset belongs"),
+    "external link": (_link("external"), "{name} is an external link; " + OWN_DATA),
+    "soft link": (_link("soft"), "{name} is a soft link; " + OWN_DATA),
+    "group": (lambda f, n: (f.__delitem__(n), f.create_group(n)),
+              "{name} is a group where a dataset belongs"),
     "scalar": (_as(lambda shape: 1.0), "{name} has 0 dimensions, the schema"),
     "complex": (_as(lambda shape: np.ones(shape, complex)), "{name} holds complex128 values where"),
-    "int8": (_as(lambda shape: np.ones(shape, np.int8)), "{name} holds int8 values where real numbers belong"),
+    "int8": (_as(lambda shape: np.ones(shape, np.int8)),
+             "{name} holds int8 values where real numbers belong"),
 }  # fmt: skip
 
 
