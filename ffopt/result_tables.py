@@ -62,17 +62,49 @@ def relative_bias(values: np.ndarray, truth: np.ndarray) -> np.ndarray:
         return np.where(truth != 0.0, values / np.where(truth != 0.0, truth, 1.0) - 1.0, np.nan)
 
 
+#: A per-task table lists every task up to this many; beyond, the first and last
+#: :data:`TABLE_ENDS` (a run of 200,000 tiny tasks printed 200,000 rows, 114 s and 0.5 GB).
+MAX_TABLE_TASKS = 200
+TABLE_ENDS = 10
+#: Tasks named one by one in a note; beyond, the first few and how many more.
+NAMED_TASKS = 10
+
+_FLAG_NOTES = (
+    (1, "Phi'Phi (Z'Phi for IV) singular or badly conditioned (no excitation): previous "
+        "estimate kept"),
+    (2, "the initial window is still open (no excitation yet)"),
+    (4, "the output-error iterations did not converge (the best point found kept)"),
+)  # fmt: skip
+
+
+def _tasks_note(tasks: np.ndarray, text: str) -> list[str]:
+    """``task j: text`` for a few tasks, one line naming the first ones and the count for
+    many."""
+    if tasks.size <= NAMED_TASKS:
+        return [f"task {j + 1}: {text}" for j in tasks]
+    first = ", ".join(str(j + 1) for j in tasks[:NAMED_TASKS])
+    return [f"tasks {first} and {tasks.size - NAMED_TASKS} more: {text}"]
+
+
 def task_table(title: str, theta: np.ndarray, reference: np.ndarray | None,
                rms_error: np.ndarray, max_error: np.ndarray, flags: np.ndarray | None = None,
                reference_name: str = "theta0",
                condition: np.ndarray | None = None,
                basis_names: tuple[str, ...] = ()) -> TableData:  # fmt: skip
     """Per task: theta (n_tasks, n_a), the reference for the bias ((n_a,) theta0, or per task
-    (n_tasks, n_a), e.g. the noise-free estimate), relative bias, RMS and max error."""
+    (n_tasks, n_a), e.g. the noise-free estimate), relative bias, RMS and max error.  Above
+    :data:`MAX_TABLE_TASKS` tasks only the first and last :data:`TABLE_ENDS` are rows (the
+    file holds every task)."""
     rows, notes = [], []
+    n_tasks = theta.shape[0]
     if reference is not None:
         reference = np.broadcast_to(reference, theta.shape)
-    for j in range(theta.shape[0]):
+    shown = list(range(n_tasks))
+    if n_tasks > MAX_TABLE_TASKS:
+        shown = [*range(TABLE_ENDS), *range(n_tasks - TABLE_ENDS, n_tasks)]
+    for j in shown:
+        if n_tasks > MAX_TABLE_TASKS and j == n_tasks - TABLE_ENDS:
+            rows.append(["...", f"({n_tasks - 2 * TABLE_ENDS} tasks)", "", "", "", ""])
         bias = (
             ", ".join(bias_text(v, t) for v, t in zip(theta[j], reference[j], strict=True))
             if reference is not None
@@ -81,20 +113,21 @@ def task_table(title: str, theta: np.ndarray, reference: np.ndarray | None,
         truth = format_values(reference[j]) if reference is not None else "-"
         rows.append([str(j + 1), format_values(theta[j]), truth, bias, f"{rms_error[j]:.3e}",
                      f"{max_error[j]:.3e}"])  # fmt: skip
-        flag = 0 if flags is None else int(flags[j])
-        if flag & 1:
-            notes.append(f"task {j + 1}: Phi'Phi (Z'Phi for IV) singular or badly conditioned "
-                         "(no excitation): previous estimate kept")  # fmt: skip
-        if flag & 2:
-            notes.append(f"task {j + 1}: the initial window is still open (no excitation yet)")
-        if flag & 4:
-            notes.append(f"task {j + 1}: the output-error iterations did not converge (the "
-                         "best point found kept)")  # fmt: skip
-        kappa = np.nan if condition is None else float(condition[j])
-        if kappa > DIGITS_LIMIT:
-            notes.append(f"task {j + 1}: the normal (IV) matrix has condition {kappa:.1e}: the "
-                         f"estimate keeps about {max(16 - np.log10(kappa), 0):.0f} significant "
-                         "digits")  # fmt: skip
+    if n_tasks > MAX_TABLE_TASKS:
+        notes.append(f"{n_tasks} tasks: the first and last {TABLE_ENDS} shown; the result file "
+                     "holds every one (ffopt.read(FILE).tasks)")  # fmt: skip
+    flags = np.zeros(n_tasks, dtype=np.int64) if flags is None else np.asarray(flags, np.int64)
+    for bit, text in _FLAG_NOTES:
+        notes += _tasks_note(np.flatnonzero(flags & bit), text)
+    kappa = np.full(n_tasks, np.nan) if condition is None else np.asarray(condition, float)
+    for j in np.flatnonzero(kappa > DIGITS_LIMIT)[:NAMED_TASKS]:
+        notes.append(f"task {j + 1}: the normal (IV) matrix has condition {kappa[j]:.1e}: the "
+                     f"estimate keeps about {max(16 - np.log10(kappa[j]), 0):.0f} significant "
+                     "digits")  # fmt: skip
+    ill = int(np.sum(kappa > DIGITS_LIMIT))
+    if ill > NAMED_TASKS:
+        notes.append(f"and {ill - NAMED_TASKS} more tasks whose normal (IV) matrix keeps fewer "
+                     "than 6 significant digits")  # fmt: skip
     units = parameter_units(basis_names)
     unit = f" [{units}]" if units else ""
     columns = ["task", f"theta{unit}", f"{reference_name}{unit}", "relative bias",

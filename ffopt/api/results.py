@@ -77,7 +77,7 @@ def check_shapes(groups: dict) -> None:
                 belong = {"integer": "whole numbers", "real": "real numbers"}.get(d.kind, d.kind)
                 raise ValueError(f"{d.path} holds {what} where {belong} belong")
             # a constant leading dimension (of a sweep's levels) may be left out, nothing else
-            fewest = len(d.dims) - 1 if d.dims[:1] == ("level",) else len(d.dims)
+            fewest = len(d.dims) - (d.dims[:1] == ("level",) and len(d.dims) > 1)
             if not fewest <= value.ndim <= len(d.dims):
                 raise ValueError(f"{d.path} has {value.ndim} dimensions, the schema "
                                  f"{len(d.dims)} ({', '.join(d.dims) or 'a scalar'})")  # fmt: skip

@@ -334,7 +334,18 @@ def parse_resolved(text: str) -> dict:
         ) from None
     if not isinstance(data, dict):
         raise ValueError("the stored config is not a mapping")
+    missing = [key for key in RESOLVED_KEYS if key not in data]
+    if missing:
+        raise ValueError(f"the stored config lacks {', '.join(missing)}")
+    noise = data["noise"]
+    if not isinstance(noise, dict) or not isinstance(noise.get("variance"), int | float):
+        raise ValueError("the stored config's noise.variance is not a number")
     return data
+
+
+#: Keys every resolved config holds (each part of the loop is always written out).
+RESOLVED_KEYS = ("name", "sample_time", "tasks", "plant", "feedback", "feedforward",
+                 "reference", "noise", "estimator")  # fmt: skip
 
 
 def json_schema() -> dict:

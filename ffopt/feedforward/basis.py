@@ -8,6 +8,10 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+#: Longest q^-1 filter (basis function or shaper) ffopt runs.  The compiled kernel unrolls the
+#: filters, specialised on each length: a new length of 256 taps compiles in about 9 s, 1000
+#: taps in about 20 s, 5000 in minutes and over a gigabyte.
+MAX_FILTER_TAPS = 256
 #: Named derivative bases: order of the backward difference that approximates d^n/dt^n.
 DERIVATIVE_ORDERS = {"position": 0, "velocity": 1, "acceleration": 2, "jerk": 3, "snap": 4}
 #: The unit of each named basis's parameter: u [N] = theta * d^n y / dt^n, y in m.

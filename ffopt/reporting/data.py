@@ -124,8 +124,8 @@ class SweepData(_View):
     @property
     def theory_curve(self) -> tuple[np.ndarray, np.ndarray] | None:
         """(M,), (M, n_tasks, n_a): the theory's mean on a dense grid, as the sweep stored it."""
-        grid = self.result.theory_curve_variance
-        return None if grid is None else (grid, self.result.theory_curve)
+        grid, curve = self.result.theory_curve_variance, self.result.theory_curve
+        return None if grid is None or curve is None else (grid, curve)
 
     @property
     def numeric(self) -> bool:
@@ -149,7 +149,7 @@ def _covariance_band(sig) -> np.ndarray | None:
     ``s2`` is estimated from the a-priori residuals after the first task (where the estimate
     has settled).  Online mode only.
     """
-    if sig.covariance_diagonal is None or sig.phi is None:
+    if sig.covariance_diagonal is None or sig.phi is None or sig.ubar is None:
         return None
     theta, phi, ubar = sig.theta, sig.phi, sig.ubar
     prior = np.vstack([theta[:1], theta[:-1]])

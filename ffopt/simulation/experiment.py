@@ -19,6 +19,7 @@ from ffopt.feedforward import (
     structural_parameter,
     true_parameter,
 )
+from ffopt.feedforward.basis import MAX_FILTER_TAPS
 from ffopt.lti import DiscreteTF, LoopMargins, loop_margins
 from ffopt.reference.base import Reference, ReferenceSignal
 from ffopt.statespace import DeltaStateSpace
@@ -296,6 +297,15 @@ def input_problems(experiment: Experiment) -> list[tuple[tuple, str]]:
     except ValueError as exc:
         return [*problems, (("feedforward", "shaper"), str(exc))]
     taps = max(np.asarray(b.coefficients(experiment.sample_time)).size for b in experiment.basis)
+    too_long = (f"more than {MAX_FILTER_TAPS} (the compiled kernel is specialised on each "
+                "filter length; longer filters take minutes to compile)")  # fmt: skip
+    if taps > MAX_FILTER_TAPS:
+        message = f"a basis function has {taps} coefficients, {too_long}"
+        problems.append((("feedforward", "basis"), message))
+    if shaper.size > MAX_FILTER_TAPS:
+        problems.append((("feedforward", "shaper"), f"has {shaper.size} coefficients, {too_long}"))
+    if taps > MAX_FILTER_TAPS or shaper.size > MAX_FILTER_TAPS:
+        return problems
     problems += [(("estimator", *path), message)
                  for path, message in experiment.estimator.problems(taps)]  # fmt: skip
     # the loop runs relative to reference.start, which is exact when resting there takes no

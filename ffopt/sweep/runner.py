@@ -19,6 +19,7 @@ from ffopt.sweep.plan import SweepPlan
 from ffopt.sweep.statistics import LevelStatistics, level_statistics
 from ffopt.sweep.worker import ShardResult, prepared, run_shard, warm_up
 from ffopt.theory import BiasPrediction, applies, cramer_rao_std, in_use_after, predict
+from ffopt.theory.predict import TheoryTooCostly
 
 
 @dataclass(frozen=True)
@@ -260,7 +261,7 @@ def theory_curve(loop: PreparedLoop, levels: np.ndarray,
     grid = np.geomspace(positive.min(), positive.max(), points)
     try:
         return grid, np.stack([predict(loop, float(v), spread=False).theta for v in grid])
-    except (np.linalg.LinAlgError, ArithmeticError):  # singular or overflowing: no curve
+    except (np.linalg.LinAlgError, ArithmeticError, TheoryTooCostly):  # no curve
         return None
 
 
@@ -268,6 +269,11 @@ def _prediction(loop: PreparedLoop, variance: float, notes: list[str]) -> BiasPr
     """The theory at one point, or NaN with a note where it is singular or overflows."""
     try:
         return predict(loop, variance)
+    except TheoryTooCostly as exc:
+        if str(exc) not in notes:
+            notes.append(str(exc))
+        nan = np.full((loop.reference.n_tasks, loop.n_params), np.nan)
+        return BiasPrediction(nan, nan, nan[0])
     except (np.linalg.LinAlgError, ArithmeticError) as exc:  # no prediction there
         nan = np.full((loop.reference.n_tasks, loop.n_params), np.nan)
         why = ("the theory's matrix is singular (a basis function repeated, or no "

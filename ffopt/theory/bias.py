@@ -80,7 +80,8 @@ def predicted_estimate(
     g, a, taps = regression_target(loop)
     tt = loop.feedforward.theta_true
     starts = loop.reference.task_starts
-    y_det, s = deterministic_response(loop, theta_in_use, responses)
+    y_det, _ = deterministic_response(loop, theta_in_use, responses)
+    support = responses.s_support
     # filter first (phi_det = G Y_det), then form moments: the quadratic form G (Y Y^T) G^T
     # would cancel ~9 digits for the acceleration basis at 1 ms
     phi_det = lagged(y_det, taps) @ g.T
@@ -90,7 +91,7 @@ def predicted_estimate(
         lo, hi = int(starts[j]), int(starts[j + 1])
         block = phi_det[lo:hi]
         det = block.T @ block
-        c_ss, c_st = noise_sums(s, taps, lo, hi)
+        c_ss, c_st = noise_sums(support, taps, lo, hi)
         m_mm = det + variance * (g @ c_ss @ g.T)  # G M_mm G^T
         if tt is not None:
             m_m0 = det - variance * (g @ c_st @ g.T)  # G M_m0 G^T

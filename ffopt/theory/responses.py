@@ -29,6 +29,34 @@ class LoopResponses:
     s: np.ndarray  # impulse response of S over the record (s = delta in open loop)
     loop: ClosedLoop  # inputs [r_s, u_ff, v], output y0
 
+    @property
+    def s_support(self) -> np.ndarray:
+        """``s`` up to its last non-zero sample (:func:`loop_responses` zeroes the tail below
+        double precision): the filters built from it, and each task's cost, then grow with
+        the loop's settling time, not with the record."""
+        nonzero = np.flatnonzero(self.s)
+        return self.s[: nonzero[-1] + 1 if nonzero.size else 1]
+
+
+#: Relative energy of the tail of S's impulse response that is dropped: far below what double
+#: precision keeps of any sum the theory forms from it (each term is below 1e-20 relative).
+TAIL_ENERGY = 1e-40
+
+
+def settled(s: np.ndarray) -> np.ndarray:
+    """``s`` with the tail whose energy is below :data:`TAIL_ENERGY` of the total set to zero
+    (a stable loop's response decays geometrically; a slow one keeps its whole record)."""
+    energy = np.cumsum((s * s)[::-1])[::-1]  # energy[k] = sum_{j >= k} s_j^2
+    total = energy[0]
+    if not np.isfinite(total) or total == 0.0:
+        return s
+    tail = np.flatnonzero(energy <= TAIL_ENERGY * total)
+    if tail.size == 0:
+        return s
+    out = s.copy()
+    out[tail[0] :] = 0.0
+    return out
+
 
 def loop_responses(loop: PreparedLoop) -> LoopResponses:
     cl = closed_loop(loop.plant_state_space, loop.feedback_state_space)
@@ -36,32 +64,37 @@ def loop_responses(loop: PreparedLoop) -> LoopResponses:
     impulse[0] = 1.0
     zero = np.zeros(loop.n_samples)
     s = impulse + cl.response(zero, zero, impulse)  # y_m = y0 + v = S v
-    return LoopResponses(s=s, loop=cl)
+    return LoopResponses(s=settled(s), loop=cl)
 
 
 def noise_sums(s: np.ndarray, taps: int, start: int, stop: int) -> tuple[np.ndarray, ...]:
-    """``sum_{k=start}^{stop-1} C_SS(k)`` and ``sum C_ST(k)`` (each taps x taps)."""
+    """``sum_{k=start}^{stop-1} C_SS(k)`` and ``sum C_ST(k)`` (each taps x taps).
+
+    ``s`` may end before the record (its samples beyond are zero, :attr:`LoopResponses.
+    s_support`): ``c_d(n) = sum_{j<=n} s_j s_{j+d}`` is then constant after its end, and its sum
+    over the task is taken in closed form, so a task costs O(len(s)), not O(record).
+    """
     n = s.size
     c_ss = np.zeros((taps, taps))
     c_st = np.zeros((taps, taps))
     # cumulative c_d(n) = sum_{j<=n} s_j s_{j+d}; sum over k of c_d(k - m) for m = max(a, b)
     for d in range(taps):
-        prod = s[: n - d] * s[d:]
-        c = np.cumsum(prod)  # c[i] = c_d(i)
+        prod = s[: max(n - d, 0)] * s[d:]
+        c = np.cumsum(prod)  # c[i] = c_d(i); c_d(i) = c[-1] beyond
         cc = np.concatenate([[0.0], np.cumsum(c)])  # cc[i] = sum_{n' < i} c_d(n')
+        last = c[-1] if c.size else 0.0
         for a in range(taps):
             b = a + d
             if b >= taps:
                 break
-            m = b
-            lo, hi = max(start - m, 0), max(stop - m, 0)
-            hi = min(hi, c.size)
-            total = cc[hi] - cc[lo] if hi > lo else 0.0
-            c_ss[a, b] = c_ss[b, a] = total
+            lo, hi = max(start - b, 0), max(stop - b, 0)
+            inside = cc[min(hi, c.size)] - cc[min(lo, c.size)] if hi > lo else 0.0
+            beyond = max(0, hi - max(lo, c.size)) * last  # n' >= len(c): c_d(n') = c[-1]
+            c_ss[a, b] = c_ss[b, a] = inside + beyond
     for a in range(taps):
         for b in range(a, taps):
             count = max(0, stop - max(start, b))  # samples with k - b >= 0
-            c_st[a, b] = s[b - a] * count
+            c_st[a, b] = (s[b - a] if b - a < n else 0.0) * count
     return c_ss, c_st - c_ss
 
 

@@ -74,10 +74,9 @@ def _lag_products(ha: np.ndarray, hb: np.ndarray, span: int) -> np.ndarray:
     """``R_ab(tau)`` for ``tau = -(span - 1) .. span - 1``."""
     c = _fftconvolve(ha[::-1], hb)  # c(q) = R_ab(q - (len(ha) - 1))
     out = np.zeros(2 * span - 1)
-    for t in range(-(span - 1), span):
-        q = t + ha.size - 1
-        if 0 <= q < c.size:
-            out[t + span - 1] = c[q]
+    q = np.arange(-(span - 1), span) + ha.size - 1
+    inside = (q >= 0) & (q < c.size)
+    out[inside] = c[q[inside]]
     return out
 
 
@@ -263,7 +262,8 @@ def least_squares_covariance(
     n_a, n_a), and each task's :func:`noise_share` (n_tasks,)."""
     g, a, taps = regression_target(loop)  # ubar = a(q) y0, a = G^T theta0 where that exists
     n_a = g.shape[0]
-    y_det, s = deterministic_response(loop, in_use, responses)
+    y_det, _ = deterministic_response(loop, in_use, responses)
+    s = responses.s_support  # S settles: the filters below are as long as it takes, not n
     phi_det = lagged(y_det, taps) @ g.T
     starts = loop.reference.task_starts
     n = loop.n_samples
@@ -323,15 +323,23 @@ def predict_batch_iv(loop: PreparedLoop, variance: float, spread: bool = True) -
     in_use = np.empty((n_tasks, n_a))
     # the noise's filters, the same in every task: psi_i S, the instrument's (psi_i S delayed
     # for the delayed instrument, none for a deterministic one) and ubar's, a (S - 1)
-    s = responses.s
-    h_phi = [_fftconvolve(g[i], s)[:n] for i in range(n_a)]
+    s = responses.s_support  # S settles: the filters are as long as it takes, not n
+    d = max(kernel.delay, 0)
+    length = min(n, s.size + taps + d)  # every filter below, zero beyond
+
+    def filtered(b: np.ndarray, x: np.ndarray) -> np.ndarray:
+        out = np.zeros(length)
+        y = _fftconvolve(b, x)[:length]
+        out[: y.size] = y
+        return out
+
+    h_phi = [filtered(g[i], s) for i in range(n_a)]
     hx = [np.zeros(1) for _ in range(n_a)]
     if kernel.delay >= 0:
-        d = kernel.delay
-        hx = [np.concatenate([np.zeros(d), h[: n - d]]) for h in h_phi]
-        unit = np.zeros(n)
+        hx = [np.concatenate([np.zeros(d), h[: length - d]]) for h in h_phi]
+        unit = np.zeros(s.size)
         unit[0] = 1.0
-        h_u = _fftconvolve(a, s - unit)[:n]
+        h_u = filtered(a, s - unit)
 
     def task_of(j, in_use):
         """Task j's IV matrix, instrument, noise-free output and regressor, and mean with
@@ -360,7 +368,7 @@ def predict_batch_iv(loop: PreparedLoop, variance: float, spread: bool = True) -
         lo, hi = int(starts[j]), int(starts[j + 1])
         # residual at the mean: (a - abar)(q) y_det - a(q) v + (a - abar)(q) S v
         delta = a - g.T @ first
-        hy = _fftconvolve(delta, s)[:n]
+        hy = filtered(delta, s)
         hy[:taps] -= a
         r_det = np.convolve(y_det, delta)[:n]
         w_f = residual_weights(z, hx, r_det, hy, lo, hi)
