@@ -381,3 +381,86 @@ def test_a_report_folder_whose_name_is_not_utf8_gets_its_page(result_files, tmp_
     assert res.exit_code == 0, res.output
     assert sorted(p.name for p in out.iterdir()) == ["control.png", "error.png",
                                                      "parameter.png", "report.html"]  # fmt: skip
+
+
+# ------------------------------------------------------------------ bounded costs
+@pytest.mark.parametrize("where", ["feedforward.basis", "feedforward.shaper"])
+def test_filters_longer_than_the_documented_limit_are_refused_before_compiling(tmp_path, where):
+    import time
+
+    from ffopt.feedforward.basis import MAX_FILTER_TAPS
+
+    taps = [0.0, 1.0, -2.0, 1.0] + [0.0] * (MAX_FILTER_TAPS - 3)  # one more than allowed
+    value = f"[{taps}]" if where.endswith("basis") else f"{taps}"
+    start = time.monotonic()
+    res = run_cli("run", PAPER, "-q", *SMALL, "--set", f"{where}={value}", "-o", tmp_path / "f.h5")
+    assert res.exit_code == 2 and time.monotonic() - start < 10, res.output
+    assert f"{MAX_FILTER_TAPS + 1} coefficients, more than {MAX_FILTER_TAPS}" in res.output
+    assert res.output.startswith(f"--set {where}: ") and not (tmp_path / "f.h5").exists()
+
+
+def test_a_theory_above_its_cost_limit_is_skipped_with_a_note(tmp_path, monkeypatch):
+    """The batch theory's cost grows as tasks x samples: above the documented limit the sweep
+    stores NaN theory and says why, instead of computing for minutes."""
+    import importlib
+    import time
+
+    import ffopt
+
+    module = importlib.import_module("ffopt.theory.predict")  # the package names the function
+    monkeypatch.setattr(module, "MAX_THEORY_WORK", 2 * 1960 - 1)
+    start = time.monotonic()
+    with pytest.warns(UserWarning, match="no theory: 2 tasks x 1960 samples") as caught:
+        sweep = ffopt.sweep_noise(PAPER, [1e-13], 2, {"tasks": 2, "estimator.mode": "batch"},
+                                  jobs=1)  # fmt: skip
+    assert time.monotonic() - start < 30 and len(caught) >= 1
+    assert np.all(np.isnan(sweep.theory)) and any("above the theory's limit" in n
+                                                  for n in sweep.notes)  # fmt: skip
+
+
+def test_the_settled_impulse_response_changes_no_theory_digit():
+    """Zeroing the tail of S's impulse response below 1e-40 of its energy (what makes each
+    task's theory cost the loop's settling time, not the record) leaves the LS theory's mean
+    and the first task's spread unchanged to 1e-12 (against the whole record's response)."""
+    import dataclasses
+
+    from ffopt.config import build_experiment, load_config
+    from ffopt.simulation import prepare
+    from ffopt.theory import predict
+    from ffopt.theory import responses as responses_module
+
+    loop = prepare(build_experiment(load_config(PAPER, ["tasks=8", "estimator.mode=batch"])))
+    settled = responses_module.loop_responses(loop)
+    assert settled.s_support.size < loop.n_samples / 2  # it does settle within the record
+    whole = responses_module.settled  # the un-truncated response, for the reference
+    try:
+        responses_module.settled = lambda s: s
+        reference = predict(loop, 1e-12)
+    finally:
+        responses_module.settled = whole
+    truncated = predict(loop, 1e-12)
+    np.testing.assert_allclose(truncated.theta, reference.theta, rtol=1e-12)
+    np.testing.assert_allclose(truncated.std[0], reference.std[0], rtol=1e-12)  # its own
+    # later tasks add the inherited term, whose sensitivities are central differences: they
+    # amplify the FFTs' rounding, which differs with the transform length (2e-12 seen)
+    np.testing.assert_allclose(truncated.std, reference.std, rtol=1e-10)
+    assert dataclasses.is_dataclass(truncated)
+
+
+def test_a_run_of_many_tasks_prints_a_bounded_table(tmp_path):
+    from ffopt.result_tables import MAX_TABLE_TASKS, TABLE_ENDS, task_table
+
+    n = 5000
+    theta = np.full((n, 1), 2.0)
+    flags = np.zeros(n, dtype=np.int64)
+    flags[[3, 4000]] = 1
+    flags[10:100] |= 2
+    table = task_table("t", theta, np.array([2.0]), np.ones(n), np.ones(n), flags)
+    assert len(table.rows) == 2 * TABLE_ENDS + 1 and table.rows[TABLE_ENDS][0] == "..."
+    assert [r[0] for r in table.rows[-2:]] == ["4999", "5000"]
+    assert table.notes[0].startswith(f"{n} tasks: the first and last {TABLE_ENDS} shown")
+    assert "task 4: Phi'Phi" in table.notes[1] and "task 4001: Phi'Phi" in table.notes[2]
+    assert table.notes[3].startswith("tasks 11, 12, 13, 14, 15, 16, 17, 18, 19, 20 and 80 more:")
+    small = task_table("t", theta[:MAX_TABLE_TASKS], np.array([2.0]), np.ones(MAX_TABLE_TASKS),
+                       np.ones(MAX_TABLE_TASKS))  # fmt: skip
+    assert len(small.rows) == MAX_TABLE_TASKS and not small.notes
