@@ -53,6 +53,11 @@ class DeltaStateSpace:
         """True when the system's output is identically zero (``C_fb = 0``)."""
         return self.d == 0.0 and not (np.any(self.b) and np.any(self.c))
 
+    @cached_property
+    def blocks(self) -> list[np.ndarray]:
+        """The groups of states that couple (:func:`_diagonal_blocks`)."""
+        return _diagonal_blocks(self.delta)
+
     def frequency_response(self, omega) -> np.ndarray:
         """``c ((z - 1) I - delta)^-1 b + d`` at ``z = exp(j omega Ts)`` [rad/s]."""
         omega = np.asarray(omega, dtype=float)
@@ -60,18 +65,50 @@ class DeltaStateSpace:
         theta = omega.ravel() * self.sample_time
         # z - 1 without cancellation: cos(theta) - 1 = -2 sin^2(theta / 2)
         zm1 = -2.0 * np.sin(theta / 2) ** 2 + 1j * np.sin(theta)
-        n = self.order
-        if n == 0:
+        if self.order == 0:
             return np.full(shape, complex(self.d))
-        mats = zm1[:, None, None] * np.eye(n) - self.delta[None, :, :]
-        rhs = np.broadcast_to(self.b.astype(complex), (theta.size, n))[..., None]
-        x = np.linalg.solve(mats, rhs)[..., 0]
-        return (x @ self.c + self.d).reshape(shape)
+        response = np.full(theta.size, complex(self.d))
+        for block in self.blocks:  # the parts side by side (modes): each alone
+            delta = self.delta[np.ix_(block, block)]
+            b, c = self.b[block].astype(complex), self.c[block]
+            step = max(1, FREQUENCY_BYTES // (16 * block.size * block.size))
+            for lo in range(0, theta.size, step):  # bounded memory: a few frequencies at a time
+                z = zm1[lo : lo + step]
+                mats = z[:, None, None] * np.eye(block.size) - delta[None, :, :]
+                rhs = np.broadcast_to(b, (z.size, block.size))[..., None]
+                response[lo : lo + step] += np.linalg.solve(mats, rhs)[..., 0] @ c
+        return response.reshape(shape)
 
     def simulate(self, u: np.ndarray) -> np.ndarray:
         """The response to ``u`` (N,) from rest (plain reference, O(N n^2) Python-free)."""
         return simulate_delta(self.delta, self.b[:, None], self.c, np.array([self.d]),
                               np.asarray(u, dtype=float)[:, None])  # fmt: skip
+
+
+#: Memory for the batch of resolvent matrices of one frequency-response chunk.
+FREQUENCY_BYTES = 1 << 26
+
+
+def _diagonal_blocks(delta: np.ndarray) -> list[np.ndarray]:
+    """The states that couple (``delta_ij != 0`` either way), as groups: a block-diagonal
+    ``delta`` (a flexible plant's rigid body and modes) gives one group per part, so its
+    frequency response costs O(n) per frequency instead of O(n^3) (100 modes: 202 states)."""
+    n = delta.shape[0]
+    linked = (delta != 0) | (delta.T != 0)
+    group = np.full(n, -1)
+    blocks = []
+    for first in range(n):
+        if group[first] >= 0:
+            continue
+        members, frontier = [first], [first]
+        group[first] = len(blocks)
+        while frontier:
+            nxt = np.flatnonzero(linked[frontier].any(axis=0) & (group < 0))
+            group[nxt] = len(blocks)
+            members.extend(nxt.tolist())
+            frontier = nxt.tolist()
+        blocks.append(np.sort(np.array(members)))
+    return blocks
 
 
 def _augmented_expm(a: np.ndarray, b: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
 import warnings
 from pathlib import Path
 
@@ -386,8 +387,6 @@ def test_a_report_folder_whose_name_is_not_utf8_gets_its_page(result_files, tmp_
 # ------------------------------------------------------------------ bounded costs
 @pytest.mark.parametrize("where", ["feedforward.basis", "feedforward.shaper"])
 def test_filters_longer_than_the_documented_limit_are_refused_before_compiling(tmp_path, where):
-    import time
-
     from ffopt.feedforward.basis import MAX_FILTER_TAPS
 
     taps = [0.0, 1.0, -2.0, 1.0] + [0.0] * (MAX_FILTER_TAPS - 3)  # one more than allowed
@@ -403,7 +402,6 @@ def test_a_theory_above_its_cost_limit_is_skipped_with_a_note(tmp_path, monkeypa
     """The batch theory's cost grows as tasks x samples: above the documented limit the sweep
     stores NaN theory and says why, instead of computing for minutes."""
     import importlib
-    import time
 
     import ffopt
 
@@ -464,3 +462,45 @@ def test_a_run_of_many_tasks_prints_a_bounded_table(tmp_path):
     small = task_table("t", theta[:MAX_TABLE_TASKS], np.array([2.0]), np.ones(MAX_TABLE_TASKS),
                        np.ones(MAX_TABLE_TASKS))  # fmt: skip
     assert len(small.rows) == MAX_TABLE_TASKS and not small.notes
+
+
+# ------------------------------------------------------------------ concurrent writers
+def _reserve_and_write(target: str, barrier, results) -> None:
+    """One writer: wait for the others, then reserve the target, hold it briefly, publish."""
+    from ffopt import store
+    from ffopt.errors import OutputBusy
+
+    barrier.wait()
+    try:
+        with store.reserved(target):
+            time.sleep(0.05)  # computing
+            store.atomic_write_bytes(Path(target), lambda fh: fh.write(str(os.getpid()).encode()),
+                                     force=False)  # fmt: skip
+        results.put(("won", os.getpid()))
+    except OutputBusy:
+        results.put(("busy", os.getpid()))
+    except Exception as exc:  # "already exists": a writer that came after the winner finished
+        results.put((type(exc).__name__, str(exc)))
+
+
+def test_of_writers_started_together_exactly_one_wins_in_each_of_20_trials(tmp_path):
+    """Four processes released by one barrier reserve the same target, 20 times over: each
+    time exactly one publishes and the file is that one's; no lock or temporary is left."""
+    import multiprocessing
+
+    context = multiprocessing.get_context("fork")
+    for trial in range(20):
+        target = tmp_path / f"t{trial}.h5"
+        barrier, results = context.Barrier(4), context.Queue()
+        procs = [context.Process(target=_reserve_and_write, args=(str(target), barrier, results))
+                 for _ in range(4)]  # fmt: skip
+        for p in procs:
+            p.start()
+        outcomes = [results.get(timeout=30) for _ in procs]
+        for p in procs:
+            p.join(timeout=30)
+        winners = [pid for kind, pid in outcomes if kind == "won"]
+        assert len(winners) == 1, outcomes
+        assert all(kind in ("won", "busy", "InputError") for kind, _ in outcomes), outcomes
+        assert target.read_text() == str(winners[0])
+        assert sorted(p.name for p in tmp_path.glob(f".t{trial}.h5*")) == []

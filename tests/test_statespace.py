@@ -219,3 +219,31 @@ def test_an_ill_conditioned_basis_is_noted_with_the_digits_it_keeps(tmp_path):
     res = CliRunner().invoke(app, args + [a for s in sets for a in ("--set", s)])
     assert res.exit_code == 0, res.output
     assert "significant digits" in res.output and "condition" in res.output
+
+
+@pytest.mark.parametrize("n_modes", [20, 100])
+def test_many_modes_are_stable_and_equal_an_independent_modal_simulation(n_modes):
+    """20-100 lightly damped modes (100-450 Hz) in closed loop at 1 kHz: the loop is stable
+    (expanded polynomials called 40-100 of them unstable), the margins are computed per part
+    in bounded memory (a dense batch of resolvents took 12 GiB at 100 modes), and the kernel's
+    y0 equals the independent shift-form modal simulation to 1e-9."""
+    modes = tuple(FlexibleMode(float(f), 0.02, 0.001 * (-1) ** i)
+                  for i, f in enumerate(np.geomspace(100.0, 450.0, n_modes)))  # fmt: skip
+    text = ", ".join(f"{{frequency: {m.frequency!r}, damping: {m.damping!r}, gain: {m.gain!r}}}"
+                     for m in modes)  # fmt: skip
+    exp = _flexible(f"plant={{kind: flexible, mass: 2.5, modes: [{text}]}}", "tasks=1",
+                    "feedforward.shaper=rigid_body", "estimator={mode: none}",
+                    "feedforward.theta_init=[2.5, 0.0]")  # fmt: skip
+    loop = prepare(exp)
+    assert loop.margins.closed_loop_stable and loop.margins.max_pole_magnitude < 1
+    res = simulate(loop)
+    parts = _shift_form_modal(FlexiblePlant(2.5, modes), 1e-3)
+    a = np.array([p[0] for p in parts])
+    b = np.array([p[1] for p in parts])
+    c = np.array([p[2] for p in parts])
+    x = np.zeros((len(parts), 2))
+    y = np.empty(res.u.size)
+    for k in range(res.u.size):  # the parts stacked: one matrix product per part and sample
+        y[k] = np.sum(c * x)
+        x = np.einsum("pij,pj->pi", a, x) + b * res.u[k]
+    assert np.max(np.abs(res.y0 - y)) <= 1e-9 * np.max(np.abs(y))
