@@ -31,7 +31,9 @@ app = typer.Typer(
     "them, `ffopt example paper --out my.yaml && ffopt run my.yaml` runs the paper's case.",
 )
 # Tables are the product: when piped or logged, do not squeeze them into 80 columns.
-console = Console(highlight=False, width=None if sys.stdout.isatty() else 120)
+console = Console(
+    highlight=False, width=None if sys.stdout.isatty() or os.environ.get("COLUMNS") else 120
+)
 
 ConfigArg = Annotated[Path, typer.Argument(help="YAML config file", show_default=False)]
 SetOpt = Annotated[
@@ -178,7 +180,8 @@ def print_table(data) -> None:
 
     table = Table(title=escape(data.title), title_justify="left")
     for i, col in enumerate(data.columns):
-        table.add_column(escape(col), justify="left" if i == 0 or col == "parameter" else "right")
+        table.add_column(escape(col), justify="left" if i == 0 or col == "parameter" else "right",
+                         overflow="fold")  # a narrow terminal folds a number, never cuts it  # fmt: skip
     for row in data.rows:
         table.add_row(*(escape(cell) for cell in row))
     console.print(table)

@@ -299,3 +299,23 @@ def test_table_headers_carry_their_units(tmp_path):
     assert res.exit_code == 0, res.output
     for header in ("theta [kg]", "theta0 [kg]", "RMS error [m]", "max error [m]"):
         assert header in res.output
+
+
+def test_tables_fit_an_80_column_terminal_and_keep_every_digit(tmp_path):
+    """COLUMNS=80 (a narrow terminal): no line is longer, and a number too wide for its column
+    is folded onto the next line, not cut off with an ellipsis."""
+    import subprocess
+    import sys
+
+    from tests.conftest import ROOT
+
+    env = {**os.environ, "COLUMNS": "80"}
+    res = subprocess.run([sys.executable, "-m", "ffopt", "run", str(ROOT / "configs/flexible.yaml"),
+                          "--set", "tasks=2", "-o", str(tmp_path / "f.h5")], env=env,
+                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    lines = res.stdout.splitlines()
+    assert max(len(line) for line in lines) <= 80, max(lines, key=len)
+    assert "…" not in res.stdout
+    table = "".join(line.split("│")[2].strip() for line in lines if line.startswith("│"))
+    assert "1.5684762e-05" in table  # task 1's snap estimate, folded but whole
