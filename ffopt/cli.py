@@ -180,8 +180,8 @@ def print_table(data) -> None:
 
     table = Table(title=escape(data.title), title_justify="left")
     for i, col in enumerate(data.columns):
-        table.add_column(escape(col), justify="left" if i == 0 or col == "parameter" else "right",
-                         overflow="fold")  # a narrow terminal folds a number, never cuts it  # fmt: skip
+        justify = "left" if i == 0 or col == "parameter" else "right"
+        table.add_column(escape(col), justify=justify, overflow="fold")  # never cut a number
     for row in data.rows:
         table.add_row(*(escape(cell) for cell in row))
     console.print(table)
