@@ -289,7 +289,11 @@ def test_run_to_xarray_holds_every_hdf5_dataset_under_its_name(tmp_path, config)
     assert compared >= 22  # 12 signals + 5 task datasets + 6 model coefficient arrays, at least
     assert ds["time"].attrs["units"] == "s" and ds["y0"].attrs["units"] == "m"
     assert ds["u"].attrs["units"] == "N"
-    assert ds["theta"].attrs["units"].startswith("acceleration: kg")
+    units = list(ds["parameter_units"].values)  # one per parameter, beside the variable's
+    assert units[0] == "kg"
+    assert ds["theta"].attrs["units"] == ("kg" if len(units) == 1 else
+                                          ", ".join(f"{n}: {u}" for n, u in
+                                                    zip(ds["parameter"].values, units)))  # fmt: skip
     np.testing.assert_array_equal(ds["sample"].values, np.arange(run.signals.t.size))
     np.testing.assert_array_equal(ds["task"].values, np.arange(1, 7))
     reference = np.asarray(run.reference)  # derived, beside the datasets
@@ -477,8 +481,13 @@ def test_parameter_units_follow_from_u_in_newton_and_y_in_metre():
     run = ffopt.simulate(PAPER, {"tasks": 1, "feedforward.theta_init": [0, 0, 0, 0],
                                  "feedforward.basis": ["velocity", "acceleration", "jerk",
                                                        "snap"]})  # fmt: skip
-    units = run.to_xarray()["theta"].attrs["units"]
-    assert units == "velocity: N s/m, acceleration: kg, jerk: kg s, snap: kg s^2"
+    ds = run.to_xarray()
+    assert (
+        ds["theta"].attrs["units"] == "velocity: N s/m, acceleration: kg, jerk: kg s, snap: kg s^2"
+    )
+    assert list(ds["parameter_units"].values) == ["N s/m", "kg", "kg s", "kg s^2"]
+    one = ffopt.simulate(PAPER, {"tasks": 1}).to_xarray()  # one unit: the variable's own
+    assert one["theta"].attrs["units"] == "kg" and one["tasks/theta"].attrs["units"] == "kg"
 
 
 def test_overrides_on_a_loaded_config_apply_to_what_its_user_wrote():

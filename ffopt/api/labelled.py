@@ -27,7 +27,18 @@ def _require(module: str):
 
 
 def _parameter_units(names) -> str:
-    return ", ".join(f"{n}: {PARAMETER_UNITS.get(n) or '-'}" for n in names)
+    """A theta variable's ``units``: the parameters' one unit (``kg``) when they share it;
+    otherwise each by name (``acceleration: kg, snap: kg s^2``), as the ``parameter_units``
+    coordinate also holds them one per parameter."""
+    units = [PARAMETER_UNITS.get(n) or "-" for n in names]
+    if len(set(units)) == 1:
+        return units[0] if units[0] != "-" else ""
+    return ", ".join(f"{n}: {u}" for n, u in zip(names, units, strict=True))
+
+
+def _unit_coordinate(names) -> tuple:
+    return ("parameter", [PARAMETER_UNITS.get(n) or "" for n in names],
+            {"long_name": "unit of each parameter"})  # fmt: skip
 
 
 #: The dimensions (and coordinates) of the labelled forms.
@@ -82,6 +93,7 @@ def run_dataset(run):
         "time": ("time", sig.t, {"units": "s"}),
         "sample": ("time", np.arange(sig.t.size)),
         "parameter": ("parameter", names),
+        "parameter_units": _unit_coordinate(names),
         "task": ("task", np.arange(1, tasks.count + 1)),
     }
     attrs = {"name": run.name, "estimator": run.estimator, "status": run.status,
@@ -127,6 +139,7 @@ def sweep_dataset(sweep):
         "realization": ("realization", np.arange(sweep.theta.shape[1])),
         "task": ("task", np.arange(1, sweep.theta.shape[2] + 1)),
         "parameter": ("parameter", names),
+        "parameter_units": _unit_coordinate(names),
         "bound": ("bound", ["lower", "upper"]),
     }
     if sweep.theory_curve_variance is not None:
