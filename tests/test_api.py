@@ -291,9 +291,9 @@ def test_run_to_xarray_holds_every_hdf5_dataset_under_its_name(tmp_path, config)
     assert ds["u"].attrs["units"] == "N"
     units = list(ds["parameter_units"].values)  # one per parameter, beside the variable's
     assert units[0] == "kg"
-    assert ds["theta"].attrs["units"] == ("kg" if len(units) == 1 else
-                                          ", ".join(f"{n}: {u}" for n, u in
-                                                    zip(ds["parameter"].values, units)))  # fmt: skip
+    names = ds["parameter"].values
+    each = ", ".join(f"{n}: {u}" for n, u in zip(names, units, strict=True))
+    assert ds["theta"].attrs["units"] == ("kg" if len(units) == 1 else each)
     np.testing.assert_array_equal(ds["sample"].values, np.arange(run.signals.t.size))
     np.testing.assert_array_equal(ds["task"].values, np.arange(1, 7))
     reference = np.asarray(run.reference)  # derived, beside the datasets

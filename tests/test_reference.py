@@ -39,12 +39,37 @@ limits_strategy = st.builds(
 )
 
 
-def _finite_difference_peaks(p) -> list[float]:
-    """max |backward difference of order k| / Ts^k of the sampled position, k = 1..4, with the
-    rest before and after included."""
-    n = round(p.duration / TS)
-    x = p.evaluate(np.arange(-4, n + 5) * TS)[0]
-    return [float(np.max(np.abs(np.diff(x, k)))) / TS**k for k in range(1, 5)]
+def _exact_difference(p, order: int, first: int) -> float:
+    """The backward difference of ``order`` ending at sample ``first + order`` of the sampled
+    position, divided by Ts^order, in 50-digit arithmetic on the profile's own pieces
+    (durations and snaps as stored): the reference where double precision is in doubt."""
+    import mpmath as mp
+
+    with mp.workdps(50):
+        durations, snaps = p._segments()
+        lengths = [mp.mpf(float(d)) for d in durations]
+        values = [mp.mpf(float(s)) for s in snaps]
+        starts, states = [mp.mpf(0)], [(mp.mpf(0),) * 4]
+        for d, s in zip(lengths, values, strict=True):
+            x, v, a, j = states[-1]
+            states.append((x + v * d + a * d**2 / 2 + j * d**3 / 6 + s * d**4 / 24,
+                           v + a * d + j * d**2 / 2 + s * d**3 / 6, a + j * d + s * d**2 / 2,
+                           j + s * d))  # fmt: skip
+            starts.append(starts[-1] + d)
+
+        def position(t):
+            if t <= 0:
+                return mp.mpf(0)
+            if t >= starts[-1]:
+                return mp.mpf(float(p.distance))
+            i = max(m for m in range(len(lengths)) if starts[m] <= t)
+            tau, (x, v, a, j), s = t - starts[i], states[i], values[i]
+            return x + v * tau + a * tau**2 / 2 + j * tau**3 / 6 + s * tau**4 / 24
+
+        ts = mp.mpf(TS)
+        xs = [position((first + m) * ts) for m in range(order + 1)]
+        total = sum((-1) ** (order - m) * mp.binomial(order, m) * xs[m] for m in range(order + 1))
+        return float(total / ts**order)
 
 
 @settings(max_examples=150, deadline=None)
@@ -73,12 +98,19 @@ def test_profile_respects_limits_and_reaches_distance(distance, limits, discrete
         assert abs(n - round(n)) < 1e-9
         optimum = fourth_order_profile(distance, limits).duration
         assert optimum - 1e-9 * TS - 1e-12 <= p.duration < optimum + TS
-        # every limit holds for the finite differences of the sampled position too (their
-        # rounding error, 2^k eps |x| / Ts^k, allowed for)
+        # every limit holds for the finite differences of the sampled position too; where the
+        # double-precision differences exceed a bound (the profile's evaluation error, ~10 eps
+        # of |x| at 20 s, is 1e12 times larger in a 4th difference at 1 kHz), 50-digit
+        # arithmetic on the same pieces decides
         bounds = (limits.velocity, limits.acceleration, limits.jerk, limits.snap)
-        for k, (peak, bound) in enumerate(zip(_finite_difference_peaks(p), bounds,
-                                              strict=True), start=1):  # fmt: skip
-            assert peak <= bound * (1 + 1e-9) + 2**k * 2.3e-16 * distance / TS**k, k
+        n = round(p.duration / TS)
+        x = p.evaluate(np.arange(-4, n + 5) * TS)[0]
+        for k, bound in enumerate(bounds, start=1):
+            diff = np.abs(np.diff(x, k)) / TS**k
+            for i in np.flatnonzero(diff > bound * (1 + 1e-9)):
+                exact = _exact_difference(p, k, i - 4)
+                assert abs(exact) <= bound * (1 + 1e-9), (k, i, exact, diff[i])
+                assert abs(diff[i] - abs(exact)) <= 2**k * 64 * 2.3e-16 * distance / TS**k
 
 
 def test_the_issue_case_is_within_one_sample_of_the_optimum():
