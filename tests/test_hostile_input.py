@@ -504,3 +504,22 @@ def test_of_writers_started_together_exactly_one_wins_in_each_of_20_trials(tmp_p
         assert all(kind in ("won", "busy", "InputError") for kind, _ in outcomes), outcomes
         assert target.read_text() == str(winners[0])
         assert sorted(p.name for p in tmp_path.glob(f".t{trial}.h5*")) == []
+
+
+@pytest.mark.parametrize(("key", "value", "message"), [
+    ("status", np.arange(3), "attribute status holds ndarray where text belongs"),
+    ("name", 5, "attribute name holds int64 where text belongs"),
+])  # fmt: skip
+def test_root_attributes_of_the_wrong_kind_are_exit_2(result_files, tmp_path, key, value,
+                                                     message):  # fmt: skip
+    import shutil
+
+    import h5py
+
+    path = tmp_path / "a.h5"
+    shutil.copy(result_files["run"], path)
+    with h5py.File(path, "a") as f:
+        f.attrs[key] = value
+    res = run_cli("report", path, "--out", tmp_path / "r")
+    assert res.exit_code == 2 and res.output.startswith(f"{path}: ") and message in res.output
+    assert not (tmp_path / "r").exists()

@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from ffopt.api.examples import example, example_text, examples
-from ffopt.api.results import Model, Run, Signals, Sweep, Tasks, check_shapes
+from ffopt.api.results import Model, Run, Signals, Sweep, Tasks, check_attributes, check_shapes
 from ffopt.errors import InputError
 
 __all__ = ["Model", "Run", "Signals", "Sweep", "SweepNote", "Tasks", "example", "example_text",
@@ -257,6 +257,7 @@ def read(path: str | os.PathLike) -> Run | Sweep:
     groups = store.read_groups(path, limit=memory_limit()[0], check=check_shapes)
     try:
         check_shapes(groups)
+        check_attributes(groups)
         if kind == "run":
             return Run.from_groups(groups, path=path)
         return Sweep.from_groups(groups, path=path)

@@ -55,6 +55,23 @@ class _Record:
 _KINDS = {"integer": "iu", "real": "f", "text": "OSU", "text or number": "OSUfiu"}
 
 
+#: Root attributes that hold text wherever they are stored.
+TEXT_ATTRIBUTES = ("kind", "name", "status", "estimator", "config", "estimator_description",
+                   "procedure", "method_label", "bias_reference", "parameter", "experiment_key",
+                   "sweep_key", "ffopt_version")  # fmt: skip
+
+
+def check_attributes(groups: dict) -> None:
+    """The root attributes that are text are text (an array there would reach the tables and
+    findings).  ValueError naming the first that is not."""
+    attrs = groups.get("attrs", {})
+    for key in TEXT_ATTRIBUTES:
+        if key in attrs and not isinstance(attrs[key], str):
+            raise ValueError(
+                f"attribute {key} holds {type(attrs[key]).__name__} where text belongs"
+            )
+
+
 def check_shapes(groups: dict) -> None:
     """The stored datasets against the result schema: each has at most the schema's dimensions
     (a constant leading one may be left out), numbers where numbers belong, and every named
