@@ -475,10 +475,14 @@ def report(
     if quiet:
         typer.echo(str(result.html))
         return
-    for finding in result.findings:  # what the page opens with
-        console.print(f"[bold]{finding.subject}[/bold] ({finding.kind})")
+    from rich.markup import escape
+
+    if result.headline:  # what the page opens with
+        console.print(f"[bold]{escape(result.headline)}[/bold]")
+    for finding in result.findings:
+        console.print(f"[bold]{escape(finding.subject)}[/bold] ({finding.kind})")
         for sentence in finding.sentences:
-            console.print(f"  {sentence}")
+            console.print(f"  {escape(sentence)}")
     for data in result.tables:
         print_table(data)
     console.print(f"wrote {len(result.files) - 1} figures and {result.html}")

@@ -55,6 +55,30 @@ def bias_text(value: float, truth: float) -> str:
     return f"{value / truth - 1:+.3e}"
 
 
+def percent_text(value: float, truth: float) -> str:
+    """The relative bias as a reader quotes it: percent to 3 significant digits (``-7.05 %``,
+    ``+0.000300 %``); absolute where the true value is exactly zero.  The tables keep
+    :func:`bias_text`'s four digits."""
+    if truth == 0.0:
+        return f"{value - truth:+.3g} (absolute; the reference is 0)"
+    percent = 100.0 * (value / truth - 1.0)
+    return "0 %" if percent == 0.0 else f"{percent:+#.3g} %"
+
+
+def cell_percent(cell: str) -> str:
+    """A table's relative-bias cell (:func:`bias_text`) in percent, as :func:`percent_text`."""
+    number, *rest = cell.split()
+    if rest or number in ("-", "n/a"):
+        return cell
+    percent = 100.0 * float(number)
+    return "0 %" if percent == 0.0 else f"{percent:+#.3g} %"
+
+
+def counted(n: int, thing: str, plural: str | None = None) -> str:
+    """``1 task``, ``3 tasks`` (``plural`` where adding an s is wrong)."""
+    return f"{n} {thing if n == 1 else plural or thing + 's'}"
+
+
 def relative_bias(values: np.ndarray, truth: np.ndarray) -> np.ndarray:
     """``values / truth - 1``, NaN where the true value is exactly zero."""
     truth = np.asarray(truth, dtype=float)

@@ -21,6 +21,7 @@ import pytest
 import ffopt
 from ffopt.reporting.data import from_result
 from ffopt.reporting.findings import CONVERGENCE_TOLERANCE, sweep_findings
+from ffopt.result_tables import cell_percent, percent_text
 from tests.conftest import PAPER, ROOT
 
 CONFIGS = ROOT / "configs"
@@ -67,11 +68,13 @@ def test_run_findings_state_the_numbers_of_the_task_tables(inputs, report):
         rows = tables[run.name].rows
         task, theta, theta0, bias, rms, _ = rows[-1]
         assert f"after task {task}:" in text
-        assert f"acceleration {theta} against θ0 {theta0} (relative bias {bias})" in text
+        pct = percent_text(run.tasks.theta[-1, 0], float(theta0))  # the table's value, in %
+        assert float(pct.split()[0]) == pytest.approx(100 * float(bias), rel=1e-3)
+        assert f"acceleration {theta} against θ0 {theta0} (relative bias {pct})" in text
         assert f"last task: {rms} m (task 1: {rows[0][4]} m)" in text
         expected = _convergence_time(run)
         if np.isnan(expected):
-            assert "not within 1% of the final θ0 at the end of the run" in text
+            assert "not within 1 % of θ0 at the end of the run" in text
         else:
             assert f"from t = {expected:.4g} s on" in text
     # the noise-free run converges within its first task, the noisy one never does (biased)
@@ -94,7 +97,10 @@ def test_sweep_findings_state_the_bias_range_of_the_sweep_table(inputs, report):
         bias_cells = [(row[0], row[4]) for row in table.rows]  # (point, MC bias)
         low = min(bias_cells, key=lambda c: _number(c[1]))
         high = max(bias_cells, key=lambda c: _number(c[1]))
-        assert f"from {low[1]} ({prefix}{low[0]}) to {high[1]} ({prefix}{high[0]})" in text
+        labels = [str(v) for v in sweep.labels]
+        i, j = labels.index(low[0]), labels.index(high[0])
+        pct = [percent_text(sweep.mean[k, -1, 0], sweep.reference[k, -1, 0]) for k in (i, j)]
+        assert f"from {pct[0]} ({prefix}{low[0]}) to {pct[1]} ({prefix}{high[0]})" in text
         assert f"{sweep.values.size} " in finding.sentences[0]
         assert f"× {sweep.realizations} realizations" in finding.sentences[0]
 
@@ -124,7 +130,7 @@ def test_the_comparison_of_methods_states_the_cells_of_its_table(inputs, report)
     text = " ".join(finding.sentences)
     for label, method, bias, sd, *_ in table.rows:
         if label in ("1e-14", "1e-12"):  # the smallest and the largest level
-            assert f"{method} relative bias {bias}, sd {sd}" in text
+            assert f"{method} relative bias {cell_percent(bias)}, sd {sd}" in text
     # the data behind it: LS is biased far beyond IV at the largest level
     ls, iv = inputs["batch"], inputs["iv"]
     assert abs(ls.relative_bias[-1, -1, 0]) > 100 * abs(iv.relative_bias[-1, -1, 0])
@@ -242,4 +248,40 @@ def test_a_run_without_estimation_reports_its_fixed_parameter(tmp_path):
     task_row = result.tables[0].rows[-1]
     assert text.startswith("no estimation, noise variance 0, 2 tasks.")
     assert f"not estimated): acceleration {task_row[1]} against θ0 {task_row[2]}" in text
-    assert f"(relative bias {task_row[3]})" in text and "Convergence" not in text
+    pct = percent_text(run.tasks.theta[-1, 0], 2.0)
+    assert f"(relative bias {pct})" in text and "Convergence" not in text
+
+
+def test_findings_quote_biases_in_percent_with_a_headline_and_a_readable_str(inputs, report):
+    """What a reader quotes: the relative bias in percent to 3 significant digits (from the
+    same values the table holds to 4), one headline sentence first (the comparison of methods
+    at the largest level here: LS biased, IV not), and ``str(finding)`` as one line."""
+    ls, iv = from_result(inputs["batch"]), from_result(inputs["iv"])
+    ls_pct = 100 * (ls.mean[-1, -1, 0] / ls.reference[-1, -1, 0] - 1)
+    iv_pct = 100 * (iv.mean[-1, -1, 0] / iv.reference[-1, -1, 0] - 1)
+    assert report.headline == (f"At noise variance {ls.labels[-1]} m², the relative bias of "
+                               f"acceleration after the last task is {ls.method} {ls_pct:+#.3g} %, "
+                               f"{iv.method} {iv_pct:+#.3g} % (Monte Carlo means).")  # fmt: skip
+    assert abs(ls_pct) > 100 * abs(iv_pct)  # the point the headline makes
+    page = report.html.read_text()
+    assert page.index("class='headline'") < page.index("id='findings'")
+    finding = report.findings[0]
+    assert str(finding) == f"{finding.subject} ({finding.kind}): " + " ".join(finding.sentences)
+    text = " ".join(" ".join(f.sentences) for f in report.findings)
+    assert "time(s)" not in text and "(s) " not in text and "the final the" not in text
+    assert re.search(r"relative bias [+-]\d(\.\d+)?(e[+-]\d+)? %", text)
+
+
+@pytest.mark.parametrize(("value", "truth", "text"), [
+    (1.859, 2.0, "-7.05 %"), (2.000006, 2.0, "+0.000300 %"), (2.0, 2.0, "0 %"),
+    (1.86, 2.0, "-7.00 %"),
+    (1e-9, 0.0, "+1e-09 (absolute; the reference is 0)"),
+])  # fmt: skip
+def test_percent_text_has_three_significant_digits(value, truth, text):
+    from ffopt.result_tables import cell_percent, counted, percent_text
+
+    assert percent_text(value, truth) == text
+    assert (
+        cell_percent("-7.053e-02") == "-7.05 %" and cell_percent("+1.0e-09 abs") == "+1.0e-09 abs"
+    )
+    assert counted(1, "task") == "1 task" and counted(3, "task") == "3 tasks"

@@ -17,7 +17,7 @@ from ffopt.config import format_yaml
 from ffopt.errors import InputError
 from ffopt.reporting import figures
 from ffopt.reporting.data import RunData, SweepData, from_result
-from ffopt.reporting.findings import Finding, findings
+from ffopt.reporting.findings import Finding, findings, headline
 from ffopt.reporting.summaries import (
     comparison_groups,
     config_summary,
@@ -38,6 +38,8 @@ class ReportResult:
     html: Path
     tables: list[TableData] = field(default_factory=list)
     findings: list[Finding] = field(default_factory=list)
+    #: one sentence of what the data say (the page's first line)
+    headline: str = ""
 
 
 def _safe(key: str) -> str:
@@ -111,7 +113,8 @@ CSS = """body{font-family:sans-serif;max-width:980px;margin:2em auto;color:#222}
 table{border-collapse:collapse;margin:0.5em 0 1.5em}td,th{border:1px solid #ccc;
 padding:3px 8px;text-align:right;font-size:90%}table.kv td,table.kv th{text-align:left}
 img,svg{max-width:100%;height:auto}figure{margin:1em 0}figcaption{font-size:90%;color:#555}
-section.finding ul{margin:0.2em 0 1em}details.inputs>summary{font-size:1.5em;font-weight:bold;
+section.finding ul{margin:0.2em 0 1em}
+p.headline{font-size:1.15em;font-weight:bold}details.inputs>summary{font-size:1.5em;font-weight:bold;
 margin:0.8em 0;cursor:pointer}"""
 
 CAPTIONS = {
@@ -199,9 +202,11 @@ def build_report(results: list, out_dir: Path, fmt: str = "png", force: bool = F
         sections.append(f"<figure>{body}<figcaption>{html.escape(caption)}"
                         f"</figcaption></figure>")  # fmt: skip
     found = findings(runs, sweeps)
+    summary = headline(runs, sweeps)
     document = (
         "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>ffopt report</title>"
         f"<style>{CSS}</style></head><body><h1>ffopt report</h1>"
+        f"<p class='headline'>{html.escape(summary)}</p>"
         f"<h2 id='findings'>Findings</h2>{_findings_html(found)}"
         f"<h2 id='figures'>Figures</h2>{''.join(sections)}"
         f"<h2 id='tables'>Tables</h2>{''.join(_table_html(t) for t in tables)}"
@@ -210,4 +215,4 @@ def build_report(results: list, out_dir: Path, fmt: str = "png", force: bool = F
     )
     contents[page.name] = document.encode("utf-8", "replace")  # file names undecodable as text
     files = store.write_files_together(out_dir, contents, force)
-    return ReportResult(figs, files, page, tables, found)
+    return ReportResult(figs, files, page, tables, found, summary)

@@ -1,9 +1,10 @@
 """What the results show, in sentences generated from the data: the report's opening section
 (definitions in docs/theory.md §8).
 
-Every number is formatted exactly as in the report's tables (:mod:`ffopt.result_tables`), so
-a reader can find it there: estimates to 8 significant digits, relative biases and RMS errors
-to 4.  Pure numpy: no I/O, no rendering.
+Estimates and RMS errors are formatted exactly as in the report's tables
+(:mod:`ffopt.result_tables`), so a reader can find them there (estimates to 8 significant
+digits, RMS errors to 4); relative biases are quoted in percent to 3 significant digits, as a
+reader quotes them (the tables keep 4 digits).  Pure numpy: no I/O, no rendering.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ffopt.reporting.data import RunData, SweepData
-from ffopt.result_tables import bias_text, format_values
+from ffopt.result_tables import cell_percent, counted, format_values, percent_text
 
 #: A run has converged when every parameter stays within this relative distance of the final
 #: reference until the end of the run.
@@ -29,6 +30,9 @@ class Finding:
     kind: str  # "run", "sweep" or "comparison"
     sentences: tuple[str, ...]
 
+    def __str__(self) -> str:
+        return f"{self.subject} ({self.kind}): " + " ".join(self.sentences)
+
 
 def _parameter(names: list[str], p: int) -> str:
     return names[p] if p < len(names) else f"theta{p + 1}"
@@ -36,6 +40,13 @@ def _parameter(names: list[str], p: int) -> str:
 
 def _reference_word(name: str) -> str:
     return {"theta0": "θ0", "theta (noise-free)": "the noise-free estimate"}.get(name, name)
+
+
+def _final_reference(name: str) -> str:
+    """What convergence is measured against: θ0, or the final noise-free estimate."""
+    return {"theta0": "θ0", "theta (noise-free)": "the final noise-free estimate"}.get(
+        name, f"the final {name}"
+    )
 
 
 def run_findings(run: RunData) -> Finding:
@@ -46,8 +57,12 @@ def run_findings(run: RunData) -> Finding:
     n_tasks = theta.shape[0]
     reference, name = run.reference
     word = _reference_word(name)
-    changes = "" if run.changes is None else f", the plant changes {len(run.changes[0])} time(s)"
-    sentences = [f"{run.how}, noise variance {run.noise_variance:g}, {n_tasks} tasks{changes}."]
+    changes = ""
+    if run.changes is not None:
+        times = len(run.changes[0])
+        changes = f", the plant changes {'once' if times == 1 else f'{times} times'}"
+    sentences = [f"{run.how}, noise variance {run.noise_variance:g}, "
+                 f"{counted(n_tasks, 'task')}{changes}."]  # fmt: skip
     if result.status != "ok":
         k = result.failed_at
         sentences.append(f"The run diverged at sample {k} (t = {run.t[k]:.6g} s); the numbers "
@@ -61,7 +76,7 @@ def run_findings(run: RunData) -> Finding:
     else:
         ref = np.broadcast_to(reference, theta.shape)[-1]
         parts = [f"{_parameter(run.basis_names, p)} {format_values(final[p])} against "
-                 f"{word} {format_values(ref[p])} (relative bias {bias_text(final[p], ref[p])})"
+                 f"{word} {format_values(ref[p])} (relative bias {percent_text(final[p], ref[p])})"
                  for p in range(final.size)]  # fmt: skip
         sentences.append(f"{what}: {'; '.join(parts)}.")
     sentences.append(f"RMS positioning error of the last task: {run.tasks['rms_error'][-1]:.3e}"
@@ -70,22 +85,22 @@ def run_findings(run: RunData) -> Finding:
         warnings.simplefilter("ignore", UserWarning)
         times = result.convergence_time(CONVERGENCE_TOLERANCE)
     if times is not None and run.estimates:  # a fixed parameter does not converge
-        sentences.append(_convergence_sentence(run, times, word))
+        sentences.append(_convergence_sentence(run, times, _final_reference(name)))
     return Finding(run.name, "run", tuple(sentences))
 
 
 def _convergence_sentence(run: RunData, times: np.ndarray, word: str) -> str:
-    pct = f"{CONVERGENCE_TOLERANCE:.0%}"
+    pct = f"{100 * CONVERGENCE_TOLERANCE:g} %"
     parts = []
     for p, t in enumerate(times):
         who = _parameter(run.basis_names, p) + ": " if times.size > 1 else ""
         if np.isnan(t):
-            parts.append(f"{who}not within {pct} of the final {word} at the end of the run")
+            parts.append(f"{who}not within {pct} of {word} at the end of the run")
         elif t == 0.0:
-            parts.append(f"{who}within {pct} of the final {word} from the start")
+            parts.append(f"{who}within {pct} of {word} from the start")
         else:
             task = int(np.searchsorted(run.task_start_times, t, side="right"))
-            parts.append(f"{who}within {pct} of the final {word} from t = {t:.4g} s on "
+            parts.append(f"{who}within {pct} of {word} from t = {t:.4g} s on "
                          f"(task {task})")  # fmt: skip
     return "Convergence: " + "; ".join(parts) + "."
 
@@ -99,7 +114,7 @@ def sweep_findings(sweep: SweepData, task: int = -1) -> Finding:
     labels = [f"noise variance {v}" if sweep.noise_sweep else f"{sweep.parameter} = {v}"
               for v in sweep.labels]  # fmt: skip
     after = f"after task {task % n_tasks + 1}"
-    sentences = [f"{n_points} {what} × {n_real} realizations, {sweep.how}; "
+    sentences = [f"{n_points} {what} × {counted(n_real, 'realization')}, {sweep.how}; "
                  f"biases against {sweep.reference_label}."]  # fmt: skip
     bias = sweep.result.relative_bias[:, task]  # (L, n_a) as stored: mean / reference - 1
     for p in range(n_a):
@@ -111,15 +126,16 @@ def sweep_findings(sweep: SweepData, task: int = -1) -> Finding:
             continue
         lo = finite[np.argmin(column[finite])]
         hi = finite[np.argmax(column[finite])]
-        low = bias_text(sweep.mean[lo, task, p], sweep.reference[lo, task, p])
-        high = bias_text(sweep.mean[hi, task, p], sweep.reference[hi, task, p])
+        low = percent_text(sweep.mean[lo, task, p], sweep.reference[lo, task, p])
+        high = percent_text(sweep.mean[hi, task, p], sweep.reference[hi, task, p])
         sentences.append(f"Relative bias of {who} {after} (MC mean): from {low} "
                          f"({labels[lo]}) to {high} ({labels[hi]}).")  # fmt: skip
     sentences.append(_theory_sentence(sweep, task, after, labels))
     diverged = int(np.sum(sweep.count < n_real)) if sweep.count.size else 0
     if diverged:
         lost = int(n_points * n_real - np.sum(sweep.count))
-        sentences.append(f"{lost} realization(s) diverged at {diverged} point(s) and are "
+        sentences.append(f"{counted(lost, 'realization')} diverged at "
+                         f"{counted(diverged, 'point')} and {'is' if lost == 1 else 'are'} "
                          "excluded.")  # fmt: skip
     return Finding(sweep.name, "sweep", tuple(sentences))
 
@@ -170,7 +186,7 @@ def comparison_findings(group: list[SweepData]) -> Finding:
     column = "noise variance" if group[0].noise_sweep else group[0].parameter
     for label in dict.fromkeys((last, first)):
         rows = [r for r in table.rows if r[0] == label]
-        parts = [f"{r[1]} relative bias {r[2]}, sd {r[3]}"
+        parts = [f"{r[1]} relative bias {cell_percent(r[2])}, sd {r[3]}"
                  + (f" ({r[5]}x the Cramér-Rao bound)" if r[5] != "n/a" else "")
                  + f", RMS error {r[6]} m" for r in rows]  # fmt: skip
         sentences.append(f"At {column} {label}: " + "; ".join(parts) + ".")
@@ -184,3 +200,53 @@ def findings(runs: list[RunData], sweeps: list[SweepData]) -> list[Finding]:
 
     out = [run_findings(r) for r in runs] + [sweep_findings(s) for s in sweeps]
     return out + [comparison_findings(g) for g in comparison_groups(sweeps)]
+
+
+def headline(runs: list[RunData], sweeps: list[SweepData]) -> str:
+    """One sentence of what the data say, the report's first line: the comparison of methods
+    at the largest swept value (where noise matters most), else a sweep's bias range, else a
+    run's final estimate against its reference."""
+    from ffopt.reporting.summaries import comparison_groups
+
+    groups = comparison_groups(sweeps)
+    if groups:
+        group = groups[0]
+        last = group[0].labels[-1]
+        where = (
+            f"noise variance {last} m²"
+            if group[0].noise_sweep
+            else f"{group[0].parameter} = {last}"
+        )
+        name = _parameter(group[0].basis_names, 0)
+        parts = [f"{sw.method} {percent_text(sw.mean[-1, -1, 0], sw.reference[-1, -1, 0])}"
+                 for sw in group]  # fmt: skip
+        return (
+            f"At {where}, the relative bias of {name} after the last task is "
+            + ", ".join(parts)
+            + " (Monte Carlo means)."
+        )
+    if sweeps:
+        sw = sweeps[0]
+        bias = sw.result.relative_bias[:, -1, 0]
+        finite = np.flatnonzero(np.isfinite(bias))
+        if finite.size:
+            lo, hi = finite[np.argmin(bias[finite])], finite[np.argmax(bias[finite])]
+            low = percent_text(sw.mean[lo, -1, 0], sw.reference[lo, -1, 0])
+            high = percent_text(sw.mean[hi, -1, 0], sw.reference[hi, -1, 0])
+            span = low if lo == hi else f"between {low} and {high}"
+            points = counted(len(sw.labels), "noise level" if sw.noise_sweep else "swept value")
+            return (f"{sw.name}: the relative bias of {_parameter(sw.basis_names, 0)} after the "
+                    f"last task is {span} over {points}.")  # fmt: skip
+    if runs:
+        run = runs[0]
+        reference, name = run.reference
+        final = run.tasks["theta"][-1]
+        who = _parameter(run.basis_names, 0)
+        if reference is None or not run.estimates:
+            return f"{run.name}: {who} ends at {format_values(final[:1])}."
+        ref = np.broadcast_to(reference, run.tasks["theta"].shape)[-1]
+        return (
+            f"{run.name}: {who} ends at {format_values(final[:1])}, "
+            f"{percent_text(final[0], ref[0])} from {_reference_word(name)}."
+        )
+    return ""
