@@ -163,3 +163,47 @@ def test_param_sweep_resumes_after_sigkill_bit_identically(tmp_path):
     with h5py.File(killed) as a, h5py.File(whole) as b:
         for name in ("theta", "rms_error", "failed_at", "theta_mean", "theory", "values"):
             np.testing.assert_array_equal(a[f"sweep/{name}"][()], b[f"sweep/{name}"][()])
+
+
+@pytest.mark.parametrize(("spec", "items"), [
+    ("[{mode: online}, {mode: batch, method: iv}]",
+     ["{mode: online}", "{mode: batch, method: iv}"]),
+    ("{mode: online},{mode: batch, method: iv},{mode: batch}",
+     ["{mode: online}", "{mode: batch, method: iv}", "{mode: batch}"]),
+    ("[0, 1, -2],[0, 2, -1]", ["[0, 1, -2]", "[0, 2, -1]"]),
+    ("[[0, 1, -2], [0, 2, -1]]", ["[0, 1, -2]", "[0, 2, -1]"]),
+    ("[0.99, 0.995]", ["0.99", "0.995"]),
+    ("always,moving", ["always", "moving"]),
+])  # fmt: skip
+def test_values_are_a_yaml_flow_sequence_or_top_level_comma_items(spec, items):
+    from ffopt.sweep.levels import parse_values
+
+    assert parse_values(spec) == items
+
+
+@pytest.mark.parametrize("spec", ["[{mode: online}", "{mode: online}}", "[1, 2]]"])
+def test_unbalanced_values_name_what_is_wrong(spec):
+    from ffopt.errors import InputError
+    from ffopt.sweep.levels import parse_values
+
+    with pytest.raises(InputError, match=r"--values: .*(not closed|without its opening)"):
+        parse_values(spec)
+
+
+def test_a_sweep_over_estimators_labels_them_by_what_they_are(tmp_path):
+    """Online LS, batch LS and batch IV in one sweep: the values read "online LS", "batch LS",
+    "batch IV (reference)" in the file, the table and the findings, not as dict reprs; other
+    mapping values keep the text as written."""
+    import ffopt
+
+    sweep = ffopt.sweep_param(PAPER, "estimator", "[{mode: online}, {mode: batch}, "
+                              "{mode: batch, method: iv}]", 2, {"tasks": 2},
+                              out=tmp_path / "e.h5")  # fmt: skip
+    assert sweep.labels == ["online LS", "batch LS", "batch IV (reference)"]
+    assert list(ffopt.read(tmp_path / "e.h5").labels) == sweep.labels
+    result = ffopt.report(sweep, tmp_path / "rep")
+    text = " ".join(" ".join(f.sentences) for f in result.findings)
+    assert "estimator = batch IV (reference)" in text and "{'" not in text
+    other = ffopt.sweep_param(PAPER, "estimator", "[{mode: online}, {mode: online, "
+                              "forgetting: 0.999}]", 2, {"tasks": 2})  # fmt: skip
+    assert other.labels == ["{mode: online}", "{mode: online, forgetting: 0.999}"]

@@ -471,6 +471,20 @@ def _value_texts(values, log: bool) -> list[str]:
     return texts
 
 
+def _value_labels(key: str, points, texts: list[str], experiments) -> tuple:
+    """The swept values as stored and drawn: numbers and words as validated; a mapping or a
+    list as the user wrote it (``{mode: batch, method: iv}``), and swept estimators by what
+    they are (``online LS``, ``batch IV``) where that tells every value apart."""
+    values = [value for _, value in points]
+    if not any(isinstance(v, dict | list) for v in values):
+        return tuple(values)
+    if key.strip() == "estimator":
+        names = [f"{e.estimator.mode} {e.estimator.short_label}" for e in experiments]
+        if len(set(names)) == len(names):
+            return tuple(names)
+    return tuple(" ".join(t.split()) for t in texts)
+
+
 def _prepared_value(experiment, key: str, text: str):
     """One value's prepared loop; a loop that fails (unstable) is named by its value."""
     from ffopt.errors import FfoptError
@@ -552,7 +566,7 @@ on_progress
                          "parameters, which one sweep cannot hold side by side")  # fmt: skip
     plan = make_plan(experiments, dump_config(base), [e.noise_variance for e in experiments],
                      realizations, max(lp.n_samples for lp in loops), shard_size,
-                     parameter=key.strip(), values=tuple(value for _, value in points),
+                     parameter=key.strip(), values=_value_labels(key, points, texts, experiments),
                      log_values=log)  # fmt: skip
     return _run_plan(plan, out, jobs, executor, scheduler, force, on_loop, on_start,
                      on_progress)  # fmt: skip

@@ -58,11 +58,49 @@ def parse_levels(spec: str) -> np.ndarray:
     return levels
 
 
+def _items(spec: str) -> list[str]:
+    """The items of ``--values``: a YAML flow sequence (``[{mode: online}, {mode: batch,
+    method: iv}]``, items may be mappings or lists), or items separated by the commas that are
+    not inside brackets or braces (``{mode: online},{mode: batch, method: iv}``), each item's
+    text as written."""
+    body = (
+        spec[1:-1] if spec.startswith("[") and spec.endswith("]") and _is_sequence(spec) else spec
+    )
+    items, depth, start = [], 0, 0
+    for i, ch in enumerate(body):
+        if ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+            if depth < 0:
+                raise InputError(f"--values: {spec!r}: a closing {ch!r} without its opening one")
+        elif ch == "," and depth == 0:
+            items.append(body[start:i].strip())
+            start = i + 1
+    if depth != 0:
+        raise InputError(f"--values: {spec!r}: a bracket or brace is not closed")
+    items.append(body[start:].strip())
+    return items
+
+
+def _is_sequence(spec: str) -> bool:
+    """Whether ``[...]`` is one sequence of values (``[1, 2]``), not a first list item
+    followed by more (``[1, 2],[3, 4]``: the bracket closes before the end)."""
+    depth = 0
+    for i, ch in enumerate(spec):
+        depth += ch in "[{"
+        depth -= ch in "]}"
+        if depth == 0:
+            return i == len(spec) - 1
+    return False
+
+
 def parse_values(spec: str, log: bool = False) -> list[str]:
     """The values of a parameter sweep as YAML texts, one per point: ``0.99,0.995,1`` (each
     item as written: numbers, or words such as ``always,moving``) or ``lo:hi:n`` (n values
     from lo to hi, ends included, evenly spaced or with ``log`` log-spaced; integers where
-    lo and hi are written as integers and every value is whole)."""
+    lo and hi are written as integers and every value is whole); a YAML flow sequence
+    ``[a, {b: 1}, [c, d]]`` whose items may be mappings or lists (:func:`_items`)."""
     spec = spec.strip()
     if not spec:
         raise InputError("--values: empty")
@@ -88,7 +126,7 @@ def parse_values(spec: str, log: bool = False) -> list[str]:
     else:
         if log:
             raise InputError("--log: only with a range lo:hi:n")
-        texts = [t.strip() for t in spec.split(",")]
+        texts = _items(spec)
         if len(texts) > MAX_VALUES:
             raise InputError(f"--values: {len(texts)} values; at most {MAX_VALUES} in one sweep "
                              "(each value is a loop of its own)")  # fmt: skip
