@@ -141,6 +141,11 @@ def print_loop_summary(loop) -> None:
             f"gain margin {m.gain_margin_db:.1f} dB, closed loop stable "
             f"(max |pole| {m.max_pole_magnitude:.6f})"
         )
+        if m.conditionally_stable:
+            from ffopt.lti import conditional_stability_text
+
+            console.print(f"  [yellow]note[/yellow]: the loop is "
+                          f"{conditional_stability_text(m.lower_gain_margins)}")  # fmt: skip
         if len(m.crossovers_hz) > 1 or len(m.phase_crossovers_hz) > 1:  # the worst is above
             cross = ", ".join(
                 f"{f:.1f} Hz ({pm:.1f} deg)"
@@ -252,11 +257,18 @@ def run(
 def validate(config: ConfigArg, set_: SetOpt = None) -> None:
     """Check CONFIG (and its overrides) and print the resolved config."""
     import ffopt
-    from ffopt.config import dump_config
+    from ffopt.config import build_experiment, dump_config
+    from ffopt.lti import conditional_stability_text
+    from ffopt.simulation import prepare
 
-    cfg = ffopt.load_config(config, set_ or [], check_loop=True)  # what a run would refuse
+    cfg = ffopt.load_config(config, set_ or [])
+    loop = prepare(build_experiment(cfg))  # what a run would refuse (an unstable loop)
     typer.echo(dump_config(cfg), nl=False)
     typer.echo(f"# {config}: valid", err=True)
+    for margins in [loop.margins, *(c.margins for c in loop.changes)]:
+        if margins is not None and margins.conditionally_stable:
+            text = conditional_stability_text(margins.lower_gain_margins)
+            typer.echo(f"# note: the loop is {text}", err=True)
 
 
 sweep_app = typer.Typer(no_args_is_help=True, help="Monte Carlo sweeps.")

@@ -197,6 +197,25 @@ class LoopMargins:
     def gain_margins_db(self) -> tuple[float, ...]:
         return tuple(decibels(g) for g in self.gain_margins)
 
+    @property
+    def lower_gain_margins(self) -> tuple[tuple[float, float], ...]:
+        """``(frequency [Hz], gain margin [dB])`` of every phase crossover whose gain margin
+        is below 0 dB: lowering the gain that much destabilises the loop."""
+        pairs = zip(self.phase_crossovers_hz, self.gain_margins, strict=True)
+        return tuple((f, decibels(g)) for f, g in pairs if g < 1)
+
+    @property
+    def conditionally_stable(self) -> bool:
+        """Stable, but unstable for a lower gain (a gain margin below 0 dB)."""
+        return self.closed_loop_stable and bool(self.lower_gain_margins)
+
+
+def conditional_stability_text(lower: tuple[tuple[float, float], ...]) -> str:
+    """``conditionally stable: lowering the gain by 18.7 dB (at 18.5 Hz) destabilises it``."""
+    f, db = max(lower, key=lambda item: item[1])  # the smallest reduction that destabilises
+    return (f"conditionally stable: lowering the gain by {-db:.1f} dB (at {f:.1f} Hz) "
+            "destabilises it")  # fmt: skip
+
 
 def decibels(gain: float) -> float:
     """``20 log10(gain)``; -inf for a gain of 0."""

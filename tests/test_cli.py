@@ -319,3 +319,26 @@ def test_tables_fit_an_80_column_terminal_and_keep_every_digit(tmp_path):
     assert "…" not in res.stdout
     table = "".join(line.split("│")[2].strip() for line in lines if line.startswith("│"))
     assert "1.5684762e-05" in table  # task 1's snap estimate, folded but whole
+
+
+def test_a_conditionally_stable_loop_is_said_so_in_run_validate_and_the_report(tmp_path):
+    """The wafer stage's loop has a lower gain margin of -18.7 dB at 18.5 Hz (from its every
+    phase crossover): run, validate and the report's findings each say it is conditionally
+    stable; the paper's loop is not."""
+    from tests.conftest import ROOT
+
+    wafer = ROOT / "configs/wafer_stage.yaml"
+    text = "conditionally stable: lowering the gain by 18.7 dB (at 18.5 Hz) destabilises it"
+    res = runner.invoke(app, ["validate", str(wafer)])
+    assert res.exit_code == 0 and f"# note: the loop is {text}" in res.output
+    out = tmp_path / "w.h5"
+    res = runner.invoke(app, ["run", str(wafer), "--set", "tasks=1", "-o", str(out)])
+    assert res.exit_code == 0 and f"note: the loop is {text}" in res.output
+    import ffopt
+
+    finding = ffopt.report(out, tmp_path / "rep").findings[0]
+    assert f"The loop is {text}." in finding.sentences
+    margins = ffopt.read(out).model.margins
+    assert margins["gain_margin_db"] == pytest.approx(10.8, abs=0.05)  # the worst, not this one
+    res = runner.invoke(app, ["validate", str(ROOT / "configs/paper.yaml")])
+    assert res.exit_code == 0 and "conditionally" not in res.output

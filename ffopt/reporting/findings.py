@@ -79,6 +79,9 @@ def run_findings(run: RunData) -> Finding:
                  f"{word} {format_values(ref[p])} (relative bias {percent_text(final[p], ref[p])})"
                  for p in range(final.size)]  # fmt: skip
         sentences.append(f"{what}: {'; '.join(parts)}.")
+    loop = _conditional_stability(run.result.model)
+    if loop:
+        sentences.append(loop)
     sentences.append(f"RMS positioning error of the last task: {run.tasks['rms_error'][-1]:.3e}"
                      f" m (task 1: {run.tasks['rms_error'][0]:.3e} m).")  # fmt: skip
     with warnings.catch_warnings():  # the sentence below says it in the report's words
@@ -87,6 +90,18 @@ def run_findings(run: RunData) -> Finding:
     if times is not None and run.estimates:  # a fixed parameter does not converge
         sentences.append(_convergence_sentence(run, times, _final_reference(name)))
     return Finding(run.name, "run", tuple(sentences))
+
+
+def _conditional_stability(model) -> str:
+    """A sentence for a conditionally stable loop (from the stored margins), else ""."""
+    from ffopt.lti import conditional_stability_text
+
+    frequencies, gains = model.phase_crossovers_hz, model.gain_margins
+    if frequencies is None or gains is None:
+        return ""
+    lower = tuple((float(f), 20 * np.log10(g)) for f, g in zip(np.atleast_1d(frequencies),
+                  np.atleast_1d(gains), strict=True) if 0 < g < 1)  # fmt: skip
+    return f"The loop is {conditional_stability_text(lower)}." if lower else ""
 
 
 def _convergence_sentence(run: RunData, times: np.ndarray, word: str) -> str:
