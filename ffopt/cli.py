@@ -40,6 +40,10 @@ SetOpt = Annotated[
     list[str] | None,
     typer.Option("--set", help="override a config key: dotted.key=value (value is YAML)"),
 ]
+LabelOpt = Annotated[
+    str | None,
+    typer.Option("--label", help="what reports call the result (default: the config's name)"),
+]
 
 
 #: Warnings meant for developers, not users: never printed as notes.
@@ -214,6 +218,7 @@ def run(
     ] = None,
     force: Annotated[bool, typer.Option(help="overwrite an existing output")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no tables")] = False,
+    label: LabelOpt = None,
 ) -> None:
     """Simulate the closed loop of CONFIG and write every signal to HDF5."""
     import ffopt
@@ -222,13 +227,13 @@ def run(
     start = time.perf_counter()
     if out is not None:  # as given: "dir/" refused
         target = out
-        result = ffopt.simulate(cfg, out=target, force=force)
+        result = ffopt.simulate(cfg, out=target, force=force, label=label)
     else:  # a default name another writer took in the same instant: the next one
         taken: set = set()
         while True:
             target = default_output(cfg.name, frozenset(taken))
             try:
-                result = ffopt.simulate(cfg, out=target, force=False)
+                result = ffopt.simulate(cfg, out=target, force=False, label=label)
                 break
             except OutputBusy:
                 taken.add(target)
@@ -397,6 +402,7 @@ def sweep_noise(
     shard_size: ShardSize = None,
     quiet: Quiet = False,
     verbose: Verbose = False,
+    label: LabelOpt = None,
 ) -> None:
     """Monte Carlo bias sweep over noise levels, against the bias theory (docs/theory.md §3).
 
@@ -411,7 +417,7 @@ def sweep_noise(
     _sweep_with_progress(Path(target), quiet, verbose=verbose,
                          compute=lambda **callbacks: ffopt.sweep_noise(
         cfg, levels, realizations, out=target, jobs=jobs, force=force, executor=executor,
-        scheduler=scheduler, shard_size=shard_size, **callbacks))  # fmt: skip
+        scheduler=scheduler, shard_size=shard_size, label=label, **callbacks))  # fmt: skip
 
 
 @sweep_app.command("param")
@@ -426,7 +432,10 @@ def sweep_param(
     config: ConfigArg,
     values: Annotated[
         str,
-        typer.Option(help="the values: a,b,c (YAML scalars) or lo:hi:n (with --log log-spaced)"),
+        typer.Option(
+            help="the values: a,b,c (YAML scalars), a YAML flow sequence '[{a: 1}, {a: "
+            "2}]', or lo:hi:n (with --log log-spaced)"
+        ),
     ],
     realizations: Realizations,
     log: Annotated[bool, typer.Option("--log", help="lo:hi:n log-spaced")] = False,
@@ -442,6 +451,7 @@ def sweep_param(
     shard_size: ShardSize = None,
     quiet: Quiet = False,
     verbose: Verbose = False,
+    label: LabelOpt = None,
 ) -> None:
     """Monte Carlo sweep over the values of any config KEY, at the config's noise variance.
 
@@ -461,7 +471,7 @@ def sweep_param(
                          compute=lambda **callbacks: ffopt.sweep_param(
         config, key, values, realizations, set_ or [], log=log, out=target, jobs=jobs,
         force=force, executor=executor, scheduler=scheduler, shard_size=shard_size,
-        **callbacks))  # fmt: skip
+        label=label, **callbacks))  # fmt: skip
 
 
 @app.command()
@@ -476,6 +486,10 @@ def report(
     fmt: Annotated[str, typer.Option("--format", help="figure format: png, svg or pdf")] = "png",
     force: Annotated[bool, typer.Option(help="overwrite an existing report.html")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="only the page's path")] = False,
+    label: Annotated[
+        list[str] | None,
+        typer.Option("--label", help="what to call each file, in order (repeat the option)"),
+    ] = None,
 ) -> None:
     """Draw the figures of runs and sweeps and write report.html, opening with the findings."""
     import ffopt
@@ -483,7 +497,7 @@ def report(
     folder = out if out is not None else Path("runs") / (
         "report-" + datetime.now().strftime("%Y%m%d-%H%M%S")
     )  # fmt: skip
-    result = ffopt.report(files, folder, fmt=fmt, force=force)
+    result = ffopt.report(files, folder, fmt=fmt, force=force, labels=label or None)
     if quiet:
         typer.echo(str(result.html))
         return

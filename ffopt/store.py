@@ -332,7 +332,7 @@ def _described(experiment) -> dict:
             if not k.endswith("_description") or k == "estimator_description"}  # fmt: skip
 
 
-def run_groups(result: RunResult, config_yaml: str) -> dict:
+def run_groups(result: RunResult, config_yaml: str, label: str | None = None) -> dict:
     """Everything a run file holds, as nested dicts (``"attrs"`` the attributes of each group):
     the same structure :func:`read_groups` returns, and :func:`write_groups` writes.  Datasets
     in the order of the result schema (:mod:`ffopt.schema`)."""
@@ -357,6 +357,7 @@ def run_groups(result: RunResult, config_yaml: str) -> dict:
         "ffopt_version": __version__,
         "numpy_version": np.__version__,
         "name": experiment.name,
+        "label": label or experiment.name,
         "estimator": experiment.estimator.label,
         "status": "ok" if result.failed_at is None else "diverged",
         "failed_at": -1 if result.failed_at is None else result.failed_at,
@@ -423,6 +424,7 @@ def sweep_groups(outcome) -> dict:
         "numpy_version": np.__version__,
         "config": plan.config_yaml,
         "name": experiment.name,
+        "label": plan.label or experiment.name,
         "estimator": experiment.estimator.label,
         "bit_generator": plan.bit_generator,
         "root_seed": experiment.seed,

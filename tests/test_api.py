@@ -522,3 +522,32 @@ def test_convergence_time_says_why_it_is_nan(tmp_path):
     with pytest.warns(UserWarning, match=r"acceleration: at the end it is .* from the reference 2"):
         assert np.isnan(run.convergence_time(1e-12)[0])
     assert run.convergence_time(1e-3)[0] < 0.1  # converged: no warning needed
+
+
+def test_labels_are_stored_and_reports_tell_equal_names_apart(tmp_path):
+    """``label=`` names a result in the file and in reports; results of one config (one name)
+    are told apart by what differs: the noise variance here, the file name for two runs that
+    differ in nothing else, a number for the same file twice; ``labels=`` overrides."""
+    clean = ffopt.simulate(PAPER, {"tasks": 2}, out=tmp_path / "a.h5")
+    noisy = ffopt.simulate(PAPER, {"tasks": 2, "noise.variance": 1e-13}, out=tmp_path / "b.h5")
+    mine = ffopt.simulate(PAPER, {"tasks": 2}, out=tmp_path / "c.h5", label="stage A")
+    assert clean.label == "paper" and mine.label == "stage A"
+    assert ffopt.read(tmp_path / "c.h5").label == "stage A"
+    subjects = [f.subject for f in ffopt.report([clean, noisy], tmp_path / "r1").findings]
+    assert subjects == ["paper (noise 0)", "paper (noise 1e-13)"]
+    subjects = [f.subject for f in ffopt.report([tmp_path / "a.h5", tmp_path / "c.h5",
+                                                  ffopt.simulate(PAPER, {"tasks": 2},
+                                                                 out=tmp_path / "d.h5")],
+                                                 tmp_path / "r2").findings]  # fmt: skip
+    assert subjects == ["paper (a.h5)", "stage A", "paper (d.h5)"]
+    subjects = [f.subject for f in ffopt.report([clean, clean], tmp_path / "r3").findings]
+    assert subjects == ["paper #1", "paper #2"]
+    result = ffopt.report([clean, noisy], tmp_path / "r4", labels=["LS clean", "LS noisy"])
+    assert [f.subject for f in result.findings] == ["LS clean", "LS noisy"]
+    with pytest.raises(ffopt.errors.InputError, match="labels: 1 labels for 2 results"):
+        ffopt.report([clean, noisy], tmp_path / "r5", labels=["one"])
+    with pytest.raises(ffopt.errors.InputError, match="label: expected one line of text"):
+        ffopt.simulate(PAPER, {"tasks": 1}, label="")
+    sweep = ffopt.sweep_noise(PAPER, [1e-13], 2, {"tasks": 1}, label="LS sweep",
+                              out=tmp_path / "s.h5")  # fmt: skip
+    assert sweep.label == "LS sweep" and ffopt.read(tmp_path / "s.h5").label == "LS sweep"

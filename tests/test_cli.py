@@ -342,3 +342,22 @@ def test_a_conditionally_stable_loop_is_said_so_in_run_validate_and_the_report(t
     assert margins["gain_margin_db"] == pytest.approx(10.8, abs=0.05)  # the worst, not this one
     res = runner.invoke(app, ["validate", str(ROOT / "configs/paper.yaml")])
     assert res.exit_code == 0 and "conditionally" not in res.output
+
+
+def test_label_on_the_command_line_names_runs_sweeps_and_report_inputs(tmp_path):
+    from tests.conftest import PAPER
+
+    run = tmp_path / "r.h5"
+    assert runner.invoke(app, ["run", str(PAPER), "-q", "--set", "tasks=1", "--label",
+                               "stage A", "-o", str(run)]).exit_code == 0  # fmt: skip
+    sweep = tmp_path / "s.h5"
+    res = runner.invoke(app, ["sweep", "noise", str(PAPER), "--levels", "1e-13",
+                              "--realizations", "2", "--set", "tasks=1", "-q", "--label",
+                              "LS sweep", "-o", str(sweep)])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    import ffopt
+
+    assert ffopt.read(run).label == "stage A" and ffopt.read(sweep).label == "LS sweep"
+    res = runner.invoke(app, ["report", str(run), str(run), "--label", "first", "--label",
+                              "second", "--out", str(tmp_path / "rep")])  # fmt: skip
+    assert res.exit_code == 0 and "first (run)" in res.output and "second (run)" in res.output

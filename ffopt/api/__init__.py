@@ -88,6 +88,21 @@ def _path(option: str, value, *, optional: bool = False):
     raise InputError(f"{option}: expected a file path, not {_kind(value)}")
 
 
+#: The longest label (a legend entry and a heading, not a description).
+MAX_LABEL = 100
+
+
+def _label(value) -> str | None:
+    """A result's label: None (the config's name), or one line of text."""
+    if value is None:
+        return None
+    if not isinstance(value, str) or not value.strip() or "\n" in value:
+        raise InputError(f"label: expected one line of text, not {_kind(value)}")
+    if len(value) > MAX_LABEL:
+        raise InputError(f"label: at most {MAX_LABEL} characters, not {len(value)}")
+    return value.strip()
+
+
 def _callback(option: str, value) -> Callable | None:
     if value is not None and not callable(value):
         raise InputError(f"{option}: expected a function (or None), not {_kind(value)}")
@@ -174,7 +189,7 @@ def load_config(config, overrides: Overrides = None, *, check_loop: bool = False
 
 
 def simulate(config, overrides: Overrides = None, *, out: str | os.PathLike | None = None,
-             force: bool = False) -> Run:  # fmt: skip
+             force: bool = False, label: str | None = None) -> Run:  # fmt: skip
     """Simulate the closed loop of a config (paper Figs. 1-2): what ``ffopt run`` does.
 
     Parameters
@@ -187,6 +202,8 @@ def simulate(config, overrides: Overrides = None, *, out: str | os.PathLike | No
         Also write the run's HDF5 file there (atomically; checked before simulating).
     force : bool
         Replace an existing ``out`` (never a folder, device or link).
+    label : str, optional
+        What reports call the run (stored in the file; default: the config's name).
 
     Returns
     -------
@@ -220,6 +237,7 @@ def simulate(config, overrides: Overrides = None, *, out: str | os.PathLike | No
 
     force = _flag("force", force)
     out = _path("out", out, optional=True)
+    label = _label(label)
     cfg = load_config(config, overrides)
     with contextlib.ExitStack() as stack:
         if out is not None:  # held from before computing to the rename: one writer wins
@@ -228,7 +246,7 @@ def simulate(config, overrides: Overrides = None, *, out: str | os.PathLike | No
         result = simulate_loop(loop)
         bound = run_bound(result)  # the theory's, beside the run
         result = dataclasses.replace(result, tasks=dataclasses.replace(result.tasks, crb_std=bound))
-        groups = run_groups(result, dump_config(cfg))
+        groups = run_groups(result, dump_config(cfg), label)
         if out is not None:
             write_groups(Path(out), groups, force)
     return Run.from_groups(groups, path=None if out is None else Path(out), loop=loop)
@@ -387,7 +405,8 @@ def sweep_noise(config, levels: str | Iterable[float], realizations: int,
                 jobs: int | None = None, force: bool = False, executor: str = "local",
                 scheduler: str | None = None, shard_size: int | None = None,
                 on_loop: Callable | None = None, on_start: Callable | None = None,
-                on_progress: Callable | None = None) -> Sweep:  # fmt: skip
+                on_progress: Callable | None = None,
+                label: str | None = None) -> Sweep:  # fmt: skip
     """Monte Carlo sweep over noise variances, against the bias theory (``ffopt sweep noise``).
 
     Realization r at level s gets its own noise stream keyed by (s, r) from the config's seed,
@@ -417,6 +436,8 @@ def sweep_noise(config, levels: str | Iterable[float], realizations: int,
     on_loop, on_start, on_progress : callable, optional
         ``on_loop(prepared_loop)`` before any work; ``on_start(done, total)`` with the shards
         already committed; ``on_progress(done)`` after each shard.
+    label : str, optional
+        What reports call the sweep (stored in the file; default: the config's name).
 
     Returns
     -------
@@ -448,6 +469,7 @@ def sweep_noise(config, levels: str | Iterable[float], realizations: int,
     loop, _ = prepared(experiment)
     plan = make_plan(experiment, dump_config(cfg), level_values, realizations, loop.n_samples,
                      shard_size)  # fmt: skip
+    plan = dataclasses.replace(plan, label=_label(label) or "")
     return _run_plan(plan, out, jobs, executor, scheduler, force, on_loop, on_start,
                      on_progress)  # fmt: skip
 
@@ -502,8 +524,8 @@ def sweep_param(config, key: str, values: str | Iterable, realizations: int,
                 out: str | os.PathLike | None = None, jobs: int | None = None,
                 force: bool = False, executor: str = "local", scheduler: str | None = None,
                 shard_size: int | None = None, on_loop: Callable | None = None,
-                on_start: Callable | None = None,
-                on_progress: Callable | None = None) -> Sweep:  # fmt: skip
+                on_start: Callable | None = None, on_progress: Callable | None = None,
+                label: str | None = None) -> Sweep:  # fmt: skip
     """Monte Carlo sweep over the values of any config key (``ffopt sweep param``).
 
     Each value is set as ``overrides`` would set it; realization r sees the same noise at every
@@ -517,9 +539,10 @@ def sweep_param(config, key: str, values: str | Iterable, realizations: int,
         A dotted config key, e.g. ``"estimator.forgetting"``.
     values : str or iterable
         ``[0.98, 0.99, 0.995]``, ``"0.98,0.99"``, ``"lo:hi:n"`` (evenly spaced; log-spaced
-        with ``log``), or words (``["always", "moving"]``).
+        with ``log``), words (``["always", "moving"]``), or mappings (``"[{mode: online},
+        {mode: batch, method: iv}]"``: estimators, labelled ``online LS``, ``batch IV``).
     realizations, out, jobs, force, executor, scheduler, shard_size, on_loop, on_start, \
-on_progress
+on_progress, label
         As for :func:`sweep_noise`.
 
     Returns
@@ -568,12 +591,13 @@ on_progress
                      realizations, max(lp.n_samples for lp in loops), shard_size,
                      parameter=key.strip(), values=_value_labels(key, points, texts, experiments),
                      log_values=log)  # fmt: skip
+    plan = dataclasses.replace(plan, label=_label(label) or "")
     return _run_plan(plan, out, jobs, executor, scheduler, force, on_loop, on_start,
                      on_progress)  # fmt: skip
 
 
 def report(results: Run | Sweep | str | os.PathLike | Iterable, out: str | os.PathLike, *,
-           fmt: str = "png", force: bool = False):  # fmt: skip
+           fmt: str = "png", force: bool = False, labels: Sequence[str] | None = None):  # fmt: skip
     """Draw the figures of runs and sweeps and write a readable ``report.html`` into ``out``
     (``ffopt report``): findings first, then figures, tables and the inputs.
 
@@ -587,6 +611,10 @@ def report(results: Run | Sweep | str | os.PathLike | Iterable, out: str | os.Pa
         Figure format.
     force : bool
         Replace an existing report and figures.
+    labels : sequence of str, optional
+        What to call each result (one per result, in order); else each one's own label.
+        Results that would share a label are told apart by what differs between them (the
+        estimator, the noise variance, the file name).
 
     Returns
     -------
@@ -613,4 +641,9 @@ def report(results: Run | Sweep | str | os.PathLike | Iterable, out: str | os.Pa
             raise InputError(f"results: {item!r} is not a run, a sweep or a result file path")
     if not isinstance(fmt, str):
         raise InputError(f"fmt: expected a figure format such as 'png', not {_kind(fmt)}")
-    return build_report(results, _path("out", out), fmt, force, read=read)  # paths read there
+    if labels is not None:
+        labels = [_label(v) for v in _listed("labels", labels, "one label per result")]
+        if len(labels) != len(results):
+            raise InputError(f"labels: {len(labels)} labels for {len(results)} results")
+    return build_report(results, _path("out", out), fmt, force, read=read,
+                        labels=labels)  # paths read there  # fmt: skip

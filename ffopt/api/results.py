@@ -58,7 +58,7 @@ _KINDS = {"integer": "iu", "real": "f", "text": "OSU", "text or number": "OSUfiu
 #: Root attributes that hold text wherever they are stored.
 TEXT_ATTRIBUTES = ("kind", "name", "status", "estimator", "config", "estimator_description",
                    "procedure", "method_label", "bias_reference", "parameter", "experiment_key",
-                   "sweep_key", "ffopt_version")  # fmt: skip
+                   "sweep_key", "ffopt_version", "label")  # fmt: skip
 
 
 def check_attributes(groups: dict) -> None:
@@ -308,6 +308,8 @@ class Run(_Described, _Record):
     path: Path | None = None
     ffopt_version: str = ""
     description: dict = field(default_factory=dict, repr=False)
+    #: what the run is called in reports and findings (``label=``; the config's name if none)
+    label: str = ""
     #: the file's content, for :meth:`save`; not compared
     groups: dict = field(default=None, repr=False, compare=False)
     #: the prepared loop, for runs simulated in this process (None when read from a file)
@@ -333,6 +335,7 @@ class Run(_Described, _Record):
             model=Model.from_group(groups["model"], model),
             path=None if path is None else Path(path),
             ffopt_version=str(attrs.get("ffopt_version", "")),
+            label=str(attrs.get("label") or attrs["name"]),
             description=estimator,
             groups=groups,
             loop=loop,
@@ -526,6 +529,8 @@ class Sweep(_Described, _Record):
     ffopt_version: str = ""
     description: dict = field(default_factory=dict, repr=False)
     groups: dict = field(default=None, repr=False, compare=False)
+    #: what the sweep is called in reports and findings (``label=``; the config's name if none)
+    label: str = ""
 
     def __getattr__(self, name: str):
         return _dataset(self, SWEEP, SWEEP_ALIASES.get(name, name))
@@ -568,6 +573,7 @@ class Sweep(_Described, _Record):
             or _experiment_key(config, parameter, values),
             path=None if path is None else Path(path),
             ffopt_version=str(attrs.get("ffopt_version", "")),
+            label=str(attrs.get("label") or attrs["name"]),
             description=estimator,
             groups=groups,
         )

@@ -16,7 +16,7 @@ from ffopt import store
 from ffopt.config import format_yaml
 from ffopt.errors import InputError
 from ffopt.reporting import figures
-from ffopt.reporting.data import RunData, SweepData, from_result
+from ffopt.reporting.data import RunData, SweepData, from_result, name_results
 from ffopt.reporting.findings import Finding, findings, headline
 from ffopt.reporting.summaries import (
     comparison_groups,
@@ -154,7 +154,7 @@ def _caption(name: str, sweeps: list[SweepData]) -> str:
 
 
 def build_report(results: list, out_dir: Path, fmt: str = "png", force: bool = False,
-                 read=None) -> ReportResult:  # fmt: skip
+                 read=None, labels: list[str | None] | None = None) -> ReportResult:  # fmt: skip
     """Draw the figures of ``results`` (:class:`ffopt.Run` / :class:`ffopt.Sweep` objects or
     result file paths, which ``read`` turns into those: :func:`ffopt.read`), write them and
     ``report.html``: findings, figures, tables, inputs."""
@@ -164,6 +164,7 @@ def build_report(results: list, out_dir: Path, fmt: str = "png", force: bool = F
         raise InputError("no result files given")
     data = [from_result(read(Path(r)) if isinstance(r, str | os.PathLike) else r)
             for r in results]  # fmt: skip
+    name_results(data, labels)
     runs = [d for d in data if isinstance(d, RunData)]
     sweeps = [d for d in data if isinstance(d, SweepData)]
     out_dir = Path(out_dir)

@@ -13,6 +13,44 @@ from ffopt.schema import Z_997
 PLOT_LIMIT = 1e150
 
 
+def name_results(views: list, labels: list[str | None] | None = None) -> None:
+    """Give every view the name the report shows: ``labels[i]`` where given, else the
+    result's own label; names that several results share are told apart by the first of
+    what differs between them that does (the estimator, the noise variance, the file name),
+    else numbered."""
+    names = [(labels[i] if labels and labels[i] else None) or getattr(v.result, "label", "")
+             or v.result.name for i, v in enumerate(views)]  # fmt: skip
+    for name in set(names):
+        group = [i for i, n in enumerate(names) if n == name]
+        if len(group) < 2:
+            continue
+        for detail in (_estimator_detail, _noise_detail, _file_detail):
+            details = [detail(views[i]) for i in group]
+            if len(set(details)) == len(group):
+                for i, d in zip(group, details, strict=True):
+                    names[i] = f"{name} ({d})"
+                break
+        else:
+            for k, i in enumerate(group, start=1):
+                names[i] = f"{name} #{k}"
+    for view, name in zip(views, names, strict=True):
+        view.__dict__["name"] = name  # read before the result's own (``_View.__getattr__``)
+
+
+def _estimator_detail(view) -> str:
+    return view.result.how
+
+
+def _noise_detail(view) -> str:
+    variance = view.result.config.get("noise", {}).get("variance")
+    return f"noise {variance:g}" if isinstance(variance, int | float) else "noise ?"
+
+
+def _file_detail(view) -> str:
+    path = view.result.path
+    return path.name if path is not None else "in memory"
+
+
 class _View:
     """The report's view of a result: every attribute of the :class:`ffopt.Run` or
     :class:`ffopt.Sweep` (``result``), and what the report derives from it for drawing.

@@ -50,6 +50,7 @@ class SweepPlan:
     parameter: str = "noise.variance"
     values: tuple = ()  # the swept values as given (numbers or strings); default: the levels
     log_values: bool = True  # drawn on a log axis (noise levels; sweep param with --log)
+    label: str = ""  # what reports call the sweep (not part of its key: a resume may rename)
 
     @property
     def experiment(self) -> Experiment:
