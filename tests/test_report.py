@@ -272,3 +272,36 @@ def test_a_long_runs_figures_keep_its_extremes(tmp_path):
     assert line.get_ydata().max() == error.max() and line.get_ydata().min() == error.min()
     main = result.figures["parameter"].axes[0].lines[0]
     assert main.get_ydata().max() == theta.max() and main.get_ydata().min() == theta.min()
+
+
+def test_sweep_figures_draw_every_parameter_with_theory_in_its_monte_carlo_colour(tmp_path):
+    """[acceleration, snap] on the flexible plant: every sweep figure has a panel per
+    parameter, each drawing that parameter's data (checked from the axes' data, not pixels);
+    the theory is in its Monte Carlo's colour; IV's theory, which disowns itself there (noise
+    share far above 0.1), is not drawn, LS's mean (a ratio of expectations) is."""
+    import ffopt
+    from ffopt.reporting.data import from_result
+    from ffopt.reporting.figures import sweep_bias_figure, sweep_mean_figure, sweep_spread_figure
+    from tests.conftest import ROOT
+
+    flexible = ROOT / "configs/flexible.yaml"
+    ls = from_result(ffopt.sweep_noise(flexible, [1e-14, 1e-12], 4, {"tasks": 2}))
+    iv = from_result(
+        ffopt.sweep_noise(flexible, [1e-14, 1e-12], 4, {"tasks": 2, "estimator.method": "iv"})
+    )
+    assert np.all(iv.result.theory_noise_share > 0.1)  # the data: IV's theory disowns itself
+    for make in (sweep_mean_figure, sweep_bias_figure, sweep_spread_figure):
+        axes = make([ls, iv]).axes
+        assert len(axes) == 2, make.__name__
+        assert "snap" in axes[1].get_ylabel() and "acceleration" in axes[0].get_ylabel()
+    axes = sweep_mean_figure([ls, iv]).axes
+    for p, ax in enumerate(axes):
+        markers = [line for line in ax.lines if line.get_marker() == "o"]
+        np.testing.assert_array_equal(markers[0].get_ydata(), ls.mean[:, -1, p])
+        np.testing.assert_array_equal(markers[1].get_ydata(), iv.mean[:, -1, p])
+        theory = [line for line in ax.lines if line.get_label().endswith("theory (first order)")]
+        assert [line.get_label() for line in theory] == [f"{ls.name}: theory (first order)"]
+        assert theory[0].get_color() == markers[0].get_color()  # the MC's colour
+        crosses = [line for line in ax.lines if line.get_marker() == "x"]
+        assert len(crosses) == 1  # LS's theory at the levels; none for IV
+        np.testing.assert_allclose(crosses[0].get_ydata(), ls.theory[:, -1, p])

@@ -66,6 +66,8 @@ def build_figures(runs: list[RunData], sweeps: list[SweepData]) -> dict[str, Fig
     if sweeps:
         for i, group in enumerate(comparison_groups(sweeps)):
             out[f"methods_{i + 1}"] = figures.method_comparison_figure(group)
+            for p, name in enumerate(group[0].basis_names[1:], start=1):  # each parameter
+                out[f"methods_{i + 1}_{_safe(name)}"] = figures.method_comparison_figure(group, p=p)
     return out
 
 

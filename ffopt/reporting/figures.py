@@ -12,6 +12,7 @@ from matplotlib.figure import Figure
 
 from ffopt.feedforward.basis import PARAMETER_UNITS
 from ffopt.reporting.data import RunData, SweepData
+from ffopt.schema import THEORY_SHARE_LIMIT
 
 WIDTH = 7.0  # inches: a journal column and a half
 
@@ -69,8 +70,12 @@ def _band(t: np.ndarray, lower: np.ndarray, upper: np.ndarray):
             np.concatenate([np.repeat(hi, 2), upper[whole:]]))  # fmt: skip
 
 
+def _parameter_name(names, p: int) -> str:
+    return names[p] if p < len(names) else f"psi{p + 1}"
+
+
 def _theta_label(names: list[str], p: int) -> str:
-    name = names[p] if p < len(names) else f"psi{p + 1}"
+    name = _parameter_name(names, p)
     unit = PARAMETER_UNITS.get(name)
     return f"θ ({name})" + (f" [{unit}]" if unit else "")
 
@@ -199,13 +204,23 @@ def _task_label(task: int) -> str:
     return f"after task {task + 1}"
 
 
-def _sweep_axes(sweeps: list[SweepData], height: float = 3.6):
-    """A figure with one axes over the swept value: log-scaled where the values were
-    log-spaced (noise levels), words as categories."""
-    fig = Figure(figsize=(WIDTH, height), layout="constrained")
-    ax = fig.subplots()
-    _swept_axis(ax, sweeps[0])
-    return fig, ax
+def _sweep_axes(sweeps: list[SweepData], height: float = 3.6, panels: int = 1):
+    """A figure over the swept value, one axes per panel (a parameter each, stacked, the
+    swept axis shared): log-scaled where the values were log-spaced (noise levels), words as
+    categories.  Returns the figure and its axes (one axes, or a list of them)."""
+    fig = Figure(figsize=(WIDTH, height * (1 if panels == 1 else 0.75 * panels)),
+                 layout="constrained")  # fmt: skip
+    axes = fig.subplots(panels, 1, sharex=True, squeeze=False)[:, 0]
+    for ax in axes:
+        _swept_axis(ax, sweeps[0])
+    for ax in axes[:-1]:
+        ax.set_xlabel("")
+    return fig, (axes[0] if panels == 1 else list(axes))
+
+
+def _parameters(sweeps: list[SweepData], p: int | None) -> list[int]:
+    """The parameters a figure draws: ``p``, or every one of the basis (a panel each)."""
+    return [p] if p is not None else list(range(sweeps[0].mean.shape[2]))
 
 
 def _swept_axis(ax, sw: SweepData) -> None:
@@ -217,9 +232,11 @@ def _swept_axis(ax, sw: SweepData) -> None:
 
 
 def _finish(ax, ylabel: str, title: str) -> None:
+    """Label, title and grid; the legend on the titled (first) panel of a figure only."""
     ax.set_ylabel(ylabel)
     ax.set_title(title)
-    ax.legend(fontsize=8)
+    if title:
+        ax.legend(fontsize=8)
     ax.grid(alpha=0.3, which="both")
 
 
@@ -233,22 +250,41 @@ def _reference_line(ax, sw: SweepData, task: int, p: int) -> None:
         ax.plot(sw.x, ref, "k--", lw=1.0, label=sw.reference_label)
 
 
-def _theory_lines(ax, sw: SweepData, task: int, p: int, relative: bool) -> None:
+def _theory_valid(sw: SweepData, task: int, mean: bool = False) -> np.ndarray:
+    """(points,) where the first-order theory applies by its own measure: the noise's share
+    of the matrix it linearises around at most :data:`THEORY_SHARE_LIMIT` (stored as
+    ``/sweep/theory_noise_share``; every point where it was not stored).  Elsewhere the
+    figures draw no theory: a prediction the theory itself disowns is not shown.  It measures
+    the expansion of the matrix's inverse, which every spread and IV's mean use; least
+    squares' mean is the ratio of expectations (docs/theory.md §3), not an expansion, and is
+    drawn everywhere (``mean``)."""
+    if mean and sw.method.startswith("LS"):
+        return np.ones(sw.x.size, dtype=bool)
+    share = getattr(sw.result, "theory_noise_share", None)
+    if share is None:
+        return np.ones(sw.x.size, dtype=bool)
+    share = np.asarray(share)[:, task]
+    return ~(share > THEORY_SHARE_LIMIT)
+
+
+def _theory_lines(ax, sw: SweepData, task: int, p: int, relative: bool, color=None) -> None:
     """The theory as a dense curve (noise sweeps, when it could be rebuilt) and at the
     points."""
     scale = sw.reference[:, task, p] if relative else 1.0
     offset = 1.0 if relative else 0.0
-    if sw.theory_curve is not None:
+    valid = _theory_valid(sw, task, mean=True)  # where the theory says it applies
+    if sw.theory_curve is not None and valid.all():
         grid, values = sw.theory_curve
         curve_scale = sw.reference[0, task, p] if relative else 1.0
-        ax.plot(grid, values[:, task, p] / curve_scale - offset, "-",
+        ax.plot(grid, values[:, task, p] / curve_scale - offset, "-", color=color,
                 label=f"{sw.name}: theory (first order)")  # fmt: skip
-    if np.any(np.isfinite(sw.theory[:, task, p])):
+    theory = np.where(valid, sw.theory[:, task, p], np.nan)
+    if np.any(np.isfinite(theory)):
         ax.plot(
             sw.x,
-            sw.theory[:, task, p] / scale - offset,
+            theory / scale - offset,
             "x",
-            color="k",
+            color=color or "k",
             label=f"{sw.name}: theory at the {'levels' if sw.noise_sweep else 'values'}",
         )
 
@@ -257,64 +293,81 @@ def _against(sw: SweepData) -> str:
     return "noise" if sw.noise_sweep else sw.parameter
 
 
-def sweep_mean_figure(sweeps: list[SweepData], task: int = -1, p: int = 0) -> Figure:
-    """Mean estimate with the 99.7 % interval of the mean against the swept value, theory."""
-    fig, ax = _sweep_axes(sweeps)
-    for sw in sweeps:
-        mean = sw.mean[:, task, p]
-        lo, hi = sw.mean_interval[:, task, p, 0], sw.mean_interval[:, task, p, 1]
-        ax.errorbar(sw.x, mean, yerr=[mean - lo, hi - mean], fmt="o", capsize=3,
-                    label=f"{sw.name}: Monte Carlo mean, 99.7 %")  # fmt: skip
-        _theory_lines(ax, sw, task, p, relative=False)
-    _reference_line(ax, sweeps[0], task, p)
-    title = f"Estimate {_task_label(task % sweeps[0].mean.shape[1])} against {_against(sweeps[0])}"
-    _finish(ax, _theta_label(sweeps[0].basis_names, p), title)
+def sweep_mean_figure(sweeps: list[SweepData], task: int = -1, p: int | None = None) -> Figure:
+    """Mean estimate with the 99.7 % interval of the mean against the swept value, theory;
+    a panel per parameter (``p`` for one)."""
+    params = _parameters(sweeps, p)
+    fig, axes = _sweep_axes(sweeps, panels=len(params))
+    for ax, q in zip(np.atleast_1d(axes), params, strict=True):
+        for sw in sweeps:
+            mean = sw.mean[:, task, q]
+            lo, hi = sw.mean_interval[:, task, q, 0], sw.mean_interval[:, task, q, 1]
+            bars = ax.errorbar(sw.x, mean, yerr=[mean - lo, hi - mean], fmt="o", capsize=3,
+                               label=f"{sw.name}: Monte Carlo mean, 99.7 %")  # fmt: skip
+            _theory_lines(ax, sw, task, q, relative=False, color=bars.lines[0].get_color())
+        _reference_line(ax, sweeps[0], task, q)
+        title = (f"Estimate {_task_label(task % sweeps[0].mean.shape[1])} against "
+                 f"{_against(sweeps[0])}")  # fmt: skip
+        _finish(ax, _theta_label(sweeps[0].basis_names, q), title if q == params[0] else "")
     return fig
 
 
-def sweep_bias_figure(sweeps: list[SweepData], task: int = -1, p: int = 0) -> Figure:
-    """Relative bias (mean / reference - 1) against the swept value, Monte Carlo and theory."""
-    fig, ax = _sweep_axes(sweeps)
-    for sw in sweeps:
-        truth = sw.reference[:, task, p]
-        ax.plot(sw.x, sw.mean[:, task, p] / truth - 1, "o", label=f"{sw.name}: Monte Carlo")
-        _theory_lines(ax, sw, task, p, relative=True)
-    ax.axhline(0.0, color="k", ls="--", lw=1.0)
+def sweep_bias_figure(sweeps: list[SweepData], task: int = -1, p: int | None = None) -> Figure:
+    """Relative bias (mean / reference - 1) against the swept value, Monte Carlo and theory;
+    a panel per parameter."""
+    params = _parameters(sweeps, p)
+    fig, axes = _sweep_axes(sweeps, panels=len(params))
     symbol = "θ0" if sweeps[0].reference_label.startswith("θ0") else "θ(noise-free)"
-    _finish(ax, f"relative bias θ/{symbol} − 1 [-]", "Relative bias of the estimate")
+    for ax, q in zip(np.atleast_1d(axes), params, strict=True):
+        for sw in sweeps:
+            truth = sw.reference[:, task, q]
+            (points,) = ax.plot(sw.x, sw.mean[:, task, q] / truth - 1, "o",
+                                label=f"{sw.name}: Monte Carlo")  # fmt: skip
+            _theory_lines(ax, sw, task, q, relative=True, color=points.get_color())
+        ax.axhline(0.0, color="k", ls="--", lw=1.0)
+        name = _parameter_name(sweeps[0].basis_names, q)
+        _finish(ax, f"{name}: θ/{symbol} − 1 [-]",
+                "Relative bias of the estimate" if q == params[0] else "")  # fmt: skip
     return fig
 
 
-def sweep_spread_figure(sweeps: list[SweepData], task: int = -1, p: int = 0) -> Figure:
-    """Every estimate per point (dots) and the central 99.7 % of them (band)."""
-    fig, ax = _sweep_axes(sweeps)
-    for sw in sweeps:
-        values = sw.theta[:, :, task, p]
-        xs = np.repeat(sw.x[:, None], values.shape[1], axis=1)
-        points = ax.scatter(xs.ravel(), values.ravel(), s=4, alpha=0.25,
-                            label=f"{sw.name}: estimates")  # fmt: skip
-        ax.fill_between(sw.x, sw.interval[:, task, p, 0], sw.interval[:, task, p, 1],
-                        color=points.get_facecolor()[0], alpha=0.15,
-                        label=f"{sw.name}: central 99.7 %")  # fmt: skip
-    _reference_line(ax, sweeps[0], task, p)
-    title = f"Spread of the estimates against {_against(sweeps[0])}"
-    _finish(ax, _theta_label(sweeps[0].basis_names, p), title)
+def sweep_spread_figure(sweeps: list[SweepData], task: int = -1, p: int | None = None) -> Figure:
+    """Every estimate per point (dots) and the central 99.7 % of them (band); a panel per
+    parameter."""
+    params = _parameters(sweeps, p)
+    fig, axes = _sweep_axes(sweeps, panels=len(params))
+    for ax, q in zip(np.atleast_1d(axes), params, strict=True):
+        for sw in sweeps:
+            values = sw.theta[:, :, task, q]
+            xs = np.repeat(sw.x[:, None], values.shape[1], axis=1)
+            points = ax.scatter(xs.ravel(), values.ravel(), s=4, alpha=0.25,
+                                label=f"{sw.name}: estimates")  # fmt: skip
+            ax.fill_between(sw.x, sw.interval[:, task, q, 0], sw.interval[:, task, q, 1],
+                            color=points.get_facecolor()[0], alpha=0.15,
+                            label=f"{sw.name}: central 99.7 %")  # fmt: skip
+        _reference_line(ax, sweeps[0], task, q)
+        title = f"Spread of the estimates against {_against(sweeps[0])}"
+        _finish(ax, _theta_label(sweeps[0].basis_names, q), title if q == params[0] else "")
     return fig
 
 
-def sweep_std_figure(sweeps: list[SweepData], task: int = -1, p: int = 0) -> Figure:
+def sweep_std_figure(sweeps: list[SweepData], task: int = -1, p: int | None = None) -> Figure:
     """Monte Carlo standard deviation of the estimate against the swept value (theory where
-    it applies)."""
-    fig, ax = _sweep_axes(sweeps)
-    for sw in sweeps:
-        (line,) = ax.plot(sw.x, sw.std[:, task, p], "o-", label=f"{sw.name}: Monte Carlo")
-        if np.any(np.isfinite(sw.theory_std[:, task, p])):
-            ax.plot(sw.x, sw.theory_std[:, task, p], "x--", color=line.get_color(),
-                    label=f"{sw.name}: theory")  # fmt: skip
-    if np.all(np.concatenate([sw.std[:, task, p] for sw in sweeps]) > 0):
-        ax.set_yscale("log")
-    title = f"Standard deviation {_task_label(task % sweeps[0].mean.shape[1])}"
-    _finish(ax, f"sd of {_theta_label(sweeps[0].basis_names, p)}", title)
+    it applies); a panel per parameter."""
+    params = _parameters(sweeps, p)
+    fig, axes = _sweep_axes(sweeps, panels=len(params))
+    for ax, q in zip(np.atleast_1d(axes), params, strict=True):
+        for sw in sweeps:
+            (line,) = ax.plot(sw.x, sw.std[:, task, q], "o-", label=f"{sw.name}: Monte Carlo")
+            theory_std = np.where(_theory_valid(sw, task), sw.theory_std[:, task, q], np.nan)
+            if np.any(np.isfinite(theory_std)):
+                ax.plot(sw.x, theory_std, "x--", color=line.get_color(),
+                        label=f"{sw.name}: theory")  # fmt: skip
+        if np.all(np.concatenate([sw.std[:, task, q] for sw in sweeps]) > 0):
+            ax.set_yscale("log")
+        title = f"Standard deviation {_task_label(task % sweeps[0].mean.shape[1])}"
+        _finish(ax, f"sd of {_theta_label(sweeps[0].basis_names, q)}",
+                title if q == params[0] else "")  # fmt: skip
     return fig
 
 
@@ -354,8 +407,9 @@ def method_comparison_figure(group: list[SweepData], task: int = -1, p: int = 0)
         bias = np.abs(sw.mean[:, task, p] / sw.reference[:, task, p] - 1)
         (line,) = axes[0].plot(x, bias, "o-", label=sw.method)
         axes[1].plot(x, sw.std[:, task, p], "o-", color=line.get_color(), label=sw.method)
-        if np.any(np.isfinite(sw.theory_std[:, task, p])):
-            axes[1].plot(x, sw.theory_std[:, task, p], "--", color=line.get_color(),
+        theory_std = np.where(_theory_valid(sw, task), sw.theory_std[:, task, p], np.nan)
+        if np.any(np.isfinite(theory_std)):
+            axes[1].plot(x, theory_std, "--", color=line.get_color(),
                          label=f"{sw.method}: theory")  # fmt: skip
         efficiency = _efficiency(sw)
         if bounded and efficiency is not None:
@@ -370,6 +424,8 @@ def method_comparison_figure(group: list[SweepData], task: int = -1, p: int = 0)
         axes[2].set_title("sd / Cramér-Rao bound", fontsize=10)
     rms_axis.set_title(f"RMS error, task {task % group[0].rms_error_mean.shape[1] + 1} [m]",
                        fontsize=10)  # fmt: skip
+    if group[0].mean.shape[2] > 1:  # which parameter, where the basis has several
+        fig.suptitle(_theta_label(group[0].basis_names, p), fontsize=10)
     if bounded:  # one legend for the methods (colours), the theory's in its own panel
         handles, labels = axes[0].get_legend_handles_labels()
         fig.legend(handles, labels, loc="outside lower center", ncol=len(group), fontsize=8)
