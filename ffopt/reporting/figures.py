@@ -54,6 +54,21 @@ def envelope(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return t[index], values
 
 
+def upper_envelope(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(t, y)`` up to :data:`MAX_POINTS` samples, else each bucket's largest value, drawn
+    from its first to its last sample (a step): the level a log axis should show, without the
+    downward spikes of each bucket's smallest |e| (zero crossings)."""
+    n = y.size
+    if n <= MAX_POINTS:
+        return t, y
+    size, whole = _buckets(n)
+    blocks = y[:whole].reshape(ENVELOPE_BUCKETS, size)
+    with np.errstate(invalid="ignore"):
+        top = np.nanmax(np.where(np.isfinite(blocks), blocks, np.nan), axis=1)
+    edges = np.stack([t[:whole:size], t[size - 1 : whole : size]], axis=1).ravel()
+    return np.concatenate([edges, t[whole:]]), np.concatenate([np.repeat(top, 2), y[whole:]])
+
+
 def _band(t: np.ndarray, lower: np.ndarray, upper: np.ndarray):
     """A shaded band as drawn: per bucket the lowest lower and the highest upper bound (the
     band drawn contains the band of every sample)."""
@@ -142,21 +157,14 @@ def parameter_figure(runs: list[RunData]) -> Figure:
                 [r.theta[(r.t >= window[0]) & (r.t <= window[1]), p] for r in runs]
             )
             values = values[np.isfinite(values)]
-            if values.size:
-                lo, hi = float(values.min()), float(values.max())
+            if values.size:  # robust: a swing of a few samples (recursive IV) stays outside
+                lo, hi = (float(v) for v in np.percentile(values, [5, 100]))
+                if runs[0].theta_true is not None:
+                    lo = min(lo, float(runs[0].theta_true[p]))
+                    hi = max(hi, float(runs[0].theta_true[p]))
                 pad = 0.05 * ((hi - lo) or max(abs(hi), 1.0))
                 targets[1].set_ylim(lo - pad, hi + pad)
-        # limits from the estimates (the covariance band starts at sqrt(p0) and would dominate)
-        values = np.concatenate([r.theta[:, p] for r in runs])
-        if runs[0].theta_true is not None:
-            values = np.append(values, runs[0].theta_true[p])
-        if runs[0].theta_true_tasks is not None:
-            values = np.append(values, runs[0].theta_true_tasks[:, p])
-        values = values[np.isfinite(values)]
-        if values.size:
-            lo, hi = float(values.min()), float(values.max())
-            pad = 0.08 * ((hi - lo) or max(abs(hi), 1.0))
-            ax.set_ylim(lo - pad, hi + pad)
+        _robust_limits(ax, runs, p)
         ax.set_xlabel("time [s]")
         ax.set_ylabel(_theta_label(runs[0].basis_names, p))
         ax.set_title("Feedforward parameter estimate")
@@ -165,10 +173,51 @@ def parameter_figure(runs: list[RunData]) -> Figure:
     return fig
 
 
+#: A start-up transient is left outside the y-range when it spans more than this many times
+#: the range of the estimates after it (recursive IV's first 20 ms: 11 kg to -3.3 kg around 2).
+TRANSIENT_RATIO = 4.0
+
+
+def _robust_limits(ax, runs: list[RunData], p: int) -> None:
+    """The y-range of parameter ``p`` from the estimates and their references (the covariance
+    band starts at sqrt(p0) and would dominate).  Where the first task's start-up swings far
+    beyond everything after it (:data:`TRANSIENT_RATIO`), the range is that of the rest and
+    the swing is marked with its extremes, so that a 7 % bias stays visible."""
+    refs = []
+    if runs[0].theta_true is not None:
+        refs.append(np.atleast_1d(runs[0].theta_true[p]))
+    if runs[0].theta_true_tasks is not None:
+        refs.append(runs[0].theta_true_tasks[:, p])
+    whole = np.concatenate([r.theta[:, p] for r in runs] + refs)
+    whole = whole[np.isfinite(whole)]
+    if not whole.size:
+        return
+    later = np.concatenate([r.theta[r.t >= _first_task_end(r), p] for r in runs] + refs)
+    later = later[np.isfinite(later)]
+    lo, hi = float(whole.min()), float(whole.max())
+    if later.size:
+        late_lo, late_hi = float(later.min()), float(later.max())
+        span = (late_hi - late_lo) or max(abs(late_hi), 1e-300)
+        if hi - lo > TRANSIENT_RATIO * span:
+            lo, hi = late_lo, late_hi
+            ax.annotate(f"start-up outside the range: {whole.min():.3g} .. {whole.max():.3g}",
+                        xy=(0.01, 0.97), xycoords="axes fraction", va="top", fontsize=7,
+                        color="0.3")  # fmt: skip
+    pad = 0.08 * ((hi - lo) or max(abs(hi), 1.0))
+    ax.set_ylim(lo - pad, hi + pad)
+
+
+def _first_task_end(run: RunData) -> float:
+    starts = run.task_start_times
+    return float(starts[1]) if starts.size > 1 else float(run.t[run.t.size // 10])
+
+
 def error_figure(runs: list[RunData]) -> Figure:
-    """Positioning error r_s - y0 against time with a scaled reference (Fig. 5)."""
-    fig = Figure(figsize=(WIDTH, 3.4), layout="constrained")
-    ax = fig.subplots()
+    """Positioning error r_s - y0 against time with a scaled reference (Fig. 5), and below it
+    |e| on a log scale (the envelope of every bucket's largest), where errors of 1e-2, 3e-4
+    and 5e-8 m are all visible: batch task 1, online LS and IV."""
+    fig = Figure(figsize=(WIDTH, 5.6), layout="constrained")
+    ax, log_ax = fig.subplots(2, 1, sharex=True)
     peak = max(float(np.nanmax(np.abs(run.error))) for run in runs) or 1.0
     ref = runs[0]
     scale = peak / (float(np.nanmax(np.abs(ref.r))) or 1.0)
@@ -176,11 +225,20 @@ def error_figure(runs: list[RunData]) -> Figure:
             label=f"reference × {scale:.2g}")  # fmt: skip
     for run in runs:
         ax.plot(*envelope(run.t, run.error), lw=1.0, label=run.name)
-    ax.set_xlabel("time [s]")
     ax.set_ylabel("positioning error [m]")
     ax.set_title("Positioning error e = r_s − y0")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
+    for run in runs:
+        t, magnitude = upper_envelope(run.t, np.abs(run.error))
+        magnitude = np.where(magnitude > 0, magnitude, np.nan)  # exact zeros have no log
+        log_ax.plot(t, magnitude, lw=1.0, label=run.name)
+    if any(line.get_ydata().size and np.any(np.isfinite(line.get_ydata()))
+           for line in log_ax.lines):  # fmt: skip
+        log_ax.set_yscale("log")
+    log_ax.set_xlabel("time [s]")
+    log_ax.set_ylabel("|e| [m] (envelope)")
+    log_ax.grid(alpha=0.3, which="both")
     return fig
 
 
