@@ -367,7 +367,8 @@ def test_report_takes_unsaved_results_and_paths(tmp_path):
     saved = ffopt.simulate(PAPER, {"tasks": 2}, out=tmp_path / "saved.h5")
     result = ffopt.report([run, saved.path], tmp_path / "rep")
     assert result.html.exists() and {"parameter", "error", "control"} <= set(result.figures)
-    assert [f.subject for f in result.findings] == ["paper", "paper"]
+    # one config, two noise levels: the report tells the two apart by what differs
+    assert [f.subject for f in result.findings] == ["paper (noise 1e-13)", "paper (noise 0)"]
     with pytest.raises(InputError, match="already exists"):
         ffopt.report(run, tmp_path / "rep")
 
