@@ -330,3 +330,37 @@ def test_the_error_is_also_drawn_on_a_log_scale_and_a_start_up_swing_does_not_se
     lo, hi = ax.get_ylim()
     assert lo > 1.0 and hi < 2.2  # the rest's range: LS's bias and theta0 are visible
     assert any(t.get_text().startswith("start-up outside the range") for t in ax.texts)
+
+
+def test_each_method_has_one_colour_in_every_figure_whatever_the_order():
+    """LS, IV and OE keep their colours (and batch/online their line style) across figures
+    and reports, in any order of the inputs; several runs of one method take the cycle."""
+    import ffopt
+    from ffopt.reporting.data import from_result
+    from ffopt.reporting.figures import (
+        METHOD_COLOURS,
+        method_comparison_figure,
+        parameter_figure,  # fmt: skip
+    )
+
+    base = {"noise.variance": 1e-13, "tasks": 2, "estimator.mode": "batch"}
+    ls = from_result(
+        ffopt.sweep_noise(PAPER, [1e-14, 1e-13], 2, {"tasks": 2, "estimator.mode": "batch"})
+    )
+    iv = from_result(ffopt.sweep_noise(PAPER, [1e-14, 1e-13], 2, {
+        "tasks": 2, "estimator.mode": "batch", "estimator.method": "iv"}))  # fmt: skip
+    for group in ([ls, iv], [iv, ls]):
+        lines = method_comparison_figure(group).axes[0].lines
+        colours = {line.get_label(): line.get_color() for line in lines}
+        assert (
+            colours["LS"] == METHOD_COLOURS["LS"]
+            and colours["IV (reference)"] == METHOD_COLOURS["IV"]
+        )
+    batch = from_result(ffopt.simulate(PAPER, base))
+    online = from_result(ffopt.simulate(PAPER, {**base, "estimator.mode": "online"}))
+    lines = parameter_figure([batch, online]).axes[0].lines[:2]
+    assert [line.get_color() for line in lines] == [METHOD_COLOURS["LS"]] * 2
+    assert [line.get_linestyle() for line in lines] == ["-", "--"]  # batch, online
+    clean = from_result(ffopt.simulate(PAPER, {**base, "noise.variance": 0.0}))
+    lines = parameter_figure([batch, clean]).axes[0].lines[:2]
+    assert lines[0].get_color() != lines[1].get_color()  # one method twice: the cycle

@@ -89,6 +89,32 @@ def _parameter_name(names, p: int) -> str:
     return names[p] if p < len(names) else f"psi{p + 1}"
 
 
+#: One colour per estimation method in every figure and report (the first word of its
+#: label: LS, IV, OE, RLS-free names map by that word); batch and online differ by line style.
+METHOD_COLOURS = {"LS": "#1f77b4", "IV": "#d62728", "OE": "#2ca02c", "none": "#7f7f7f"}
+PROCEDURE_STYLES = {"batch": "-", "online": "--"}
+
+
+def method_colours(views) -> list[str | None]:
+    """Each result's colour: its method's (:data:`METHOD_COLOURS`) where the results' methods
+    and procedures tell them all apart, else None (matplotlib's cycle: several runs of one
+    method, e.g. with and without noise, need colours of their own)."""
+    keys = [(_method_word(v), getattr(v.result, "procedure", "")) for v in views]
+    if len(set(keys)) != len(keys) or any(k[0] not in METHOD_COLOURS for k in keys):
+        return [None] * len(views)
+    return [METHOD_COLOURS[k[0]] for k in keys]
+
+
+def _method_word(view) -> str:
+    if not getattr(view.result, "estimates", True):
+        return "none"
+    return str(view.method).split()[0]
+
+
+def _procedure_style(view) -> str:
+    return PROCEDURE_STYLES.get(str(getattr(view.result, "procedure", "")), "-")
+
+
 def _theta_label(names: list[str], p: int) -> str:
     name = _parameter_name(names, p)
     unit = PARAMETER_UNITS.get(name)
@@ -123,8 +149,9 @@ def parameter_figure(runs: list[RunData]) -> Figure:
             inset.set_title("convergence", fontsize=8)
             inset.tick_params(labelsize=7)
             targets.append(inset)
+        colours = method_colours(runs)
         for target in targets:
-            for run in runs:
+            for run, colour in zip(runs, colours, strict=True):
                 if target is ax:
                     t, theta = envelope(run.t, run.theta[:, p])
                 else:  # the zoom draws every sample of its window
@@ -132,7 +159,8 @@ def parameter_figure(runs: list[RunData]) -> Figure:
                     near = slice(max(inside[0] - 1, 0), inside[-1] + 2) if inside.size else \
                         slice(0, 0)  # fmt: skip
                     t, theta = run.t[near], run.theta[near, p]
-                (line,) = target.plot(t, theta, label=run.name, lw=1.2)
+                (line,) = target.plot(t, theta, label=run.name, lw=1.2, color=colour,
+                                      ls=_procedure_style(run) if colour else "-")  # fmt: skip
                 if run.interval is not None and run.noise_variance > 0 and target is ax:
                     tb, lo, hi = _band(run.t, run.interval[:, p, 0], run.interval[:, p, 1])
                     target.fill_between(tb, lo, hi, color=line.get_color(), alpha=0.2, lw=0,
@@ -223,16 +251,17 @@ def error_figure(runs: list[RunData]) -> Figure:
     scale = peak / (float(np.nanmax(np.abs(ref.r))) or 1.0)
     ax.plot(*envelope(ref.t, ref.r * scale), color="0.6", lw=1.0,
             label=f"reference × {scale:.2g}")  # fmt: skip
-    for run in runs:
-        ax.plot(*envelope(run.t, run.error), lw=1.0, label=run.name)
+    colours = method_colours(runs)
+    for run, colour in zip(runs, colours, strict=True):
+        ax.plot(*envelope(run.t, run.error), lw=1.0, label=run.name, color=colour)
     ax.set_ylabel("positioning error [m]")
     ax.set_title("Positioning error e = r_s − y0")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    for run in runs:
+    for run, colour in zip(runs, colours, strict=True):
         t, magnitude = upper_envelope(run.t, np.abs(run.error))
         magnitude = np.where(magnitude > 0, magnitude, np.nan)  # exact zeros have no log
-        log_ax.plot(t, magnitude, lw=1.0, label=run.name)
+        log_ax.plot(t, magnitude, lw=1.0, label=run.name, color=colour)
     if any(line.get_ydata().size and np.any(np.isfinite(line.get_ydata()))
            for line in log_ax.lines):  # fmt: skip
         log_ax.set_yscale("log")
@@ -357,11 +386,12 @@ def sweep_mean_figure(sweeps: list[SweepData], task: int = -1, p: int | None = N
     params = _parameters(sweeps, p)
     fig, axes = _sweep_axes(sweeps, panels=len(params))
     for ax, q in zip(np.atleast_1d(axes), params, strict=True):
-        for sw in sweeps:
+        for sw, colour in zip(sweeps, method_colours(sweeps), strict=True):
             mean = sw.mean[:, task, q]
             lo, hi = sw.mean_interval[:, task, q, 0], sw.mean_interval[:, task, q, 1]
+            label = f"{sw.name}: Monte Carlo mean, 99.7 %"
             bars = ax.errorbar(sw.x, mean, yerr=[mean - lo, hi - mean], fmt="o", capsize=3,
-                               label=f"{sw.name}: Monte Carlo mean, 99.7 %")  # fmt: skip
+                               color=colour, label=label)  # fmt: skip
             _theory_lines(ax, sw, task, q, relative=False, color=bars.lines[0].get_color())
         _reference_line(ax, sweeps[0], task, q)
         title = (f"Estimate {_task_label(task % sweeps[0].mean.shape[1])} against "
@@ -377,9 +407,9 @@ def sweep_bias_figure(sweeps: list[SweepData], task: int = -1, p: int | None = N
     fig, axes = _sweep_axes(sweeps, panels=len(params))
     symbol = "θ0" if sweeps[0].reference_label.startswith("θ0") else "θ(noise-free)"
     for ax, q in zip(np.atleast_1d(axes), params, strict=True):
-        for sw in sweeps:
+        for sw, colour in zip(sweeps, method_colours(sweeps), strict=True):
             truth = sw.reference[:, task, q]
-            (points,) = ax.plot(sw.x, sw.mean[:, task, q] / truth - 1, "o",
+            (points,) = ax.plot(sw.x, sw.mean[:, task, q] / truth - 1, "o", color=colour,
                                 label=f"{sw.name}: Monte Carlo")  # fmt: skip
             _theory_lines(ax, sw, task, q, relative=True, color=points.get_color())
         ax.axhline(0.0, color="k", ls="--", lw=1.0)
@@ -460,10 +490,10 @@ def method_comparison_figure(group: list[SweepData], task: int = -1, p: int = 0)
         ax.set_yscale("log")
         ax.grid(alpha=0.3, which="both")
     rms_axis = axes[-1]
-    for sw in group:
+    for sw, colour in zip(group, method_colours(group), strict=True):
         x = sw.x
         bias = np.abs(sw.mean[:, task, p] / sw.reference[:, task, p] - 1)
-        (line,) = axes[0].plot(x, bias, "o-", label=sw.method)
+        (line,) = axes[0].plot(x, bias, "o-", label=sw.method, color=colour)
         axes[1].plot(x, sw.std[:, task, p], "o-", color=line.get_color(), label=sw.method)
         theory_std = np.where(_theory_valid(sw, task), sw.theory_std[:, task, p], np.nan)
         if np.any(np.isfinite(theory_std)):
