@@ -364,3 +364,21 @@ def test_each_method_has_one_colour_in_every_figure_whatever_the_order():
     clean = from_result(ffopt.simulate(PAPER, {**base, "noise.variance": 0.0}))
     lines = parameter_figure([batch, clean]).axes[0].lines[:2]
     assert lines[0].get_color() != lines[1].get_color()  # one method twice: the cycle
+
+
+def test_a_single_level_sweep_is_a_point_with_its_interval_and_theory(tmp_path):
+    import warnings
+
+    import ffopt
+    from ffopt.reporting.data import from_result
+    from ffopt.reporting.figures import sweep_mean_figure
+
+    one = from_result(ffopt.sweep_noise(PAPER, [1e-13], 8, {"tasks": 2, "estimator.mode": "batch"}))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "identical low and high xlims"
+        ax = sweep_mean_figure([one]).axes[0]
+    lo, hi = ax.get_xlim()
+    assert lo == pytest.approx(1e-14) and hi == pytest.approx(1e-12)
+    crosses = [line for line in ax.lines if line.get_marker() == "x"]
+    np.testing.assert_allclose(crosses[0].get_ydata(), one.theory[:, -1, 0])
+    assert ax.containers and ax.containers[0].has_yerr  # the interval of the mean

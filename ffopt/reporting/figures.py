@@ -311,8 +311,13 @@ def _parameters(sweeps: list[SweepData], p: int | None) -> list[int]:
 
 
 def _swept_axis(ax, sw: SweepData) -> None:
-    if sw.numeric and sw.log_values and np.all(sw.x > 0):
+    logarithmic = sw.numeric and sw.log_values and np.all(sw.x > 0)
+    if logarithmic:
         ax.set_xscale("log")
+    if sw.numeric and np.unique(sw.x).size == 1:  # one level: a decade (or 10 %) around it
+        x = float(sw.x[0])
+        half = 0.1 * abs(x) or 1.0
+        ax.set_xlim(*((x / 10, x * 10) if logarithmic else (x - half, x + half)))
     if not sw.numeric:
         ax.set_xticks(sw.x, sw.labels)
     ax.set_xlabel(sw.x_label)
