@@ -291,8 +291,10 @@ def test_sweep_figures_draw_every_parameter_with_theory_in_its_monte_carlo_colou
     )
     assert np.all(iv.result.theory_noise_share > 0.1)  # the data: IV's theory disowns itself
     for make in (sweep_mean_figure, sweep_bias_figure, sweep_spread_figure):
-        axes = make([ls, iv]).axes
+        figure = make([ls, iv])
+        axes = figure.axes
         assert len(axes) == 2, make.__name__
+        assert figure.legends and all(ax.get_legend() is None for ax in axes)  # below, outside
         assert "snap" in axes[1].get_ylabel() and "acceleration" in axes[0].get_ylabel()
     axes = sweep_mean_figure([ls, iv]).axes
     for p, ax in enumerate(axes):

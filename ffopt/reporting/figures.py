@@ -253,15 +253,17 @@ def error_figure(runs: list[RunData]) -> Figure:
             label=f"reference × {scale:.2g}")  # fmt: skip
     colours = method_colours(runs)
     for run, colour in zip(runs, colours, strict=True):
-        ax.plot(*envelope(run.t, run.error), lw=1.0, label=run.name, color=colour)
+        ax.plot(*envelope(run.t, run.error), lw=1.0, label=run.name, color=colour,
+                ls=_procedure_style(run) if colour else "-")  # fmt: skip
     ax.set_ylabel("positioning error [m]")
     ax.set_title("Positioning error e = r_s − y0")
-    ax.legend(fontsize=8)
+    _legend_below(ax, ncol=4)
     ax.grid(alpha=0.3)
     for run, colour in zip(runs, colours, strict=True):
         t, magnitude = upper_envelope(run.t, np.abs(run.error))
         magnitude = np.where(magnitude > 0, magnitude, np.nan)  # exact zeros have no log
-        log_ax.plot(t, magnitude, lw=1.0, label=run.name, color=colour)
+        log_ax.plot(t, magnitude, lw=1.0, label=run.name, color=colour,
+                    ls=_procedure_style(run) if colour else "-")  # fmt: skip
     if any(line.get_ydata().size and np.any(np.isfinite(line.get_ydata()))
            for line in log_ax.lines):  # fmt: skip
         log_ax.set_yscale("log")
@@ -282,7 +284,7 @@ def control_figure(runs: list[RunData]) -> Figure:
         ax.set_ylabel(f"{label} [N]")
         ax.grid(alpha=0.3)
     axes[0].set_title("Control signals: total, feedforward, feedback")
-    axes[0].legend(fontsize=8)
+    _legend_below(axes[0], ncol=4)
     axes[-1].set_xlabel("time [s]")
     return fig
 
@@ -324,12 +326,20 @@ def _swept_axis(ax, sw: SweepData) -> None:
 
 
 def _finish(ax, ylabel: str, title: str) -> None:
-    """Label, title and grid; the legend on the titled (first) panel of a figure only."""
+    """Label, title and grid; for the titled (first) panel, the legend below the figure,
+    outside the data."""
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     if title:
-        ax.legend(fontsize=8)
+        _legend_below(ax)
     ax.grid(alpha=0.3, which="both")
+
+
+def _legend_below(ax, ncol: int = 2) -> None:
+    """``ax``'s legend under the figure (constrained layout makes room), never over data."""
+    handles, labels = ax.get_legend_handles_labels()
+    if handles:
+        ax.figure.legend(handles, labels, loc="outside lower center", ncol=ncol, fontsize=8)
 
 
 def _reference_line(ax, sw: SweepData, task: int, p: int) -> None:
