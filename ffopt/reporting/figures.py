@@ -115,6 +115,13 @@ def _procedure_style(view) -> str:
     return PROCEDURE_STYLES.get(str(getattr(view.result, "procedure", "")), "-")
 
 
+def _marker_face(view, colour) -> str | None:
+    """Markers of online results hollow where colours follow the method (batch filled), so
+    batch and online of one method stay apart in point plots too."""
+    online = str(getattr(view.result, "procedure", "")) == "online"
+    return "none" if colour is not None and online else None
+
+
 def _theta_label(names: list[str], p: int) -> str:
     name = _parameter_name(names, p)
     unit = PARAMETER_UNITS.get(name)
@@ -405,8 +412,9 @@ def sweep_mean_figure(sweeps: list[SweepData], task: int = -1, p: int | None = N
             mean = sw.mean[:, task, q]
             lo, hi = sw.mean_interval[:, task, q, 0], sw.mean_interval[:, task, q, 1]
             label = f"{sw.name}: Monte Carlo mean, 99.7 %"
+            face = _marker_face(sw, colour)
             bars = ax.errorbar(sw.x, mean, yerr=[mean - lo, hi - mean], fmt="o", capsize=3,
-                               color=colour, label=label)  # fmt: skip
+                               color=colour, mfc=face, label=label)  # fmt: skip
             _theory_lines(ax, sw, task, q, relative=False, color=bars.lines[0].get_color())
         _reference_line(ax, sweeps[0], task, q)
         title = (f"Estimate {_task_label(task % sweeps[0].mean.shape[1])} against "
@@ -424,8 +432,9 @@ def sweep_bias_figure(sweeps: list[SweepData], task: int = -1, p: int | None = N
     for ax, q in zip(np.atleast_1d(axes), params, strict=True):
         for sw, colour in zip(sweeps, method_colours(sweeps), strict=True):
             truth = sw.reference[:, task, q]
+            face = _marker_face(sw, colour)
             (points,) = ax.plot(sw.x, sw.mean[:, task, q] / truth - 1, "o", color=colour,
-                                label=f"{sw.name}: Monte Carlo")  # fmt: skip
+                                mfc=face, label=f"{sw.name}: Monte Carlo")  # fmt: skip
             _theory_lines(ax, sw, task, q, relative=True, color=points.get_color())
         ax.axhline(0.0, color="k", ls="--", lw=1.0)
         name = _parameter_name(sweeps[0].basis_names, q)
