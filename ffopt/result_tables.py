@@ -93,7 +93,7 @@ TABLE_ENDS = 10
 #: Tasks named one by one in a note; beyond, the first few and how many more.
 NAMED_TASKS = 10
 
-_FLAG_NOTES = (
+FLAG_MESSAGES = (
     (1, "Phi'Phi (Z'Phi for IV) singular or badly conditioned (no excitation): previous "
         "estimate kept"),
     (2, "the initial window is still open (no excitation yet)"),
@@ -141,7 +141,7 @@ def task_table(title: str, theta: np.ndarray, reference: np.ndarray | None,
         notes.append(f"{n_tasks} tasks: the first and last {TABLE_ENDS} shown; the result file "
                      "holds every one (ffopt.read(FILE).tasks)")  # fmt: skip
     flags = np.zeros(n_tasks, dtype=np.int64) if flags is None else np.asarray(flags, np.int64)
-    for bit, text in _FLAG_NOTES:
+    for bit, text in FLAG_MESSAGES:
         notes += _tasks_note(np.flatnonzero(flags & bit), text)
     kappa = np.full(n_tasks, np.nan) if condition is None else np.asarray(condition, float)
     for j in np.flatnonzero(kappa > DIGITS_LIMIT)[:NAMED_TASKS]:
