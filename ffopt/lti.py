@@ -201,13 +201,19 @@ class LoopMargins:
     def lower_gain_margins(self) -> tuple[tuple[float, float], ...]:
         """``(frequency [Hz], gain margin [dB])`` of every phase crossover whose gain margin
         is below 0 dB: lowering the gain that much destabilises the loop."""
-        pairs = zip(self.phase_crossovers_hz, self.gain_margins, strict=True)
-        return tuple((f, decibels(g)) for f, g in pairs if g < 1)
+        return lower_gain_margins(self.phase_crossovers_hz, self.gain_margins)
 
     @property
     def conditionally_stable(self) -> bool:
         """Stable, but unstable for a lower gain (a gain margin below 0 dB)."""
         return self.closed_loop_stable and bool(self.lower_gain_margins)
+
+
+def lower_gain_margins(frequencies, gains) -> tuple[tuple[float, float], ...]:
+    """``(frequency [Hz], gain margin [dB])`` of the phase crossovers whose gain margin (a
+    factor) is below 1: the loop's, or as stored in a result file."""
+    pairs = zip(np.atleast_1d(frequencies), np.atleast_1d(gains), strict=True)
+    return tuple((float(f), decibels(float(g))) for f, g in pairs if 0 < g < 1)
 
 
 def conditional_stability_text(lower: tuple[tuple[float, float], ...]) -> str:

@@ -61,7 +61,11 @@ def percent_text(value: float, truth: float) -> str:
     :func:`bias_text`'s four digits."""
     if truth == 0.0:
         return f"{value - truth:+.3g} (absolute; the reference is 0)"
-    percent = 100.0 * (value / truth - 1.0)
+    return _percent(value / truth - 1.0)
+
+
+def _percent(relative: float) -> str:
+    percent = 100.0 * relative
     return "0 %" if percent == 0.0 else f"{percent:+#.3g} %"
 
 
@@ -70,8 +74,7 @@ def cell_percent(cell: str) -> str:
     number, *rest = cell.split()
     if rest or number in ("-", "n/a"):
         return cell
-    percent = 100.0 * float(number)
-    return "0 %" if percent == 0.0 else f"{percent:+#.3g} %"
+    return _percent(float(number))
 
 
 def counted(n: int, thing: str, plural: str | None = None) -> str:

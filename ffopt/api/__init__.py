@@ -103,10 +103,12 @@ def _label(value) -> str | None:
     return value.strip()
 
 
-def _callback(option: str, value) -> Callable | None:
-    if value is not None and not callable(value):
-        raise InputError(f"{option}: expected a function (or None), not {_kind(value)}")
-    return value
+def _check_sweep_outputs(out, label, callbacks: dict[str, Callable | None]) -> tuple:
+    """``(out, label, *callbacks)`` of a sweep, each checked before any work."""
+    for name, value in callbacks.items():
+        if value is not None and not callable(value):
+            raise InputError(f"{name}: expected a function (or None), not {_kind(value)}")
+    return (_path("out", out, optional=True), _label(label) or "", *callbacks.values())
 
 
 def _yaml_text(value: Any) -> str:
@@ -272,9 +274,9 @@ def read(path: str | os.PathLike) -> Run | Sweep:
         raise InputError(f"{path}: unsupported result kind {kind!r} (expected run or sweep)")
     from ffopt.budget import memory_limit
 
+    # the schema's shape check runs there, on the stored shapes, before anything is loaded
     groups = store.read_groups(path, limit=memory_limit()[0], check=check_shapes)
     try:
-        check_shapes(groups)
         check_attributes(groups)
         if kind == "run":
             return Run.from_groups(groups, path=path)
@@ -461,15 +463,14 @@ def sweep_noise(config, levels: str | Iterable[float], realizations: int,
     realizations, jobs, shard_size = _check_sweep_options(realizations, jobs, shard_size,
                                                           executor, scheduler)  # fmt: skip
     force = _flag("force", force)
-    out = _path("out", out, optional=True)
-    on_loop, on_start, on_progress = (_callback(name, f) for name, f in (
-        ("on_loop", on_loop), ("on_start", on_start), ("on_progress", on_progress)))  # fmt: skip
+    out, label, on_loop, on_start, on_progress = _check_sweep_outputs(out, label, {
+        "on_loop": on_loop, "on_start": on_start, "on_progress": on_progress})  # fmt: skip
     cfg = for_noise_sweep(load_config(config, overrides))
     experiment = build_experiment(cfg)
     loop, _ = prepared(experiment)
     plan = make_plan(experiment, dump_config(cfg), level_values, realizations, loop.n_samples,
                      shard_size)  # fmt: skip
-    plan = dataclasses.replace(plan, label=_label(label) or "")
+    plan = dataclasses.replace(plan, label=label)
     return _run_plan(plan, out, jobs, executor, scheduler, force, on_loop, on_start,
                      on_progress)  # fmt: skip
 
@@ -569,9 +570,8 @@ on_progress, label
     realizations, jobs, shard_size = _check_sweep_options(realizations, jobs, shard_size,
                                                           executor, scheduler)  # fmt: skip
     force = _flag("force", force)
-    out = _path("out", out, optional=True)
-    on_loop, on_start, on_progress = (_callback(name, f) for name, f in (
-        ("on_loop", on_loop), ("on_start", on_start), ("on_progress", on_progress)))  # fmt: skip
+    out, label, on_loop, on_start, on_progress = _check_sweep_outputs(out, label, {
+        "on_loop": on_loop, "on_start": on_start, "on_progress": on_progress})  # fmt: skip
     load = _loader(config, overrides)
     base = load([])
     first = prepared(build_experiment(base))[0]  # refuse what cannot fit before preparing all
@@ -591,7 +591,7 @@ on_progress, label
                      realizations, max(lp.n_samples for lp in loops), shard_size,
                      parameter=key.strip(), values=_value_labels(key, points, texts, experiments),
                      log_values=log)  # fmt: skip
-    plan = dataclasses.replace(plan, label=_label(label) or "")
+    plan = dataclasses.replace(plan, label=label)
     return _run_plan(plan, out, jobs, executor, scheduler, force, on_loop, on_start,
                      on_progress)  # fmt: skip
 

@@ -50,8 +50,7 @@ class _Record:
     __hash__ = None  # holds arrays: not hashable
 
 
-#: Datasets that may hold text (the rest are numbers).
-#: numpy dtype kinds each schema kind accepts.
+#: numpy dtype kinds each schema kind (:attr:`ffopt.schema.Dataset.kind`) accepts.
 _KINDS = {"integer": "iu", "real": "f", "text": "OSU", "text or number": "OSUfiu"}
 
 

@@ -94,13 +94,12 @@ def run_findings(run: RunData) -> Finding:
 
 def _conditional_stability(model) -> str:
     """A sentence for a conditionally stable loop (from the stored margins), else ""."""
-    from ffopt.lti import conditional_stability_text
+    from ffopt.lti import conditional_stability_text, lower_gain_margins
 
     frequencies, gains = model.phase_crossovers_hz, model.gain_margins
     if frequencies is None or gains is None:
         return ""
-    lower = tuple((float(f), 20 * np.log10(g)) for f, g in zip(np.atleast_1d(frequencies),
-                  np.atleast_1d(gains), strict=True) if 0 < g < 1)  # fmt: skip
+    lower = lower_gain_margins(frequencies, gains)
     return f"The loop is {conditional_stability_text(lower)}." if lower else ""
 
 

@@ -6,6 +6,7 @@ caller commits each result atomically, so a killed sweep loses only the work in 
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 import signal
@@ -79,19 +80,17 @@ def _stop(pool: ProcessPoolExecutor) -> None:
                 process.join(STOP_GRACE)
 
 
-class _ignoring_interrupts:
+@contextlib.contextmanager
+def _ignoring_interrupts():
     """SIGINT ignored inside the block (main thread only; elsewhere a no-op)."""
-
-    def __enter__(self):
-        self.previous = None
-        if threading.current_thread() is threading.main_thread():
-            self.previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-        return self
-
-    def __exit__(self, *exc):
-        if self.previous is not None:
-            signal.signal(signal.SIGINT, self.previous)
-        return False
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def run_local(
