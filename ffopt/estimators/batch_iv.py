@@ -124,7 +124,8 @@ def iv_solve(theta, cross, rhs, flags, task):
     for r in range(theta.shape[1]):
         estimate = theta[:, r].copy()
         if solve_general(cross[:, :, r].copy(), rhs[:, r].copy(), estimate):
-            theta[:, r] = estimate
+            for i in range(estimate.size):  # loops, not slices: see rls._lane_sums
+                theta[i, r] = estimate[i]
         else:
             flags[r, task] |= FLAG_SINGULAR
         cross[:, :, r] = 0.0

@@ -79,7 +79,8 @@ def batch_solve(theta, normal, rhs, flags, task):
     for r in range(theta.shape[1]):
         estimate = theta[:, r].copy()
         if solve_normal_equations(normal[:, :, r].copy(), rhs[:, r].copy(), estimate):
-            theta[:, r] = estimate
+            for i in range(estimate.size):  # loops, not slices: see rls._lane_sums
+                theta[i, r] = estimate[i]
         else:
             flags[r, task] |= FLAG_SINGULAR
         normal[:, :, r] = 0.0

@@ -172,7 +172,8 @@ def close(theta, work, flags, task, settings):
         if not converged[r]:
             flags[r, task] |= FLAG_NOT_CONVERGED
     for i in range(n):
-        y_task[i, :] = y_task[used + i, :]
+        for r in range(y_task.shape[1]):  # loops, not slices: see rls._lane_sums
+            y_task[i, r] = y_task[used + i, r]
     count[0] = 0
 
 

@@ -333,7 +333,8 @@ def occasional(n_lanes, k, theta, work, settings):
     for r in range(n_lanes):
         estimate = theta[:, r].copy()
         if solve_general(cross[:, :, r].copy(), rhs[:, r].copy(), estimate):
-            theta[:, r] = estimate
+            for i in range(n_params):  # loops, not slices: see rls._lane_sums
+                theta[i, r] = estimate[i]
     converged = np.zeros(n_lanes, dtype=np.bool_)
     params, _ = fit_lanes(gw, theta, x_buf, y_buf, n, count[0], settings.max_iterations,
                           converged)  # fmt: skip

@@ -208,6 +208,15 @@ def rls_step(n_lanes, theta, P, phi, ubar, active, gate, forgetting, inv_forgett
                 P[j, i, r] = value
 
 
+@stage
+def _lane_sums(normal, rhs, r, matrix, vector):
+    """Lane r of the window's sums into ``matrix`` (n_a, n_a) and ``vector`` (n_a,)."""
+    for i in range(vector.size):
+        vector[i] = rhs[i, r]
+        for j in range(vector.size):
+            matrix[i, j] = normal[i, j, r]
+
+
 @nb.njit(cache=True, error_model="numpy")
 def initial_window_step(theta, P, z, phi, ubar, normal, rhs, window_open, active, k, window,
                         n_open, symmetric):  # fmt: skip
@@ -226,24 +235,36 @@ def initial_window_step(theta, P, z, phi, ubar, normal, rhs, window_open, active
             for j in range(n_params):
                 normal[i, j, r] += z[i, r] * phi[j, r]
         if k + 1 >= window:
-            estimate = theta[:, r].copy()
+            # lane r's sums copied out by loops: a slice assignment or copy costs the driver's
+            # first compile seconds (numba compiles its shape-mismatch message, string
+            # formatting included, for every one)
+            matrix = np.empty((n_params, n_params))
+            vector = np.empty(n_params)
+            estimate = np.empty(n_params)
             inverse = np.empty((n_params, n_params))
+            for i in range(n_params):
+                estimate[i] = theta[i, r]
+            _lane_sums(normal, rhs, r, matrix, vector)
             if symmetric:
-                regular = solve_normal_equations(normal[:, :, r].copy(), rhs[:, r].copy(),
-                                                 estimate)  # fmt: skip
+                regular = solve_normal_equations(matrix, vector, estimate)
                 if regular:
-                    inverse_normal_matrix(normal[:, :, r].copy(), inverse)
+                    _lane_sums(normal, rhs, r, matrix, vector)
+                    inverse_normal_matrix(matrix, inverse)
             else:
-                regular = solve_general(normal[:, :, r].copy(), rhs[:, r].copy(), estimate)
+                regular = solve_general(matrix, vector, estimate)
                 column = np.empty(n_params)
                 for j in range(n_params):  # (Z^T Phi)^-1, column by column
-                    unit = np.zeros(n_params)
-                    unit[j] = 1.0
-                    regular = regular and solve_general(normal[:, :, r].copy(), unit, column)
-                    inverse[:, j] = column
+                    _lane_sums(normal, rhs, r, matrix, vector)
+                    for i in range(n_params):
+                        vector[i] = 1.0 if i == j else 0.0
+                    regular = regular and solve_general(matrix, vector, column)
+                    for i in range(n_params):
+                        inverse[i, j] = column[i]
             if regular:
-                theta[:, r] = estimate
-                P[:, :, r] = inverse
+                for i in range(n_params):
+                    theta[i, r] = estimate[i]
+                    for j in range(n_params):
+                        P[i, j, r] = inverse[i, j]
                 window_open[r] = False
                 active[r] = 1.0
                 n_open -= 1

@@ -96,7 +96,8 @@ def oe_response(alpha, gw, x, x0):
     for j in range(n + 1):
         alpha_sum += alpha[j]
     states = np.zeros((1 + n_a + n, n))
-    states[0, :] = x0
+    for j in range(n):  # loops, not slice assignments (rls._lane_sums says why)
+        states[0, j] = x0[j]
     for m in range(n):
         states[1 + n_a + m, m] = 1.0
     y = np.empty(n_samples)
@@ -225,7 +226,9 @@ def fit_lanes(gw, theta, x, y_m, n_hist, count, max_iterations, converged):
         for i in range(n_a):
             params[i, r] = theta[i, r]
         if n > 0:
-            params[n_a:, r] = initial_differences(y_m[:n_hist, r].copy(), n)
+            first = initial_differences(y_m[:n_hist, r].copy(), n)
+            for j in range(n):
+                params[n_a + j, r] = first[j]
         big = 0.0
         for k in range(n_hist, n_hist + count):
             big = max(big, abs(y_m[k, r]))
@@ -247,14 +250,16 @@ def fit_lanes(gw, theta, x, y_m, n_hist, count, max_iterations, converged):
     for _ in range(max_iterations + 1):
         active = 0
         for r in range(n_lanes):
-            trial[:, r] = params[:, r]
+            for p in range(n_p):
+                trial[p, r] = params[p, r]
             if done[r]:
                 continue
             # Gauss-Newton step: is there anything left to gain?  (A floor of damping keeps
             # initial-state directions the task cannot tell apart from making it singular.)
             normal = jtj[:, :, r]
-            damped[:, :] = normal
             for p in range(n_p):
+                for q in range(n_p):
+                    damped[p, q] = normal[p, q]
                 damped[p, p] += DAMPING_FLOOR * normal[p, p]
             if not solve_normal_equations(damped, jte[:, r].copy(), step):
                 done[r] = True  # some parameter not excited at all: the best point stands
@@ -266,8 +271,9 @@ def fit_lanes(gw, theta, x, y_m, n_hist, count, max_iterations, converged):
                 done[r] = True
                 converged[r] = True
                 continue
-            damped[:, :] = normal
             for p in range(n_p):
+                for q in range(n_p):
+                    damped[p, q] = normal[p, q]
                 damped[p, p] += damping[r] * normal[p, p]
             if not solve_normal_equations(damped, jte[:, r].copy(), step):
                 done[r] = True
@@ -286,9 +292,11 @@ def fit_lanes(gw, theta, x, y_m, n_hist, count, max_iterations, converged):
                 if sse[r] - t_sse[r] <= STAGNATION * sse[r] + floor[r]:
                     done[r] = True  # no progress left but rounding's
                     converged[r] = True
-                params[:, r] = trial[:, r]
-                jtj[:, :, r] = t_jtj[:, :, r]
-                jte[:, r] = t_jte[:, r]
+                for p in range(n_p):
+                    params[p, r] = trial[p, r]
+                    jte[p, r] = t_jte[p, r]
+                    for q in range(n_p):
+                        jtj[p, q, r] = t_jtj[p, q, r]
                 sse[r] = t_sse[r]
                 damping[r] = max(damping[r] * DAMPING_DOWN, DAMPING_FLOOR)
             else:  # rejected (or not finite): more damping
@@ -319,6 +327,7 @@ def window_end(gw, params, x, y_m, n_hist, count, state, P):
     ok = np.zeros(n_lanes, dtype=np.bool_)
     inverse = np.empty((n_p, n_p))
     jac = np.zeros((n_p, n_p))
+    product = np.empty((n_p, n_p))
     for r in range(n_lanes):
         normal = jtj[:, :, r].copy()
         for p in range(n_p):
@@ -332,6 +341,18 @@ def window_end(gw, params, x, y_m, n_hist, count, state, P):
             state[j, r] = states[0, j, r]
             for q in range(n_p):
                 jac[n_a + j, q] = states[1 + q, j, r]
-        P[:, :, r] = jac @ inverse @ jac.T
+        # P = (jac inverse) jac^T by loops: no BLAS and no slice assignment in the kernel
+        for i in range(n_p):
+            for q in range(n_p):
+                acc = 0.0
+                for p in range(n_p):
+                    acc += jac[i, p] * inverse[p, q]
+                product[i, q] = acc
+        for i in range(n_p):
+            for j in range(n_p):
+                acc = 0.0
+                for q in range(n_p):
+                    acc += product[i, q] * jac[j, q]
+                P[i, j, r] = acc
         ok[r] = True
     return ok
