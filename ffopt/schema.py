@@ -61,7 +61,8 @@ class Dataset:
 
 #: Datasets of whole numbers (indices, counts, flags); every other number is real.
 INTEGER = frozenset({"signals/task", "tasks/start", "tasks/flags", "model/changes/start",
-                     "model/changes/task", "sweep/failed_at", "sweep/count"})  # fmt: skip
+                     "model/changes/task", "sweep/failed_at", "sweep/count",
+                     "sweep/theory_mean_applies", "sweep/theory_std_applies"})  # fmt: skip
 #: Datasets that hold text (the swept key; a parameter sweep's values may be words).
 TEXT = {"sweep/parameter": "text", "sweep/values": "text or number"}
 
@@ -199,6 +200,11 @@ SWEEP: tuple[Dataset, ...] = tuple(Dataset("sweep", *row) for row in (
     ("theory_noise_share", ("level", "task"), "1", "the noise's first-order share of the "
      "normal (IV) matrix the theory linearises around; above 0.1 the theory does not apply",
      False),
+    ("theory_mean_applies", ("level", "task"), "", "1 where the theory's mean applies by its "
+     "own measure (an expansion in the noise: where theory_noise_share <= 0.1; least squares' "
+     "ratio of expectations: everywhere), 0 where not", False),
+    ("theory_std_applies", ("level", "task"), "", "1 where the theory's spread applies "
+     "(theory_noise_share <= 0.1), 0 where not", False),
     ("crb_std", _STAT, "theta", "Cramer-Rao bound of each task's estimate as a standard "
      "deviation (docs/theory.md §8), NaN where the basis does not span the plant", False),
     ("efficiency", _STAT, "1", "theta_std / crb_std: 1 for an efficient estimator", False),

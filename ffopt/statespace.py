@@ -150,11 +150,64 @@ def tustin(a, b, c, d: float, sample_time: float) -> DeltaStateSpace:
     return DeltaStateSpace(delta, bd, cd, float(d + 0.5 * c @ bd), sample_time)
 
 
+#: LAPACK's balancing constants (dgebal): the radix of the scalings, the improvement a
+#: scaling must bring, and the safe range of the scalings (``dlamch('S') / dlamch('P')``).
+_RADIX = 2.0
+_FACTOR = 0.95
+_SAFE_MIN1 = np.finfo(float).tiny / (np.finfo(float).eps / 2)
+_SAFE_MAX1 = 1.0 / _SAFE_MIN1
+_SAFE_MIN2 = _SAFE_MIN1 * _RADIX
+_SAFE_MAX2 = 1.0 / _SAFE_MIN2
+
+
+def balance_scaling(a: np.ndarray) -> np.ndarray:
+    """The diagonal scaling ``t`` (powers of two) that balances ``a``: ``T^-1 A T`` with
+    ``T = diag(t)`` has rows and columns of comparable 2-norms.
+
+    LAPACK's ``dgebal`` with ``job = 'S'`` (scaling, no permutation; Parlett & Reinsch), step
+    for step, so that it returns what ``scipy.linalg.matrix_balance(a, permute=False)`` does
+    (tested) without importing ``scipy.linalg`` on the run path (a quarter of a second).
+    """
+    a = np.array(a, dtype=float)
+    n = a.shape[0]
+    scale = np.ones(n)
+    converged = False
+    while not converged:
+        converged = True
+        for i in range(n):
+            c = float(np.linalg.norm(a[:, i]))
+            r = float(np.linalg.norm(a[i, :]))
+            ca = float(np.max(np.abs(a[:, i])))
+            ra = float(np.max(np.abs(a[i, :])))
+            if c == 0.0 or r == 0.0:
+                continue
+            if not np.isfinite(c + ca + r + ra):
+                raise ValueError("balancing: the matrix is not finite")
+            g, f, total = r / _RADIX, 1.0, c + r
+            while c < g and max(f, c, ca) < _SAFE_MAX2 and min(r, g, ra) > _SAFE_MIN2:
+                f, c, ca, r, g, ra = (f * _RADIX, c * _RADIX, ca * _RADIX, r / _RADIX,
+                                      g / _RADIX, ra / _RADIX)  # fmt: skip
+            g = c / _RADIX
+            while g >= r and max(r, ra) < _SAFE_MAX2 and min(f, c, g, ca) > _SAFE_MIN2:
+                f, c, g, ca, r, ra = (f / _RADIX, c / _RADIX, g / _RADIX, ca / _RADIX,
+                                      r * _RADIX, ra * _RADIX)  # fmt: skip
+            if c + r >= _FACTOR * total:
+                continue
+            if f < 1.0 and scale[i] < 1.0 and f * scale[i] <= _SAFE_MIN1:
+                continue
+            if f > 1.0 and scale[i] > 1.0 and scale[i] >= _SAFE_MAX1 / f:
+                continue
+            scale[i] *= f
+            converged = False
+            a[i, :] *= 1.0 / f
+            a[:, i] *= f
+    return scale
+
+
 def companion(num, den) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """A continuous ``num(s)/den(s)`` (descending powers) as a controllable companion form,
-    balanced by a diagonal similarity of powers of two (exact): ``(A, B, C, D)``."""
-    from scipy.linalg import matrix_balance
-
+    balanced by a diagonal similarity of powers of two (exact, :func:`balance_scaling`):
+    ``(A, B, C, D)``."""
     num = np.trim_zeros(np.asarray(num, float), "f")
     den = np.trim_zeros(np.asarray(den, float), "f")
     num = num if num.size else np.zeros(1)
@@ -171,7 +224,7 @@ def companion(num, den) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     a[:-1, 1:] = np.eye(n - 1)
     b = np.zeros(n)
     b[-1] = 1.0
-    _, (scale, _) = matrix_balance(a, permute=False, separate=True)
+    scale = balance_scaling(a)
     a = a * scale[None, :] / scale[:, None]  # T^-1 A T with T = diag(scale)
     return a, b / scale, c * scale, d
 

@@ -415,6 +415,8 @@ def sweep_groups(outcome) -> dict:
         "theory_curve": None if curve is None else curve[1],
         "crb_std": outcome.crb_std,
         "theory_noise_share": outcome.theory_noise_share,
+        "theory_mean_applies": outcome.theory_mean_applies,
+        "theory_std_applies": outcome.theory_std_applies,
         "efficiency": None if outcome.crb_std is None else _ratio(stats.std, outcome.crb_std),
     }  # fmt: skip
     experiment = plan.experiment

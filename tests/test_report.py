@@ -56,8 +56,10 @@ def test_single_run_figures_carry_the_data(files, tmp_path):
     truth = next(ln for ln in ax.lines if ln.get_label() == "θ0 (true)")
     assert truth.get_linestyle() == "--"
     np.testing.assert_allclose(truth.get_ydata(), 2.0, rtol=1e-14)  # theta0 = m0 (eq. 37)
-    inset = ax.child_axes[0]  # the zoom on convergence (Fig. 4's inset)
-    lo, hi = inset.get_xlim()
+    zoom = result.figures["parameter"].axes[1]  # the zoom on convergence (Fig. 4's inset)
+    assert zoom.get_title().startswith("convergence") and not ax.child_axes
+    assert ax.get_position().x1 <= zoom.get_position().x0  # beside the traces, not over them
+    lo, hi = zoom.get_xlim()
     assert hi - lo <= 0.16 and lo < t[np.argmax(theta != 0)] < hi  # from the first change
     err_ax = result.figures["error"].axes[0]
     np.testing.assert_array_equal(err_ax.lines[1].get_ydata(), error)
@@ -307,6 +309,19 @@ def test_sweep_figures_draw_every_parameter_with_theory_in_its_monte_carlo_colou
         crosses = [line for line in ax.lines if line.get_marker() == "x"]
         assert len(crosses) == 1  # LS's theory at the levels; none for IV
         np.testing.assert_allclose(crosses[0].get_ydata(), ls.theory[:, -1, p])
+        # two results over one axis: their markers set apart (a small fraction of a decade),
+        # each theory's crosses at its own Monte Carlo's points
+        x_ls, x_iv = (np.asarray(m.get_xdata()) for m in markers[:2])
+        assert np.all(x_ls < ls.x) and np.all(x_iv > iv.x)
+        np.testing.assert_allclose(np.log10(x_iv / x_ls), 0.03, rtol=1e-9)  # one step apart
+        np.testing.assert_array_equal(crosses[0].get_xdata(), x_ls)
+    # the theory says where it applies, stored beside its share: LS's mean (a ratio of
+    # expectations) everywhere, its spread and all of IV's only where the share is <= 0.1
+    for sweep in (ls, iv):
+        share = sweep.result.theory_noise_share
+        np.testing.assert_array_equal(sweep.result.theory_std_applies, share <= 0.1)
+    np.testing.assert_array_equal(ls.result.theory_mean_applies, 1)
+    np.testing.assert_array_equal(iv.result.theory_mean_applies, 0)
 
 
 def test_the_error_is_also_drawn_on_a_log_scale_and_a_start_up_swing_does_not_set_the_range():

@@ -247,3 +247,33 @@ def test_many_modes_are_stable_and_equal_an_independent_modal_simulation(n_modes
         y[k] = np.sum(c * x)
         x = np.einsum("pij,pj->pi", a, x) + b * res.u[k]
     assert np.max(np.abs(res.y0 - y)) <= 1e-9 * np.max(np.abs(y))
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    exponents=st.lists(st.floats(-12, 12), min_size=1, max_size=8),
+    signs=st.lists(st.sampled_from([-1.0, 1.0]), min_size=8, max_size=8),
+    zero=st.integers(0, 8),
+    general=st.booleans(),
+)
+def test_balance_scaling_is_lapacks(exponents, signs, zero, general):
+    """ffopt's balancing (written out so that a run never imports scipy.linalg) returns
+    exactly LAPACK dgebal's scaling, as scipy.linalg.matrix_balance(permute=False) gives it,
+    for companion matrices of denominators over 24 decades (some coefficients zero) and for
+    general matrices whose entries span 16 decades."""
+    from scipy.linalg import matrix_balance
+
+    from ffopt.statespace import balance_scaling
+
+    n = len(exponents)
+    coefficients = np.array(signs[:n]) * 10.0 ** np.array(exponents)
+    if zero < n:
+        coefficients[zero] = 0.0
+    if general:  # a dense matrix from the same numbers
+        a = np.outer(coefficients, coefficients[::-1]) + np.diag(coefficients)
+    else:
+        a = np.zeros((n, n))
+        a[-1, :] = -coefficients[::-1]
+        a[:-1, 1:] = np.eye(n - 1)
+    expected = matrix_balance(a, permute=False, separate=True)[1][0]
+    np.testing.assert_array_equal(balance_scaling(a), expected)

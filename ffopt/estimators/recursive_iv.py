@@ -23,8 +23,16 @@ import numpy as np
 
 from ffopt.estimators.base import RecursiveDefaults, setting
 from ffopt.estimators.batch_iv import InstrumentDefaults, instrument_settings
-from ffopt.estimators.rls import excitation_gate, flag_open_windows, initial_window_step
+from ffopt.estimators.rls import (
+    _lane_sums,
+    accumulate_window,
+    excitation_gate,
+    flag_open_windows,
+    open_lane,
+)
 from ffopt.instruments import Instrument, ReferenceRegressor
+from ffopt.kernel.driver import bind
+from ffopt.kernel.linalg import solve_general
 from ffopt.kernel.stages import (
     feedback,
     feedforward_and_error,
@@ -90,7 +98,7 @@ class RecursiveInstrumentalVariables(InstrumentDefaults, RecursiveDefaults):
     )
 
     def driver(self):
-        return drive_recursive_iv
+        return drive_recursive_iv_windowed if self.initial_window > 0 else drive_recursive_iv
 
     def kernel_settings(self, loop) -> RecursiveIVSettings:
         p0, limit = self.kernel_covariance(loop)
@@ -179,6 +187,47 @@ def recursive_iv_step(n_lanes, theta, P, phi, z, ubar, active, gate, forgetting,
                 P[i, j, r] *= inflation[r]  # / lambda; not symmetrised
 
 
+@nb.njit(cache=True, error_model="numpy")
+def initial_window_step_iv(theta, P, z, phi, ubar, normal, rhs, window_open, active, k, window,
+                           n_open):  # fmt: skip
+    """Recursive IV's start ``theta(t0) = (Z^T Phi)^-1 Z^T Ubar``, ``P(t0) = (Z^T Phi)^-1``
+    (a general solve, column by column): the twin of
+    :func:`ffopt.estimators.rls.initial_window_step`.  Returns the number of lanes still open."""
+    n_params = phi.shape[0]
+    matrix = np.empty((n_params, n_params))
+    vector = np.empty(n_params)
+    estimate = np.empty(n_params)
+    inverse = np.empty((n_params, n_params))
+    column = np.empty(n_params)
+    for r in range(phi.shape[1]):
+        if not window_open[r]:
+            continue
+        accumulate_window(z, phi, ubar, normal, rhs, r)
+        if k + 1 < window:
+            continue
+        for i in range(n_params):
+            estimate[i] = theta[i, r]
+        _lane_sums(normal, rhs, r, matrix, vector)
+        regular = solve_general(matrix, vector, estimate)
+        for j in range(n_params):  # (Z^T Phi)^-1, column by column
+            _lane_sums(normal, rhs, r, matrix, vector)
+            for i in range(n_params):
+                vector[i] = 1.0 if i == j else 0.0
+            regular = regular and solve_general(matrix, vector, column)
+            for i in range(n_params):
+                inverse[i, j] = column[i]
+        if regular:
+            open_lane(theta, P, estimate, inverse, r, window_open, active)
+            n_open -= 1
+    return n_open
+
+
+@stage
+def no_window_step(theta, P, z, phi, ubar, normal, rhs, window_open, active, k, window, n_open):
+    """``window_step`` of the driver without an initial window: no lane is ever open."""
+    return n_open
+
+
 # Recursive IV keeps a driver of its own: the template of ffopt.kernel.driver, with the same
 # stages as hooks, ran it at 150 against 58 ns per sample at one lane and 5.6 against 4.5 ns per
 # sample-step at 64 (benchmarks/bench_kernel.py, n_a = 1): about ten reference-count increments
@@ -186,9 +235,9 @@ def recursive_iv_step(n_lanes, theta, P, phi, z, ubar, active, gate, forgetting,
 # prune for this step (it did for the other estimators).  Reordering the stages, indexing the
 # tuple in place, moving 1/lambda into the settings or the state into an argument (which stops
 # the vectorisation over lanes) did not help.
-@nb.njit(cache=True, error_model="numpy")
-def drive_recursive_iv(c, d, s, traces, tasks, settings, changes):
-    """Online recursive IV: the loop of Fig. 1 with an IV step at every sample."""
+def _drive_recursive_iv(c, d, s, traces, tasks, settings, changes):
+    """Online recursive IV: the loop of Fig. 1 with an IV step at every sample (``window_step``
+    bound by :func:`~ffopt.kernel.driver.bind`)."""
     n_samples, n_lanes = d.noise.shape
     n_params = len(c.theta_init)
     n_taps = len(c.basis[0])
@@ -233,8 +282,8 @@ def drive_recursive_iv(c, d, s, traces, tasks, settings, changes):
                  inv_forgetting,
                  settings.covariance_limit, p_z, phi_p, gain, error, inflation)  # fmt: skip
         if n_open > 0:  # the initial window (after the held step, as in RLS)
-            n_open = initial_window_step(theta, P, z, phi, ubar, normal, rhs, window_open,
-                                         active, k, window, n_open, False)  # fmt: skip
+            n_open = window_step(theta, P, z, phi, ubar, normal, rhs, window_open,  # noqa: F821
+                                 active, k, window, n_open)  # fmt: skip
         if record:
             record_regressors(n_params, n_lanes, traces, k, phi, ubar)
             record_instrument(n_params, n_lanes, traces, k, z)
@@ -251,3 +300,10 @@ def drive_recursive_iv(c, d, s, traces, tasks, settings, changes):
             task, task_end = next_task(n_params, n_lanes, tasks, task, theta, sse, emax,
                                        d.task_starts, task_end)  # fmt: skip
     return n_failed
+
+
+drive_recursive_iv = bind(_drive_recursive_iv, "drive_recursive_iv", globals(),
+                          window_step=no_window_step)  # fmt: skip
+#: With the initial window: its solves compiled only where a config asks for it.
+drive_recursive_iv_windowed = bind(_drive_recursive_iv, "drive_recursive_iv_windowed", globals(),
+                                   window_step=initial_window_step_iv)  # fmt: skip

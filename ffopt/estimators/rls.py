@@ -26,9 +26,9 @@ import numba as nb
 import numpy as np
 
 from ffopt.estimators.base import RecursiveDefaults, setting
-from ffopt.kernel.driver import instantiate
+from ffopt.kernel.driver import instantiate, no_occasional
 from ffopt.kernel.layout import FLAG_WINDOW_OPEN
-from ffopt.kernel.linalg import inverse_normal_matrix, solve_general, solve_normal_equations
+from ffopt.kernel.linalg import inverse_normal_matrix, solve_normal_equations
 from ffopt.kernel.stages import record_covariance, record_regressors, regressors, stage
 
 
@@ -89,7 +89,7 @@ class RecursiveLeastSquares(RecursiveDefaults):
     covariance_band: ClassVar[bool] = True
 
     def driver(self):
-        return drive_rls
+        return drive_rls_windowed if self.initial_window > 0 else drive_rls
 
     def kernel_settings(self, loop) -> RLSSettings:
         p0, limit = self.kernel_covariance(loop)
@@ -217,57 +217,59 @@ def _lane_sums(normal, rhs, r, matrix, vector):
             matrix[i, j] = normal[i, j, r]
 
 
+@stage
+def accumulate_window(z, phi, ubar, normal, rhs, r):
+    """Lane r's window sums: ``Z^T Phi`` into ``normal``, ``Z^T Ubar`` into ``rhs``."""
+    for i in range(phi.shape[0]):
+        rhs[i, r] += z[i, r] * ubar[r]
+        for j in range(phi.shape[0]):
+            normal[i, j, r] += z[i, r] * phi[j, r]
+
+
+@stage
+def open_lane(theta, P, estimate, inverse, r, window_open, active):
+    """Start lane r's recursion from the window: theta, P, and the lane opened."""
+    for i in range(estimate.size):
+        theta[i, r] = estimate[i]
+        for j in range(estimate.size):
+            P[i, j, r] = inverse[i, j]
+    window_open[r] = False
+    active[r] = 1.0
+
+
 @nb.njit(cache=True, error_model="numpy")
-def initial_window_step(theta, P, z, phi, ubar, normal, rhs, window_open, active, k, window,
-                        n_open, symmetric):  # fmt: skip
-    """The paper's start ``P(t0) = (Z^T Phi)^-1``, for RLS (``z = phi``, ``symmetric``:
-    ``Phi^T Phi``, solved by Cholesky) and recursive IV (``z`` the instrument, a general
-    solve): accumulate the window's sums of the lanes still open; once ``k + 1 >= window`` and
-    the sums are regular, set theta to the window's estimate and P to the inverse (the
-    recursion's exact state after those samples without a prior), and open the lane for the
-    recursion.  Returns the number of lanes still open."""
+def initial_window_step(theta, P, phi, ubar, normal, rhs, window_open, active, k, window,
+                        n_open):  # fmt: skip
+    """The paper's start ``P(t0) = (Phi^T Phi)^-1`` of RLS: accumulate the window's sums of
+    the lanes still open; once ``k + 1 >= window`` and ``Phi^T Phi`` is regular (Cholesky),
+    set theta to the window's estimate and P to the inverse (the recursion's exact state after
+    those samples without a prior), and open the lane for the recursion.  Returns the number
+    of lanes still open.  Recursive IV's twin with a general solve is
+    :func:`ffopt.estimators.recursive_iv.initial_window_step_iv`.
+
+    Lane r's sums are copied out by loops: a slice assignment or copy costs the driver's first
+    compile seconds (numba compiles its shape-mismatch message, string formatting included).
+    """
     n_params = phi.shape[0]
+    matrix = np.empty((n_params, n_params))
+    vector = np.empty(n_params)
+    estimate = np.empty(n_params)
+    inverse = np.empty((n_params, n_params))
     for r in range(phi.shape[1]):
         if not window_open[r]:
             continue
+        accumulate_window(phi, phi, ubar, normal, rhs, r)
+        if k + 1 < window:
+            continue
         for i in range(n_params):
-            rhs[i, r] += z[i, r] * ubar[r]
-            for j in range(n_params):
-                normal[i, j, r] += z[i, r] * phi[j, r]
-        if k + 1 >= window:
-            # lane r's sums copied out by loops: a slice assignment or copy costs the driver's
-            # first compile seconds (numba compiles its shape-mismatch message, string
-            # formatting included, for every one)
-            matrix = np.empty((n_params, n_params))
-            vector = np.empty(n_params)
-            estimate = np.empty(n_params)
-            inverse = np.empty((n_params, n_params))
-            for i in range(n_params):
-                estimate[i] = theta[i, r]
-            _lane_sums(normal, rhs, r, matrix, vector)
-            if symmetric:
-                regular = solve_normal_equations(matrix, vector, estimate)
-                if regular:
-                    _lane_sums(normal, rhs, r, matrix, vector)
-                    inverse_normal_matrix(matrix, inverse)
-            else:
-                regular = solve_general(matrix, vector, estimate)
-                column = np.empty(n_params)
-                for j in range(n_params):  # (Z^T Phi)^-1, column by column
-                    _lane_sums(normal, rhs, r, matrix, vector)
-                    for i in range(n_params):
-                        vector[i] = 1.0 if i == j else 0.0
-                    regular = regular and solve_general(matrix, vector, column)
-                    for i in range(n_params):
-                        inverse[i, j] = column[i]
-            if regular:
-                for i in range(n_params):
-                    theta[i, r] = estimate[i]
-                    for j in range(n_params):
-                        P[i, j, r] = inverse[i, j]
-                window_open[r] = False
-                active[r] = 1.0
-                n_open -= 1
+            estimate[i] = theta[i, r]
+        _lane_sums(normal, rhs, r, matrix, vector)
+        if not solve_normal_equations(matrix, vector, estimate):
+            continue
+        _lane_sums(normal, rhs, r, matrix, vector)
+        inverse_normal_matrix(matrix, inverse)
+        open_lane(theta, P, estimate, inverse, r, window_open, active)
+        n_open -= 1
     return n_open
 
 
@@ -288,12 +290,17 @@ def start(n_params, n_lanes, settings):
         for j in range(n_params):
             P[i, j, :] = settings.P0[i, j]
     window = settings.initial_window
+    window_open = np.zeros(n_lanes, dtype=np.bool_)  # filled by loops, not np.full: its
+    active = np.zeros(n_lanes)  # first compile costs a run's first start 0.3 s
+    for r in range(n_lanes):
+        window_open[r] = window > 0
+        active[r] = 0.0 if window > 0 else 1.0
+    open_count = np.zeros(1, dtype=np.int64)
+    open_count[0] = n_lanes if window > 0 else 0
     return (np.zeros((n_params, n_lanes)), np.zeros(n_lanes), P,
             np.zeros((n_params, n_lanes)), np.zeros(n_lanes), np.zeros(n_lanes),
             np.zeros(n_lanes), np.zeros((n_params, n_params, n_lanes)),
-            np.zeros((n_params, n_lanes)), np.full(n_lanes, window > 0),
-            np.full(n_lanes, 0.0 if window > 0 else 1.0),
-            np.full(1, n_lanes if window > 0 else 0, dtype=np.int64))  # fmt: skip
+            np.zeros((n_params, n_lanes)), window_open, active, open_count)  # fmt: skip
 
 
 @stage
@@ -314,9 +321,8 @@ def occasional(n_lanes, k, theta, work, settings):
     """The initial window's step while a lane's window is open (:func:`initial_window_step`)."""
     (phi, ubar, P, _p_phi, _gain, _error, _inflation, normal, rhs, window_open,
      active, open_count) = work  # fmt: skip
-    open_count[0] = initial_window_step(theta, P, phi, phi, ubar, normal, rhs, window_open,
-                                        active, k, settings.initial_window, open_count[0],
-                                        True)  # fmt: skip
+    open_count[0] = initial_window_step(theta, P, phi, ubar, normal, rhs, window_open, active,
+                                        k, settings.initial_window, open_count[0])  # fmt: skip
 
 
 @stage
@@ -331,6 +337,11 @@ def close(theta, work, flags, task, settings):
     flag_open_windows(work[9], flags, task)
 
 
-#: Procedure 2: the loop of Fig. 1 with an RLS step at every sample.
+#: Procedure 2: the loop of Fig. 1 with an RLS step at every sample, from ``P0``.
 drive_rls = instantiate("drive_rls", globals(), start=start, estimate=estimate,
-                        occasional=occasional, record=record, close=close)  # fmt: skip
+                        occasional=no_occasional, record=record, close=close)  # fmt: skip
+#: The same with the paper's initial window (a driver of its own, so that the window's solves
+#: are compiled only where a config asks for the window).
+drive_rls_windowed = instantiate("drive_rls_windowed", globals(), start=start,
+                                 estimate=estimate, occasional=occasional, record=record,
+                                 close=close)  # fmt: skip

@@ -97,12 +97,20 @@ def instantiate(name: str, module: dict, **hooks):
     missing = set(HOOKS) - set(hooks)
     if missing:
         raise TypeError(f"{name}: hooks {sorted(missing)} missing")
-    code = drive.__code__.replace(co_name=name, co_qualname=name,
-                                  co_filename=module["__file__"])  # fmt: skip
-    function = types.FunctionType(code, {**drive.__globals__, **hooks}, name)
+    return bind(drive, name, module, **hooks)
+
+
+def bind(template, name: str, module: dict, **names):
+    """The compiled function ``name``: ``template``'s code with ``names`` bound as globals
+    (compile-time constants), filed and cached under the module whose ``globals()`` is
+    ``module``.  One template gives several drivers, each compiling only what it calls (RLS
+    without an initial window never compiles the window's solves: 4 s of a first run)."""
+    code = template.__code__.replace(co_name=name, co_qualname=name,
+                                     co_filename=module["__file__"])  # fmt: skip
+    function = types.FunctionType(code, {**template.__globals__, **names}, name)
     function.__module__ = module["__name__"]
     function.__qualname__ = name
-    function.__doc__ = drive.__doc__
+    function.__doc__ = template.__doc__
     return nb.njit(cache=True, error_model="numpy")(function)
 
 

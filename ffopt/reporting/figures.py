@@ -145,17 +145,23 @@ def parameter_figure(runs: list[RunData]) -> Figure:
     """theta against time (Fig. 4): online theta(t), batch the per-task steps, theta0 dashed,
     the 99.7 % band from the RLS covariance where there is noise, and a zoom on convergence."""
     n_a = runs[0].theta.shape[1]
-    fig = Figure(figsize=(WIDTH, 3.2 * n_a), layout="constrained")
-    axes = fig.subplots(n_a, 1, squeeze=False)[:, 0]
     window = _convergence_window(runs)
+    fig = Figure(figsize=(WIDTH * (1.35 if window else 1.0), 3.4 * n_a), layout="constrained")
+    # the zoom on convergence is a panel of its own beside each parameter's axis (as an inset
+    # it covered half of the traces it is about)
+    grid = fig.subplots(n_a, 2 if window else 1, squeeze=False,
+                        width_ratios=[2.3, 1] if window else None)  # fmt: skip
+    axes = grid[:, 0]
     for p, ax in enumerate(axes):
         targets = [ax]
         if window is not None:
-            inset = ax.inset_axes([0.5, 0.1, 0.46, 0.5])
-            inset.set_xlim(*window)
-            inset.set_title("convergence", fontsize=8)
-            inset.tick_params(labelsize=7)
-            targets.append(inset)
+            zoom = grid[p, 1]
+            zoom.set_xlim(*window)
+            zoom.set_title("convergence (zoom)", fontsize=9)
+            zoom.set_xlabel("time [s]")
+            zoom.tick_params(labelsize=8)
+            zoom.grid(alpha=0.3)
+            targets.append(zoom)
         colours = method_colours(runs)
         for target in targets:
             for run, colour in zip(runs, colours, strict=True):
@@ -332,6 +338,27 @@ def _swept_axis(ax, sw: SweepData) -> None:
     ax.set_xlabel(sw.x_label)
 
 
+#: Where several results share a swept value, their markers are set this far apart (a
+#: fraction of a decade on log axes, of the axis' span otherwise), so that equal means of
+#: batch and online do not hide one another.  Lines through them (theory curves) stay exact.
+DODGE = 0.03
+
+
+def dodged(sw: SweepData, index: int, count: int) -> np.ndarray:
+    """The x of result ``index`` of ``count`` drawn over one swept axis: its values, moved
+    sideways by :data:`DODGE` steps about the centre (unchanged for a single result)."""
+    x = np.asarray(sw.x, float)
+    if count < 2:
+        return x
+    step = index - (count - 1) / 2
+    if sw.numeric and sw.log_values and np.all(x > 0):
+        return x * 10.0 ** (DODGE * step)
+    if not sw.numeric:  # categories at 0, 1, 2, ...
+        return x + 2 * DODGE * step
+    span = float(np.ptp(x)) or (0.1 * abs(float(x[0])) or 1.0)
+    return x + DODGE * span * step
+
+
 def _finish(ax, ylabel: str, title: str) -> None:
     """Label, title and grid; for the titled (first) panel, the legend below the figure,
     outside the data."""
@@ -360,25 +387,25 @@ def _reference_line(ax, sw: SweepData, task: int, p: int) -> None:
 
 
 def _theory_valid(sw: SweepData, task: int, mean: bool = False) -> np.ndarray:
-    """(points,) where the first-order theory applies by its own measure: the noise's share
-    of the matrix it linearises around at most :data:`THEORY_SHARE_LIMIT` (stored as
-    ``/sweep/theory_noise_share``; every point where it was not stored).  Elsewhere the
-    figures draw no theory: a prediction the theory itself disowns is not shown.  It measures
-    the expansion of the matrix's inverse, which every spread and IV's mean use; least
-    squares' mean is the ratio of expectations (docs/theory.md §3), not an expansion, and is
-    drawn everywhere (``mean``)."""
-    if mean and sw.method.startswith("LS"):
-        return np.ones(sw.x.size, dtype=bool)
+    """(points,) where the theory's spread (or, with ``mean``, its mean) applies by the
+    theory's own measure, as the sweep stored it (``/sweep/theory_std_applies``,
+    ``theory_mean_applies``: the noise's share of the matrix it linearises around at most
+    :data:`THEORY_SHARE_LIMIT`, where the quantity is an expansion in the noise).  Elsewhere
+    the figures draw no theory: a prediction the theory itself disowns is not shown.  Files
+    from before the flags: the spread by the stored share, the mean everywhere."""
+    flag = getattr(sw.result, "theory_mean_applies" if mean else "theory_std_applies", None)
+    if flag is not None:
+        return np.asarray(flag)[:, task] != 0
     share = getattr(sw.result, "theory_noise_share", None)
-    if share is None:
+    if share is None or mean:
         return np.ones(sw.x.size, dtype=bool)
-    share = np.asarray(share)[:, task]
-    return ~(share > THEORY_SHARE_LIMIT)
+    return ~(np.asarray(share)[:, task] > THEORY_SHARE_LIMIT)
 
 
-def _theory_lines(ax, sw: SweepData, task: int, p: int, relative: bool, color=None) -> None:
+def _theory_lines(ax, sw: SweepData, task: int, p: int, relative: bool, color=None,
+                  x=None) -> None:  # fmt: skip
     """The theory as a dense curve (noise sweeps, when it could be rebuilt) and at the
-    points."""
+    points (``x``: where its Monte Carlo markers were drawn, :func:`dodged`)."""
     scale = sw.reference[:, task, p] if relative else 1.0
     offset = 1.0 if relative else 0.0
     valid = _theory_valid(sw, task, mean=True)  # where the theory says it applies
@@ -390,7 +417,7 @@ def _theory_lines(ax, sw: SweepData, task: int, p: int, relative: bool, color=No
     theory = np.where(valid, sw.theory[:, task, p], np.nan)
     if np.any(np.isfinite(theory)):
         ax.plot(
-            sw.x,
+            sw.x if x is None else x,
             theory / scale - offset,
             "x",
             color=color or "k",
@@ -408,14 +435,16 @@ def sweep_mean_figure(sweeps: list[SweepData], task: int = -1, p: int | None = N
     params = _parameters(sweeps, p)
     fig, axes = _sweep_axes(sweeps, panels=len(params))
     for ax, q in zip(np.atleast_1d(axes), params, strict=True):
-        for sw, colour in zip(sweeps, method_colours(sweeps), strict=True):
+        for i, (sw, colour) in enumerate(zip(sweeps, method_colours(sweeps), strict=True)):
             mean = sw.mean[:, task, q]
             lo, hi = sw.mean_interval[:, task, q, 0], sw.mean_interval[:, task, q, 1]
             label = f"{sw.name}: Monte Carlo mean, 99.7 %"
             face = _marker_face(sw, colour)
-            bars = ax.errorbar(sw.x, mean, yerr=[mean - lo, hi - mean], fmt="o", capsize=3,
+            x = dodged(sw, i, len(sweeps))
+            bars = ax.errorbar(x, mean, yerr=[mean - lo, hi - mean], fmt="o", capsize=3,
                                color=colour, mfc=face, label=label)  # fmt: skip
-            _theory_lines(ax, sw, task, q, relative=False, color=bars.lines[0].get_color())
+            _theory_lines(ax, sw, task, q, relative=False, color=bars.lines[0].get_color(),
+                          x=x)  # fmt: skip
         _reference_line(ax, sweeps[0], task, q)
         title = (f"Estimate {_task_label(task % sweeps[0].mean.shape[1])} against "
                  f"{_against(sweeps[0])}")  # fmt: skip
@@ -430,12 +459,13 @@ def sweep_bias_figure(sweeps: list[SweepData], task: int = -1, p: int | None = N
     fig, axes = _sweep_axes(sweeps, panels=len(params))
     symbol = "θ0" if sweeps[0].reference_label.startswith("θ0") else "θ(noise-free)"
     for ax, q in zip(np.atleast_1d(axes), params, strict=True):
-        for sw, colour in zip(sweeps, method_colours(sweeps), strict=True):
+        for i, (sw, colour) in enumerate(zip(sweeps, method_colours(sweeps), strict=True)):
             truth = sw.reference[:, task, q]
             face = _marker_face(sw, colour)
-            (points,) = ax.plot(sw.x, sw.mean[:, task, q] / truth - 1, "o", color=colour,
+            x = dodged(sw, i, len(sweeps))
+            (points,) = ax.plot(x, sw.mean[:, task, q] / truth - 1, "o", color=colour,
                                 mfc=face, label=f"{sw.name}: Monte Carlo")  # fmt: skip
-            _theory_lines(ax, sw, task, q, relative=True, color=points.get_color())
+            _theory_lines(ax, sw, task, q, relative=True, color=points.get_color(), x=x)
         ax.axhline(0.0, color="k", ls="--", lw=1.0)
         name = _parameter_name(sweeps[0].basis_names, q)
         _finish(ax, f"{name}: θ/{symbol} − 1 [-]",
@@ -449,10 +479,10 @@ def sweep_spread_figure(sweeps: list[SweepData], task: int = -1, p: int | None =
     params = _parameters(sweeps, p)
     fig, axes = _sweep_axes(sweeps, panels=len(params))
     for ax, q in zip(np.atleast_1d(axes), params, strict=True):
-        for sw in sweeps:
+        for i, (sw, colour) in enumerate(zip(sweeps, method_colours(sweeps), strict=True)):
             values = sw.theta[:, :, task, q]
-            xs = np.repeat(sw.x[:, None], values.shape[1], axis=1)
-            points = ax.scatter(xs.ravel(), values.ravel(), s=4, alpha=0.25,
+            xs = np.repeat(dodged(sw, i, len(sweeps))[:, None], values.shape[1], axis=1)
+            points = ax.scatter(xs.ravel(), values.ravel(), s=4, alpha=0.25, color=colour,
                                 label=f"{sw.name}: estimates")  # fmt: skip
             ax.fill_between(sw.x, sw.interval[:, task, q, 0], sw.interval[:, task, q, 1],
                             color=points.get_facecolor()[0], alpha=0.15,
@@ -469,11 +499,14 @@ def sweep_std_figure(sweeps: list[SweepData], task: int = -1, p: int | None = No
     params = _parameters(sweeps, p)
     fig, axes = _sweep_axes(sweeps, panels=len(params))
     for ax, q in zip(np.atleast_1d(axes), params, strict=True):
-        for sw in sweeps:
-            (line,) = ax.plot(sw.x, sw.std[:, task, q], "o-", label=f"{sw.name}: Monte Carlo")
+        for i, (sw, colour) in enumerate(zip(sweeps, method_colours(sweeps), strict=True)):
+            x = dodged(sw, i, len(sweeps))
+            (line,) = ax.plot(x, sw.std[:, task, q], marker="o", color=colour,
+                              mfc=_marker_face(sw, colour), ls=_procedure_style(sw),
+                              label=f"{sw.name}: Monte Carlo")  # fmt: skip
             theory_std = np.where(_theory_valid(sw, task), sw.theory_std[:, task, q], np.nan)
             if np.any(np.isfinite(theory_std)):
-                ax.plot(sw.x, theory_std, "x--", color=line.get_color(),
+                ax.plot(x, theory_std, "x:", color=line.get_color(),
                         label=f"{sw.name}: theory")  # fmt: skip
         if np.all(np.concatenate([sw.std[:, task, q] for sw in sweeps]) > 0):
             ax.set_yscale("log")
@@ -486,8 +519,9 @@ def sweep_std_figure(sweeps: list[SweepData], task: int = -1, p: int | None = No
 def sweep_rms_figure(sweeps: list[SweepData], task: int = -1) -> Figure:
     """Mean RMS positioning error of a task against the swept value."""
     fig, ax = _sweep_axes(sweeps)
-    for sw in sweeps:
-        ax.plot(sw.x, sw.rms_error_mean[:, task], "o-", label=sw.name)
+    for i, (sw, colour) in enumerate(zip(sweeps, method_colours(sweeps), strict=True)):
+        ax.plot(dodged(sw, i, len(sweeps)), sw.rms_error_mean[:, task], marker="o", color=colour,
+                mfc=_marker_face(sw, colour), ls=_procedure_style(sw), label=sw.name)  # fmt: skip
     if np.all(np.concatenate([sw.rms_error_mean[:, task] for sw in sweeps]) > 0):
         ax.set_yscale("log")
     title = f"RMS error in task {task % sweeps[0].rms_error_mean.shape[1] + 1}"

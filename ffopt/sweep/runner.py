@@ -48,6 +48,10 @@ class SweepOutcome:
     #: (L, n_tasks) the noise's share of the matrix the theory linearises around
     #: (ffopt.theory.spread.noise_share); None where no theory computes it
     theory_noise_share: np.ndarray | None = None
+    #: (L, n_tasks) 1 where the theory's mean, and its spread, apply by the theory's own
+    #: measure (:func:`applicability`), 0 where not; None where no theory computes a share
+    theory_mean_applies: np.ndarray | None = None
+    theory_std_applies: np.ndarray | None = None
 
     @property
     def loop(self) -> PreparedLoop:
@@ -186,7 +190,8 @@ def run_sweep(
     outcome = SweepOutcome(plan, loops, theta, rms, failed, stats, theory, theory_std,
                            theta_noise_free, tuple(notes), resumed,
                            len(missing), output, curve,
-                           bounds(loops, plan.levels, theta_noise_free), shares)  # fmt: skip
+                           bounds(loops, plan.levels, theta_noise_free), shares,
+                           *applicability(predictions, shares))  # fmt: skip
     store.write_sweep(outcome.output, outcome, force=force)
     left = store.remove_shards(folder)  # the result is written: cleaning up cannot fail it
     if left:
@@ -229,11 +234,28 @@ def _shares(predictions, levels, n_tasks: int, notes: list[str]) -> np.ndarray |
     if np.any(over):
         worst = [f"{v:g} ({100 * np.nanmax(row):.0f} %)" for v, row, bad
                  in zip(levels, shares, over, strict=True) if bad]  # fmt: skip
-        notes.append("first-order theory does not apply at noise variance "
+        what = ("first-order theory" if any(p.mean_expansion for p in predictions)
+                else "first-order theory of the spread (its mean holds)")  # fmt: skip
+        notes.append(f"{what} does not apply at noise variance "
                      f"{', '.join(worst)}: the noise is more than "
                      f"{100 * THEORY_SHARE_LIMIT:.0f} % of the normal (IV) matrix it linearises "
                      "around (/sweep/theory_noise_share)")  # fmt: skip
     return shares
+
+
+def applicability(predictions, shares) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """(L, n_tasks) int8 each, 1 where the theory's mean and its spread apply: the spread where
+    the noise's share (``shares``) is at most :data:`~ffopt.schema.THEORY_SHARE_LIMIT` (or
+    unknown), the mean likewise where it is an expansion in the noise
+    (``BiasPrediction.mean_expansion``) and everywhere where it is not.  The theory says
+    this, so that readers (the report's figures) need not know which theory is which."""
+    if shares is None:
+        return None, None
+    with np.errstate(invalid="ignore"):
+        std = ~(shares > THEORY_SHARE_LIMIT)
+    mean = np.stack([row | (not p.mean_expansion) for row, p in zip(std, predictions,
+                                                                   strict=True)])  # fmt: skip
+    return mean.astype(np.int8), std.astype(np.int8)
 
 
 def bounds(loops, levels, theta_noise_free) -> np.ndarray | None:

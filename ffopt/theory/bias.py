@@ -120,7 +120,8 @@ def predict_batch_ls(loop: PreparedLoop, variance: float, spread: bool = True) -
         predicted[j] = predicted_estimate(loop, variance, in_use, responses, range(j, j + 1))[j]
         current = predicted[j]
     if not spread:
-        return BiasPrediction(predicted, np.full(predicted.shape, np.nan), theta_true)
+        return BiasPrediction(predicted, np.full(predicted.shape, np.nan), theta_true,
+                              mean_expansion=False)  # fmt: skip
     within, shares = least_squares_covariance(loop, variance, in_use, predicted, responses)
     jacobians = np.zeros_like(within)
     for j in range(1, n_tasks):  # the mean's sensitivity to the estimate in use (§4)
@@ -131,6 +132,5 @@ def predict_batch_ls(loop: PreparedLoop, variance: float, spread: bool = True) -
             return predicted_estimate(loop, variance, trial, responses, range(j, j + 1))[j]
 
         jacobians[j] = sensitivity(mean_of, in_use[j], predicted[j])
-    return BiasPrediction(
-        predicted, propagated(within, jacobians), theta_true, inherited_share(shares, jacobians)
-    )
+    return BiasPrediction(predicted, propagated(within, jacobians), theta_true,
+                          inherited_share(shares, jacobians), mean_expansion=False)  # fmt: skip

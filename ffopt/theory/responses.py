@@ -111,6 +111,10 @@ class BiasPrediction:
     noise_share: np.ndarray | None = None
     #: why there is no prediction where the theory applies but cannot predict (a sweep note)
     note: str | None = None
+    #: whether the mean is a series in the noise, valid only where ``noise_share`` is small
+    #: (IV's second-order mean), or not (LS's ratio of expectations, docs/theory.md §3: it
+    #: holds at any share, as the spread does not)
+    mean_expansion: bool = True
 
 
 def deterministic_response(
