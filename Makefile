@@ -17,8 +17,11 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/ffopt run configs/paper.yaml
 
+# the suite in parallel (pytest-xdist), one test file per worker at a time so that a file's
+# fixtures are built once; TEST_WORKERS=0 runs it in one process
+TEST_WORKERS ?= auto
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 # Debian's Chromium, for the test that opens report.html in a real headless browser (driven by
 # Playwright from the dev extra); needs root and apt.  Without it that test is skipped and the
