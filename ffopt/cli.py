@@ -30,10 +30,18 @@ app = typer.Typer(
     "squares and instrumental variables).  Start with a shipped example: `ffopt example` lists "
     "them, `ffopt example paper --out my.yaml && ffopt run my.yaml` runs the paper's case.",
 )
-# Tables are the product: when piped or logged, do not squeeze them into 80 columns.
-console = Console(
-    highlight=False, width=None if sys.stdout.isatty() or os.environ.get("COLUMNS") else 120
-)
+console = Console(highlight=False)
+
+
+def output_width() -> int | None:
+    """The tables' width, decided as each command starts: ``COLUMNS`` where it is set, the
+    terminal's where there is one (None: rich asks it), else 120: tables are the product, so
+    output that is piped or logged is not squeezed into 80 columns."""
+    columns = os.environ.get("COLUMNS", "")
+    if columns.isdigit() and int(columns) > 0:
+        return int(columns)
+    return None if sys.stdout.isatty() else 120
+
 
 ConfigArg = Annotated[Path, typer.Argument(help="YAML config file", show_default=False)]
 SetOpt = Annotated[
@@ -88,6 +96,7 @@ def handles_errors(command):
         for stream in (sys.stdout, sys.stderr):  # file names that are not UTF-8 print as given
             with contextlib.suppress(AttributeError, ValueError):
                 stream.reconfigure(errors="surrogateescape")
+        console.width = output_width()
         try:
             return command(*args, **kwargs)
         except FfoptError as exc:

@@ -63,3 +63,11 @@ from hypothesis import settings as _settings  # noqa: E402
 _settings.register_profile("ci", derandomize=True, deadline=None, print_blob=True)
 if os.environ.get("CI"):
     _settings.load_profile("ci")
+
+
+@pytest.fixture(autouse=True)
+def _terminal_width(monkeypatch):
+    """Every test sees a 120-column terminal (what ffopt assumes for output that is not a
+    terminal), whatever the caller's COLUMNS: under pytest-xdist the workers inherit 80, which
+    folds the tables' headers.  Tests of narrow terminals set their own."""
+    monkeypatch.setenv("COLUMNS", "120")
