@@ -75,8 +75,10 @@ def test_single_run_figures_carry_the_data(files, tmp_path):
 
 def test_several_runs_overlay_with_a_legend(files, tmp_path):
     result = build_report([files["clean"], files["noisy"], files["batch"]], tmp_path / "r")
-    ax = result.figures["parameter"].axes[0]
-    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    figure = result.figures["parameter"]
+    ax = figure.axes[0]
+    assert ax.get_legend() is None and len(figure.legends) == 1  # below the figure, not on data
+    labels = [t.get_text() for t in figure.legends[0].get_texts()]
     for name in ("online-noise-free", "online-noisy", "batch-noisy"):
         assert name in labels
     # the noisy online run carries its 99.7 % band from the RLS covariance

@@ -209,8 +209,8 @@ def parameter_figure(runs: list[RunData]) -> Figure:
         ax.set_xlabel("time [s]")
         ax.set_ylabel(_theta_label(runs[0].basis_names, p))
         ax.set_title("Feedforward parameter estimate")
-        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=3, fontsize=8)
         ax.grid(alpha=0.3)
+    _legend_below(axes[0], ncol=3)  # one legend under the figure (constrained layout makes room)
     return fig
 
 
@@ -242,8 +242,9 @@ def _robust_limits(ax, runs: list[RunData], p: int) -> None:
         if hi - lo > TRANSIENT_RATIO * span:
             lo, hi = late_lo, late_hi
             ax.annotate(f"start-up outside the range: {whole.min():.3g} .. {whole.max():.3g}",
-                        xy=(0.01, 0.97), xycoords="axes fraction", va="top", fontsize=7,
-                        color="0.3")  # fmt: skip
+                        xy=(0.99, 0.03), xycoords="axes fraction", va="bottom", ha="right",
+                        fontsize=7, color="0.3",
+                        bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})  # fmt: skip
     pad = 0.08 * ((hi - lo) or max(abs(hi), 1.0))
     ax.set_ylim(lo - pad, hi + pad)
 
