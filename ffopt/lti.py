@@ -201,7 +201,7 @@ class LoopMargins:
     def lower_gain_margins(self) -> tuple[tuple[float, float], ...]:
         """``(frequency [Hz], gain margin [dB])`` of every phase crossover whose gain margin
         is below 0 dB: lowering the gain that much destabilises the loop."""
-        return lower_gain_margins(self.phase_crossovers_hz, self.gain_margins)
+        return lower_gain_margins(self.phase_crossovers_hz, self.gain_margins_db)
 
     @property
     def conditionally_stable(self) -> bool:
@@ -209,11 +209,11 @@ class LoopMargins:
         return self.closed_loop_stable and bool(self.lower_gain_margins)
 
 
-def lower_gain_margins(frequencies, gains) -> tuple[tuple[float, float], ...]:
-    """``(frequency [Hz], gain margin [dB])`` of the phase crossovers whose gain margin (a
-    factor) is below 1: the loop's, or as stored in a result file."""
-    pairs = zip(np.atleast_1d(frequencies), np.atleast_1d(gains), strict=True)
-    return tuple((float(f), decibels(float(g))) for f, g in pairs if 0 < g < 1)
+def lower_gain_margins(frequencies, gains_db) -> tuple[tuple[float, float], ...]:
+    """``(frequency [Hz], gain margin [dB])`` of the phase crossovers whose gain margin is
+    below 0 dB: the loop's, or as stored in a result file (``/model/gain_margins_db``)."""
+    pairs = zip(np.atleast_1d(frequencies), np.atleast_1d(gains_db), strict=True)
+    return tuple((float(f), float(db)) for f, db in pairs if -math.inf < db < 0)
 
 
 def conditional_stability_text(lower: tuple[tuple[float, float], ...]) -> str:

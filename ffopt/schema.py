@@ -140,8 +140,8 @@ MODEL: tuple[Dataset, ...] = tuple(Dataset("model", *row) for row in (
     ("phase_margins_deg", ("crossover",), "deg", "the phase margin at each crossover", False),
     ("phase_crossovers_hz", ("phase_crossover",), "Hz", "every phase crossover of -180 deg",
      False),
-    ("gain_margins", ("phase_crossover",), "", "the gain margin 1/|L| at each phase crossover "
-     "(a factor; below 1 where lowering the gain destabilises)", False),
+    ("gain_margins_db", ("phase_crossover",), "dB", "the gain margin 20 log10(1/|L|) at each "
+     "phase crossover (below 0 dB where lowering the gain destabilises)", False),
 ))  # fmt: skip
 
 #: ``/model/changes``: the plants after each change (plants that change during the run).

@@ -272,7 +272,7 @@ def model_group(loop) -> dict:
         "theta_projection": None if ff.theta_projection is None else ff.theta_projection.theta,
     }
     margins = loop.margins
-    for name in ("crossovers_hz", "phase_margins_deg", "phase_crossovers_hz", "gain_margins"):
+    for name in ("crossovers_hz", "phase_margins_deg", "phase_crossovers_hz", "gain_margins_db"):
         values[name] = None if margins is None else np.asarray(getattr(margins, name), float)
     group: dict = _by_schema(MODEL, values)
     attrs: dict = {

@@ -338,8 +338,17 @@ def test_a_conditionally_stable_loop_is_said_so_in_run_validate_and_the_report(t
 
     finding = ffopt.report(out, tmp_path / "rep").findings[0]
     assert f"The loop is {text}." in finding.sentences
-    margins = ffopt.read(out).model.margins
-    assert margins["gain_margin_db"] == pytest.approx(10.8, abs=0.05)  # the worst, not this one
+    model = ffopt.read(out).model
+    assert model.margins["gain_margin_db"] == pytest.approx(10.8, abs=0.05)  # the worst
+    # every phase crossover is stored in ascending frequency with its margin in dB, the one
+    # below 0 dB at 18.5 Hz among them; the worst is one of the list
+    hz, db = np.asarray(model.phase_crossovers_hz), np.asarray(model.gain_margins_db)
+    assert np.all(np.diff(hz) > 0) and hz.size == db.size
+    below = db < 0
+    assert hz[below] == pytest.approx([18.5], abs=0.05) and db[below] == pytest.approx(
+        [-18.7], abs=0.05
+    )
+    assert np.min(np.abs(db)) == pytest.approx(model.margins["gain_margin_db"], rel=1e-12)
     res = runner.invoke(app, ["validate", str(ROOT / "configs/paper.yaml")])
     assert res.exit_code == 0 and "conditionally" not in res.output
 

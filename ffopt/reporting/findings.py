@@ -96,7 +96,7 @@ def _conditional_stability(model) -> str:
     """A sentence for a conditionally stable loop (from the stored margins), else ""."""
     from ffopt.lti import conditional_stability_text, lower_gain_margins
 
-    frequencies, gains = model.phase_crossovers_hz, model.gain_margins
+    frequencies, gains = model.phase_crossovers_hz, model.gain_margins_db
     if frequencies is None or gains is None:
         return ""
     lower = lower_gain_margins(frequencies, gains)
