@@ -252,7 +252,7 @@ def run(
         print_loop_summary(result.loop)
         print_task_table(result)
         driver = result.loop.experiment.estimator.driver()
-        compiled = sum(driver.stats.cache_misses.values())
+        compiled = driver.cache_counts[1]
         note = " (including compiling the kernel once; it is cached now)" if compiled else ""
         console.print(f"simulated in {elapsed:.3f} s{note}; wrote {path}")
     else:

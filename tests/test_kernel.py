@@ -153,8 +153,7 @@ def test_a_second_process_loads_every_driver_from_the_cache():
         for mode in ("none", "batch", "online"):
             loop = prepare(paper_experiment("tasks=1", f"estimator={{mode: {mode}}}"))
             simulate(loop)
-            stats = loop.experiment.estimator.driver().stats
-            out[mode] = [sum(stats.cache_hits.values()), sum(stats.cache_misses.values())]
+            out[mode] = list(loop.experiment.estimator.driver().cache_counts)
         print(json.dumps(out))
         """
     )

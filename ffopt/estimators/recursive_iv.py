@@ -31,7 +31,7 @@ from ffopt.estimators.rls import (
     open_lane,
 )
 from ffopt.instruments import Instrument, ReferenceRegressor
-from ffopt.kernel.driver import bind
+from ffopt.kernel.driver import Driver
 from ffopt.kernel.linalg import solve_general
 from ffopt.kernel.stages import (
     feedback,
@@ -40,7 +40,6 @@ from ffopt.kernel.stages import (
     lane_theta,
     mark_failures,
     next_task,
-    plant_and_measure,
     record_covariance,
     record_instrument,
     record_regressors,
@@ -271,7 +270,8 @@ def _drive_recursive_iv(c, d, s, traces, tasks, settings, changes):
     for k in range(n_samples):
         m = d.history + k
         now = m & d.mask
-        plant_and_measure(n_lanes, c, d, s, k, m, now, changes)
+        move_controller(n_lanes, c, d, s, m)  # noqa: F821  (bound by Driver: its form)
+        plant_and_measure(n_lanes, c, d, s, k, m, now, changes)  # noqa: F821
         feedback(n_lanes, c, s, m, now, d.mask)
         regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s, m, d.mask, phi,
                    ubar)  # fmt: skip
@@ -302,8 +302,9 @@ def _drive_recursive_iv(c, d, s, traces, tasks, settings, changes):
     return n_failed
 
 
-drive_recursive_iv = bind(_drive_recursive_iv, "drive_recursive_iv", globals(),
-                          window_step=no_window_step)  # fmt: skip
+drive_recursive_iv = Driver(_drive_recursive_iv, "drive_recursive_iv", globals(),
+                            {"window_step": no_window_step})  # fmt: skip
 #: With the initial window: its solves compiled only where a config asks for it.
-drive_recursive_iv_windowed = bind(_drive_recursive_iv, "drive_recursive_iv_windowed", globals(),
-                                   window_step=initial_window_step_iv)  # fmt: skip
+drive_recursive_iv_windowed = Driver(_drive_recursive_iv, "drive_recursive_iv_windowed",
+                                     globals(),
+                                     {"window_step": initial_window_step_iv})  # fmt: skip

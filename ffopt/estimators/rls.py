@@ -290,17 +290,14 @@ def start(n_params, n_lanes, settings):
         for j in range(n_params):
             P[i, j, :] = settings.P0[i, j]
     window = settings.initial_window
-    window_open = np.zeros(n_lanes, dtype=np.bool_)  # filled by loops, not np.full: its
-    active = np.zeros(n_lanes)  # first compile costs a run's first start 0.3 s
-    for r in range(n_lanes):
-        window_open[r] = window > 0
-        active[r] = 0.0 if window > 0 else 1.0
-    open_count = np.zeros(1, dtype=np.int64)
-    open_count[0] = n_lanes if window > 0 else 0
+    # np.full, not arrays filled by loops here: those made the state reference-counted every
+    # sample (one lane: 210 against 73 ns per sample; benchmarks/bench_kernel.py)
     return (np.zeros((n_params, n_lanes)), np.zeros(n_lanes), P,
             np.zeros((n_params, n_lanes)), np.zeros(n_lanes), np.zeros(n_lanes),
             np.zeros(n_lanes), np.zeros((n_params, n_params, n_lanes)),
-            np.zeros((n_params, n_lanes)), window_open, active, open_count)  # fmt: skip
+            np.zeros((n_params, n_lanes)), np.full(n_lanes, window > 0),
+            np.full(n_lanes, 0.0 if window > 0 else 1.0),
+            np.full(1, n_lanes if window > 0 else 0, dtype=np.int64))  # fmt: skip
 
 
 @stage

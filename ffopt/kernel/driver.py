@@ -24,31 +24,35 @@ the template's own branch (``occasional``).
 
 :func:`instantiate` makes an estimator's driver from this template: the same code object,
 named after the estimator's driver and filed under its module (so numba caches one driver
-per estimator beside its module, keyed by that module's name), with the four hooks bound as
+per estimator beside its module, keyed by that module's name), with the five hooks bound as
 its globals: compile-time constants, inlined as if written there.  Functions passed as
 arguments would defeat numba's cache, and a closure over them is not cached at all (measured:
-a cache miss in every process); branches per estimator would grow one long function.
+a cache miss in every process); branches per estimator would grow one long function.  Stage
+1's forms (``move_controller``, ``plant_and_measure``: :mod:`ffopt.kernel.plant`) are bound the
+same way, per loop, by :class:`Driver`: each compiled function holds only the forms it runs.
 
 """
 
 from __future__ import annotations
 
+import functools
 import types
+from dataclasses import dataclass, field
 
 import numba as nb
 import numpy as np
 
+from ffopt.kernel.plant import CONTROLLER_FORMS, PLANT_FORMS, stage_forms
 from ffopt.kernel.stages import (
     feedback,
     feedforward_and_error,
     lane_theta,
     mark_failures,
     next_task,
-    plant_and_measure,
     record_theta,
 )
 
-#: The hook names the template calls; each estimator binds all four.
+#: The hook names the template calls; each estimator binds all five.
 HOOKS = ("start", "estimate", "occasional", "record", "close")
 
 
@@ -71,7 +75,8 @@ def drive(c, d, s, traces, tasks, settings, changes):
     for k in range(n_samples):
         m = d.history + k
         now = m & d.mask
-        plant_and_measure(n_lanes, c, d, s, k, m, now, changes)  # 1: y0, y_m = y0 + v, e_fb
+        move_controller(n_lanes, c, d, s, m)  # noqa: F821  x_c moves on with e_fb(k-1)
+        plant_and_measure(n_lanes, c, d, s, k, m, now, changes)  # noqa: F821  1: y0, y_m, e_fb
         feedback(n_lanes, c, s, m, now, d.mask)  # 2: u_fb = C_fb e_fb
         if estimate(n_lanes, n_params, n_taps, k, m, c, d, s, theta, work, settings):  # noqa: F821  3
             occasional(n_lanes, k, theta, work, settings)  # noqa: F821
@@ -91,20 +96,19 @@ def drive(c, d, s, traces, tasks, settings, changes):
     return n_failed
 
 
-def instantiate(name: str, module: dict, **hooks):
-    """The compiled driver ``name`` of the estimator module whose ``globals()`` is ``module``:
+def instantiate(name: str, module: dict, **hooks) -> Driver:
+    """The driver ``name`` of the estimator module whose ``globals()`` is ``module``:
     :func:`drive` with ``hooks`` (all of :data:`HOOKS`) bound, cached beside that module."""
     missing = set(HOOKS) - set(hooks)
     if missing:
         raise TypeError(f"{name}: hooks {sorted(missing)} missing")
-    return bind(drive, name, module, **hooks)
+    return Driver(drive, name, module, hooks)
 
 
 def bind(template, name: str, module: dict, **names):
     """The compiled function ``name``: ``template``'s code with ``names`` bound as globals
     (compile-time constants), filed and cached under the module whose ``globals()`` is
-    ``module``.  One template gives several drivers, each compiling only what it calls (RLS
-    without an initial window never compiles the window's solves: 4 s of a first run)."""
+    ``module``."""
     code = template.__code__.replace(co_name=name, co_qualname=name,
                                      co_filename=module["__file__"])  # fmt: skip
     function = types.FunctionType(code, {**template.__globals__, **names}, name)
@@ -112,6 +116,53 @@ def bind(template, name: str, module: dict, **names):
     function.__qualname__ = name
     function.__doc__ = template.__doc__
     return nb.njit(cache=True, error_model="numpy")(function)
+
+
+@dataclass(frozen=True, eq=False)
+class Driver:
+    """An estimator's driver: ``template`` with ``names`` (its hooks) bound, compiled once per
+    form of stage 1 a loop needs (:func:`ffopt.kernel.plant.stage_forms`), on first use.
+
+    Called as the compiled function is, ``driver(c, d, s, traces, tasks, settings,
+    changes)``.  One template gives several drivers, each compiling only what it calls: RLS
+    without an initial window never compiles the window's solves (4 s of a first run), a
+    fixed plant never the switching one."""
+
+    template: types.FunctionType
+    name: str
+    module: dict = field(repr=False)
+    names: dict = field(repr=False)
+
+    @functools.cached_property
+    def _compiled(self) -> dict:
+        return {}
+
+    def compiled(self, controller: str, plant: str):
+        """The numba dispatcher for these forms of stage 1 (made on first use)."""
+        key = (controller, plant)
+        if key not in self._compiled:
+            self._compiled[key] = bind(self.template, f"{self.name}_{controller}_{plant}",
+                                       self.module, **self.names,
+                                       move_controller=CONTROLLER_FORMS[controller],
+                                       plant_and_measure=PLANT_FORMS[plant])  # fmt: skip
+        return self._compiled[key]
+
+    def __call__(self, c, d, s, traces, tasks, settings, changes):
+        driver = self.compiled(*stage_forms(c, changes))
+        return driver(c, d, s, traces, tasks, settings, changes)
+
+    @property
+    def py_func(self):
+        """The plain Python template (as numba's dispatchers have it)."""
+        return self.template
+
+    @property
+    def cache_counts(self) -> tuple[int, int]:
+        """(cache hits, cache misses) of numba's on-disk cache over every form compiled or
+        loaded in this process."""
+        hits = sum(sum(d.stats.cache_hits.values()) for d in self._compiled.values())
+        misses = sum(sum(d.stats.cache_misses.values()) for d in self._compiled.values())
+        return hits, misses
 
 
 _hook = nb.njit(cache=True, error_model="numpy", inline="always")

@@ -1,8 +1,9 @@
 """The stages of the loop at sample k, in the order of Fig. 1 (conventions in docs/theory.md).
 
-1. :func:`plant_and_measure`  ``y0(k)`` from the plant's state (strictly proper), ``y_m = y0 + v``
-   (eq. 25), feedback error ``e_fb = r_s - y_m`` (:mod:`ffopt.kernel.plant`: a fixed plant, or
-   one whose coefficients switch at given samples)
+1. ``plant_and_measure``  ``y0(k)`` from the plant's state (strictly proper), ``y_m = y0 + v``
+   (eq. 25), feedback error ``e_fb = r_s - y_m``, after ``move_controller`` has moved the
+   controller's state on (:mod:`ffopt.kernel.plant`: their forms, a fixed plant or one whose
+   coefficients switch at given samples, bound into each driver)
 2. :func:`feedback`           ``u_fb = C_fb(q) e_fb``
 3. :func:`regressors`         ``phi = Psi(q) y_m`` (eq. 27), ``ubar = B(q) u`` (eq. 13, past
    inputs only); then the estimator's own step (``ffopt/estimators/``)
@@ -33,8 +34,6 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from ffopt.kernel.plant import plant_and_measure as plant_and_measure  # stage 1, two plant kinds
-
 stage = nb.njit(cache=True, error_model="numpy", inline="always")
 
 
@@ -42,7 +41,7 @@ stage = nb.njit(cache=True, error_model="numpy", inline="always")
 def feedback(n_lanes, c, s, m, now, mask):
     """Stage 2: ``u_fb = C_fb(q) e_fb``: ``u_fb(k) = c_c x_c(k) + d_c e_fb(k)``.  The
     controller's state ``x_c(k)`` was moved on with ``e_fb(k-1)`` at the start of the sample
-    (:func:`~ffopt.kernel.plant.plant_and_measure`): writing it here, after the plant's, left
+    (``move_controller``, :mod:`ffopt.kernel.plant`): writing it here, after the plant's, left
     the estimators' arrays reference-counted every sample (RLS 215 against 54 ns at one lane)."""
     out = c.feedback_output
     direct = c.feedback_direct
