@@ -166,3 +166,42 @@ def test_a_second_process_loads_every_driver_from_the_cache():
     stats = json.loads(second.stdout)
     for mode, (hits, misses) in stats.items():
         assert misses == 0 and hits >= 1, (mode, hits, misses)
+
+
+def test_a_run_compiles_only_the_forms_and_steps_it_needs(tmp_path):
+    """A cold paper run (online RLS, no initial window, fixed 2-state plant and controller)
+    compiles exactly one driver, the fused forms of stage 1, and none of the initial window's
+    solves; the wafer stage (6 + 6 states) takes the row-by-row forms, a changing plant the
+    switching one.  (numba's compile events in a fresh process with an empty cache.)"""
+    from ffopt.config import build_experiment, load_config
+    from ffopt.kernel.plant import stage_forms
+    from ffopt.simulation.run import kernel_inputs
+
+    script = textwrap.dedent(
+        """
+        import json
+        from numba.core import event
+        listener = event.RecordingListener()
+        event.register("numba:compile", listener)
+        import ffopt
+        ffopt.simulate("configs/paper.yaml")
+        names = {ev.data["dispatcher"].py_func.__qualname__ for _, ev in listener.buffer}
+        print(json.dumps(sorted(names)))
+        """
+    )
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "NUMBA_CACHE_DIR": str(tmp_path)}
+    done = subprocess.run([sys.executable, "-c", script], check=True, cwd=ROOT, env=env,
+                          capture_output=True, text=True)  # fmt: skip
+    import json
+
+    compiled = set(json.loads(done.stdout.splitlines()[-1]))
+    assert {name for name in compiled if name.startswith("drive")} == {"drive_rls_fused_fused"}
+    assert not compiled & {"initial_window_step", "initial_window_step_iv", "solve_general",
+                           "solve_normal_equations", "raise_with_shape_context"}  # fmt: skip
+    assert not any("shape_context" in name for name in compiled)  # no slice assignment
+    wafer = prepare(build_experiment(load_config(ROOT / "configs/wafer_stage.yaml")))
+    inputs = kernel_inputs(wafer)
+    assert stage_forms(inputs.coefficients, inputs.changes) == ("rows", "rows")
+    varying = prepare(build_experiment(load_config(ROOT / "configs/paper_mass_change.yaml")))
+    inputs = kernel_inputs(varying)
+    assert stage_forms(inputs.coefficients, inputs.changes) == ("fused", "switching")
