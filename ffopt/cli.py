@@ -10,6 +10,7 @@ import contextlib
 import functools
 import json
 import os
+import signal
 import sys
 import time
 from datetime import datetime
@@ -77,6 +78,11 @@ def debugging() -> bool:
     return os.environ.get("FFOPT_DEBUG", "").strip().lower() in {"1", "true", "yes"}
 
 
+#: Whether this process is the ``ffopt`` command itself (:func:`main`), which exits when the
+#: command returns, rather than a caller of the typer app in its own process.
+_PROCESS = {"exits": False}
+
+
 def handles_errors(command):
     """Translate the domain exception into its exit status, message lines on stderr; anything
     unexpected is one line and exit status 1, never a traceback (``FFOPT_DEBUG=1`` shows it)."""
@@ -108,6 +114,11 @@ def handles_errors(command):
             typer.echo(f"{where}{exc.strerror or exc}", err=True)
             raise typer.Exit(2) from None
         except KeyboardInterrupt:
+            if _PROCESS["exits"]:  # the ffopt command (main), which ends with 130 from here on:
+                # a second Ctrl-C (an impatient user, a terminal that sends two) must not
+                # interrupt the message or the exit, where it printed a traceback from the
+                # final flush.  Called in-process (tests, a notebook), nothing global changes.
+                signal.signal(signal.SIGINT, signal.SIG_IGN)
             typer.echo("interrupted (committed work is kept)", err=True)
             raise typer.Exit(130) from None
         except (typer.Exit, typer.Abort, SystemExit):
@@ -575,6 +586,7 @@ def main() -> None:
     command's own ``finally`` blocks, so the process ends at once: interpreter shutdown would
     otherwise join the worker pool's threads, where a second Ctrl-C prints a traceback from
     ``threading._shutdown``."""
+    _PROCESS["exits"] = True
     try:
         app()
     except SystemExit as exc:
