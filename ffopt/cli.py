@@ -78,11 +78,6 @@ def debugging() -> bool:
     return os.environ.get("FFOPT_DEBUG", "").strip().lower() in {"1", "true", "yes"}
 
 
-#: Whether this process is the ``ffopt`` command itself (:func:`main`), which exits when the
-#: command returns, rather than a caller of the typer app in its own process.
-_PROCESS = {"exits": False}
-
-
 def handles_errors(command):
     """Translate the domain exception into its exit status, message lines on stderr; anything
     unexpected is one line and exit status 1, never a traceback (``FFOPT_DEBUG=1`` shows it)."""
@@ -114,11 +109,6 @@ def handles_errors(command):
             typer.echo(f"{where}{exc.strerror or exc}", err=True)
             raise typer.Exit(2) from None
         except KeyboardInterrupt:
-            if _PROCESS["exits"]:  # the ffopt command (main), which ends with 130 from here on:
-                # a second Ctrl-C (an impatient user, a terminal that sends two) must not
-                # interrupt the message or the exit, where it printed a traceback from the
-                # final flush.  Called in-process (tests, a notebook), nothing global changes.
-                signal.signal(signal.SIGINT, signal.SIG_IGN)
             typer.echo("interrupted (committed work is kept)", err=True)
             raise typer.Exit(130) from None
         except (typer.Exit, typer.Abort, SystemExit):
@@ -581,12 +571,22 @@ def version() -> None:
     typer.echo(__version__)
 
 
+def _interrupt_once(signum, frame):
+    """SIGINT in the ``ffopt`` process: the first raises KeyboardInterrupt (exit 130 once the
+    command's clean-up has run), later ones are ignored: a second Ctrl-C (an impatient user, a
+    terminal that sends two) must not interrupt that clean-up or the exit, where it printed a
+    traceback from the final flush."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    raise KeyboardInterrupt
+
+
 def main() -> None:
     """The ``ffopt`` command.  After Ctrl-C (exit 130) every clean-up has already run in the
     command's own ``finally`` blocks, so the process ends at once: interpreter shutdown would
     otherwise join the worker pool's threads, where a second Ctrl-C prints a traceback from
     ``threading._shutdown``."""
-    _PROCESS["exits"] = True
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, _interrupt_once)  # not where the shell ignores it (`&`)
     try:
         app()
     except SystemExit as exc:

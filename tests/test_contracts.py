@@ -24,6 +24,7 @@ from ffopt.estimators import (
 from ffopt.feedforward import BasisFunction, DifferenceBasis, PolynomialBasis
 from ffopt.instruments import INSTRUMENTS as INSTRUMENT_KINDS
 from ffopt.instruments import DelayedRegressor, Instrument
+from ffopt.kernel.driver import Driver
 from ffopt.lti import DiscreteTF
 from ffopt.reference import Limits, Move, PointToPointSequence, Reference
 from ffopt.schema import TRACES
@@ -109,7 +110,7 @@ def test_estimator_contract(estimator):
     assert not estimator.covariance_band or "covariance_diagonal" in estimator.records
     assert estimator.problems(3) == []  # every example is valid for a 3-tap basis
     assert estimator.signal_history(3) >= 3
-    assert hasattr(estimator.driver(), "py_func")  # a compiled (numba) driver
+    assert isinstance(estimator.driver(), Driver)  # the compiled loop, ffopt.kernel.driver
     assert hash(estimator) == hash(dataclasses.replace(estimator))  # frozen, hashable
 
 

@@ -62,7 +62,8 @@ class Estimator(Protocol):
     def driver(self) -> Callable:
         """The compiled driver: ``driver(coefficients, drive, signals, traces, tasks,
         settings, changes) -> number of diverged lanes`` (groups of
-        :mod:`ffopt.kernel.layout`; :func:`ffopt.kernel.driver.instantiate` makes it)."""
+        :mod:`ffopt.kernel.layout`): a :class:`ffopt.kernel.driver.Driver`, as
+        :func:`ffopt.kernel.driver.instantiate` makes it."""
         ...
 
     def kernel_settings(self, loop) -> tuple:

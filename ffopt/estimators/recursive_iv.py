@@ -18,20 +18,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar, Literal, NamedTuple
 
-import numba as nb
 import numpy as np
 
 from ffopt.estimators.base import RecursiveDefaults, setting
 from ffopt.estimators.batch_iv import InstrumentDefaults, instrument_settings
-from ffopt.estimators.rls import (
-    _lane_sums,
-    accumulate_window,
-    excitation_gate,
-    flag_open_windows,
-    open_lane,
-)
+from ffopt.estimators.rls import _lane_sums, excitation_gate, flag_open_windows, window_step
 from ffopt.instruments import Instrument, ReferenceRegressor
-from ffopt.kernel.driver import Driver
+from ffopt.kernel.driver import Driver, bind
 from ffopt.kernel.linalg import solve_general
 from ffopt.kernel.stages import (
     feedback,
@@ -186,39 +179,27 @@ def recursive_iv_step(n_lanes, theta, P, phi, z, ubar, active, gate, forgetting,
                 P[i, j, r] *= inflation[r]  # / lambda; not symmetrised
 
 
-@nb.njit(cache=True, error_model="numpy")
-def initial_window_step_iv(theta, P, z, phi, ubar, normal, rhs, window_open, active, k, window,
-                           n_open):  # fmt: skip
-    """Recursive IV's start ``theta(t0) = (Z^T Phi)^-1 Z^T Ubar``, ``P(t0) = (Z^T Phi)^-1``
-    (a general solve, column by column): the twin of
-    :func:`ffopt.estimators.rls.initial_window_step`.  Returns the number of lanes still open."""
-    n_params = phi.shape[0]
-    matrix = np.empty((n_params, n_params))
-    vector = np.empty(n_params)
-    estimate = np.empty(n_params)
-    inverse = np.empty((n_params, n_params))
+@stage
+def general_window_solve(normal, rhs, r, matrix, vector, estimate, inverse):
+    """Recursive IV's window: ``Z^T Phi`` is not symmetric; a general solve into ``estimate``
+    and its inverse column by column into ``inverse``; False when it is singular."""
+    n_params = vector.size
+    _lane_sums(normal, rhs, r, matrix, vector)
+    regular = solve_general(matrix, vector, estimate)
     column = np.empty(n_params)
-    for r in range(phi.shape[1]):
-        if not window_open[r]:
-            continue
-        accumulate_window(z, phi, ubar, normal, rhs, r)
-        if k + 1 < window:
-            continue
-        for i in range(n_params):
-            estimate[i] = theta[i, r]
+    for j in range(n_params):  # (Z^T Phi)^-1, column by column
         _lane_sums(normal, rhs, r, matrix, vector)
-        regular = solve_general(matrix, vector, estimate)
-        for j in range(n_params):  # (Z^T Phi)^-1, column by column
-            _lane_sums(normal, rhs, r, matrix, vector)
-            for i in range(n_params):
-                vector[i] = 1.0 if i == j else 0.0
-            regular = regular and solve_general(matrix, vector, column)
-            for i in range(n_params):
-                inverse[i, j] = column[i]
-        if regular:
-            open_lane(theta, P, estimate, inverse, r, window_open, active)
-            n_open -= 1
-    return n_open
+        for i in range(n_params):
+            vector[i] = 1.0 if i == j else 0.0
+        regular = regular and solve_general(matrix, vector, column)
+        for i in range(n_params):
+            inverse[i, j] = column[i]
+    return regular
+
+
+#: Recursive IV's initial window: :func:`ffopt.estimators.rls.window_step` with a general solve.
+initial_window_step_iv = bind(window_step, "initial_window_step_iv", globals(),
+                              window_solve=general_window_solve)  # fmt: skip
 
 
 @stage
@@ -282,7 +263,7 @@ def _drive_recursive_iv(c, d, s, traces, tasks, settings, changes):
                  inv_forgetting,
                  settings.covariance_limit, p_z, phi_p, gain, error, inflation)  # fmt: skip
         if n_open > 0:  # the initial window (after the held step, as in RLS)
-            n_open = window_step(theta, P, z, phi, ubar, normal, rhs, window_open,  # noqa: F821
+            n_open = window_step(theta, P, z, phi, ubar, normal, rhs, window_open,
                                  active, k, window, n_open)  # fmt: skip
         if record:
             record_regressors(n_params, n_lanes, traces, k, phi, ubar)

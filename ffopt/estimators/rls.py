@@ -22,11 +22,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar, Literal, NamedTuple
 
-import numba as nb
 import numpy as np
 
 from ffopt.estimators.base import RecursiveDefaults, setting
-from ffopt.kernel.driver import instantiate, no_occasional
+from ffopt.kernel.driver import bind, instantiate, no_occasional
 from ffopt.kernel.layout import FLAG_WINDOW_OPEN
 from ffopt.kernel.linalg import inverse_normal_matrix, solve_normal_equations
 from ffopt.kernel.stages import record_covariance, record_regressors, regressors, stage
@@ -237,15 +236,13 @@ def open_lane(theta, P, estimate, inverse, r, window_open, active):
     active[r] = 1.0
 
 
-@nb.njit(cache=True, error_model="numpy")
-def initial_window_step(theta, P, phi, ubar, normal, rhs, window_open, active, k, window,
-                        n_open):  # fmt: skip
-    """The paper's start ``P(t0) = (Phi^T Phi)^-1`` of RLS: accumulate the window's sums of
-    the lanes still open; once ``k + 1 >= window`` and ``Phi^T Phi`` is regular (Cholesky),
-    set theta to the window's estimate and P to the inverse (the recursion's exact state after
-    those samples without a prior), and open the lane for the recursion.  Returns the number
-    of lanes still open.  Recursive IV's twin with a general solve is
-    :func:`ffopt.estimators.recursive_iv.initial_window_step_iv`.
+def window_step(theta, P, z, phi, ubar, normal, rhs, window_open, active, k, window, n_open):
+    """The paper's start ``theta(t0) = (Z^T Phi)^-1 Z^T Ubar``, ``P(t0) = (Z^T Phi)^-1``
+    (RLS: ``z = phi``): accumulate the window's sums of the lanes still open; once ``k + 1 >=
+    window`` and ``window_solve`` (bound per estimator by :func:`~ffopt.kernel.driver.bind`)
+    finds them regular, set theta to the window's estimate and P to the inverse (the
+    recursion's exact state after those samples without a prior), and open the lane for the
+    recursion.  Returns the number of lanes still open.
 
     Lane r's sums are copied out by loops: a slice assignment or copy costs the driver's first
     compile seconds (numba compiles its shape-mismatch message, string formatting included).
@@ -258,19 +255,32 @@ def initial_window_step(theta, P, phi, ubar, normal, rhs, window_open, active, k
     for r in range(phi.shape[1]):
         if not window_open[r]:
             continue
-        accumulate_window(phi, phi, ubar, normal, rhs, r)
+        accumulate_window(z, phi, ubar, normal, rhs, r)
         if k + 1 < window:
             continue
         for i in range(n_params):
             estimate[i] = theta[i, r]
-        _lane_sums(normal, rhs, r, matrix, vector)
-        if not solve_normal_equations(matrix, vector, estimate):
-            continue
-        _lane_sums(normal, rhs, r, matrix, vector)
-        inverse_normal_matrix(matrix, inverse)
-        open_lane(theta, P, estimate, inverse, r, window_open, active)
-        n_open -= 1
+        if window_solve(normal, rhs, r, matrix, vector, estimate, inverse):  # noqa: F821
+            open_lane(theta, P, estimate, inverse, r, window_open, active)
+            n_open -= 1
     return n_open
+
+
+@stage
+def cholesky_window_solve(normal, rhs, r, matrix, vector, estimate, inverse):
+    """RLS's window: ``Phi^T Phi`` is symmetric, solved by Cholesky into ``estimate`` and
+    inverted into ``inverse``; False (both untouched) when it is singular."""
+    _lane_sums(normal, rhs, r, matrix, vector)
+    if not solve_normal_equations(matrix, vector, estimate):
+        return False
+    _lane_sums(normal, rhs, r, matrix, vector)
+    inverse_normal_matrix(matrix, inverse)
+    return True
+
+
+#: RLS's initial window (a compiled function of its own: only the windowed driver calls it).
+initial_window_step = bind(window_step, "initial_window_step", globals(),
+                           window_solve=cholesky_window_solve)  # fmt: skip
 
 
 @stage
@@ -318,8 +328,9 @@ def occasional(n_lanes, k, theta, work, settings):
     """The initial window's step while a lane's window is open (:func:`initial_window_step`)."""
     (phi, ubar, P, _p_phi, _gain, _error, _inflation, normal, rhs, window_open,
      active, open_count) = work  # fmt: skip
-    open_count[0] = initial_window_step(theta, P, phi, ubar, normal, rhs, window_open, active,
-                                        k, settings.initial_window, open_count[0])  # fmt: skip
+    open_count[0] = initial_window_step(theta, P, phi, phi, ubar, normal, rhs, window_open,
+                                        active, k, settings.initial_window,
+                                        open_count[0])  # fmt: skip
 
 
 @stage

@@ -35,7 +35,6 @@ same way, per loop, by :class:`Driver`: each compiled function holds only the fo
 
 from __future__ import annotations
 
-import functools
 import types
 from dataclasses import dataclass, field
 
@@ -132,10 +131,7 @@ class Driver:
     name: str
     module: dict = field(repr=False)
     names: dict = field(repr=False)
-
-    @functools.cached_property
-    def _compiled(self) -> dict:
-        return {}
+    _compiled: dict = field(default_factory=dict, init=False, repr=False)
 
     def compiled(self, controller: str, plant: str):
         """The numba dispatcher for these forms of stage 1 (made on first use)."""
@@ -150,11 +146,6 @@ class Driver:
     def __call__(self, c, d, s, traces, tasks, settings, changes):
         driver = self.compiled(*stage_forms(c, changes))
         return driver(c, d, s, traces, tasks, settings, changes)
-
-    @property
-    def py_func(self):
-        """The plain Python template (as numba's dispatchers have it)."""
-        return self.template
 
     @property
     def cache_counts(self) -> tuple[int, int]:

@@ -95,7 +95,9 @@ def measure(n_lanes, c, d, s, k, now):
 # the state last (the delta form keeps the digits of A_d - I: ffopt.statespace).  The arrays
 # are read as fields of s at every use: bound to local names, they left the whole Signals
 # tuple reference-counted every sample (NRT_incref/decref were 62 % of the time: 217 against
-# 29 ns per sample, one lane).
+# 29 ns per sample, one lane).  That is also why the controller's forms above and the plant's
+# here are written apart with the same shape, not one update taking the state, its input and
+# delta as arrays: passing them is what made them reference-counted.
 @_stage
 def fixed_plant_fused(n_lanes, c, d, s, k, m, now, changes):
     """Stage 1 for a fixed plant of order up to :data:`FUSED_ORDER`: its state moves on with
