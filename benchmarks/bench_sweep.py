@@ -84,11 +84,11 @@ def _hand_worker(args):
     ]
     fixed.append(np.array(loop.feedforward.basis[0]))  # the paper's own q^-1 form
     r_basis = loop.r_basis[:, 0].copy()
-    z = np.empty((1, loop.n_samples))
+    z = np.empty((loop.n_samples, 1))
     for level, realization in jobs:
         bits = realization_key(level, realization)[0]
         keyed_normals(loop.experiment.seed, (bits,), realization, z)  # the same streams
-        paper_online_loop(*fixed, loop.r_shaped, r_basis, np.sqrt(level) * z[0],
+        paper_online_loop(*fixed, loop.r_shaped, r_basis, np.sqrt(level) * z[:, 0],
                           loop.reference.task_starts, 1e3)  # fmt: skip
     return len(jobs)
 

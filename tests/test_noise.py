@@ -109,8 +109,21 @@ def test_compiled_streams_are_numpys_word_for_word(seed, key):
 def test_keyed_normal_blocks_equal_the_numpy_streams(seed, level_bits, first, n):
     from ffopt.simulation.noise import keyed_normals
 
-    out = np.empty((3, n))
+    out = np.empty((n, 3))
     keyed_normals(seed, (level_bits,), first, out)
     for i in range(3):
         bg = keyed_bit_generator(seed, (level_bits, first + i))
-        np.testing.assert_array_equal(out[i], standard_normal(bg, np.empty(n)))
+        np.testing.assert_array_equal(out[:, i], standard_normal(bg, np.empty(n)))
+
+
+def test_64_lanes_side_by_side_take_every_path_of_a_single_stream():
+    # 64 streams of 20,000 draws: about 3,000 wedge tests and 300 tail draws, in every lane
+    from ffopt.simulation.noise import R, keyed_normals
+
+    n, lanes = 20_000, 64
+    out = np.empty((n, lanes))
+    keyed_normals(5, (123,), 40, out)
+    assert np.sum(np.abs(out) > R) > 100  # the tail was sampled
+    for i in range(lanes):
+        bg = keyed_bit_generator(5, (123, 40 + i))
+        np.testing.assert_array_equal(out[:, i], standard_normal(bg, np.empty(n)))

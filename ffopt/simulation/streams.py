@@ -106,13 +106,21 @@ def _mulhi(x, y):
 
 
 @nb.njit(cache=True, inline="always")
-def _step(s_hi, s_lo, i_hi, i_lo):
+def pcg64_step(s_hi, s_lo, i_hi, i_lo):
     """state = state * M + inc (mod 2^128)."""
     lo = s_lo * _MUL_LO
     hi = _mulhi(s_lo, _MUL_LO) + s_hi * _MUL_LO + s_lo * _MUL_HI
     new_lo = lo + i_lo
     carry = _ONE if new_lo < lo else np.uint64(0)
     return hi + i_hi + carry, new_lo
+
+
+@nb.njit(cache=True, inline="always")
+def pcg64_output(s_hi, s_lo):
+    """The output word of a stepped state: XSL-RR (the halves' xor rotated by the top 6 bits)."""
+    x = s_hi ^ s_lo
+    rot = s_hi >> _S58
+    return (x >> rot) | (x << ((np.uint64(64) - rot) & _S63))
 
 
 @nb.njit(cache=True)
@@ -132,10 +140,10 @@ def pcg64_state(entropy):
     # inc = (seed[2:4] << 1) | 1 as a 128-bit number with seed[2] the high word
     i_hi = (seed[2] << _ONE) | (seed[3] >> _S63)
     i_lo = (seed[3] << _ONE) | _ONE
-    s_hi, s_lo = _step(np.uint64(0), np.uint64(0), i_hi, i_lo)
+    s_hi, s_lo = pcg64_step(np.uint64(0), np.uint64(0), i_hi, i_lo)
     s_lo2 = s_lo + seed[1]
     carry = _ONE if s_lo2 < s_lo else np.uint64(0)
-    s_hi, s_lo = _step(s_hi + seed[0] + carry, s_lo2, i_hi, i_lo)
+    s_hi, s_lo = pcg64_step(s_hi + seed[0] + carry, s_lo2, i_hi, i_lo)
     out = np.empty(4, dtype=np.uint64)
     out[0], out[1], out[2], out[3] = s_hi, s_lo, i_hi, i_lo
     return out
@@ -146,10 +154,8 @@ def pcg64_fill(state, out):
     """Fill ``out`` (uint64) with the next words of the stream; advances ``state`` in place."""
     s_hi, s_lo, i_hi, i_lo = state[0], state[1], state[2], state[3]
     for k in range(out.size):
-        s_hi, s_lo = _step(s_hi, s_lo, i_hi, i_lo)
-        x = s_hi ^ s_lo
-        rot = s_hi >> _S58
-        out[k] = (x >> rot) | (x << ((np.uint64(64) - rot) & _S63))
+        s_hi, s_lo = pcg64_step(s_hi, s_lo, i_hi, i_lo)
+        out[k] = pcg64_output(s_hi, s_lo)
     state[0], state[1] = s_hi, s_lo
 
 

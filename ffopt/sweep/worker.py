@@ -40,7 +40,7 @@ def warm_up(experiment: Experiment) -> None:
     """Prepare the loop and load the compiled kernel in this process (before forking)."""
     loop, inputs = prepared(experiment)
     run_lanes(loop, np.zeros((loop.n_samples, 1)), 0.0, inputs=inputs)
-    keyed_normals(experiment.seed, (0,), 0, np.empty((1, 8)))
+    keyed_normals(experiment.seed, (0,), 0, np.empty((8, 1)))
 
 
 def run_shard(experiments: tuple[Experiment, ...], spec: ShardSpec) -> ShardResult:
@@ -54,13 +54,15 @@ def run_shard(experiments: tuple[Experiment, ...], spec: ShardSpec) -> ShardResu
     sse = np.empty((count, n_tasks))
     failed = np.empty(count, dtype=np.int64)
     sigma = float(np.sqrt(spec.level))
-    block = np.empty((LANES, n))
+    block = np.empty((n, LANES))  # the kernel's layout: sample-major, lanes innermost
     level_bits = realization_key(spec.level, 0)[0]
     for first in range(0, count, LANES):
         lanes = min(LANES, count - first)
-        # rows: realizations spec.start + first + i, keyed (level bits, realization)
-        keyed_normals(experiment.seed, (level_bits,), spec.start + first, block[:lanes])
-        out = run_lanes(loop, np.ascontiguousarray(block[:lanes].T), sigma, inputs=inputs)
+        if lanes < LANES:
+            block = np.empty((n, lanes))
+        # column i: realization spec.start + first + i, keyed (level bits, realization)
+        keyed_normals(experiment.seed, (level_bits,), spec.start + first, block)
+        out = run_lanes(loop, block, sigma, inputs=inputs)
         theta[first : first + lanes] = out.tasks.theta
         sse[first : first + lanes] = out.tasks.sse
         failed[first : first + lanes] = out.tasks.failed_at
