@@ -138,6 +138,32 @@ def test_a_dying_worker_is_retried_and_never_hangs(tmp_path, monkeypatch):
     assert retries  # the unfinished shards were resubmitted after the pool broke
 
 
+def _timed_shard(experiment, spec):
+    time.sleep(0.2)
+    return time.monotonic()
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_work_alongside_the_workers_runs_once_and_its_error_reaches_the_caller(jobs):
+    from ffopt.sweep.plan import ShardSpec
+
+    specs = [ShardSpec(0, 1e-13, s, s + 1) for s in range(4)]
+    finished, side = [], []
+    run_local(_timed_shard, None, specs, jobs, finished.append,
+              alongside=lambda: side.append(time.monotonic()))  # fmt: skip
+    assert len(side) == 1 and len(finished) == 4
+    if jobs == 2:  # done while the shards ran, not after them
+        assert side[0] < max(finished)
+    else:
+        assert side[0] >= max(finished)
+
+    def fails():
+        raise ArithmeticError("from the theory")
+
+    with pytest.raises(ArithmeticError, match="from the theory"):
+        run_local(_timed_shard, None, specs, jobs, finished.append, alongside=fails)
+
+
 def test_mismatched_shards_are_refused_and_force_starts_afresh(tmp_path):
     from ffopt import store
 

@@ -100,17 +100,21 @@ def run_local(
     jobs: int,
     on_result: Callable,
     on_retry: Callable[[object, int], None] | None = None,
+    alongside: Callable[[], None] | None = None,
 ) -> None:
-    """Run ``fn(shared, spec)`` for every spec on ``jobs`` processes.
+    """Run ``fn(shared, spec)`` for every spec on ``jobs`` processes, and ``alongside()`` (work
+    of this process that does not need the shards, e.g. the theory) while they run.
 
     A worker that dies (segfault, OOM kill, SIGKILL) breaks a ProcessPoolExecutor; the pool is
     then rebuilt and every unfinished shard resubmitted, up to :data:`MAX_RETRIES` times each.
     ``multiprocessing.Pool`` would hang instead (docs/theory.md §6).  ``jobs == 1`` runs in this
-    process.
+    process, ``alongside`` after the shards.
     """
+    side = _Alongside(alongside)
     if jobs == 1:
         for spec in specs:
             on_result(fn(shared, spec))
+        side.finish()
         return
     pending = list(specs)
     attempts = {spec: 0 for spec in specs}
@@ -120,6 +124,7 @@ def run_local(
                                  initializer=_die_with_parent,
                                  initargs=(os.getpid(),)) as pool:  # fmt: skip
             futures = {pool.submit(fn, shared, spec): spec for spec in pending}
+            side.start()  # the workers are forked (all at the first submit): no fork after it
             broken = False
             try:
                 while futures:
@@ -139,6 +144,7 @@ def run_local(
                 _stop(pool)
                 raise
         if broken:
+            side.finish()  # the pool is forked again: no thread of ours may run then
             for spec in pending:
                 attempts[spec] += 1
                 if attempts[spec] > MAX_RETRIES:
@@ -148,6 +154,44 @@ def run_local(
                     )
                 if on_retry is not None:
                     on_retry(spec, attempts[spec])
+    side.finish()
+
+
+class _Alongside:
+    """``fn()`` in a thread of this process while the workers run, or inline at
+    :meth:`finish` if never started; :meth:`finish` waits for it and raises what it raised.
+
+    The thread starts only once a pool's workers are forked, and is waited for before a pool is
+    forked again: a process forked while another thread runs can inherit a held lock."""
+
+    def __init__(self, fn: Callable[[], None] | None) -> None:
+        self.fn = fn
+        self.thread: threading.Thread | None = None
+        self.error: BaseException | None = None
+
+    def start(self) -> None:
+        if self.fn is None or self.thread is not None:
+            return
+
+        def work() -> None:
+            try:
+                self.fn()
+            except BaseException as exc:  # re-raised in the calling thread by finish()
+                self.error = exc
+
+        self.thread = threading.Thread(target=work, name="ffopt-alongside", daemon=True)
+        self.thread.start()
+
+    def finish(self) -> None:
+        if self.fn is None:
+            return
+        if self.thread is None:
+            self.fn()
+        else:
+            self.thread.join()
+        self.fn = None
+        if self.error is not None:
+            raise self.error
 
 
 def _connect(client_type, address, error):

@@ -121,8 +121,10 @@ class SweepPlan:
 
 
 def default_shard_size(n_samples: int, realizations: int) -> int:
-    """About 2^22 sample-steps per shard (a fraction of a second), in whole kernel calls."""
-    size = max(LANES, (1 << 22) // max(n_samples, 1) // LANES * LANES)
+    """About 2^24 sample-steps per shard (0.1-0.2 s of one core), in whole kernel calls: few
+    enough commits (each two fsyncs) that writing never holds the workers up, small enough
+    that a killed sweep loses little and the last shards keep both cores busy."""
+    size = max(LANES, (1 << 24) // max(n_samples, 1) // LANES * LANES)
     return min(size, max(realizations, 1))
 
 

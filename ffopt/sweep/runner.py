@@ -157,12 +157,18 @@ def run_sweep(
     if missing and executor == "local":
         for experiment in dict.fromkeys(plan.experiments[:WARM_UP_POINTS]):
             warm_up(experiment)  # forked workers inherit the prepared loops and loaded kernels
+    analysis: dict = {}
+
+    def analyse() -> None:  # what needs no Monte Carlo result: done while the workers run
+        analysis.update(_analyses(plan))
+
     if executor == "dask":
         run_dask(run_shard, plan.experiments, missing, scheduler, commit)
+        analyse()
     else:
-        run_local(run_shard, plan.experiments, missing, jobs, commit)
+        run_local(run_shard, plan.experiments, missing, jobs, commit, alongside=analyse)
 
-    loops = tuple(prepared(e)[0] for e in plan.experiments)
+    loops = analysis["loops"]
     n_levels, n_real = plan.levels.size, plan.realizations
     n_tasks, n_a = loops[0].reference.n_tasks, loops[0].n_params
     theta = np.empty((n_levels, n_real, n_tasks, n_a))
@@ -175,23 +181,13 @@ def run_sweep(
         failed[spec.level_index, spec.start : spec.stop] = arrays["failed_at"]
     ok = failed < 0
     stats = level_statistics(theta, rms, ok)
-    theta_noise_free = np.stack([_noise_free(e) for e in plan.experiments])
     notes = [f"discarded a damaged shard (recomputed): {p}" for p in damaged]
-    predictions = [_prediction(loop, float(v), notes) for loop, v in zip(loops, plan.levels,
-                                                                        strict=True)]  # fmt: skip
-    if any(loop.changes for loop in loops) and loops[0].experiment.estimator.theory:
-        notes.append("no theory: the plant changes during the run (the theory is for a "
-                     "time-invariant loop)")  # fmt: skip
-    notes.extend(dict.fromkeys(p.note for p in predictions if p.note))
-    theory = np.stack([p.theta for p in predictions])
-    theory_std = np.stack([p.std for p in predictions])
-    shares = _shares(predictions, plan.levels, n_tasks, notes)
-    curve = theory_curve(loops[0], plan.levels) if plan.noise_sweep else None
-    outcome = SweepOutcome(plan, loops, theta, rms, failed, stats, theory, theory_std,
-                           theta_noise_free, tuple(notes), resumed,
-                           len(missing), output, curve,
-                           bounds(loops, plan.levels, theta_noise_free), shares,
-                           *applicability(predictions, shares))  # fmt: skip
+    notes.extend(analysis["notes"])
+    outcome = SweepOutcome(plan, loops, theta, rms, failed, stats, analysis["theory"],
+                           analysis["theory_std"], analysis["theta_noise_free"], tuple(notes),
+                           resumed, len(missing), output, analysis["curve"],
+                           analysis["crb_std"], analysis["shares"],
+                           *analysis["applies"])  # fmt: skip
     store.write_sweep(outcome.output, outcome, force=force)
     left = store.remove_shards(folder)  # the result is written: cleaning up cannot fail it
     if left:
@@ -200,6 +196,34 @@ def run_sweep(
         warnings.warn(f"{folder}: kept, it holds files ffopt did not write: "
                       f"{', '.join(p.name for p in left[:5])}", stacklevel=2)  # fmt: skip
     return outcome
+
+
+def _analyses(plan: SweepPlan) -> dict:
+    """Everything of a sweep that needs no Monte Carlo result: each point's loop, noise-free
+    estimates, theory (mean, spread, where it applies), theory curve, Cramer-Rao bound, and
+    the notes they give."""
+    loops = tuple(prepared(e)[0] for e in plan.experiments)
+    n_tasks = loops[0].reference.n_tasks
+    theta_noise_free = np.stack([_noise_free(e) for e in plan.experiments])
+    notes: list[str] = []
+    predictions = [_prediction(loop, float(v), notes) for loop, v in zip(loops, plan.levels,
+                                                                        strict=True)]  # fmt: skip
+    if any(loop.changes for loop in loops) and loops[0].experiment.estimator.theory:
+        notes.append("no theory: the plant changes during the run (the theory is for a "
+                     "time-invariant loop)")  # fmt: skip
+    notes.extend(dict.fromkeys(p.note for p in predictions if p.note))
+    shares = _shares(predictions, plan.levels, n_tasks, notes)
+    return {
+        "loops": loops,
+        "theta_noise_free": theta_noise_free,
+        "notes": notes,
+        "theory": np.stack([p.theta for p in predictions]),
+        "theory_std": np.stack([p.std for p in predictions]),
+        "shares": shares,
+        "applies": applicability(predictions, shares),
+        "curve": theory_curve(loops[0], plan.levels) if plan.noise_sweep else None,
+        "crb_std": bounds(loops, plan.levels, theta_noise_free),
+    }
 
 
 def _expected(plan: SweepPlan, spec) -> dict[str, tuple[tuple, str]]:
