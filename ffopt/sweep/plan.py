@@ -14,7 +14,10 @@ from ffopt.simulation.experiment import Experiment
 #: Bit generator of every noise stream (stored with the results).
 BIT_GENERATOR = "PCG64"
 #: Realizations simulated side by side in one kernel call (shards are sized in multiples).
-LANES = 64
+#: Each sample costs the kernel a fixed ~120 ns besides its cost per lane, so wider calls are
+#: cheaper per sample-step: a 1e9-step paper sweep's shards took 7-10 % less time at 128 than
+#: at 64 (benchmarks/bench_sweep.py); the noise block (N, LANES) of a worker doubles with it.
+LANES = 128
 
 
 @dataclass(frozen=True)

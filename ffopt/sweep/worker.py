@@ -54,11 +54,11 @@ def run_shard(experiments: tuple[Experiment, ...], spec: ShardSpec) -> ShardResu
     sse = np.empty((count, n_tasks))
     failed = np.empty(count, dtype=np.int64)
     sigma = float(np.sqrt(spec.level))
-    block = np.empty((n, LANES))  # the kernel's layout: sample-major, lanes innermost
+    block = np.empty((n, min(LANES, count)))  # the kernel's layout: sample-major, lanes last
     level_bits = realization_key(spec.level, 0)[0]
     for first in range(0, count, LANES):
         lanes = min(LANES, count - first)
-        if lanes < LANES:
+        if lanes < block.shape[1]:
             block = np.empty((n, lanes))
         # column i: realization spec.start + first + i, keyed (level bits, realization)
         keyed_normals(experiment.seed, (level_bits,), spec.start + first, block)
