@@ -110,17 +110,39 @@ def main() -> None:
     parser.add_argument("--processes", type=int, default=4)
     parser.add_argument("--root", type=Path, default=ROOT)
     parser.add_argument("--json", type=Path)
+    parser.add_argument(
+        "--vs",
+        type=Path,
+        help="a checkout to compare with: the processes "
+        "of the two alternate, and each case prints before -> after",
+    )
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
         sys.path.insert(0, str(args.root))
         print(json.dumps(measure(args.repeats)))
         return
-    cmd = [sys.executable, __file__, "--child", "--root", str(args.root.resolve()),
-           "--repeats", str(args.repeats)]  # fmt: skip
-    runs = [json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
-            for _ in range(args.processes)]  # fmt: skip
-    table = {key: tuple(min(run[key][i] for run in runs) for i in range(2)) for key in runs[0]}
+    roots = [args.root.resolve()] + ([args.vs.resolve()] if args.vs else [])
+    runs: dict[Path, list[dict]] = {root: [] for root in roots}
+    for _ in range(args.processes):  # alternating: this VM's speed drifts within minutes
+        for root in roots:
+            cmd = [sys.executable, __file__, "--child", "--root", str(root),
+                   "--repeats", str(args.repeats)]  # fmt: skip
+            out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+            runs[root].append(json.loads(out))
+    tables = [{key: tuple(min(run[key][i] for run in found) for i in range(2))
+               for key in found[0]} for found in runs.values()]  # fmt: skip
+    if args.vs:
+        before, after = tables[1], tables[0]
+        print(f"before: {roots[1]}\nafter:  {roots[0]}")
+        print(f"{'estimator':10} {'n_a':>3} {'1 lane [ns/sample]':>30} {'64 lanes [ns/step]':>30}")
+        for key in (k for k in after if k in before):
+            mode, n_a = key.split("/")
+            cells = [f"{b:.2f} -> {a:.2f} ({100 * (a / b - 1):+.1f} %)"
+                     for b, a in zip(before[key], after[key], strict=True)]  # fmt: skip
+            print(f"{mode:10} {n_a:>3} {cells[0]:>30} {cells[1]:>30}")
+        return
+    table = tables[0]
     print(f"{'estimator':10} {'n_a':>3} {'1 lane [ns/sample]':>19} {'64 lanes [ns/step]':>19}")
     for key, (one, many) in table.items():
         mode, n_a = key.split("/")
