@@ -42,6 +42,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_run.py
 	$(BIN)/python benchmarks/bench_kernel.py
 	$(BIN)/python benchmarks/bench_sweep.py
+	$(BIN)/python benchmarks/bench_throughput.py
 
 # The paper's Figs. 4 and 5 and its bias claim, the cure by instrumental variables and the
 # efficient estimate by output error: four runs, four sweeps (batch LS, online RLS, batch IV,
