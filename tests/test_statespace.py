@@ -202,6 +202,25 @@ def test_task_condition_numbers_are_those_of_the_kernels_normal_matrices():
         assert res.tasks.condition[j] == pytest.approx(np.linalg.cond(part.T @ part), rel=1e-6)
 
 
+@pytest.mark.parametrize("sets", [("estimator={mode: batch}",),
+                                  ("estimator={mode: online, method: iv}",),
+                                  ("tasks=7", "reference={kind: point_to_point, dwell: 0.7, "
+                                   "limits: {velocity: 0.5, acceleration: 10.0, jerk: 500.0, "
+                                   "snap: 5.0e4}, moves: [{distance: 0.1}, {distance: -0.1, "
+                                   "dwell: 0.3}, {distance: 0.05}]}")])  # fmt: skip
+def test_task_conditions_of_tasks_stacked_equal_those_task_by_task_bit_for_bit(sets):
+    from ffopt.simulation.conditioning import task_conditions, task_conditions_one_by_one
+    from tests.conftest import paper_experiment
+
+    loop = prepare(paper_experiment("noise.variance=1e-13", "tasks=5", *sets))
+    y_m = simulate(loop).y_m
+    stacked = task_conditions(loop, y_m)
+    np.testing.assert_array_equal(stacked, task_conditions_one_by_one(loop, y_m))
+    if "tasks=7" in sets:  # three task lengths: stacked in groups
+        assert np.unique(np.diff(loop.reference.task_starts)).size == 3
+    assert np.all(np.isfinite(stacked))
+
+
 def test_an_ill_conditioned_basis_is_noted_with_the_digits_it_keeps(tmp_path):
     from typer.testing import CliRunner
 

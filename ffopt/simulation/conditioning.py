@@ -17,11 +17,9 @@ from ffopt.simulation.coordinates import kernel_coordinates
 from ffopt.simulation.experiment import PreparedLoop
 
 
-def task_conditions(loop: PreparedLoop, y_m: np.ndarray) -> np.ndarray | None:
-    """(n_tasks,) condition numbers of each task's normal or IV matrix, from the measured
-    output ``y_m`` (N,) of a run (relative to the rest position); None for an estimator
-    that does not estimate.  ``loop`` may already be in the kernel's coordinates
-    (``KernelInputs.loop``): then they are not made again."""
+def _regressors(loop: PreparedLoop, y_m: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(Z, Phi)`` (N, n_a) each of the whole run in the kernel's coordinates (``Z = Phi``
+    for LS); None for an estimator that does not estimate."""
     estimator = loop.experiment.estimator
     if not estimator.estimates:
         return None
@@ -38,6 +36,39 @@ def task_conditions(loop: PreparedLoop, y_m: np.ndarray) -> np.ndarray | None:
         if weight:
             delayed[delay:] = phi[: n - delay]
         z = z_det + weight * delayed
+    return z, phi
+
+
+def task_conditions(loop: PreparedLoop, y_m: np.ndarray) -> np.ndarray | None:
+    """(n_tasks,) condition numbers of each task's normal or IV matrix, from the measured
+    output ``y_m`` (N,) of a run (relative to the rest position); None for an estimator
+    that does not estimate.  ``loop`` may already be in the kernel's coordinates
+    (``KernelInputs.loop``): then they are not made again.  Tasks of one length are done in
+    stacked BLAS and LAPACK calls: the same routine on each matrix, so the same numbers as
+    :func:`task_conditions_one_by_one` (tested), at a fraction of numpy's per-call cost."""
+    regressors = _regressors(loop, y_m)
+    if regressors is None:
+        return None
+    z, phi = regressors
+    starts = np.asarray(loop.reference.task_starts)
+    out = np.full(starts.size - 1, np.nan)
+    lengths = np.diff(starts)
+    for length in np.unique(lengths):
+        tasks = np.flatnonzero(lengths == length)
+        rows = starts[tasks][:, None] + np.arange(length)
+        matrices = np.swapaxes(z[rows], 1, 2) @ phi[rows]  # Z^T Phi of each task
+        finite = np.all(np.isfinite(matrices), axis=(1, 2))
+        if np.any(finite):
+            out[tasks[finite]] = np.linalg.cond(matrices[finite])
+    return out
+
+
+def task_conditions_one_by_one(loop: PreparedLoop, y_m: np.ndarray) -> np.ndarray | None:
+    """Plain twin of :func:`task_conditions`: each task's matrix and condition on its own."""
+    regressors = _regressors(loop, y_m)
+    if regressors is None:
+        return None
+    z, phi = regressors
     starts = loop.reference.task_starts
     out = np.full(starts.size - 1, np.nan)
     for j in range(out.size):

@@ -21,7 +21,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ffopt.kernel.output_error import alpha_of, initial_differences, oe_response
+from ffopt.kernel.output_error import (
+    alpha_of,
+    oe_response,
+    task_jacobians_of,
+)
 from ffopt.simulation.experiment import PreparedLoop
 from ffopt.theory.responses import BiasPrediction, deterministic_response, loop_responses
 
@@ -45,14 +49,10 @@ def task_jacobians(loop: PreparedLoop, in_use: np.ndarray) -> list[np.ndarray]:
     x = np.convolve(y_det, ff.denominator)[: y_det.size]  # B(q) u = a(q) y0 exactly
     padded = np.concatenate([np.zeros(n), y_det])  # at rest before the record
     alpha = alpha_of(gw, theta0)
-    starts = loop.reference.task_starts
-    out = []
-    for j in range(starts.size - 1):
-        lo, hi = int(starts[j]), int(starts[j + 1])
-        x0 = initial_differences(padded[lo : lo + n].copy(), n)
-        _, jac = oe_response(alpha, gw, np.ascontiguousarray(x[lo:hi]), x0)
-        out.append(jac)
-    return out
+    starts = np.asarray(loop.reference.task_starts, dtype=np.int64)
+    jac = task_jacobians_of(alpha, np.ascontiguousarray(gw, dtype=float),
+                            np.ascontiguousarray(x), padded, starts)  # fmt: skip
+    return [jac[starts[j] : starts[j + 1]] for j in range(starts.size - 1)]
 
 
 def theta_information_inverse(jac: np.ndarray, n_a: int) -> np.ndarray:
@@ -74,21 +74,62 @@ def theta_information_inverse(jac: np.ndarray, n_a: int) -> np.ndarray:
     return (r_inv @ r_inv.T) / np.outer(scale, scale)
 
 
+def theta_information_inverses(jacs: np.ndarray, n_a: int) -> np.ndarray | None:
+    """:func:`theta_information_inverse` of every task of a stack of Jacobians of one shape
+    (T, N, n_a + n), in stacked LAPACK and BLAS calls: the same routine on each matrix, so the
+    same numbers as task by task (tested), without numpy's per-call cost for each task (most
+    of the bound's time for short tasks).  None where some task needs the per-task path (an
+    initial-state direction dropped, or a singular or non-converging factorisation)."""
+    j_theta, j_state = jacs[:, :, :n_a], jacs[:, :, n_a:]
+    if j_state.shape[2]:
+        scale = np.linalg.norm(j_state, axis=1)
+        try:
+            u, sv, _ = np.linalg.svd(j_state / np.where(scale > 0, scale, 1.0)[:, None, :],
+                                     full_matrices=False)  # fmt: skip
+        except np.linalg.LinAlgError:
+            return None
+        if not np.all(sv > 1e-12 * sv[:, :1]):  # a direction the per-task path drops
+            return None
+        # each matrix column-major, as the per-task path's selected columns are: BLAS then
+        # sums in the same order (C-ordered columns moved results by an ulp)
+        u = np.swapaxes(np.ascontiguousarray(np.swapaxes(u, 1, 2)), 1, 2)
+        j_theta = j_theta - u @ (np.swapaxes(u, 1, 2) @ j_theta)
+    scale = np.linalg.norm(j_theta, axis=1)
+    scale = np.where(scale > 0, scale, 1.0)
+    r = np.linalg.qr(j_theta / scale[:, None, :], mode="r")
+    try:
+        r_inv = np.linalg.solve(r, np.broadcast_to(np.eye(n_a), r.shape))
+    except np.linalg.LinAlgError:
+        return None
+    return (r_inv @ np.swapaxes(r_inv, 1, 2)) / (scale[:, :, None] * scale[:, None, :])
+
+
 def cramer_rao_std(loop: PreparedLoop, variance: float, in_use: np.ndarray) -> np.ndarray:
     """The Cramer-Rao bound of each task's theta as a standard deviation, (n_tasks, n_a):
-    ``sqrt(sigma^2 diag[(J^T J)^-1]_theta)`` (module docstring); NaN where none applies."""
+    ``sqrt(sigma^2 diag[(J^T J)^-1]_theta)`` (module docstring); NaN where none applies.
+    Tasks of one length are solved together (:func:`theta_information_inverses`)."""
     n_tasks, n_a = loop.reference.n_tasks, loop.n_params
     if not bound_applies(loop):
         return np.full((n_tasks, n_a), np.nan)
     out = np.empty((n_tasks, n_a))
-    for j, jac in enumerate(task_jacobians(loop, in_use)):
+    jacs = task_jacobians(loop, in_use)
+    groups: dict[tuple[int, ...], list[int]] = {}
+    for j, jac in enumerate(jacs):
+        groups.setdefault(jac.shape, []).append(j)
+    for tasks in groups.values():
         with np.errstate(all="ignore"):
-            try:
-                cov = theta_information_inverse(jac, n_a)
-            except np.linalg.LinAlgError:  # a parameter the task does not excite
-                out[j] = np.inf
-                continue
-        out[j] = np.sqrt(variance * np.diag(cov))
+            covs = theta_information_inverses(np.stack([jacs[j] for j in tasks]), n_a)
+        if covs is not None:
+            out[tasks] = np.sqrt(variance * np.diagonal(covs, axis1=1, axis2=2))
+            continue
+        for j in tasks:  # task by task: drops unidentified directions, flags singular ones
+            with np.errstate(all="ignore"):
+                try:
+                    cov = theta_information_inverse(jacs[j], n_a)
+                except np.linalg.LinAlgError:  # a parameter the task does not excite
+                    out[j] = np.inf
+                    continue
+            out[j] = np.sqrt(variance * np.diag(cov))
     return out
 
 
