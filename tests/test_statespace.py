@@ -204,6 +204,11 @@ def test_task_condition_numbers_are_those_of_the_kernels_normal_matrices():
 
 @pytest.mark.parametrize("sets", [("estimator={mode: batch}",),
                                   ("estimator={mode: online, method: iv}",),
+                                  ("feedforward.basis=[velocity, acceleration, jerk]",
+                                   "feedforward.theta_init=[0.0, 0.0, 0.0]"),
+                                  ("estimator={mode: batch, method: iv}",
+                                   "feedforward.basis=[velocity, acceleration]",
+                                   "feedforward.theta_init=[0.0, 0.0]"),
                                   ("tasks=7", "reference={kind: point_to_point, dwell: 0.7, "
                                    "limits: {velocity: 0.5, acceleration: 10.0, jerk: 500.0, "
                                    "snap: 5.0e4}, moves: [{distance: 0.1}, {distance: -0.1, "

@@ -56,7 +56,9 @@ def task_conditions(loop: PreparedLoop, y_m: np.ndarray) -> np.ndarray | None:
     for length in np.unique(lengths):
         tasks = np.flatnonzero(lengths == length)
         rows = starts[tasks][:, None] + np.arange(length)
-        matrices = np.swapaxes(z[rows], 1, 2) @ phi[rows]  # Z^T Phi of each task
+        phis = phi[rows]
+        zs = phis if z is phi else z[rows]  # one buffer for LS: numpy then takes syrk, as
+        matrices = np.swapaxes(zs, 1, 2) @ phis  # Z^T Phi of each task  (task by task does)
         finite = np.all(np.isfinite(matrices), axis=(1, 2))
         if np.any(finite):
             out[tasks[finite]] = np.linalg.cond(matrices[finite])
