@@ -170,7 +170,7 @@ def test_a_second_process_loads_every_driver_from_the_cache():
 
 def test_a_run_compiles_only_the_forms_and_steps_it_needs(tmp_path):
     """A cold paper run (online RLS, no initial window, fixed 2-state plant and controller)
-    compiles exactly one driver, the fused forms of stage 1, and none of the initial window's
+    compiles exactly one driver, the two-state forms of stage 1, and none of the initial window's
     solves; the wafer stage (6 + 6 states) takes the row-by-row forms, a changing plant the
     switching one.  (numba's compile events in a fresh process with an empty cache.)"""
     from ffopt.config import build_experiment, load_config
@@ -195,7 +195,7 @@ def test_a_run_compiles_only_the_forms_and_steps_it_needs(tmp_path):
     import json
 
     compiled = set(json.loads(done.stdout.splitlines()[-1]))
-    assert {name for name in compiled if name.startswith("drive")} == {"drive_rls_fused_fused"}
+    assert {name for name in compiled if name.startswith("drive")} == {"drive_rls_two_two"}
     assert not compiled & {"initial_window_step", "initial_window_step_iv", "solve_general",
                            "solve_normal_equations", "raise_with_shape_context"}  # fmt: skip
     assert not any("shape_context" in name for name in compiled)  # no slice assignment
@@ -204,4 +204,24 @@ def test_a_run_compiles_only_the_forms_and_steps_it_needs(tmp_path):
     assert stage_forms(inputs.coefficients, inputs.changes) == ("rows", "rows")
     varying = prepare(build_experiment(load_config(ROOT / "configs/paper_mass_change.yaml")))
     inputs = kernel_inputs(varying)
-    assert stage_forms(inputs.coefficients, inputs.changes) == ("fused", "switching")
+    assert stage_forms(inputs.coefficients, inputs.changes) == ("two", "switching")
+
+
+@pytest.mark.parametrize("mode", ["none", "batch", "online", "online-iv"])
+def test_the_two_state_forms_equal_the_fused_forms_bit_for_bit(mode, monkeypatch):
+    import ffopt.kernel.driver as driver_module
+    from ffopt.simulation.run import kernel_inputs, run_lanes
+
+    sets = ("estimator={mode: online, method: iv}",) if mode == "online-iv" else (
+        f"estimator={{mode: {mode}}}",)  # fmt: skip
+    loop = prepare(paper_experiment(*sets, "noise.variance=1e-13", "tasks=3"))
+    inputs = kernel_inputs(loop)
+    noise = np.random.default_rng(4).standard_normal((loop.n_samples, 5))
+    assert driver_module.stage_forms(inputs.coefficients, inputs.changes) == ("two", "two")
+    two = run_lanes(loop, noise, 3e-7, record=True, inputs=inputs)
+    monkeypatch.setattr(driver_module, "stage_forms", lambda *args: ("fused", "fused"))
+    fused = run_lanes(loop, noise, 3e-7, record=True, inputs=inputs)
+    for name in ("theta", "sse", "max_error"):
+        np.testing.assert_array_equal(getattr(two.tasks, name), getattr(fused.tasks, name))
+    np.testing.assert_array_equal(two.signals.y_m, fused.signals.y_m)
+    np.testing.assert_array_equal(two.signals.u, fused.signals.u)

@@ -33,6 +33,10 @@ import numpy as np
 #: (fastest for the paper's 2 + 2 states); above it, one pass per row, which the compiler
 #: vectorises over the lanes (the wafer stage's 6 + 6 states at 64 lanes: 17 against 39 ns per
 #: sample-step).  The choice is made per loop (:func:`stage_forms`), before compiling.
+#: At exactly two states the "two" forms keep the increments in registers instead of the
+#: ``increment`` array (the same arithmetic, bit for bit): against the fused forms, in
+#: alternating process pairs, "none" 3.57 -> 2.82 and batch LS 4.56 -> 4.08 ns per sample-step
+#: at 64 lanes (best of 7-8), the paper's online RLS 5.73 -> 5.01.
 FUSED_ORDER = 2
 
 
@@ -76,6 +80,20 @@ def controller_rows(n_lanes, c, d, s, m):
 
 
 @_stage
+def controller_two(n_lanes, c, d, s, m):
+    """:func:`controller_fused` for exactly two states, the increments in registers."""
+    prev = (m - 1) & d.mask
+    gain = c.feedback_input
+    delta = d.feedback_delta
+    for r in range(n_lanes):
+        e = s.e_fb[prev, r]
+        x0 = s.feedback_state[0, r]
+        x1 = s.feedback_state[1, r]
+        s.feedback_state[0, r] = x0 + (gain[0] * e + delta[0, 0] * x0 + delta[0, 1] * x1)
+        s.feedback_state[1, r] = x1 + (gain[1] * e + delta[1, 0] * x0 + delta[1, 1] * x1)
+
+
+@_stage
 def measure(n_lanes, c, d, s, k, now):
     """``y0(k) = c_p x(k)`` (strictly proper), ``y_m = y0 + v`` (eq. 25), ``e_fb = r_s - y_m``."""
     rs = d.r_shaped[k]
@@ -113,6 +131,21 @@ def fixed_plant_fused(n_lanes, c, d, s, k, m, now, changes):
             s.increment[i, r] = acc
         for i in range(len(gain)):
             s.plant_state[i, r] += s.increment[i, r]
+    measure(n_lanes, c, d, s, k, now)
+
+
+@_stage
+def fixed_plant_two(n_lanes, c, d, s, k, m, now, changes):
+    """:func:`fixed_plant_fused` for exactly two states, the increments in registers."""
+    prev = (m - 1) & d.mask
+    gain = c.plant_input
+    delta = d.plant_delta
+    for r in range(n_lanes):
+        u = s.u[prev, r]
+        x0 = s.plant_state[0, r]
+        x1 = s.plant_state[1, r]
+        s.plant_state[0, r] = x0 + (gain[0] * u + delta[0, 0] * x0 + delta[0, 1] * x1)
+        s.plant_state[1, r] = x1 + (gain[1] * u + delta[1, 0] * x0 + delta[1, 1] * x1)
     measure(n_lanes, c, d, s, k, now)
 
 
@@ -171,18 +204,23 @@ def switching_plant(n_lanes, c, d, s, k, m, now, changes):
 #: measurement.  A driver is compiled for the forms its loop needs (``ffopt.kernel.driver``):
 #: each form's code is typed and compiled only where it runs (both forms in one function,
 #: chosen by a branch, cost every first compile about 30 %).
-CONTROLLER_FORMS = {"fused": controller_fused, "rows": controller_rows}
-PLANT_FORMS = {"fused": fixed_plant_fused, "rows": fixed_plant_rows,
+CONTROLLER_FORMS = {"two": controller_two, "fused": controller_fused, "rows": controller_rows}
+PLANT_FORMS = {"two": fixed_plant_two, "fused": fixed_plant_fused, "rows": fixed_plant_rows,
                "switching": switching_plant}  # fmt: skip
+
+
+def _form(order: int) -> str:
+    """The form of a state update of this order (:data:`FUSED_ORDER`)."""
+    return "two" if order == 2 else "fused" if order <= FUSED_ORDER else "rows"
 
 
 def stage_forms(coefficients, changes) -> tuple[str, str]:
     """The names of the controller's and the plant's forms for a loop's coefficients
     (:class:`~ffopt.kernel.layout.LoopCoefficients`) and its ``changes`` (None: fixed)."""
-    controller = "fused" if len(coefficients.feedback_input) <= FUSED_ORDER else "rows"
+    controller = _form(len(coefficients.feedback_input))
     if changes is not None:
         return controller, "switching"
-    return controller, "fused" if len(coefficients.plant_input) <= FUSED_ORDER else "rows"
+    return controller, _form(len(coefficients.plant_input))
 
 
 def switching_plant_response(
