@@ -64,28 +64,6 @@ def test_the_bound_of_tasks_solved_together_equals_task_by_task_bit_for_bit(case
     assert np.all(np.isfinite(bound))
 
 
-@pytest.mark.parametrize("case", [(), MASS_DAMPER, MOVES], ids=["paper", "mass-damper", "moves"])
-def test_the_jacobians_of_all_tasks_in_one_call_equal_one_call_per_task(case):
-    from ffopt.kernel.output_error import alpha_of, initial_differences, oe_response
-    from ffopt.theory.bound import task_jacobians
-    from ffopt.theory.responses import deterministic_response, loop_responses
-
-    loop = prepare(paper_experiment("estimator={mode: batch}", *case, "tasks=4"))
-    in_use = in_use_after(loop, np.tile(loop.feedforward.theta_true.theta, (4, 1)))
-    ff = loop.feedforward
-    gw = ff.difference_basis
-    n = gw.shape[1] - 1
-    y_det, _ = deterministic_response(loop, in_use, loop_responses(loop))
-    x = np.convolve(y_det, ff.denominator)[: y_det.size]
-    padded = np.concatenate([np.zeros(n), y_det])
-    alpha = alpha_of(gw, ff.theta_true.theta)
-    starts = loop.reference.task_starts
-    for j, jac in enumerate(task_jacobians(loop, in_use)):
-        lo, hi = int(starts[j]), int(starts[j + 1])
-        x0 = initial_differences(padded[lo : lo + n].copy(), n)
-        np.testing.assert_array_equal(jac, oe_response(alpha, gw, x[lo:hi].copy(), x0)[1])
-
-
 @pytest.mark.parametrize("case", CASES, ids=IDS)
 def test_bound_equals_finite_differences_of_a_plain_simulation(case):
     """Fisher information from central differences of lfilter's output with respect to theta

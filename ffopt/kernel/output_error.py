@@ -85,11 +85,13 @@ def alpha_of(gw: np.ndarray, theta: np.ndarray) -> np.ndarray:
     return np.asarray(gw, float).T @ np.asarray(theta, float)
 
 
-@_inline
-def oe_response_into(alpha, gw, x, x0, y, jac):
-    """:func:`oe_response` into ``y`` (N,) and ``jac`` (N, n_a + n)."""
+@_compiled
+def oe_response(alpha, gw, x, x0):
+    """The model output ``y`` (N,) and its Jacobian ``J = dy / d(theta, d(-1))`` (N, n_a + n)
+    over one record driven by ``x = B(q) u`` from the initial differences ``x0`` (n,)."""
     n = alpha.size - 1
     n_a = gw.shape[0]
+    n_samples = x.size
     alpha_sum = 0.0
     for j in range(n + 1):
         alpha_sum += alpha[j]
@@ -98,7 +100,9 @@ def oe_response_into(alpha, gw, x, x0, y, jac):
         states[0, j] = x0[j]
     for m in range(n):
         states[1 + n_a + m, m] = 1.0
-    for k in range(x.size):
+    y = np.empty(n_samples)
+    jac = np.empty((n_samples, n_a + n))
+    for k in range(n_samples):
         g = oe_step(alpha, alpha_sum, states[0], x[k])
         y[k] = states[0, 0] if n > 0 else g
         for i in range(n_a):
@@ -108,32 +112,7 @@ def oe_response_into(alpha, gw, x, x0, y, jac):
         for m in range(n):
             oe_step(alpha, alpha_sum, states[1 + n_a + m], 0.0)
             jac[k, n_a + m] = states[1 + n_a + m, 0]
-
-
-@_compiled
-def oe_response(alpha, gw, x, x0):
-    """The model output ``y`` (N,) and its Jacobian ``J = dy / d(theta, d(-1))`` (N, n_a + n)
-    over one record driven by ``x = B(q) u`` from the initial differences ``x0`` (n,)."""
-    y = np.empty(x.size)
-    jac = np.empty((x.size, gw.shape[0] + alpha.size - 1))
-    oe_response_into(alpha, gw, x, x0, y, jac)
     return y, jac
-
-
-@_compiled
-def task_jacobians_of(alpha, gw, x, padded, starts):
-    """The Jacobians of every task in one call: rows ``starts[t] .. starts[t + 1] - 1`` of the
-    (N, n_a + n) result are :func:`oe_response`'s Jacobian of task t, from the initial
-    differences of the outputs before it (``padded``: ``n`` zeros, then the outputs).  One
-    call instead of two per task (a dispatcher's cost, 5-10 us, per call)."""
-    n = alpha.size - 1
-    y = np.empty(x.size)
-    jac = np.empty((x.size, gw.shape[0] + n))
-    for t in range(starts.size - 1):
-        lo, hi = starts[t], starts[t + 1]
-        x0 = initial_differences(padded[lo : lo + n].copy(), n)
-        oe_response_into(alpha, gw, x[lo:hi], x0, y[lo:hi], jac[lo:hi])
-    return jac
 
 
 @_compiled

@@ -23,8 +23,8 @@ import numpy as np
 
 from ffopt.kernel.output_error import (
     alpha_of,
+    initial_differences,
     oe_response,
-    task_jacobians_of,
 )
 from ffopt.simulation.experiment import PreparedLoop
 from ffopt.theory.responses import BiasPrediction, deterministic_response, loop_responses
@@ -49,10 +49,14 @@ def task_jacobians(loop: PreparedLoop, in_use: np.ndarray) -> list[np.ndarray]:
     x = np.convolve(y_det, ff.denominator)[: y_det.size]  # B(q) u = a(q) y0 exactly
     padded = np.concatenate([np.zeros(n), y_det])  # at rest before the record
     alpha = alpha_of(gw, theta0)
-    starts = np.asarray(loop.reference.task_starts, dtype=np.int64)
-    jac = task_jacobians_of(alpha, np.ascontiguousarray(gw, dtype=float),
-                            np.ascontiguousarray(x), padded, starts)  # fmt: skip
-    return [jac[starts[j] : starts[j + 1]] for j in range(starts.size - 1)]
+    starts = loop.reference.task_starts
+    out = []
+    for j in range(starts.size - 1):  # one compiled call per task: one function to compile
+        lo, hi = int(starts[j]), int(starts[j + 1])
+        x0 = initial_differences(padded[lo : lo + n].copy(), n)
+        _, jac = oe_response(alpha, gw, np.ascontiguousarray(x[lo:hi]), x0)
+        out.append(jac)
+    return out
 
 
 def theta_information_inverse(jac: np.ndarray, n_a: int) -> np.ndarray:
