@@ -75,8 +75,9 @@ def _available(sets) -> bool:
     return True
 
 
-def measure(repeats: int) -> dict[str, tuple[float, float]]:
-    """Every case in this process: {"mode/n_a": (1 lane, 64 lanes)} in ns per sample-step."""
+def measure(repeats: int, only: list[str] | None = None) -> dict[str, tuple[float, float]]:
+    """Every case in this process (or those named in ``only``): {"mode/n_a": (1 lane, 64
+    lanes)} in ns per sample-step."""
     from ffopt.simulation import prepare
     from tests.conftest import paper_experiment
 
@@ -85,6 +86,8 @@ def measure(repeats: int) -> dict[str, tuple[float, float]]:
         if not _available(sets):
             continue
         for n_a, (basis, theta) in BASES.items():
+            if only and f"{mode}/{n_a}" not in only:
+                continue
             exp = paper_experiment(
                 *sets, f"feedforward.basis={basis}", f"feedforward.theta_init={theta}",
                 "noise.variance=1e-13", "tasks=24",
@@ -92,7 +95,7 @@ def measure(repeats: int) -> dict[str, tuple[float, float]]:
             loop = prepare(exp)
             table[f"{mode}/{n_a}"] = (ns_per_step(loop, 1, repeats), ns_per_step(loop, 64, 3))
     wafer = Path(sys.path[0]) / "configs" / "wafer_stage.yaml"
-    if wafer.exists():  # the 10 kHz wafer stage: two modes, a sixth-order controller
+    if wafer.exists() and not only:  # the 10 kHz wafer stage: two modes, a sixth-order controller
         from ffopt.config import build_experiment, load_config
 
         for method in ("ls", "iv"):
@@ -116,18 +119,25 @@ def main() -> None:
         help="a checkout to compare with: the processes "
         "of the two alternate, and each case prints before -> after",
     )
+    parser.add_argument(
+        "--only",
+        nargs="+",
+        metavar="MODE/N_A",
+        help="time only these cases, e.g. online/1 (the paper's)",
+    )
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
         sys.path.insert(0, str(args.root))
-        print(json.dumps(measure(args.repeats)))
+        print(json.dumps(measure(args.repeats, args.only)))
         return
     roots = [args.root.resolve()] + ([args.vs.resolve()] if args.vs else [])
     runs: dict[Path, list[dict]] = {root: [] for root in roots}
     for _ in range(args.processes):  # alternating: this VM's speed drifts within minutes
         for root in roots:
             cmd = [sys.executable, __file__, "--child", "--root", str(root),
-                   "--repeats", str(args.repeats)]  # fmt: skip
+                   "--repeats", str(args.repeats),
+                   *(["--only", *args.only] if args.only else [])]  # fmt: skip
             out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
             runs[root].append(json.loads(out))
     tables = [{key: tuple(min(run[key][i] for run in found) for i in range(2))

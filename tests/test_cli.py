@@ -263,7 +263,10 @@ def test_shell_completion_script_is_printed_for_the_installed_command():
     exe = Path(sys.executable).with_name("ffopt")
     if not exe.exists():
         pytest.skip("the ffopt entry point is not installed beside this interpreter")
-    out = subprocess.run([str(exe), "--show-completion", "bash"], capture_output=True, text=True)
+    # typer names the shell it finds among the command's parents: run it from bash ("; exit"
+    # keeps bash from replacing itself with the command), not from whatever started pytest
+    script = f"'{exe}' --show-completion; exit $?"
+    out = subprocess.run(["bash", "-c", script], capture_output=True, text=True)
     assert out.returncode == 0 and "_FFOPT_COMPLETE=complete_bash" in out.stdout
 
 

@@ -515,6 +515,13 @@ def _ffopt(*args, cwd):
                             stderr=subprocess.STDOUT, text=True)  # fmt: skip
 
 
+#: Why a writer that lost stopped: the winner was still writing, or (a loser that started
+#: late, after a short winner had finished) its file already existed.  Either is exit 2 before
+#: computing; the first is checked on its own, deterministically, by
+#: test_a_sweep_into_a_file_another_process_is_writing_stops_before_computing.
+LOST = ("is being written by another ffopt process", "already exists; pass --force")
+
+
 def test_of_concurrent_writers_to_one_output_exactly_one_wins(tmp_path):
     """Four `ffopt run -o same.h5` started together: one writes, the other three stop at once
     with exit 2 naming the writer; the file is the winner's, complete."""
@@ -526,7 +533,7 @@ def test_of_concurrent_writers_to_one_output_exactly_one_wins(tmp_path):
     assert codes == [0, 2, 2, 2], results
     for code, output in results:
         if code == 2:
-            assert "same.h5: is being written by another ffopt process (pid" in output, output
+            assert any(f"same.h5: {why}" in output for why in LOST), output
     assert ffopt.read(tmp_path / "same.h5").tasks.count == 1
     assert not list(tmp_path.glob(".same.h5*"))  # no lock or temporary left
 
@@ -583,10 +590,27 @@ def test_of_two_sweeps_into_one_file_the_second_stops_before_computing(tmp_path)
     procs = [_ffopt(*args, cwd=tmp_path) for _ in range(3)]
     results = [(p.wait(timeout=300), p.stdout.read()) for p in procs]
     assert sorted(code for code, _ in results) == [0, 2, 2], results
-    assert all("is being written by another ffopt process" in out for code, out in results
-               if code == 2)  # fmt: skip
+    assert all(any(why in out for why in LOST) for code, out in results if code == 2), results
     assert ffopt.read(tmp_path / "s.h5").theta.shape[:2] == (2, 40)
     assert not (tmp_path / "s.h5.parts").exists()  # the winner's shards, removed when done
+
+
+def test_a_sweep_into_a_file_another_process_is_writing_stops_before_computing(tmp_path):
+    """While the output is reserved by a live writer (this test's process), sweeps into it stop
+    with exit 2 naming the writer and leave no shard folder; once it is released one runs."""
+    import ffopt
+
+    args = ("sweep", "noise", PAPER, "--levels", "1e-14,1e-13", "--realizations", "4", "-q",
+            *SMALL, "-o", "s.h5")  # fmt: skip
+    with store.reserved(tmp_path / "s.h5"):
+        procs = [_ffopt(*args, cwd=tmp_path) for _ in range(2)]
+        results = [(p.wait(timeout=300), p.stdout.read()) for p in procs]
+        assert [code for code, _ in results] == [2, 2], results
+        for _, out in results:
+            assert f"is being written by another ffopt process (pid {os.getpid()}" in out, out
+        assert not (tmp_path / "s.h5.parts").exists() and not (tmp_path / "s.h5").exists()
+    assert _ffopt(*args, cwd=tmp_path).wait(timeout=300) == 0
+    assert ffopt.read(tmp_path / "s.h5").theta.shape[:2] == (2, 4)
 
 
 def test_a_shard_folder_ffopt_did_not_make_is_refused_and_left_alone(tmp_path):

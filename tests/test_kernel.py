@@ -207,6 +207,45 @@ def test_a_run_compiles_only_the_forms_and_steps_it_needs(tmp_path):
     assert stage_forms(inputs.coefficients, inputs.changes) == ("two", "switching")
 
 
+_CACHED_RUN = """
+import json, sys
+import numba as nb
+import numpy as np
+from numba.core import caching
+numbas_loader = caching.Cache.load_overload
+import ffopt
+import ffopt.kernel  # replaces the loader (ffopt.kernel.environment)
+if sys.argv[1] == "numba":  # numba's own loader, as without ffopt.kernel.environment
+    caching.Cache.load_overload = numbas_loader
+run = ffopt.simulate("configs/paper.yaml", {"tasks": 2, "noise.variance": 1e-13})
+set_up = "numba.np.linalg" in sys.modules  # imported by numba's target-context refresh
+inverse = nb.njit(lambda a: np.linalg.inv(a))(np.array([[2.0, 0.0], [0.0, 4.0]]))
+print(json.dumps({"set_up": set_up, "theta": run.tasks.theta.tolist(),
+                  "inverse": inverse.tolist()}))
+"""
+
+
+def test_cached_code_loads_without_numbas_compile_set_up_and_runs_the_same():
+    """A warm run loads ffopt's cached machine code without numba's target-context refresh
+    (``numba.np.linalg`` is not imported: half a second of every command), its results equal
+    those of numba's own loader to the bit, and a compile afterwards still finds every
+    implementation (``np.linalg.inv`` in a new function)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+
+    def run(loader):
+        done = subprocess.run([sys.executable, "-c", _CACHED_RUN, loader], check=True, cwd=ROOT,
+                              env=env, capture_output=True, text=True)  # fmt: skip
+        import json
+
+        return json.loads(done.stdout.splitlines()[-1])
+
+    run("ffopt")  # compiles, or loads, whatever the cache holds: warm from here on
+    ours, numbas = run("ffopt"), run("numba")
+    assert not ours["set_up"] and numbas["set_up"]
+    assert ours["theta"] == numbas["theta"]
+    assert ours["inverse"] == numbas["inverse"] == [[0.5, 0.0], [0.0, 0.25]]
+
+
 @pytest.mark.parametrize("mode", ["none", "batch", "online", "online-iv"])
 def test_the_two_state_forms_equal_the_fused_forms_bit_for_bit(mode, monkeypatch):
     import ffopt.kernel.driver as driver_module
