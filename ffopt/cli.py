@@ -6,16 +6,18 @@ Exit statuses: 0 success; 2 bad input (config, options, refused overwrite); 1 a 
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import functools
 import json
 import os
 import signal
 import sys
+import threading
 import time
 from datetime import datetime
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, NoReturn
 
 import typer
 from rich.console import Console
@@ -580,18 +582,45 @@ def _interrupt_once(signum, frame):
     raise KeyboardInterrupt
 
 
+def _exit_status(code) -> int:
+    """The process's exit status for ``SystemExit(code)``, as the interpreter would give it."""
+    if code is None:
+        return 0
+    if isinstance(code, int):
+        return code & 0xFF
+    print(code, file=sys.stderr)
+    return 1
+
+
+def _end_process(status: int) -> NoReturn:
+    """End the process at once with ``status``, once the ``atexit`` handlers have run and the
+    standard streams are flushed.
+
+    What this skips is the interpreter's own teardown (every module and object freed one by
+    one, numba's and LLVM's included): 0.2-0.3 s of every command here, after its results were
+    written (they are, atomically, before the command returns).  After Ctrl-C (exit 130) that
+    teardown would also join the worker pool's threads, where a second Ctrl-C printed a
+    traceback from ``threading._shutdown``.  With another thread still running (not a daemon)
+    the process ends the usual way, which waits for it.
+    """
+    if status != 130:  # after Ctrl-C every clean-up has run in the command's own finally blocks
+        others = [t for t in threading.enumerate() if t is not threading.main_thread()]
+        if any(t.is_alive() and not t.daemon for t in others):
+            sys.exit(status)
+        atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):  # a closed pipe (`| head`), a closed file
+            stream.flush()
+    os._exit(status)
+
+
 def main() -> None:
-    """The ``ffopt`` command.  After Ctrl-C (exit 130) every clean-up has already run in the
-    command's own ``finally`` blocks, so the process ends at once: interpreter shutdown would
-    otherwise join the worker pool's threads, where a second Ctrl-C prints a traceback from
-    ``threading._shutdown``."""
+    """The ``ffopt`` command; ends the process as soon as the command is done
+    (:func:`_end_process`)."""
     if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
         signal.signal(signal.SIGINT, _interrupt_once)  # not where the shell ignores it (`&`)
     try:
         app()
     except SystemExit as exc:
-        if exc.code == 130:
-            sys.stdout.flush()
-            sys.stderr.flush()
-            os._exit(130)
-        raise
+        _end_process(_exit_status(exc.code))
+    _end_process(0)

@@ -373,3 +373,18 @@ def test_label_on_the_command_line_names_runs_sweeps_and_report_inputs(tmp_path)
     res = runner.invoke(app, ["report", str(run), str(run), "--label", "first", "--label",
                               "second", "--out", str(tmp_path / "rep")])  # fmt: skip
     assert res.exit_code == 0 and "first (run)" in res.output and "second (run)" in res.output
+
+
+def test_the_command_ends_at_once_with_its_output_flushed_and_its_exit_status(tmp_path):
+    """``ffopt`` ends its process without the interpreter's teardown (0.2-0.3 s): what it
+    printed to a pipe arrives whole, the file it wrote is complete, and the exit statuses stay
+    0 and 2."""
+    cmd = [sys.executable, "-m", "ffopt", "run", str(PAPER), "--set", "tasks=1", "-o", "r.h5"]
+    done = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.rstrip().endswith("; wrote r.h5"), done.stdout  # the last line too
+    assert "loop: crossover" in done.stdout
+    with h5py.File(tmp_path / "r.h5") as f:
+        assert f["tasks/theta"].shape == (1, 1)
+    again = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True)
+    assert again.returncode == 2 and "already exists; pass --force" in again.stderr
