@@ -597,15 +597,17 @@ def _end_process(status: int) -> NoReturn:
     standard streams are flushed.
 
     What this skips is the interpreter's own teardown (every module and object freed one by
-    one, numba's and LLVM's included): 0.2-0.3 s of every command here, after its results were
+    one, the compiler's and its JIT's included): 0.2-0.3 s of every command here, after its results were
     written (they are, atomically, before the command returns).  After Ctrl-C (exit 130) that
     teardown would also join the worker pool's threads, where a second Ctrl-C printed a
-    traceback from ``threading._shutdown``.  With another thread still running (not a daemon)
-    the process ends the usual way, which waits for it.
+    traceback from ``threading._shutdown``.  With another thread still running (not a daemon),
+    or under a profiler or tracer (``python -m cProfile``, coverage: they write their data
+    as the interpreter ends), the process ends the usual way.
     """
     if status != 130:  # after Ctrl-C every clean-up has run in the command's own finally blocks
         others = [t for t in threading.enumerate() if t is not threading.main_thread()]
-        if any(t.is_alive() and not t.daemon for t in others):
+        watched = sys.getprofile() is not None or sys.gettrace() is not None  # cProfile, coverage
+        if watched or any(t.is_alive() and not t.daemon for t in others):
             sys.exit(status)
         atexit._run_exitfuncs()
     for stream in (sys.stdout, sys.stderr):
