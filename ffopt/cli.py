@@ -597,12 +597,12 @@ def _end_process(status: int) -> NoReturn:
     standard streams are flushed.
 
     What this skips is the interpreter's own teardown (every module and object freed one by
-    one, the compiler's and its JIT's included): 0.2-0.3 s of every command here, after its results were
-    written (they are, atomically, before the command returns).  After Ctrl-C (exit 130) that
-    teardown would also join the worker pool's threads, where a second Ctrl-C printed a
-    traceback from ``threading._shutdown``.  With another thread still running (not a daemon),
-    or under a profiler or tracer (``python -m cProfile``, coverage: they write their data
-    as the interpreter ends), the process ends the usual way.
+    one, the compiler's and its JIT's included): 0.2-0.3 s of every command here, after its
+    results were written (they are, atomically, before the command returns).  After Ctrl-C
+    (exit 130) that teardown would also join the worker pool's threads, where a second Ctrl-C
+    printed a traceback from ``threading._shutdown``.  With another thread still running (not
+    a daemon), or under a profiler or tracer (``python -m cProfile``, coverage: they write
+    their data as the interpreter ends), the process ends the usual way.
     """
     if status != 130:  # after Ctrl-C every clean-up has run in the command's own finally blocks
         others = [t for t in threading.enumerate() if t is not threading.main_thread()]
