@@ -63,7 +63,7 @@ def test_stream_to_sample_map_does_not_depend_on_buffer_size(seed, chunk):
 
 
 def test_run_noise_is_the_numpy_fed_stream_scaled():
-    n = 5000
+    n = 50_000  # ~500 draws off the fast path, a few in the tail
     expected = 2e-7 * standard_normal(keyed_bit_generator(9, (4, 1)), np.empty(n))
     np.testing.assert_array_equal(noise_signal(4e-14, n, 9, (4, 1)), expected)
     expected = 2e-7 * standard_normal(keyed_bit_generator(9), np.empty(n))

@@ -22,7 +22,6 @@ from ffopt.kernel.cache import ensure_fresh
 from ffopt.simulation.streams import (
     entropy_prefix,
     entropy_with,
-    pcg64_fill,
     pcg64_output,
     pcg64_state,
     pcg64_step,
@@ -103,21 +102,6 @@ def fill_standard_normal(raw, used, out, filled, x, ratio, fx):
                 break
         filled += 1
     return filled, used
-
-
-@nb.njit(cache=True)
-def _normals_from_state(state, out, x, ratio, fx):
-    """Fill ``out`` from the PCG64 stream in ``state``, consuming words exactly as
-    :func:`standard_normal` does (same buffer growth, so the same samples)."""
-    n = out.size
-    raw = np.empty(n + n // 16 + 64, dtype=np.uint64)
-    pcg64_fill(state, raw)
-    filled, used = fill_standard_normal(raw, 0, out, 0, x, ratio, fx)
-    while filled < n:
-        extra = np.empty(n // 8 + 64, dtype=np.uint64)
-        pcg64_fill(state, extra)
-        raw = np.concatenate((raw[used:], extra))
-        filled, used = fill_standard_normal(raw, 0, out, filled, x, ratio, fx)
 
 
 @nb.njit(cache=True, inline="always")
@@ -234,7 +218,9 @@ def keyed_normals(seed: int, key_prefix: tuple[int, ...], first: int, out: np.nd
 
 
 def standard_normal(bit_generator: np.random.PCG64, out: np.ndarray) -> np.ndarray:
-    """Fill ``out`` (float64, contiguous) with standard normals from ``bit_generator``."""
+    """Fill ``out`` (float64, contiguous) with standard normals from ``bit_generator``: the
+    ziggurat on numpy's own words, one draw after another (:func:`fill_standard_normal`), the
+    plain reference twin of :func:`lane_normals`, which every simulation uses."""
     ensure_fresh()
     n = out.size
     raw = bit_generator.random_raw(n + n // 16 + 64)
@@ -255,13 +241,13 @@ def noise_signal(
 ) -> np.ndarray:
     """White Gaussian measurement noise ``v`` with ``variance`` (eq. 25, Assumption 3).
 
-    The same compiled path as the sweeps; equal to ``standard_normal(keyed_bit_generator(seed,
-    key), ...)`` scaled (tested).
+    The sweeps' compiled path (:func:`lane_normals`) with one lane; equal to
+    ``standard_normal(keyed_bit_generator(seed, key), ...)`` scaled (tested).
     """
     ensure_fresh()
     if variance == 0.0:
         return np.zeros(n_samples)
-    z = np.empty(n_samples)
-    state = pcg64_state(entropy_prefix(seed, key, more_key=False))
-    _normals_from_state(state, z, X_TABLE, RATIO_TABLE, F_TABLE)
-    return math.sqrt(variance) * z
+    z = np.empty((n_samples, 1))
+    stream = pcg64_state(entropy_prefix(seed, key, more_key=False)).reshape(4, 1).copy()
+    lane_normals(stream, z, X_TABLE, RATIO_TABLE, F_TABLE)
+    return math.sqrt(variance) * z[:, 0]

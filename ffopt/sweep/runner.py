@@ -157,10 +157,10 @@ def run_sweep(
     if missing and executor == "local":
         for experiment in dict.fromkeys(plan.experiments[:WARM_UP_POINTS]):
             warm_up(experiment)  # forked workers inherit the prepared loops and loaded kernels
-    analysis: dict = {}
+    analysis: list[SweepAnalyses] = []
 
     def analyse() -> None:  # what needs no Monte Carlo result: done while the workers run
-        analysis.update(_analyses(plan))
+        analysis.append(analyses_of(plan))
 
     if executor == "dask":
         run_dask(run_shard, plan.experiments, missing, scheduler, commit)
@@ -168,7 +168,8 @@ def run_sweep(
     else:
         run_local(run_shard, plan.experiments, missing, jobs, commit, alongside=analyse)
 
-    loops = analysis["loops"]
+    found = analysis[0]
+    loops = found.loops
     n_levels, n_real = plan.levels.size, plan.realizations
     n_tasks, n_a = loops[0].reference.n_tasks, loops[0].n_params
     theta = np.empty((n_levels, n_real, n_tasks, n_a))
@@ -182,12 +183,11 @@ def run_sweep(
     ok = failed < 0
     stats = level_statistics(theta, rms, ok)
     notes = [f"discarded a damaged shard (recomputed): {p}" for p in damaged]
-    notes.extend(analysis["notes"])
-    outcome = SweepOutcome(plan, loops, theta, rms, failed, stats, analysis["theory"],
-                           analysis["theory_std"], analysis["theta_noise_free"], tuple(notes),
-                           resumed, len(missing), output, analysis["curve"],
-                           analysis["crb_std"], analysis["shares"],
-                           *analysis["applies"])  # fmt: skip
+    notes.extend(found.notes)
+    outcome = SweepOutcome(plan, loops, theta, rms, failed, stats, found.theory,
+                           found.theory_std, found.theta_noise_free, tuple(notes), resumed,
+                           len(missing), output, found.curve, found.crb_std, found.shares,
+                           *found.applies)  # fmt: skip
     store.write_sweep(outcome.output, outcome, force=force)
     left = store.remove_shards(folder)  # the result is written: cleaning up cannot fail it
     if left:
@@ -198,10 +198,25 @@ def run_sweep(
     return outcome
 
 
-def _analyses(plan: SweepPlan) -> dict:
-    """Everything of a sweep that needs no Monte Carlo result: each point's loop, noise-free
-    estimates, theory (mean, spread, where it applies), theory curve, Cramer-Rao bound, and
-    the notes they give."""
+@dataclass(frozen=True)
+class SweepAnalyses:
+    """Everything of a sweep that needs no Monte Carlo result (:func:`analyses_of`); the
+    fields of :class:`SweepOutcome` of the same names, as stored."""
+
+    loops: tuple[PreparedLoop, ...]
+    theta_noise_free: np.ndarray  # (L, n_tasks, n_a)
+    notes: tuple[str, ...]
+    theory: np.ndarray  # (L, n_tasks, n_a)
+    theory_std: np.ndarray  # (L, n_tasks, n_a)
+    shares: np.ndarray | None  # (L, n_tasks), SweepOutcome.theory_noise_share
+    applies: tuple[np.ndarray | None, np.ndarray | None]  # SweepOutcome.theory_*_applies
+    curve: tuple[np.ndarray, np.ndarray] | None
+    crb_std: np.ndarray | None  # (L, n_tasks, n_a)
+
+
+def analyses_of(plan: SweepPlan) -> SweepAnalyses:
+    """Each point's loop, noise-free estimates, theory (mean, spread, where it applies),
+    theory curve, Cramer-Rao bound, and the notes they give."""
     loops = tuple(prepared(e)[0] for e in plan.experiments)
     n_tasks = loops[0].reference.n_tasks
     theta_noise_free = np.stack([_noise_free(e) for e in plan.experiments])
@@ -213,17 +228,17 @@ def _analyses(plan: SweepPlan) -> dict:
                      "time-invariant loop)")  # fmt: skip
     notes.extend(dict.fromkeys(p.note for p in predictions if p.note))
     shares = _shares(predictions, plan.levels, n_tasks, notes)
-    return {
-        "loops": loops,
-        "theta_noise_free": theta_noise_free,
-        "notes": notes,
-        "theory": np.stack([p.theta for p in predictions]),
-        "theory_std": np.stack([p.std for p in predictions]),
-        "shares": shares,
-        "applies": applicability(predictions, shares),
-        "curve": theory_curve(loops[0], plan.levels) if plan.noise_sweep else None,
-        "crb_std": bounds(loops, plan.levels, theta_noise_free),
-    }
+    return SweepAnalyses(
+        loops=loops,
+        theta_noise_free=theta_noise_free,
+        notes=tuple(notes),
+        theory=np.stack([p.theta for p in predictions]),
+        theory_std=np.stack([p.std for p in predictions]),
+        shares=shares,
+        applies=applicability(predictions, shares),
+        curve=theory_curve(loops[0], plan.levels) if plan.noise_sweep else None,
+        crb_std=bounds(loops, plan.levels, theta_noise_free),
+    )
 
 
 def _expected(plan: SweepPlan, spec) -> dict[str, tuple[tuple, str]]:
