@@ -13,11 +13,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import ffopt
 from ffopt.estimators import Estimator, accumulate, rls_update
 from ffopt.estimators.batch_ls import batch_accumulate
 from ffopt.estimators.rls import rls_step
 from ffopt.simulation import prepare, simulate
-from tests.conftest import ROOT, paper_experiment
+from tests.conftest import PAPER, ROOT, paper_experiment
 from tests.nlms_estimator import NormalisedLMS, nlms_step, nlms_update
 
 
@@ -184,9 +185,9 @@ def test_a_run_compiles_only_the_forms_and_steps_it_needs(tmp_path):
         listener = event.RecordingListener()
         event.register("numba:compile", listener)
         import ffopt
-        ffopt.simulate("configs/paper.yaml")
+        run = ffopt.simulate("configs/paper.yaml")
         names = {ev.data["dispatcher"].py_func.__qualname__ for _, ev in listener.buffer}
-        print(json.dumps(sorted(names)))
+        print(json.dumps([sorted(names), run.tasks.crb_std.tolist()]))
         """
     )
     env = {**os.environ, "PYTHONPATH": str(ROOT), "NUMBA_CACHE_DIR": str(tmp_path)}
@@ -194,8 +195,13 @@ def test_a_run_compiles_only_the_forms_and_steps_it_needs(tmp_path):
                           capture_output=True, text=True)  # fmt: skip
     import json
 
-    compiled = set(json.loads(done.stdout.splitlines()[-1]))
+    names, crb_std = json.loads(done.stdout.splitlines()[-1])
+    compiled = set(names)
     assert {name for name in compiled if name.startswith("drive")} == {"drive_rls_two_two"}
+    # the bound's functions were compiled by a child meanwhile (ffopt.kernel.ahead) and loaded
+    # here from the cache; the bound is the one this process computes by itself
+    assert not compiled & {"oe_response", "initial_differences", "delta_response"}, compiled
+    assert crb_std == ffopt.simulate(PAPER).tasks.crb_std.tolist()
     assert not compiled & {"initial_window_step", "initial_window_step_iv", "solve_general",
                            "solve_normal_equations", "raise_with_shape_context"}  # fmt: skip
     assert not any("shape_context" in name for name in compiled)  # no slice assignment
@@ -264,3 +270,40 @@ def test_the_two_state_forms_equal_the_fused_forms_bit_for_bit(mode, monkeypatch
         np.testing.assert_array_equal(getattr(two.tasks, name), getattr(fused.tasks, name))
     np.testing.assert_array_equal(two.signals.y_m, fused.signals.y_m)
     np.testing.assert_array_equal(two.signals.u, fused.signals.u)
+
+
+_AHEAD = """
+import os, sys, time
+from pathlib import Path
+from ffopt.kernel import ahead
+from ffopt.kernel.output_error import oe_response
+marker = Path(sys.argv[1])
+class Uncached:  # a dispatcher whose cache has no index yet
+    class _cache:
+        class _cache_file:
+            _index_path = str(marker) + ".nbi"
+wait = ahead.compile_in_child(lambda: marker.write_text(str(os.getpid())), [Uncached])
+wait()
+child = int(marker.read_text())
+assert child != os.getpid()
+ahead.CHILD_TIMEOUT = 0.5
+start = time.monotonic()
+ahead.compile_in_child(lambda: time.sleep(60), [Uncached])()  # stuck: killed at the timeout
+assert time.monotonic() - start < 10
+forks = []
+os.fork = lambda: forks.append(1)
+ahead.compile_in_child(lambda: None, [oe_response])()  # cached (the run before wrote it)
+print("ok", forks)
+"""
+
+
+def test_compiling_ahead_forks_only_for_a_cold_cache_and_kills_a_stuck_child(tmp_path):
+    """:func:`ffopt.kernel.ahead.compile_in_child`: a child runs the work and is waited for;
+    one that does not finish is killed after the timeout; with the functions cached nothing
+    is forked.  (In a fresh process: pytest's workers have threads, where nothing forks.)"""
+    ffopt.simulate(PAPER)  # oe_response is in the cache from here on
+    done = subprocess.run([sys.executable, "-c", _AHEAD, str(tmp_path / "marker")], cwd=ROOT,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True,
+                          text=True, timeout=60)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["ok", "[]"]

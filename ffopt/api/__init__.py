@@ -235,7 +235,7 @@ def simulate(config, overrides: Overrides = None, *, out: str | os.PathLike | No
     from ffopt.simulation import prepare
     from ffopt.simulation import simulate as simulate_loop
     from ffopt.store import reserved, run_groups, write_groups
-    from ffopt.theory.bound import run_bound
+    from ffopt.theory.bound import compile_bound_ahead, run_bound
 
     force = _flag("force", force)
     out = _path("out", out, optional=True)
@@ -245,7 +245,9 @@ def simulate(config, overrides: Overrides = None, *, out: str | os.PathLike | No
         if out is not None:  # held from before computing to the rename: one writer wins
             stack.enter_context(reserved(out, force))
         loop = prepare(build_experiment(cfg))
+        bound_compiled = compile_bound_ahead(loop)  # a cold cache: in a child, meanwhile
         result = simulate_loop(loop)
+        bound_compiled()
         bound = run_bound(result)  # the theory's, beside the run
         result = dataclasses.replace(result, tasks=dataclasses.replace(result.tasks, crb_std=bound))
         groups = run_groups(result, dump_config(cfg), label)

@@ -19,8 +19,11 @@ spread is :func:`misspecified_spread`).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
+from ffopt.kernel.ahead import compile_in_child
 from ffopt.kernel.output_error import (
     alpha_of,
     initial_differences,
@@ -156,6 +159,21 @@ def run_bound(result) -> np.ndarray | None:
         return None
     in_use = in_use_after(loop, result.tasks.theta)
     return cramer_rao_std(loop, float(loop.experiment.noise_variance), in_use)
+
+
+def compile_bound_ahead(loop: PreparedLoop) -> Callable[[], None]:
+    """Where the cache holds none of them, compile the functions :func:`run_bound` calls in a
+    child process while this one compiles the run's driver (:mod:`ffopt.kernel.ahead`); returns
+    the wait, to be called before :func:`run_bound`.  The bound of theta_init in every task
+    needs the same compiled code as the run's."""
+    if not loop.experiment.estimator.estimates or not bound_applies(loop):
+        return lambda: None
+    from ffopt.kernel.simulate import delta_response
+
+    in_use = np.tile(np.asarray(loop.feedforward.theta_init, dtype=float),
+                     (loop.reference.n_tasks, 1))  # fmt: skip
+    return compile_in_child(lambda: cramer_rao_std(loop, 1.0, in_use),
+                            (delta_response, initial_differences, oe_response))  # fmt: skip
 
 
 #: The sweep's note where the output-error model is wrong.
