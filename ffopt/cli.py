@@ -336,9 +336,11 @@ def _sweep_callbacks(path: Path, quiet: bool):
     """The progress bar, the loop summary and the resume note of every sweep command."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
+    # redrawn when a shard is committed, not by a refresh thread: the sweep's process stays
+    # single-threaded until its workers are forked (ffopt.kernel.ahead forks only then)
     progress = Progress(
         "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-        TimeRemainingColumn(), console=console, disable=quiet,
+        TimeRemainingColumn(), console=console, disable=quiet, auto_refresh=False,
     )  # fmt: skip
     state = {}
 
@@ -351,9 +353,10 @@ def _sweep_callbacks(path: Path, quiet: bool):
             console.print(f"resuming: {done} of {total} shards already computed in "
                           f"{path}.parts")  # fmt: skip
         state["task"] = progress.add_task("sweep", total=total, completed=done)
+        progress.refresh()
 
     def on_progress(done: int) -> None:
-        progress.update(state["task"], completed=done)
+        progress.update(state["task"], completed=done, refresh=True)
 
     return progress, {"on_loop": on_loop, "on_start": on_start, "on_progress": on_progress}
 

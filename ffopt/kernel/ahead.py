@@ -50,7 +50,8 @@ def _die_with_parent() -> None:
 
 def compile_in_child(work: Callable[[], object], dispatchers: Sequence) -> Callable[[], None]:
     """Run ``work()`` (calls that compile ``dispatchers``) in a forked child while this process
-    goes on; returns ``wait()``, to be called before this process calls any of them.
+    goes on; returns ``wait()``, to be called before this process calls any of them (once
+    or more).
 
     Nothing is forked (and ``wait`` returns at once) where the module docstring says.
     """
@@ -77,7 +78,12 @@ def compile_in_child(work: Callable[[], object], dispatchers: Sequence) -> Calla
         finally:
             os._exit(0)
 
+    reaped = []
+
     def wait() -> None:
+        if reaped:
+            return
+        reaped.append(pid)
         deadline = time.monotonic() + CHILD_TIMEOUT
         while os.waitpid(pid, os.WNOHANG) == (0, 0):
             if time.monotonic() > deadline:  # stuck: this process compiles instead

@@ -161,10 +161,14 @@ def pcg64_fill(state, out):
 
 @nb.njit(cache=True)
 def entropy_with(prefix, index):
-    """``prefix`` followed by the 32-bit words of ``index`` (``[0]`` for zero), as numpy."""
+    """``prefix`` followed by the 32-bit words of ``index`` (``[0]`` for zero), as numpy.
+
+    The prefix is copied by a loop: a slice assignment from an array made numba compile its
+    shape-mismatch message (string formatting), 2-3 s of a sweep's first compile."""
     n_extra = 1 if index < 2**32 else 2
     out = np.empty(prefix.size + n_extra, dtype=np.uint32)
-    out[: prefix.size] = prefix
+    for i in range(prefix.size):
+        out[i] = prefix[i]
     out[prefix.size] = np.uint32(index & 0xFFFFFFFF)
     if n_extra == 2:
         out[prefix.size + 1] = np.uint32(index >> 32)

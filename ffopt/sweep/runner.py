@@ -17,7 +17,7 @@ from ffopt.simulation.run import run_lanes
 from ffopt.sweep.executors import run_dask, run_local
 from ffopt.sweep.plan import SweepPlan
 from ffopt.sweep.statistics import LevelStatistics, level_statistics
-from ffopt.sweep.worker import ShardResult, prepared, run_shard, warm_up
+from ffopt.sweep.worker import ShardResult, compile_ahead, prepared, run_shard, warm_up
 from ffopt.theory import BiasPrediction, applies, cramer_rao_std, in_use_after, predict
 from ffopt.theory.predict import TheoryTooCostly
 
@@ -155,8 +155,10 @@ def run_sweep(
             on_progress(len(results))
 
     if missing and executor == "local":
+        ahead = compile_ahead(plan.experiments[0])  # a cold cache: in a child, meanwhile
         for experiment in dict.fromkeys(plan.experiments[:WARM_UP_POINTS]):
-            warm_up(experiment)  # forked workers inherit the prepared loops and loaded kernels
+            warm_up(experiment, ahead)  # forked workers inherit the loops and loaded kernels
+        ahead()
     analysis: list[SweepAnalyses] = []
 
     def analyse() -> None:  # what needs no Monte Carlo result: done while the workers run

@@ -4,14 +4,17 @@ only."""
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
+from ffopt.kernel.ahead import compile_in_child
 from ffopt.simulation.experiment import Experiment, PreparedLoop, prepare
-from ffopt.simulation.noise import keyed_normals
+from ffopt.simulation.noise import keyed_lane_block, keyed_normals
 from ffopt.simulation.run import KernelInputs, kernel_inputs, run_lanes
 from ffopt.sweep.plan import LANES, ShardSpec
+from ffopt.theory.bound import BOUND_FUNCTIONS, compile_bound
 
 
 @dataclass(frozen=True)
@@ -36,11 +39,26 @@ def prepared(experiment: Experiment) -> tuple[PreparedLoop, KernelInputs]:
     return loop, kernel_inputs(loop)
 
 
-def warm_up(experiment: Experiment) -> None:
-    """Prepare the loop and load the compiled kernel in this process (before forking)."""
+def warm_up(experiment: Experiment, ahead: Callable[[], None] = lambda: None) -> None:
+    """Prepare the loop and load the compiled kernel in this process (before forking); the
+    noise's code once ``ahead()`` (:func:`compile_ahead`'s wait) has returned."""
     loop, inputs = prepared(experiment)
     run_lanes(loop, np.zeros((loop.n_samples, 1)), 0.0, inputs=inputs)
+    ahead()
     keyed_normals(experiment.seed, (0,), 0, np.empty((8, 1)))
+
+
+def compile_ahead(experiment: Experiment) -> Callable[[], None]:
+    """On a cold cache, the keyed noise and the Cramer-Rao bound compiled in a child process
+    while this one compiles the driver (:mod:`ffopt.kernel.ahead`); returns the wait (which
+    may be called more than once)."""
+    loop, _ = prepared(experiment)
+
+    def work() -> None:
+        keyed_normals(experiment.seed, (0,), 0, np.empty((8, 1)))
+        compile_bound(loop)
+
+    return compile_in_child(work, (keyed_lane_block, *BOUND_FUNCTIONS))
 
 
 def run_shard(experiments: tuple[Experiment, ...], spec: ShardSpec) -> ShardResult:

@@ -29,6 +29,7 @@ from ffopt.kernel.output_error import (
     initial_differences,
     oe_response,
 )
+from ffopt.kernel.simulate import delta_response
 from ffopt.simulation.experiment import PreparedLoop
 from ffopt.theory.responses import BiasPrediction, deterministic_response, loop_responses
 
@@ -161,6 +162,11 @@ def run_bound(result) -> np.ndarray | None:
     return cramer_rao_std(loop, float(loop.experiment.noise_variance), in_use)
 
 
+#: The compiled functions of the bound: the loop's impulse responses (also the theory's),
+#: the output-error response and its initial state.
+BOUND_FUNCTIONS = (delta_response, initial_differences, oe_response)
+
+
 def compile_bound_ahead(loop: PreparedLoop) -> Callable[[], None]:
     """Where the cache holds none of them, compile the functions :func:`run_bound` calls in a
     child process while this one compiles the run's driver (:mod:`ffopt.kernel.ahead`); returns
@@ -168,12 +174,16 @@ def compile_bound_ahead(loop: PreparedLoop) -> Callable[[], None]:
     needs the same compiled code as the run's."""
     if not loop.experiment.estimator.estimates or not bound_applies(loop):
         return lambda: None
-    from ffopt.kernel.simulate import delta_response
+    return compile_in_child(lambda: compile_bound(loop), BOUND_FUNCTIONS)
 
-    in_use = np.tile(np.asarray(loop.feedforward.theta_init, dtype=float),
-                     (loop.reference.n_tasks, 1))  # fmt: skip
-    return compile_in_child(lambda: cramer_rao_std(loop, 1.0, in_use),
-                            (delta_response, initial_differences, oe_response))  # fmt: skip
+
+def compile_bound(loop: PreparedLoop) -> None:
+    """Call every compiled function of the bound of ``loop`` (:data:`BOUND_FUNCTIONS`) with
+    the argument types of :func:`run_bound`: the bound of theta_init in every task."""
+    if bound_applies(loop):
+        in_use = np.tile(np.asarray(loop.feedforward.theta_init, dtype=float),
+                         (loop.reference.n_tasks, 1))  # fmt: skip
+        cramer_rao_std(loop, 1.0, in_use)
 
 
 #: The sweep's note where the output-error model is wrong.
