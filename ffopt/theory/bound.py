@@ -179,8 +179,9 @@ def compile_bound_ahead(loop: PreparedLoop) -> Callable[[], None]:
 
 def compile_bound(loop: PreparedLoop) -> None:
     """Call every compiled function of the bound of ``loop`` (:data:`BOUND_FUNCTIONS`) with
-    the argument types of :func:`run_bound`: the bound of theta_init in every task."""
-    if bound_applies(loop):
+    the argument types of :func:`run_bound`: the bound of theta_init in every task (nothing
+    where no bound is computed)."""
+    if loop.experiment.estimator.estimates and bound_applies(loop):
         in_use = np.tile(np.asarray(loop.feedforward.theta_init, dtype=float),
                          (loop.reference.n_tasks, 1))  # fmt: skip
         cramer_rao_std(loop, 1.0, in_use)
