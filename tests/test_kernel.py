@@ -7,6 +7,8 @@ import os
 import subprocess
 import sys
 import textwrap
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -307,3 +309,43 @@ def test_compiling_ahead_forks_only_for_a_cold_cache_and_kills_a_stuck_child(tmp
                           text=True, timeout=60)  # fmt: skip
     assert done.returncode == 0, done.stderr
     assert done.stdout.split() == ["ok", "[]"]
+
+
+_AHEAD_ORPHAN = """
+import os, signal, sys, time
+from ffopt.kernel import ahead
+class Uncached:
+    class _cache:
+        class _cache_file:
+            _index_path = sys.argv[1]
+before = set(os.listdir("/proc"))
+ahead.compile_in_child(lambda: time.sleep(60), [Uncached])
+time.sleep(0.5)
+children = [p for p in os.listdir("/proc") if p.isdigit() and p not in before
+            and open(f"/proc/{p}/stat").read().split()[3] == str(os.getpid())]
+print(" ".join(children), flush=True)
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def _process_state(pid: str) -> str | None:
+    """The state letter of process ``pid`` (``Z``: exited, not yet reaped), None if gone."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split()[2]
+    except (FileNotFoundError, ProcessLookupError, IndexError):
+        return None
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the child is Linux-only")
+def test_a_compiling_child_dies_with_its_killed_parent(tmp_path):
+    """SIGKILL of a process while its child compiles ahead leaves no child running."""
+    done = subprocess.run([sys.executable, "-c", _AHEAD_ORPHAN, str(tmp_path / "none.nbi")],
+                          cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert done.returncode == -9
+    children = done.stdout.split()
+    assert len(children) == 1, done.stdout
+    deadline = time.monotonic() + 10
+    while _process_state(children[0]) not in (None, "Z") and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert _process_state(children[0]) in (None, "Z")
