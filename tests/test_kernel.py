@@ -274,16 +274,23 @@ def test_the_two_state_forms_equal_the_fused_forms_bit_for_bit(mode, monkeypatch
     np.testing.assert_array_equal(two.signals.u, fused.signals.u)
 
 
-_AHEAD = """
+#: A stand-in for a dispatcher whose cache has no index yet (``sys.argv[1]`` + ".nbi").
+_UNCACHED = """
+import sys
+class Uncached:
+    class _cache:
+        class _cache_file:
+            _index_path = sys.argv[1] + ".nbi"
+"""
+
+_AHEAD = (
+    _UNCACHED
+    + """
 import os, sys, time
 from pathlib import Path
 from ffopt.kernel import ahead
 from ffopt.kernel.output_error import oe_response
 marker = Path(sys.argv[1])
-class Uncached:  # a dispatcher whose cache has no index yet
-    class _cache:
-        class _cache_file:
-            _index_path = str(marker) + ".nbi"
 wait = ahead.compile_in_child(lambda: marker.write_text(str(os.getpid())), [Uncached])
 wait()
 child = int(marker.read_text())
@@ -297,6 +304,7 @@ os.fork = lambda: forks.append(1)
 ahead.compile_in_child(lambda: None, [oe_response])()  # cached (the run before wrote it)
 print("ok", forks)
 """
+)
 
 
 def test_compiling_ahead_forks_only_for_a_cold_cache_and_kills_a_stuck_child(tmp_path):
@@ -311,13 +319,11 @@ def test_compiling_ahead_forks_only_for_a_cold_cache_and_kills_a_stuck_child(tmp
     assert done.stdout.split() == ["ok", "[]"]
 
 
-_AHEAD_ORPHAN = """
+_AHEAD_ORPHAN = (
+    _UNCACHED
+    + """
 import os, signal, sys, time
 from ffopt.kernel import ahead
-class Uncached:
-    class _cache:
-        class _cache_file:
-            _index_path = sys.argv[1]
 before = set(os.listdir("/proc"))
 ahead.compile_in_child(lambda: time.sleep(60), [Uncached])
 time.sleep(0.5)
@@ -326,6 +332,7 @@ children = [p for p in os.listdir("/proc") if p.isdigit() and p not in before
 print(" ".join(children), flush=True)
 os.kill(os.getpid(), signal.SIGKILL)
 """
+)
 
 
 def _process_state(pid: str) -> str | None:
@@ -339,7 +346,7 @@ def _process_state(pid: str) -> str | None:
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the child is Linux-only")
 def test_a_compiling_child_dies_with_its_killed_parent(tmp_path):
     """SIGKILL of a process while its child compiles ahead leaves no child running."""
-    done = subprocess.run([sys.executable, "-c", _AHEAD_ORPHAN, str(tmp_path / "none.nbi")],
+    done = subprocess.run([sys.executable, "-c", _AHEAD_ORPHAN, str(tmp_path / "none")],
                           cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
                           capture_output=True, text=True, timeout=60)  # fmt: skip
     assert done.returncode == -9

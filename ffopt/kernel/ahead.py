@@ -28,6 +28,8 @@ import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from ffopt.processes import kill_when_parent_dies
+
 #: Seconds this process waits for the child before killing it and compiling itself.
 CHILD_TIMEOUT = 120.0
 
@@ -38,14 +40,6 @@ def _has_cache_entry(dispatcher) -> bool:
     cache_file = getattr(getattr(dispatcher, "_cache", None), "_cache_file", None)
     index = getattr(cache_file, "_index_path", None)
     return index is None or Path(index).exists()
-
-
-def _die_with_parent() -> None:
-    """Have the kernel kill this child when its parent dies (Linux: PR_SET_PDEATHSIG)."""
-    import ctypes
-
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGKILL))
 
 
 def compile_in_child(work: Callable[[], object], dispatchers: Sequence) -> Callable[[], None]:
@@ -66,9 +60,7 @@ def compile_in_child(work: Callable[[], object], dispatchers: Sequence) -> Calla
     pid = os.fork()
     if pid == 0:  # the child: compile into the cache, then end without any of the parent's clean-up
         try:
-            _die_with_parent()
-            if os.getppid() != parent:
-                os._exit(0)
+            kill_when_parent_dies(parent)
             quiet = os.open(os.devnull, os.O_WRONLY)
             os.dup2(quiet, 1)
             os.dup2(quiet, 2)

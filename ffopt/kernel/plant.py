@@ -136,27 +136,19 @@ def fixed_plant_fused(n_lanes, c, d, s, k, m, now, changes):
 
 @_stage
 def fixed_plant_two(n_lanes, c, d, s, k, m, now, changes):
-    """:func:`fixed_plant_fused` for exactly two states, the increments in registers and
-    :func:`measure` in the same pass over the lanes."""
+    """:func:`fixed_plant_fused` for exactly two states, the increments in registers.
+    (:func:`measure` fused into the same pass over the lanes measured the same, within this
+    VM's noise: online RLS -1.7/-4.9 %, none +3.0/+0.7 % at 1/64 lanes; so it stays apart.)"""
     prev = (m - 1) & d.mask
     gain = c.plant_input
     delta = d.plant_delta
-    out = c.plant_output
-    rs = d.r_shaped[k]
-    scale = d.noise_scale
     for r in range(n_lanes):
         u = s.u[prev, r]
         x0 = s.plant_state[0, r]
         x1 = s.plant_state[1, r]
-        new0 = x0 + (gain[0] * u + delta[0, 0] * x0 + delta[0, 1] * x1)
-        new1 = x1 + (gain[1] * u + delta[1, 0] * x0 + delta[1, 1] * x1)
-        s.plant_state[0, r] = new0
-        s.plant_state[1, r] = new1
-        y0 = 0.0 + out[0] * new0 + out[1] * new1  # measure's sum, in its order
-        s.y0[now, r] = y0
-        ym = y0 + scale * d.noise[k, r]
-        s.y_m[now, r] = ym
-        s.e_fb[now, r] = rs - ym
+        s.plant_state[0, r] = x0 + (gain[0] * u + delta[0, 0] * x0 + delta[0, 1] * x1)
+        s.plant_state[1, r] = x1 + (gain[1] * u + delta[1, 0] * x0 + delta[1, 1] * x1)
+    measure(n_lanes, c, d, s, k, now)
 
 
 @_stage

@@ -10,7 +10,6 @@ import contextlib
 import multiprocessing
 import os
 import signal
-import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -18,6 +17,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 
 from ffopt.errors import RunFailure
+from ffopt.processes import kill_when_parent_dies
 
 #: Times a shard is resubmitted after its worker died before the sweep gives up.
 MAX_RETRIES = 3
@@ -29,16 +29,7 @@ def _die_with_parent(parent: int) -> None:
     """Worker initializer: exit when the sweep's process dies (SIGKILL included), so that no
     worker is left blocked forever.  Linux: the kernel sends SIGKILL on the parent's death
     (PR_SET_PDEATHSIG); elsewhere a thread polls the parent pid once a second."""
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        try:
-            libc = ctypes.CDLL("libc.so.6", use_errno=True)
-            libc.prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
-        except OSError:
-            pass
-    if os.getppid() != parent:  # the parent died before the request took effect
-        os._exit(1)
+    kill_when_parent_dies(parent)
     # Ctrl-C reaches the whole process group: the sweep's process handles it (exit 130,
     # committed shards kept) and stops the pool; a worker dying of it would look like a crash
     signal.signal(signal.SIGINT, signal.SIG_IGN)

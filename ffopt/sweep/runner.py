@@ -158,7 +158,6 @@ def run_sweep(
         ahead = compile_ahead(plan.experiments[0])  # a cold cache: in a child, meanwhile
         for experiment in dict.fromkeys(plan.experiments[:WARM_UP_POINTS]):
             warm_up(experiment, ahead)  # forked workers inherit the loops and loaded kernels
-        ahead()
     analysis: list[SweepAnalyses] = []
 
     def analyse() -> None:  # what needs no Monte Carlo result: done while the workers run

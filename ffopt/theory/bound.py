@@ -156,7 +156,7 @@ def run_bound(result) -> np.ndarray | None:
     an online estimator the feedforward in force at its start stands for it); None where no
     bound applies or the estimator does not estimate."""
     loop = result.loop
-    if not loop.experiment.estimator.estimates or not bound_applies(loop):
+    if not bound_computed(loop):
         return None
     in_use = in_use_after(loop, result.tasks.theta)
     return cramer_rao_std(loop, float(loop.experiment.noise_variance), in_use)
@@ -167,12 +167,18 @@ def run_bound(result) -> np.ndarray | None:
 BOUND_FUNCTIONS = (delta_response, initial_differences, oe_response)
 
 
+def bound_computed(loop: PreparedLoop) -> bool:
+    """Whether runs of ``loop`` get a bound: an estimator that estimates, and a bound that
+    exists (:func:`bound_applies`)."""
+    return loop.experiment.estimator.estimates and bound_applies(loop)
+
+
 def compile_bound_ahead(loop: PreparedLoop) -> Callable[[], None]:
-    """Where the cache holds none of them, compile the functions :func:`run_bound` calls in a
+    """Where the cache lacks any of them, compile the functions :func:`run_bound` calls in a
     child process while this one compiles the run's driver (:mod:`ffopt.kernel.ahead`); returns
     the wait, to be called before :func:`run_bound`.  The bound of theta_init in every task
     needs the same compiled code as the run's."""
-    if not loop.experiment.estimator.estimates or not bound_applies(loop):
+    if not bound_computed(loop):
         return lambda: None
     return compile_in_child(lambda: compile_bound(loop), BOUND_FUNCTIONS)
 
@@ -181,7 +187,7 @@ def compile_bound(loop: PreparedLoop) -> None:
     """Call every compiled function of the bound of ``loop`` (:data:`BOUND_FUNCTIONS`) with
     the argument types of :func:`run_bound`: the bound of theta_init in every task (nothing
     where no bound is computed)."""
-    if loop.experiment.estimator.estimates and bound_applies(loop):
+    if bound_computed(loop):
         in_use = np.tile(np.asarray(loop.feedforward.theta_init, dtype=float),
                          (loop.reference.n_tasks, 1))  # fmt: skip
         cramer_rao_std(loop, 1.0, in_use)
