@@ -199,7 +199,7 @@ def test_a_run_compiles_only_the_forms_and_steps_it_needs(tmp_path):
 
     names, crb_std = json.loads(done.stdout.splitlines()[-1])
     compiled = set(names)
-    assert {name for name in compiled if name.startswith("drive")} == {"drive_rls_two_two"}
+    assert {name for name in compiled if name.startswith("drive")} == {"drive_rls_two_rigid"}
     # the bound's functions were compiled by a child meanwhile (ffopt.kernel.ahead) and loaded
     # here from the cache; the bound is the one this process computes by itself
     assert not compiled & {"oe_response", "initial_differences", "delta_response"}, compiled
@@ -209,10 +209,12 @@ def test_a_run_compiles_only_the_forms_and_steps_it_needs(tmp_path):
     assert not any("shape_context" in name for name in compiled)  # no slice assignment
     wafer = prepare(build_experiment(load_config(ROOT / "configs/wafer_stage.yaml")))
     inputs = kernel_inputs(wafer)
-    assert stage_forms(inputs.coefficients, inputs.changes) == ("rows", "rows")
+    assert stage_forms(inputs.coefficients, inputs.loop.plant_state_space.delta,
+                       inputs.changes) == ("rows", "rows")  # fmt: skip
     varying = prepare(build_experiment(load_config(ROOT / "configs/paper_mass_change.yaml")))
     inputs = kernel_inputs(varying)
-    assert stage_forms(inputs.coefficients, inputs.changes) == ("two", "switching")
+    assert stage_forms(inputs.coefficients, inputs.loop.plant_state_space.delta,
+                       inputs.changes) == ("two", "switching")  # fmt: skip
 
 
 _CACHED_RUN = """
@@ -255,7 +257,10 @@ def test_cached_code_loads_without_numbas_compile_set_up_and_runs_the_same():
 
 
 @pytest.mark.parametrize("mode", ["none", "batch", "online", "online-iv"])
-def test_the_two_state_forms_equal_the_fused_forms_bit_for_bit(mode, monkeypatch):
+def test_the_rigid_body_and_two_state_forms_equal_the_fused_forms_bit_for_bit(mode, monkeypatch):
+    """The paper's plant (a rigid body) takes the rigid-body form, which leaves out the terms
+    with a structural zero: every signal and result equals the two-state and the fused forms'
+    to the bit."""
     import ffopt.kernel.driver as driver_module
     from ffopt.simulation.run import kernel_inputs, run_lanes
 
@@ -264,14 +269,17 @@ def test_the_two_state_forms_equal_the_fused_forms_bit_for_bit(mode, monkeypatch
     loop = prepare(paper_experiment(*sets, "noise.variance=1e-13", "tasks=3"))
     inputs = kernel_inputs(loop)
     noise = np.random.default_rng(4).standard_normal((loop.n_samples, 5))
-    assert driver_module.stage_forms(inputs.coefficients, inputs.changes) == ("two", "two")
-    two = run_lanes(loop, noise, 3e-7, record=True, inputs=inputs)
-    monkeypatch.setattr(driver_module, "stage_forms", lambda *args: ("fused", "fused"))
-    fused = run_lanes(loop, noise, 3e-7, record=True, inputs=inputs)
-    for name in ("theta", "sse", "max_error"):
-        np.testing.assert_array_equal(getattr(two.tasks, name), getattr(fused.tasks, name))
-    np.testing.assert_array_equal(two.signals.y_m, fused.signals.y_m)
-    np.testing.assert_array_equal(two.signals.u, fused.signals.u)
+    delta = inputs.loop.plant_state_space.delta
+    assert driver_module.stage_forms(inputs.coefficients, delta, inputs.changes) == ("two", "rigid")
+    rigid = run_lanes(loop, noise, 3e-7, record=True, inputs=inputs)
+    for forms in (("two", "two"), ("fused", "fused")):
+        monkeypatch.setattr(driver_module, "stage_forms", lambda *args, forms=forms: forms)
+        other = run_lanes(loop, noise, 3e-7, record=True, inputs=inputs)
+        for name in ("theta", "sse", "max_error"):
+            np.testing.assert_array_equal(getattr(rigid.tasks, name), getattr(other.tasks, name))
+        for name in ("y0", "y_m", "u", "u_fb"):
+            np.testing.assert_array_equal(getattr(rigid.signals, name),
+                                          getattr(other.signals, name))  # fmt: skip
 
 
 #: A stand-in for a dispatcher whose cache has no index yet (``sys.argv[1]`` + ".nbi").

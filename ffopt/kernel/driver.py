@@ -144,7 +144,7 @@ class Driver:
         return self._compiled[key]
 
     def __call__(self, c, d, s, traces, tasks, settings, changes):
-        driver = self.compiled(*stage_forms(c, changes))
+        driver = self.compiled(*stage_forms(c, d.plant_delta, changes))
         return driver(c, d, s, traces, tasks, settings, changes)
 
     @property

@@ -152,6 +152,33 @@ def fixed_plant_two(n_lanes, c, d, s, k, m, now, changes):
 
 
 @_stage
+def fixed_plant_rigid(n_lanes, c, d, s, k, m, now, changes):
+    """:func:`fixed_plant_two` for the rigid body ``1/(m s^2)`` of
+    :func:`ffopt.statespace.rigid_body`: state (position, velocity), ``delta = [[0, Ts], [0,
+    0]]`` and ``c_p = [1, 0]``, so ``y0 = x_0``.  The terms with a structural zero are left
+    out: for every finite state this is :func:`fixed_plant_two`'s arithmetic bit for bit
+    (``x + 0.0 * z`` is ``x``); only where a state has overflowed to inf can the sample of the
+    failure differ by one (``0.0 * inf`` is NaN there).  Chosen by :func:`stage_forms` from the
+    coefficients' zeros (:func:`is_rigid_body`)."""
+    prev = (m - 1) & d.mask
+    rs = d.r_shaped[k]
+    scale = d.noise_scale
+    gain = c.plant_input
+    step = d.plant_delta[0, 1]
+    for r in range(n_lanes):
+        u = s.u[prev, r]
+        x0 = s.plant_state[0, r]
+        x1 = s.plant_state[1, r]
+        y0 = x0 + (gain[0] * u + step * x1)
+        s.plant_state[0, r] = y0
+        s.plant_state[1, r] = x1 + gain[1] * u
+        s.y0[now, r] = y0
+        ym = y0 + scale * d.noise[k, r]
+        s.y_m[now, r] = ym
+        s.e_fb[now, r] = rs - ym
+
+
+@_stage
 def fixed_plant_rows(n_lanes, c, d, s, k, m, now, changes):
     """:func:`fixed_plant_fused`'s arithmetic one row at a time (higher orders)."""
     prev = (m - 1) & d.mask
@@ -207,8 +234,8 @@ def switching_plant(n_lanes, c, d, s, k, m, now, changes):
 #: each form's code is typed and compiled only where it runs (both forms in one function,
 #: chosen by a branch, cost every first compile about 30 %).
 CONTROLLER_FORMS = {"two": controller_two, "fused": controller_fused, "rows": controller_rows}
-PLANT_FORMS = {"two": fixed_plant_two, "fused": fixed_plant_fused, "rows": fixed_plant_rows,
-               "switching": switching_plant}  # fmt: skip
+PLANT_FORMS = {"rigid": fixed_plant_rigid, "two": fixed_plant_two, "fused": fixed_plant_fused,
+               "rows": fixed_plant_rows, "switching": switching_plant}  # fmt: skip
 
 
 def _form(order: int) -> str:
@@ -216,12 +243,22 @@ def _form(order: int) -> str:
     return "two" if order == 2 else "fused" if order <= FUSED_ORDER else "rows"
 
 
-def stage_forms(coefficients, changes) -> tuple[str, str]:
+def is_rigid_body(coefficients, plant_delta: np.ndarray) -> bool:
+    """Whether the plant is the rigid body of :func:`ffopt.statespace.rigid_body`: two states,
+    ``delta = [[0, Ts], [0, 0]]``, ``c_p = [1, 0]`` (what :func:`fixed_plant_rigid` needs)."""
+    return (len(coefficients.plant_input) == 2 and coefficients.plant_output == (1.0, 0.0)
+            and plant_delta[0, 0] == 0.0 and not plant_delta[1].any())  # fmt: skip
+
+
+def stage_forms(coefficients, plant_delta: np.ndarray, changes) -> tuple[str, str]:
     """The names of the controller's and the plant's forms for a loop's coefficients
-    (:class:`~ffopt.kernel.layout.LoopCoefficients`) and its ``changes`` (None: fixed)."""
+    (:class:`~ffopt.kernel.layout.LoopCoefficients`), its plant's ``delta``
+    (:class:`~ffopt.kernel.layout.Drive`) and its ``changes`` (None: fixed)."""
     controller = _form(len(coefficients.feedback_input))
     if changes is not None:
         return controller, "switching"
+    if is_rigid_body(coefficients, plant_delta):
+        return controller, "rigid"
     return controller, _form(len(coefficients.plant_input))
 
 
