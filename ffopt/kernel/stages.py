@@ -81,6 +81,13 @@ def feedforward_and_error(n_params, n_lanes, theta, d, s, k, now, sse, emax):
     """Stage 4: ``u_ff = theta(k)^T Psi(q) r``, ``u = u_fb + u_ff``, error ``r_s - y0`` (eq. 3).
 
     Returns the number of lanes whose ``u`` or ``y0`` is not finite at this sample.
+
+    The peak is ``max(emax, |e|) + 0.0``: the same number (``emax`` starts at +0.0 and
+    ``|e|`` is never -0.0, so adding +0.0 changes nothing), but a value LLVM cannot see is
+    the loaded one, so it stores it plainly.  ``emax[r] = a if a > emax[r] else emax[r]``
+    (or ``max`` alone) became a masked store (``vmaskmovpd``), which AMD's cores execute
+    slowly: 15 % of the RLS driver's samples under ``perf`` at 64 lanes, the largest single
+    cost in it.
     """
     rs = d.r_shaped[k]
     bad = 0
@@ -95,7 +102,7 @@ def feedforward_and_error(n_params, n_lanes, theta, d, s, k, now, sse, emax):
         err = rs - yk
         sse[r] += err * err
         a = abs(err)
-        emax[r] = a if a > emax[r] else emax[r]
+        emax[r] = max(emax[r], a) + 0.0  # a plain store, not a masked one (docstring)
         bad += 0 if (abs(uk) < np.inf and abs(yk) < np.inf) else 1
     return bad
 
