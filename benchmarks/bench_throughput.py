@@ -7,7 +7,8 @@ one run of this script, never across runs):
 * start-up: the import floor (``import numpy, h5py, numba, typer, pydantic, rich, yaml``),
   numba's own initialisation (the target context's registries, loaded the first time any
   compiled function is called or loaded from the cache), ``ffopt --help``, ``ffopt run
-  configs/paper.yaml`` and a sweep of 2 realizations x 2 levels;
+  configs/paper.yaml`` and a sweep of 2 realizations x 2 levels, with ffopt's bytecode
+  compiled first (as ``pip install`` compiles an installed package's);
 * sweeps of the paper case (online RLS, 7840 samples, 3 levels, ``--jobs 2``) at 1e8 and
   1e9 sample-steps: M sample-steps/s of the whole command;
 * per stage, on one core: ns per sample-step of making the keyed noise of one kernel call and
@@ -124,7 +125,12 @@ def main() -> None:
     best: dict[tuple[Path, str], float] = {}
     stages: dict[Path, dict] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for root in roots:  # warm each checkout's cache: compiling is not measured
+        for root in roots:  # warm each checkout's caches: compiling is not measured
+            # ffopt's bytecode compiled, as pip does when it installs a wheel: where
+            # PYTHONDONTWRITEBYTECODE is set (this VM sets it), every module edited since its
+            # .pyc was written would otherwise be compiled from source in every process
+            subprocess.run([PYTHON, "-m", "compileall", "-q", "ffopt"], check=True, cwd=root,
+                           capture_output=True)  # fmt: skip
             for cmd, _ in list(commands(root, tmp, False).values())[3:5]:
                 wall(cmd, root)
         for _ in range(args.repeats):

@@ -129,9 +129,14 @@ def _loader(config, overrides: Overrides) -> Callable[[list[str]], Any]:
 
     texts = _override_texts(overrides)
     if isinstance(config, Config):  # what its user wrote: defaults follow the overrides
-        data = config.model_dump(mode="json", exclude_none=True, exclude_unset=True)
-        return lambda extra: config_from_mapping(data, f"<config {config.name}>",
-                                                 [*texts, *extra])  # fmt: skip
+
+        def load(extra: list[str]):
+            if not texts and not extra:  # validated when it was made, and frozen
+                return config
+            data = config.model_dump(mode="json", exclude_none=True, exclude_unset=True)
+            return config_from_mapping(data, f"<config {config.name}>", [*texts, *extra])
+
+        return load
     if isinstance(config, Mapping):
         return lambda extra: config_from_mapping(dict(config), "<mapping>", [*texts, *extra])
     if isinstance(config, str | os.PathLike) and not isinstance(config, bytes):
