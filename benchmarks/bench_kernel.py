@@ -93,7 +93,8 @@ def measure(repeats: int, only: list[str] | None = None) -> dict[str, tuple[floa
                 "noise.variance=1e-13", "tasks=24",
             )  # fmt: skip
             loop = prepare(exp)
-            table[f"{mode}/{n_a}"] = (ns_per_step(loop, 1, repeats), ns_per_step(loop, 64, 3))
+            table[f"{mode}/{n_a}"] = (ns_per_step(loop, 1, repeats),
+                                          ns_per_step(loop, 64, max(3, repeats // 2)))  # fmt: skip
     wafer = Path(sys.path[0]) / "configs" / "wafer_stage.yaml"
     if wafer.exists() and not only:  # the 10 kHz wafer stage: two modes, a sixth-order controller
         from ffopt.config import build_experiment, load_config
