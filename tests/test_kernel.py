@@ -173,8 +173,8 @@ def test_a_second_process_loads_every_driver_from_the_cache():
 
 def test_a_run_compiles_only_the_forms_and_steps_it_needs(tmp_path):
     """A cold paper run (online RLS, no initial window, fixed 2-state plant and controller)
-    compiles exactly one driver, the two-state forms of stage 1, and none of the initial window's
-    solves; the wafer stage (6 + 6 states) takes the row-by-row forms, a changing plant the
+    compiles exactly one driver, the rigid-body and two-state forms of stage 1, four
+    allocations, and none of the initial window's solves; the wafer stage (6 + 6 states) takes the row-by-row forms, a changing plant the
     switching one.  (numba's compile events in a fresh process with an empty cache.)"""
     from ffopt.config import build_experiment, load_config
     from ffopt.kernel.plant import stage_forms
@@ -189,7 +189,9 @@ def test_a_run_compiles_only_the_forms_and_steps_it_needs(tmp_path):
         import ffopt
         run = ffopt.simulate("configs/paper.yaml")
         names = {ev.data["dispatcher"].py_func.__qualname__ for _, ev in listener.buffer}
-        print(json.dumps([sorted(names), run.tasks.crb_std.tolist()]))
+        empties = sum(ev.is_start and "np_empty" in ev.data["dispatcher"].py_func.__qualname__
+                      for _, ev in listener.buffer)
+        print(json.dumps([sorted(names), run.tasks.crb_std.tolist(), empties]))
         """
     )
     env = {**os.environ, "PYTHONPATH": str(ROOT), "NUMBA_CACHE_DIR": str(tmp_path)}
@@ -197,7 +199,7 @@ def test_a_run_compiles_only_the_forms_and_steps_it_needs(tmp_path):
                           capture_output=True, text=True)  # fmt: skip
     import json
 
-    names, crb_std = json.loads(done.stdout.splitlines()[-1])
+    names, crb_std, empties = json.loads(done.stdout.splitlines()[-1])
     compiled = set(names)
     assert {name for name in compiled if name.startswith("drive")} == {"drive_rls_two_rigid"}
     # the bound's functions were compiled by a child meanwhile (ffopt.kernel.ahead) and loaded
@@ -207,6 +209,9 @@ def test_a_run_compiles_only_the_forms_and_steps_it_needs(tmp_path):
     assert not compiled & {"initial_window_step", "initial_window_step_iv", "solve_general",
                            "solve_normal_equations", "raise_with_shape_context"}  # fmt: skip
     assert not any("shape_context" in name for name in compiled)  # no slice assignment
+    # the state is made by np.zeros (1-3 dimensions) and np.full(n, float) only: each other
+    # signature of np.empty (np.zeros and np.full call it) is 0.07 s more of a first run
+    assert empties <= 4, empties
     wafer = prepare(build_experiment(load_config(ROOT / "configs/wafer_stage.yaml")))
     inputs = kernel_inputs(wafer)
     assert stage_forms(inputs.coefficients, inputs.loop.plant_state_space.delta,

@@ -223,7 +223,7 @@ def _drive_recursive_iv(c, d, s, traces, tasks, settings, changes):
     n_taps = len(c.basis[0])
     record = traces.theta.shape[0] == n_samples
     theta = lane_theta(c.theta_init, n_lanes)
-    P = np.empty((n_params, n_params, n_lanes))
+    P = np.zeros((n_params, n_params, n_lanes))
     for i in range(n_params):
         for j in range(n_params):
             P[i, j, :] = settings.P0[i, j]
@@ -239,7 +239,7 @@ def _drive_recursive_iv(c, d, s, traces, tasks, settings, changes):
     window = settings.initial_window
     normal = np.zeros((n_params, n_params, n_lanes))
     rhs = np.zeros((n_params, n_lanes))
-    window_open = np.full(n_lanes, window > 0)
+    window_open = np.full(n_lanes, 1.0 if window > 0 else 0.0)  # float, as RLS's (one np.full)
     active = np.full(n_lanes, 0.0 if window > 0 else 1.0)
     n_open = n_lanes if window > 0 else 0
     sse = np.zeros(n_lanes)

@@ -232,7 +232,7 @@ def open_lane(theta, P, estimate, inverse, r, window_open, active):
         theta[i, r] = estimate[i]
         for j in range(estimate.size):
             P[i, j, r] = inverse[i, j]
-    window_open[r] = False
+    window_open[r] = 0.0
     active[r] = 1.0
 
 
@@ -295,19 +295,22 @@ def flag_open_windows(window_open, flags, task):
 def start(n_params, n_lanes, settings):
     """``phi``, ``ubar``, ``P = P0`` every lane, the step's work arrays, and the initial
     window's sums, open flags, ``active`` (1.0 where RLS updates run) and open count."""
-    P = np.empty((n_params, n_params, n_lanes))
+    P = np.zeros((n_params, n_params, n_lanes))
     for i in range(n_params):
         for j in range(n_params):
             P[i, j, :] = settings.P0[i, j]
     window = settings.initial_window
     # np.full, not arrays filled by loops here: those made the state reference-counted every
-    # sample (one lane: 210 against 73 ns per sample; benchmarks/bench_kernel.py)
+    # sample (one lane: 210 against 73 ns per sample; benchmarks/bench_kernel.py).  Every
+    # array is float and made by np.zeros or np.full(n, float) (the open flags 1.0/0.0, the
+    # open count a float): each other signature of np.empty, np.zeros or np.full is one more
+    # function compiled in every first run (0.07 s each; benchmarks/bench_cold.py)
     return (np.zeros((n_params, n_lanes)), np.zeros(n_lanes), P,
             np.zeros((n_params, n_lanes)), np.zeros(n_lanes), np.zeros(n_lanes),
             np.zeros(n_lanes), np.zeros((n_params, n_params, n_lanes)),
-            np.zeros((n_params, n_lanes)), np.full(n_lanes, window > 0),
+            np.zeros((n_params, n_lanes)), np.full(n_lanes, 1.0 if window > 0 else 0.0),
             np.full(n_lanes, 0.0 if window > 0 else 1.0),
-            np.full(1, n_lanes if window > 0 else 0, dtype=np.int64))  # fmt: skip
+            np.full(1, float(n_lanes) if window > 0 else 0.0))  # fmt: skip
 
 
 @stage
