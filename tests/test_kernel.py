@@ -174,8 +174,9 @@ def test_a_second_process_loads_every_driver_from_the_cache():
 def test_a_run_compiles_only_the_forms_and_steps_it_needs(tmp_path):
     """A cold paper run (online RLS, no initial window, fixed 2-state plant and controller)
     compiles exactly one driver, the rigid-body and two-state forms of stage 1, four
-    allocations, and none of the initial window's solves; the wafer stage (6 + 6 states) takes the row-by-row forms, a changing plant the
-    switching one.  (numba's compile events in a fresh process with an empty cache.)"""
+    allocations, and none of the initial window's solves; the wafer stage (6 + 6 states)
+    takes the row-by-row forms, a changing plant the switching one.  (numba's compile events
+    in a fresh process with an empty cache.)"""
     from ffopt.config import build_experiment, load_config
     from ffopt.kernel.plant import stage_forms
     from ffopt.simulation.run import kernel_inputs
