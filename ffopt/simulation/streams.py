@@ -34,6 +34,8 @@ _S63 = np.uint64(63)
 _ONE = np.uint64(1)
 _MUL_HI = np.uint64(2549297995355413924)
 _MUL_LO = np.uint64(4865540595714422341)
+_MUL_LO0 = _MUL_LO & _M32
+_MUL_LO1 = _MUL_LO >> _S32
 POOL_SIZE = 4
 
 
@@ -96,20 +98,17 @@ def seed_pool(entropy):
 
 
 @nb.njit(cache=True, inline="always")
-def _mulhi(x, y):
-    """High 64 bits of the 128-bit product of two uint64."""
-    x0, x1 = x & _M32, x >> _S32
-    y0, y1 = y & _M32, y >> _S32
-    p00, p01, p10, p11 = x0 * y0, x0 * y1, x1 * y0, x1 * y1
-    mid = (p00 >> _S32) + (p01 & _M32) + (p10 & _M32)
-    return p11 + (p01 >> _S32) + (p10 >> _S32) + (mid >> _S32)
-
-
-@nb.njit(cache=True, inline="always")
 def pcg64_step(s_hi, s_lo, i_hi, i_lo):
     """state = state * M + inc (mod 2^128)."""
-    lo = s_lo * _MUL_LO
-    hi = _mulhi(s_lo, _MUL_LO) + s_hi * _MUL_LO + s_lo * _MUL_HI
+    # the 128-bit product s_lo * MUL_LO from four 32-bit partial products, its low half
+    # from the same ones as its high half (a separate 64-bit multiply took three more, which
+    # is what the vectorised lanes pay most for: AVX2 multiplies 32 x 32 bits)
+    x0, x1 = s_lo & _M32, s_lo >> _S32
+    p00, p01, p10, p11 = x0 * _MUL_LO0, x0 * _MUL_LO1, x1 * _MUL_LO0, x1 * _MUL_LO1
+    mid = (p00 >> _S32) + (p01 & _M32) + (p10 & _M32)
+    lo = (p00 & _M32) | (mid << _S32)
+    hi = ((p11 + (p01 >> _S32) + (p10 >> _S32) + (mid >> _S32))
+          + s_hi * _MUL_LO + s_lo * _MUL_HI)  # fmt: skip
     new_lo = lo + i_lo
     carry = _ONE if new_lo < lo else np.uint64(0)
     return hi + i_hi + carry, new_lo
