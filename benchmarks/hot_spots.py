@@ -38,9 +38,8 @@ from ffopt.simulation import prepare
 from ffopt.simulation.run import kernel_inputs, run_lanes
 from tests.conftest import paper_experiment
 mode, lanes, seconds, folder = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), sys.argv[4]
-methods = {"batch-iv": "estimator={mode: batch, method: iv}",
-           "online-iv": "estimator={mode: online, method: iv}"}
-sets = methods.get(mode, f"estimator={{mode: {mode}}}")
+kind, _, method = mode.partition("-")  # none, batch, online, batch-iv, online-oe, ...
+sets = f"estimator={{mode: {kind}, method: {method}}}" if method else f"estimator={{mode: {kind}}}"
 loop = prepare(paper_experiment(sets, "noise.variance=1e-13", "tasks=24"))
 inputs = kernel_inputs(loop)
 z = np.random.default_rng(0).standard_normal((loop.n_samples, lanes))
@@ -97,6 +96,11 @@ def main() -> None:
     print("hottest 64-byte windows (offset, share):")
     for window, count in windows.most_common(args.top):
         print(f"  {window:#7x}  {100 * count / total:5.1f} %")
+    masked = [
+        o for o, text in code.items() if re.search(r"vmaskmovp[sd]\s+%[xy]mm\d+,%[xy]mm\d+,", text)
+    ]
+    print(f"masked stores (vmaskmov to memory, slow on AMD): {len(masked)}"
+          + "".join(f"\n  {o:#7x} {code[o][:60]}" for o in masked))  # fmt: skip
     print("hottest instructions, with the one before (skid):")
     starts = sorted(code)
     for offset, count in offsets.most_common(args.top):
