@@ -13,7 +13,8 @@ the hot one.  Compilation is excluded (a fresh cache in a temporary folder, so t
 compiled in the profiled process, and only samples inside the driver are counted).
 
 Usage: ``.venv/bin/python benchmarks/hot_spots.py [--mode online] [--lanes 64]
-[--seconds 6] [--top 12]``; needs ``perf`` and ``objdump`` (binutils).
+[--seconds 6] [--top 12]``; ``--mode noise`` profiles the keyed noise generator
+(``lane_normals``) instead of a driver.  Needs ``perf`` and ``objdump`` (binutils).
 """
 
 from __future__ import annotations
@@ -40,19 +41,29 @@ from tests.conftest import paper_experiment
 mode, lanes, seconds, folder = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), sys.argv[4]
 kind, _, method = mode.partition("-")  # none, batch, online, batch-iv, online-oe, ...
 sets = f"estimator={{mode: {kind}, method: {method}}}" if method else f"estimator={{mode: {kind}}}"
-loop = prepare(paper_experiment(sets, "noise.variance=1e-13", "tasks=24"))
+loop = prepare(paper_experiment(sets if kind != "noise" else "estimator={mode: online}",
+                                "noise.variance=1e-13", "tasks=24"))
 inputs = kernel_inputs(loop)
 z = np.random.default_rng(0).standard_normal((loop.n_samples, lanes))
-run_lanes(loop, z, 3e-7, inputs=inputs)
+if kind == "noise":  # the keyed noise of one kernel call (lane_normals), not a driver
+    from ffopt.simulation import noise
+    def work():
+        noise.keyed_normals(1, (7,), 0, z)
+    prefix = "lane_normals"
+else:
+    def work():
+        run_lanes(loop, z, 3e-7, inputs=inputs)
+    prefix = "drive_"
+work()
 for obj in gc.get_objects():
-    if isinstance(obj, CPUDispatcher) and obj.py_func.__name__.startswith("drive_"):
+    if isinstance(obj, CPUDispatcher) and obj.py_func.__name__.startswith(prefix):
         for cres in obj.overloads.values():
             addr = cres.library.get_pointer_to_function(cres.fndesc.llvm_func_name)
             open(f"{folder}/code.bin", "wb").write(ctypes.string_at(addr, 1 << 18))
             open(f"{folder}/address.txt", "w").write(f"{addr} {obj.py_func.__name__}")
 start, calls = time.perf_counter(), 0
 while time.perf_counter() - start < seconds:
-    run_lanes(loop, z, 3e-7, inputs=inputs)
+    work()
     calls += 1
 elapsed = (time.perf_counter() - start) / calls / (loop.n_samples * lanes) * 1e9
 print(f"{elapsed:.2f} ns per sample-step")
@@ -61,7 +72,8 @@ print(f"{elapsed:.2f} ns per sample-step")
 
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--mode", default="online", help="none, batch, online, batch-iv, ...")
+    what = "none, batch, online, batch-iv, ..., or noise (the keyed noise)"
+    parser.add_argument("--mode", default="online", help=what)
     parser.add_argument("--lanes", type=int, default=64)
     parser.add_argument("--seconds", type=float, default=6.0)
     parser.add_argument("--top", type=int, default=12, help="windows and instructions shown")
@@ -89,7 +101,7 @@ def main() -> None:
                                  text=True).stdout  # fmt: skip
     code = {int(m[1], 16): m[2] for m in re.finditer(r"^\s+([0-9a-f]+):\s+(.*)$", listing, re.M)}
     total = sum(offsets.values())
-    print(f"{name}: {total} samples in the driver")
+    print(f"{name}: {total} samples inside it")
     windows = collections.Counter()
     for offset, count in offsets.items():
         windows[offset // 64 * 64] += count
