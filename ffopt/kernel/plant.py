@@ -8,8 +8,8 @@ A plant with changes reaches it as the driver argument ``changes = (delta, b, c,
 and ``starts`` (n_plants,) int64, the first sample of each plant (``starts[0] == 0``); without
 changes the argument is None.  Which form of stage 1 a loop runs (fixed plant in one fused
 pass or row by row, the rigid body without its structural zeros, or switching; the
-controller's update likewise) is decided in Python
-before compiling (:func:`stage_forms`), and the driver is compiled with those forms bound in
+controller's update likewise) is decided in Python before compiling (:func:`stage_forms`),
+and the driver is compiled with those forms bound in
 (:class:`ffopt.kernel.driver.Driver`): branches between forms inside one stage were typed and
 compiled in every driver, about 30 % of its first compile, even where the compiler pruned
 them later.  Two things that do not work, for the next person: a

@@ -173,8 +173,8 @@ def next_task(n_params, n_lanes, tasks, task, theta, sse, emax, task_starts, tas
 @stage
 def lane_theta(theta_init, n_lanes):
     """``theta`` (n_a, R) with every lane at ``theta_init``."""
-    theta = np.zeros((len(theta_init), n_lanes))  # np.zeros as the estimators' state: one
-    # signature fewer to compile (np.empty's)
+    # np.zeros, as the estimators' state is made: one np.empty signature fewer to compile
+    theta = np.zeros((len(theta_init), n_lanes))
     for i in range(len(theta_init)):
         theta[i, :] = theta_init[i]
     return theta

@@ -39,13 +39,18 @@ def prepared(experiment: Experiment) -> tuple[PreparedLoop, KernelInputs]:
     return loop, kernel_inputs(loop)
 
 
+def _load_noise(experiment: Experiment) -> None:
+    """Compile or load the keyed noise's code: a few draws of one lane."""
+    keyed_normals(experiment.seed, (0,), 0, np.empty((8, 1)))
+
+
 def warm_up(experiment: Experiment, ahead: Callable[[], None] = lambda: None) -> None:
     """Prepare the loop and load the compiled kernel in this process (before forking); the
     noise's code once ``ahead()`` (:func:`compile_ahead`'s wait) has returned."""
     loop, inputs = prepared(experiment)
     run_lanes(loop, np.zeros((loop.n_samples, 1)), 0.0, inputs=inputs)
     ahead()
-    keyed_normals(experiment.seed, (0,), 0, np.empty((8, 1)))
+    _load_noise(experiment)
 
 
 def compile_ahead(experiment: Experiment) -> Callable[[], None]:
@@ -55,7 +60,7 @@ def compile_ahead(experiment: Experiment) -> Callable[[], None]:
     loop, _ = prepared(experiment)
 
     def work() -> None:
-        keyed_normals(experiment.seed, (0,), 0, np.empty((8, 1)))
+        _load_noise(experiment)
         compile_bound(loop)
 
     return compile_in_child(work, (keyed_lane_block, *BOUND_FUNCTIONS))
