@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install run test lint bench paper paper-varying browser clean clean-cache
+.PHONY: install run test lint bench paper paper-varying browser clean clean-cache wheel
 
 install: $(STAMP)
 
@@ -33,6 +33,12 @@ browser:
 	        >/dev/null && echo "chromium installed") \
 	    || echo "chromium not installed: the report page is parsed, not rendered"; \
 	else echo "no apt-get as root: the report page is parsed, not rendered"; fi
+
+# The wheel, with the machine code of every shipped example compiled for x86-64-v3 (AVX2, FMA)
+# in a copy of the project (ffopt/kernel/shipped.py): a first run after `pip install` loads it
+# instead of compiling.  About 90 s.
+wheel: $(STAMP)
+	$(BIN)/python -m ffopt.kernel.shipped wheel --dist dist
 
 lint: $(STAMP)
 	$(BIN)/ruff check ffopt tests benchmarks examples conftest.py

@@ -7,9 +7,14 @@ Measures, on this machine, with a fresh ``NUMBA_CACHE_DIR`` (no compiled code at
   (at most 4x warm);
 * where the cold run's time goes: every function numba compiles, with its own time (its
   callees' compiles subtracted), from numba's compile events in a child process;
+* with ``--wheel``: the same first run from ffopt's wheel as ``make wheel`` builds it (with
+  the machine code of the examples, ``ffopt/kernel/shipped.py``), installed into a temporary
+  folder and run from an empty one, each cold run with a fresh ``NUMBA_CACHE_DIR``, in turns
+  with the checkout's cold run (``--rounds`` of each);
 * with ``--paper``: ``make paper`` cold and warm (minutes).
 
-Run with ``.venv/bin/python benchmarks/bench_cold.py [--repeats N] [--paper]``.
+Run with ``.venv/bin/python benchmarks/bench_cold.py [--repeats N] [--wheel [--rounds N]]
+[--paper]``.
 """
 
 from __future__ import annotations
@@ -54,15 +59,30 @@ def _timed(cmd: list[str], env: dict, cwd: Path) -> float:
     return time.perf_counter() - start
 
 
-def run_cold_warm(repeats: int) -> tuple[float, float]:
-    """Seconds of ``ffopt run`` of the paper case with an empty cache, then the best warm."""
+def run_cold_warm(repeats: int, site: Path | None = None) -> tuple[float, float]:
+    """Seconds of ``ffopt run`` of the paper case with an empty cache, then the best warm;
+    ffopt installed in ``site`` where given (else this checkout's)."""
     with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as out:
         env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        if site is not None:
+            env["PYTHONPATH"] = str(site)
         cmd = [*FFOPT, "run", str(ROOT / "configs/paper.yaml"), "-q", "--force", "-o",
                str(Path(out) / "paper.h5")]  # fmt: skip
         cold = _timed(cmd, env, Path(out))
         warm = min(_timed(cmd, env, Path(out)) for _ in range(repeats))
     return cold, warm
+
+
+def install_wheel(folder: Path) -> Path:
+    """ffopt's wheel (``make wheel``) installed into ``folder/site``; returns that folder."""
+    sys.path.insert(0, str(ROOT))
+    from ffopt.kernel import shipped
+
+    wheel = shipped.wheel(folder / "dist", [])
+    site = folder / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target",
+                    str(site), str(wheel)], check=True, capture_output=True)  # fmt: skip
+    return site
 
 
 def compile_breakdown() -> list[tuple[float, float, str]]:
@@ -94,7 +114,19 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--paper", action="store_true", help="also make paper (minutes)")
+    parser.add_argument("--wheel", action="store_true", help="also from the built wheel")
+    parser.add_argument("--rounds", type=int, default=2, help="cold runs of each, in turns")
     args = parser.parse_args()
+    if args.wheel:
+        with tempfile.TemporaryDirectory() as tmp:
+            start = time.perf_counter()
+            site = install_wheel(Path(tmp))
+            print(f"make wheel and install: {time.perf_counter() - start:.0f} s")
+            for _ in range(args.rounds):
+                for name, where in (("checkout", None), ("wheel", site)):
+                    cold, warm = run_cold_warm(args.repeats, where)
+                    print(f"{name:8s} ffopt run configs/paper.yaml: cold {cold:.2f} s, "
+                          f"warm {warm:.2f} s ({cold / warm:.1f}x)")  # fmt: skip
     cold, warm = run_cold_warm(args.repeats)
     print(f"ffopt run configs/paper.yaml: cold {cold:.2f} s, warm {warm:.2f} s "
           f"({cold / warm:.1f}x)")  # fmt: skip

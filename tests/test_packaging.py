@@ -56,21 +56,39 @@ def test_run_quiet_still_says_where_the_result_went(tmp_path):
 
 
 def _build_wheel(folder: Path) -> Path:
-    res = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w",
-                          str(folder), str(ROOT)], capture_output=True, text=True)  # fmt: skip
-    if res.returncode != 0:
-        pytest.skip(f"the wheel could not be built here (pip: {res.stderr.strip()[-300:]})")
-    (wheel,) = folder.glob("ffopt-*.whl")
-    return wheel
+    """The wheel as `make wheel` builds it, with the machine code of the paper example."""
+    from ffopt.kernel import shipped
+
+    try:
+        return shipped.wheel(folder, ["paper"])
+    except RuntimeError as exc:
+        if "pip" not in str(exc).split("failed")[0]:
+            raise
+        pytest.skip(f"the wheel could not be built here ({str(exc)[-300:]})")
+
+
+def _datasets(path: Path) -> dict[str, bytes]:
+    """Every dataset of an HDF5 file, as bytes."""
+    import h5py
+
+    out: dict[str, bytes] = {}
+    with h5py.File(path, "r") as f:
+        f.visititems(lambda name, obj: out.__setitem__(name, obj[()].tobytes())
+                     if isinstance(obj, h5py.Dataset) else None)  # fmt: skip
+    return out
 
 
 def test_the_wheel_runs_an_example_and_the_doctests_in_an_empty_folder(tmp_path):
     """Installed read-only (no ``__pycache__`` can be made beside the sources, as in a system
     site-packages) with a HOME that cannot hold a cache either: numba's compiled cache falls
-    back to the temporary folder, with a note, instead of "cannot cache function"."""
+    back to the temporary folder, with a note, instead of "cannot cache function".  The
+    first run loads the machine code the wheel carries instead of compiling (numba's cache
+    log: loaded, nothing saved), with the numbers of code compiled here."""
     wheel = _build_wheel(tmp_path / "dist")
     names = zipfile.ZipFile(wheel).namelist()
     assert any(n.endswith("dist-info/licenses/LICENSE") for n in names)
+    assert "ffopt/_precompiled/manifest.json" in names
+    assert any(n.startswith("ffopt/_precompiled/estimators/rls.drive_rls") for n in names)
     assert {f"ffopt/examples/{p.name}" for p in (ROOT / "configs").glob("*.yaml")} <= set(names)
     site = tmp_path / "site"  # the wheel alone; its dependencies from this environment
     subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target",
@@ -85,15 +103,24 @@ def test_the_wheel_runs_an_example_and_the_doctests_in_an_empty_folder(tmp_path)
     env = {k: v for k, v in os.environ.items() if k not in {"NUMBA_CACHE_DIR", "XDG_CACHE_HOME"}}
     env |= {"PYTHONPATH": str(site), "HOME": os.devnull, "TMPDIR": str(temporary)}
 
-    def run(*args):
-        return subprocess.run([sys.executable, *args], cwd=empty, env=env, capture_output=True,
-                              text=True, timeout=600)  # fmt: skip
+    def run(*args, **more):
+        return subprocess.run([sys.executable, *args], cwd=empty, env=env | more,
+                              capture_output=True, text=True, timeout=600)  # fmt: skip
 
     where = run("-c", "import ffopt; print(ffopt.__file__)")
     assert where.stdout.strip().startswith(str(site)), where  # not the repository's
     assert run("-m", "ffopt", "example", "paper", "--out", "my.yaml").returncode == 0
-    ran = run("-m", "ffopt", "run", "my.yaml", "-q", "--set", "tasks=2", "-o", "my.h5")
-    assert ran.returncode == 0 and ran.stdout.strip() == "my.h5", ran.stderr
+    ran = run("-m", "ffopt", "run", "my.yaml", "-q", "--set", "tasks=2", "-o", "my.h5",
+              NUMBA_DEBUG_CACHE="1")  # fmt: skip
+    log = [line for line in ran.stdout.splitlines() if line.startswith("[cache]")]
+    assert any("data loaded" in line and "drive_rls" in line for line in log), log
+    assert not any("data saved" in line for line in log), log
+    assert ran.returncode == 0 and ran.stdout.splitlines()[-1] == "my.h5", ran.stderr
+    here = tmp_path / "here.h5"
+    res = runner.invoke(app, ["run", str(ROOT / "configs/paper.yaml"), "-q", "--set", "tasks=2",
+                              "-o", str(here)])  # fmt: skip
+    assert res.exit_code == 0
+    assert _datasets(empty / "my.h5") == _datasets(here)
     fallback = temporary / f"ffopt-numba-cache-{os.getuid()}"
     assert (
         f"note: the installation and HOME cannot hold numba's compiled cache; using {fallback}"

@@ -39,13 +39,13 @@ def sources_digest() -> str:
     return digest.hexdigest()
 
 
-def refresh_compiled_cache() -> bool:
+def refresh_compiled_cache(digest: str | None = None) -> bool:
     """Drop ffopt's numba caches if any compiled source changed; True when it did.
 
     Best effort: an unwritable installation keeps numba's own per-file check.
     """
     try:
-        digest = sources_digest()
+        digest = digest or sources_digest()
         if STAMP.exists() and STAMP.read_text() == digest:
             return False
         for cached in PACKAGE.rglob("__pycache__/*.nb[ic]"):
@@ -61,5 +61,12 @@ def refresh_compiled_cache() -> bool:
 
 @functools.cache
 def ensure_fresh() -> bool:
-    """:func:`refresh_compiled_cache`, once per process."""
-    return refresh_compiled_cache()
+    """:func:`refresh_compiled_cache`, then the machine code shipped in a wheel copied into
+    numba's cache where it applies (:func:`ffopt.kernel.shipped.seed_numba_cache`); once per
+    process."""
+    from ffopt.kernel.shipped import seed_numba_cache
+
+    digest = sources_digest()
+    refreshed = refresh_compiled_cache(digest)
+    seed_numba_cache(digest)
+    return refreshed
