@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from ffopt.kernel import shipped
-from ffopt.kernel.cache import sources_digest
+from ffopt.kernel.sources import sources_digest
 from tests.conftest import ROOT
 
 V3 = {"triple": "x86_64-unknown-linux-gnu", "cpu": shipped.TARGET_CPU, "features": ""}
@@ -27,7 +27,7 @@ print(hashlib.sha256(noise_signal(1.0, 64, seed=5).tobytes()).hexdigest())
 SEED = """
 import sys
 from pathlib import Path
-from ffopt.kernel.cache import sources_digest
+from ffopt.kernel.sources import sources_digest
 from ffopt.kernel.shipped import seed_numba_cache
 print(seed_numba_cache(sources_digest(), Path(sys.argv[1])))
 """

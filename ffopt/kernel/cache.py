@@ -13,30 +13,12 @@ Called once per process (:func:`ensure_fresh`), before the first compiled driver
 from __future__ import annotations
 
 import functools
-import hashlib
 import os
-from pathlib import Path
 
-PACKAGE = Path(__file__).resolve().parents[1]
+from ffopt.kernel.shipped import seed_numba_cache
+from ffopt.kernel.sources import PACKAGE, sources_digest
+
 STAMP = PACKAGE / "__pycache__" / "compiled-sources.sha256"
-
-
-def compiled_sources() -> list[Path]:
-    """Every ffopt module that compiles code with numba, and the result schema (it names the
-    kernel's trace arrays), in a fixed order."""
-    return sorted(
-        p
-        for p in PACKAGE.rglob("*.py")
-        if "numba" in p.read_text(errors="replace") or p == PACKAGE / "schema.py"
-    )
-
-
-def sources_digest() -> str:
-    digest = hashlib.sha256()
-    for path in compiled_sources():
-        digest.update(str(path.relative_to(PACKAGE)).encode())
-        digest.update(path.read_bytes())
-    return digest.hexdigest()
 
 
 def refresh_compiled_cache(digest: str | None = None) -> bool:
@@ -64,8 +46,6 @@ def ensure_fresh() -> bool:
     """:func:`refresh_compiled_cache`, then the machine code shipped in a wheel copied into
     numba's cache where it applies (:func:`ffopt.kernel.shipped.seed_numba_cache`); once per
     process."""
-    from ffopt.kernel.shipped import seed_numba_cache
-
     digest = sources_digest()
     refreshed = refresh_compiled_cache(digest)
     seed_numba_cache(digest)

@@ -12,7 +12,7 @@ from.
 :func:`seed_numba_cache` (run once per process, before the first compiled function is called)
 copies them into the cache numba uses for each module, relabelled with this machine's CPU
 key, when everything they depend on matches: the same numba, llvmlite and Python, the same
-compiled sources (one digest, :func:`ffopt.kernel.cache.sources_digest`), the same target
+compiled sources (one digest, :func:`ffopt.kernel.sources.sources_digest`), the same target
 triple, and a CPU that has every feature of :data:`TARGET_CPU`.  Code built for a subset of
 the machine's features runs on it unchanged; the arithmetic is the same (numba does not
 contract or reorder floating-point operations without ``fastmath``), so results are
@@ -30,7 +30,8 @@ import pickle
 import sys
 from pathlib import Path
 
-PACKAGE = Path(__file__).resolve().parents[1]
+from ffopt.kernel.sources import PACKAGE, sources_digest
+
 SHIPPED = PACKAGE / "_precompiled"
 MANIFEST = "manifest.json"
 #: LLVM's CPU name the shipped code is compiled for (x86-64-v3: AVX2, FMA, BMI2, ...).
@@ -233,8 +234,6 @@ def build(examples: list[str], out: Path = SHIPPED) -> int:
     """Compile what the shipped ``examples`` need for :data:`TARGET_CPU` (in child processes
     with a fresh numba cache) and :func:`collect` it into ``out``."""
     import tempfile
-
-    from ffopt.kernel.cache import sources_digest
 
     with tempfile.TemporaryDirectory() as tmp:
         cache = Path(tmp) / "cache"
