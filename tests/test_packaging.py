@@ -78,39 +78,60 @@ def _datasets(path: Path) -> dict[str, bytes]:
     return out
 
 
+def _venv_with_wheel(folder: Path, wheel: Path) -> Path:
+    """A new venv in ``folder`` with the wheel installed by pip (its console script
+    included); its dependencies from this environment (a ``.pth`` line: no download).
+    Returns the venv's site-packages."""
+    import sysconfig
+
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(folder)], check=True,
+                   capture_output=True)  # fmt: skip
+    python = folder / "bin" / "python"
+    site = Path(subprocess.run([python, "-c", "import sysconfig; print(sysconfig.get_paths()"
+                                "['purelib'])"], check=True, capture_output=True,
+                               text=True).stdout.strip())  # fmt: skip
+    here = dict.fromkeys([sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]])
+    (site / "dependencies.pth").write_text("".join(f"{path}\n" for path in here))
+    subprocess.run([sys.executable, "-m", "pip", "--python", str(python), "install", "-q",
+                    "--no-deps", str(wheel)], check=True, capture_output=True)  # fmt: skip
+    return site
+
+
 def test_the_wheel_runs_an_example_and_the_doctests_in_an_empty_folder(tmp_path):
-    """Installed read-only (no ``__pycache__`` can be made beside the sources, as in a system
-    site-packages) with a HOME that cannot hold a cache either: numba's compiled cache falls
-    back to the temporary folder, with a note, instead of "cannot cache function".  The
-    first run loads the machine code the wheel carries instead of compiling (numba's cache
-    log: loaded, nothing saved), with the numbers of code compiled here."""
+    """Installed by pip into a new venv, then made read-only (no ``__pycache__`` can be made
+    beside the sources, as in a system site-packages) with a HOME that cannot hold a cache
+    either: numba's compiled cache falls back to the temporary folder, with a note, instead
+    of "cannot cache function".  ``ffopt example paper --out my.yaml && ffopt run my.yaml``
+    in an empty folder, by the venv's console script: the first run loads the machine code
+    the wheel carries instead of compiling (numba's cache log: loaded, nothing saved), with
+    the numbers of code compiled here."""
     wheel = _build_wheel(tmp_path / "dist")
     names = zipfile.ZipFile(wheel).namelist()
     assert any(n.endswith("dist-info/licenses/LICENSE") for n in names)
     assert "ffopt/_precompiled/manifest.json" in names
     assert any(n.startswith("ffopt/_precompiled/estimators/rls.drive_rls") for n in names)
     assert {f"ffopt/examples/{p.name}" for p in (ROOT / "configs").glob("*.yaml")} <= set(names)
-    site = tmp_path / "site"  # the wheel alone; its dependencies from this environment
-    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target",
-                    str(site), str(wheel)], check=True, capture_output=True)  # fmt: skip
-    for cache in list(site.rglob("__pycache__")):  # a file where numba's cache would go
+    venv = tmp_path / "venv"
+    site = _venv_with_wheel(venv, wheel)
+    for cache in list((site / "ffopt").rglob("__pycache__")):  # a file where numba's would go
         shutil.rmtree(cache)
     for package in (site / "ffopt").rglob("__init__.py"):
         (package.parent / "__pycache__").write_text("")
     empty, temporary = tmp_path / "empty", tmp_path / "tmp"
     empty.mkdir()
     temporary.mkdir()
-    env = {k: v for k, v in os.environ.items() if k not in {"NUMBA_CACHE_DIR", "XDG_CACHE_HOME"}}
-    env |= {"PYTHONPATH": str(site), "HOME": os.devnull, "TMPDIR": str(temporary)}
+    env = {k: v for k, v in os.environ.items()
+           if k not in {"NUMBA_CACHE_DIR", "XDG_CACHE_HOME", "PYTHONPATH"}}  # fmt: skip
+    env |= {"HOME": os.devnull, "TMPDIR": str(temporary)}
 
-    def run(*args, **more):
-        return subprocess.run([sys.executable, *args], cwd=empty, env=env | more,
+    def run(program, *args, **more):
+        return subprocess.run([str(venv / "bin" / program), *args], cwd=empty, env=env | more,
                               capture_output=True, text=True, timeout=600)  # fmt: skip
 
-    where = run("-c", "import ffopt; print(ffopt.__file__)")
+    where = run("python", "-c", "import ffopt; print(ffopt.__file__)")
     assert where.stdout.strip().startswith(str(site)), where  # not the repository's
-    assert run("-m", "ffopt", "example", "paper", "--out", "my.yaml").returncode == 0
-    ran = run("-m", "ffopt", "run", "my.yaml", "-q", "--set", "tasks=2", "-o", "my.h5",
+    assert run("ffopt", "example", "paper", "--out", "my.yaml").returncode == 0
+    ran = run("ffopt", "run", "my.yaml", "-q", "--set", "tasks=2", "-o", "my.h5",
               NUMBA_DEBUG_CACHE="1")  # fmt: skip
     log = [line for line in ran.stdout.splitlines() if line.startswith("[cache]")]
     assert any("data loaded" in line and "drive_rls" in line for line in log), log
@@ -127,8 +148,9 @@ def test_the_wheel_runs_an_example_and_the_doctests_in_an_empty_folder(tmp_path)
         in ran.stderr
     )
     assert list(fallback.rglob("*.nbi"))  # the compiled kernel is cached there
-    doctests = run("-m", "pytest", "-q", "-p", "no:cacheprovider", "--doctest-modules",
-                   "-o", "doctest_optionflags=NORMALIZE_WHITESPACE ELLIPSIS NUMBER",
+    doctests = run("python", "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                   "--doctest-modules", "-o",
+                   "doctest_optionflags=NORMALIZE_WHITESPACE ELLIPSIS NUMBER",
                    str(site / "ffopt" / "__init__.py"), str(site / "ffopt" / "api"))  # fmt: skip
     assert doctests.returncode == 0, doctests.stdout[-3000:]
     assert " passed" in doctests.stdout and "failed" not in doctests.stdout
