@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -83,6 +84,13 @@ def test_shipped_code_is_loaded_not_compiled_and_gives_the_same_numbers(tmp_path
     assert "data loaded" in log and "data saved" not in log, log
     assert log.strip().splitlines()[-1] == generic.strip()
     assert int(_child(SEED, fresh, str(folder))) == 0  # once is enough
+
+    damaged = tmp_path / "damaged"  # one index garbled: only that function is not copied
+    shutil.copytree(folder, damaged)
+    (garbled,) = (damaged / "simulation").glob("noise._slow_draw-*.nbi")
+    garbled.write_bytes(b"not a pickle")
+    assert int(_child(SEED, tmp_path / "partly", str(damaged))) == seeded - 1
+    assert _child(NOISE, tmp_path / "partly").strip() == generic.strip()
 
     native = tmp_path / "native"  # compiled here first: numba's own entries stay
     assert _child(NOISE, native).strip() == generic.strip()

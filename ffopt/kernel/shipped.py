@@ -158,10 +158,14 @@ def seed_numba_cache(digest: str, shipped: Path = SHIPPED) -> int:
                 continue
             cache = Path(locator.get_cache_path())
             for index in indexes:
-                if not _written_since(index, cache):
+                if _written_since(index, cache):
+                    continue
+                try:
                     added += _seed_index(index, locator, host)
+                except Exception:  # a damaged file: that function is compiled, not the rest
+                    continue
         return added
-    except Exception:  # any surprise in numba's files or internals: compile instead
+    except Exception:  # any surprise in numba's internals: compile instead
         return 0
 
 
