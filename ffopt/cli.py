@@ -20,8 +20,6 @@ from pathlib import Path
 from typing import Annotated, NoReturn
 
 import typer
-from rich.console import Console
-from rich.table import Table
 
 from ffopt._version import __version__
 from ffopt.errors import FfoptError, InputError, OutputBusy, RunFailure
@@ -33,7 +31,34 @@ app = typer.Typer(
     "squares and instrumental variables).  Start with a shipped example: `ffopt example` lists "
     "them, `ffopt example paper --out my.yaml && ffopt run my.yaml` runs the paper's case.",
 )
-console = Console(highlight=False)
+
+
+class _Console:
+    """rich's ``Console(highlight=False)``, made on first use, so that a command that prints
+    nothing through it (``run -q``, ``sweep -q``) never imports rich's console (25-30 ms of
+    start-up); a ``width`` set before then is the one it is made with."""
+
+    def __init__(self) -> None:
+        self.__dict__.update(real=None, width_asked=None)
+
+    def made(self):
+        if self.real is None:
+            from rich.console import Console
+
+            self.__dict__["real"] = Console(highlight=False, width=self.width_asked)
+        return self.real
+
+    def __getattr__(self, name: str):
+        return getattr(self.made(), name)
+
+    def __setattr__(self, name: str, value) -> None:
+        if name == "width" and self.real is None:
+            self.__dict__["width_asked"] = value
+        else:
+            setattr(self.made(), name, value)
+
+
+console = _Console()
 
 
 def output_width() -> int | None:
@@ -198,6 +223,7 @@ def print_loop_summary(loop) -> None:
 def print_table(data) -> None:
     """Render a :class:`ffopt.result_tables.TableData` with rich, then its notes."""
     from rich.markup import escape  # "[m]", "[kg]" are units, not rich's style tags
+    from rich.table import Table
 
     table = Table(title=escape(data.title), title_justify="left")
     for i, col in enumerate(data.columns):
@@ -333,23 +359,25 @@ def print_sweep_summary(sweep) -> None:
 
 
 def _sweep_callbacks(path: Path, quiet: bool):
-    """The progress bar, the loop summary and the resume note of every sweep command."""
+    """The progress bar, the loop summary and the resume note of every sweep command (with
+    ``quiet`` none: rich's progress and console are not even imported)."""
+    if quiet:
+        return contextlib.nullcontext(), {"on_loop": None, "on_start": None, "on_progress": None}
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
     # redrawn when a shard is committed, not by a refresh thread: the sweep's process stays
     # single-threaded until its workers are forked (ffopt.kernel.ahead forks only then)
     progress = Progress(
         "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-        TimeRemainingColumn(), console=console, disable=quiet, auto_refresh=False,
+        TimeRemainingColumn(), console=console.made(), auto_refresh=False,
     )  # fmt: skip
     state = {}
 
     def on_loop(loop) -> None:
-        if not quiet:
-            print_loop_summary(loop)
+        print_loop_summary(loop)
 
     def on_start(done: int, total: int) -> None:
-        if done and not quiet:
+        if done:
             console.print(f"resuming: {done} of {total} shards already computed in "
                           f"{path}.parts")  # fmt: skip
         state["task"] = progress.add_task("sweep", total=total, completed=done)

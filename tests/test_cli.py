@@ -388,3 +388,32 @@ def test_the_command_ends_at_once_with_its_output_flushed_and_its_exit_status(tm
         assert f["tasks/theta"].shape == (1, 1)
     again = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True)
     assert again.returncode == 2 and "already exists; pass --force" in again.stderr
+
+
+#: A child running one command, then saying on stderr (at exit) which rich modules it imported.
+_RICH_AT_EXIT = """
+import atexit, sys
+atexit.register(lambda: print("rich:", sorted(m for m in sys.modules
+                                              if m in ("rich.console", "rich.progress",
+                                                       "rich.table")), file=sys.stderr))
+sys.argv = ["ffopt", *sys.argv[1:]]
+from ffopt.cli import main
+main()
+"""
+
+
+@pytest.mark.parametrize("command", ["run", "sweep"])
+def test_a_quiet_command_never_imports_richs_console(tmp_path, command):
+    """``-q`` prints through no rich console, so it does not import one (25-30 ms of start-up);
+    the output path is still printed by ``run -q``."""
+    out = tmp_path / "q.h5"
+    args = ["run", str(PAPER), "-q", "--set", "tasks=1", "-o", str(out)]
+    if command == "sweep":
+        args = ["sweep", "noise", str(PAPER), "--levels", "1e-14", "--realizations", "2",
+                "--jobs", "1", "-q", "--set", "tasks=1", "-o", str(out)]  # fmt: skip
+    done = subprocess.run([sys.executable, "-c", _RICH_AT_EXIT, *args], capture_output=True,
+                          text=True, timeout=600)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "rich: []" in done.stderr, done.stderr
+    assert done.stdout.strip() == (str(out) if command == "run" else "")
+    assert out.exists()
