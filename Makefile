@@ -36,7 +36,7 @@ browser:
 
 # The wheel, with the machine code of every shipped example compiled for x86-64-v3 (AVX2, FMA)
 # in a copy of the project (ffopt/kernel/shipped.py): a first run after `pip install` loads it
-# instead of compiling.  About 90 s.
+# instead of compiling.  90-120 s.
 wheel: $(STAMP)
 	$(BIN)/python -m ffopt.kernel.shipped wheel --dist dist
 
