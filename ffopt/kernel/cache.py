@@ -21,13 +21,13 @@ from ffopt.kernel.sources import PACKAGE, sources_digest
 STAMP = PACKAGE / "__pycache__" / "compiled-sources.sha256"
 
 
-def refresh_compiled_cache(digest: str | None = None) -> bool:
-    """Drop ffopt's numba caches if any compiled source changed; True when it did.
+def refresh_compiled_cache(digest: str) -> bool:
+    """Drop ffopt's numba caches if the compiled sources' ``digest`` differs from the stored
+    one; True when it did.
 
     Best effort: an unwritable installation keeps numba's own per-file check.
     """
     try:
-        digest = digest or sources_digest()
         if STAMP.exists() and STAMP.read_text() == digest:
             return False
         for cached in PACKAGE.rglob("__pycache__/*.nb[ic]"):

@@ -58,22 +58,36 @@ def _probe() -> None:
     """A function whose code object the cache locators can be asked about."""
 
 
-def _numba_can_cache(source: Path) -> bool:
-    """Whether numba finds a writable cache for ``source`` by itself (its in-tree
-    ``__pycache__``, the user-wide cache under HOME, ...): numba's own locators decide."""
-    from numba.core import caching
+def numba_cache_locator(source: Path):
+    """The cache locator numba picks for functions defined in ``source``: the first of its
+    locator classes, in its own order, that can cache there (the in-tree ``__pycache__``,
+    ``NUMBA_CACHE_DIR``, the user-wide cache under HOME, ...), or None where none can.
+
+    Raises LookupError where this cannot be known: a numba that keeps its locators elsewhere,
+    or locators the user chose (``NUMBA_CACHE_LOCATOR_CLASSES``)."""
+    from numba.core import caching, config
 
     impl = getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl", None)
     locators = getattr(impl, "_locator_classes", None)
-    if not locators:  # a numba that moved them: trust it
-        return True
+    if not locators or getattr(config, "CACHE_LOCATOR_CLASSES", None):
+        raise LookupError("numba's cache locators are not the known ones")
     for locator in locators:
         try:
-            if locator.from_function(_probe, str(source)) is not None:
-                return True
+            found = locator.from_function(_probe, str(source))
         except Exception:  # a locator that fails is one that cannot be used
             continue
-    return False
+        if found is not None:
+            return found
+    return None
+
+
+def _numba_can_cache(source: Path) -> bool:
+    """Whether numba finds a writable cache for ``source`` by itself: numba's own locators
+    decide (trusted where they cannot be asked)."""
+    try:
+        return numba_cache_locator(source) is not None
+    except LookupError:
+        return True
 
 
 def temporary_cache() -> Path:

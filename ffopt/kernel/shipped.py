@@ -30,6 +30,7 @@ import pickle
 import sys
 from pathlib import Path
 
+from ffopt.kernel.environment import numba_cache_locator
 from ffopt.kernel.sources import PACKAGE, sources_digest
 
 SHIPPED = PACKAGE / "_precompiled"
@@ -62,32 +63,24 @@ def _host_key() -> tuple:
 
 
 def runs_here(manifest: dict, host: tuple) -> bool:
-    """Whether code described by ``manifest`` runs on a machine with numba key ``host``."""
-    triple, _, features = host
+    """Whether code described by ``manifest`` runs on a machine with numba key ``host``: the
+    same triple, and either the very CPU key the code was built with or every feature of
+    :data:`TARGET_CPU`."""
+    triple, cpu, features = host
+    if triple != manifest.get("triple"):
+        return False
+    if (cpu, features) == (manifest.get("cpu"), manifest.get("features")):
+        return True
     have = {f[1:] for f in str(features).split(",") if f.startswith("+")}
-    if host[1] == manifest.get("cpu") and features == manifest.get("features"):
-        return triple == manifest.get("triple")  # the very key the code was built with
-    return triple == manifest.get("triple") and set(TARGET_FEATURES) <= have
+    return set(TARGET_FEATURES) <= have
 
 
-def _locator(source: Path):
-    """numba's cache locator for functions of ``source`` (its first usable one), or None."""
-    from numba.core import caching, config
-
-    if config.CACHE_LOCATOR_CLASSES:  # the user chose locators: leave them alone
-        return None
-
-    def probe() -> None:
-        """A function whose code object the locators are asked about."""
-
-    for cls in caching.CacheImpl._locator_classes:
-        try:
-            found = cls.from_function(probe, str(source))
-        except Exception:  # a locator that fails is one that cannot be used
-            continue
-        if found is not None:
-            return found
-    return None
+def _read_index(path: Path) -> tuple[str, object, dict]:
+    """numba's index file: (numba version, source stamp, {key: data file name})."""
+    with open(path, "rb") as f:
+        version = pickle.load(f)
+        stamp, overloads = pickle.loads(f.read())
+    return version, stamp, overloads
 
 
 def _seed_index(index: Path, locator, host: tuple) -> int:
@@ -95,9 +88,7 @@ def _seed_index(index: Path, locator, host: tuple) -> int:
     the index's source file), keyed for ``host``; returns how many were added."""
     from numba.core.caching import IndexDataCacheFile
 
-    with open(index, "rb") as f:
-        version = pickle.load(f)
-        stamp, overloads = pickle.loads(f.read())
+    version, stamp, overloads = _read_index(index)
     if stamp != locator.get_source_stamp():
         return 0
     target = IndexDataCacheFile(locator.get_cache_path(), index.name[: -len(".nbi")], stamp)
@@ -153,7 +144,7 @@ def seed_numba_cache(digest: str, shipped: Path = SHIPPED) -> int:
             by_source.setdefault(source, []).append(index)
         added = 0
         for source, indexes in by_source.items():
-            locator = _locator(source) if source.exists() else None
+            locator = numba_cache_locator(source) if source.exists() else None
             if locator is None:
                 continue
             cache = Path(locator.get_cache_path())
@@ -216,9 +207,7 @@ def collect(cache: Path, out: Path, digest: str) -> int:
     for folder in sorted({p.parent for p in PACKAGE.rglob("*.py")}):
         sub = UserProvidedCacheLocator.get_suitable_cache_subpath(str(folder / "x.py"))
         for index in sorted((cache / sub).glob("*.nbi")):
-            with open(index, "rb") as f:
-                pickle.load(f)
-                _, overloads = pickle.loads(f.read())
+            _, _, overloads = _read_index(index)
             target = out / folder.relative_to(PACKAGE)
             target.mkdir(parents=True, exist_ok=True)
             shutil.copy2(index, target / index.name)
@@ -268,11 +257,12 @@ def wheel(dist: Path, examples: list[str]) -> Path:
             shutil.copy2(root / name, copy / name)
         env = dict(os.environ, PYTHONPATH=str(copy))
         _run([sys.executable, "-m", "ffopt.kernel.shipped", "build", *examples], env=env, cwd=copy)
+        built = Path(tmp) / "dist"
+        _run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(built),
+              str(copy)])  # fmt: skip
+        (made,) = built.glob("ffopt-*.whl")
         dist.mkdir(parents=True, exist_ok=True)
-        before = set(dist.glob("ffopt-*.whl"))
-        _run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(dist), str(copy)])
-    made = sorted(set(dist.glob("ffopt-*.whl")) - before) or sorted(dist.glob("ffopt-*.whl"))
-    return made[-1]
+        return Path(shutil.move(made, dist / made.name))
 
 
 def main(argv: list[str] | None = None) -> None:
