@@ -68,16 +68,21 @@ class DeltaStateSpace:
         if self.order == 0:
             return np.full(shape, complex(self.d))
         response = np.full(theta.size, complex(self.d))
-        for block in self.blocks:  # the parts side by side (modes): each alone
-            delta = self.delta[np.ix_(block, block)]
-            b, c = self.b[block].astype(complex), self.c[block]
-            step = max(1, FREQUENCY_BYTES // (16 * block.size * block.size))
+        for delta, b, c, eye in self._sections:  # the parts side by side (modes): each alone
+            step = max(1, FREQUENCY_BYTES // (16 * b.size * b.size))
             for lo in range(0, theta.size, step):  # bounded memory: a few frequencies at a time
                 z = zm1[lo : lo + step]
-                mats = z[:, None, None] * np.eye(block.size) - delta[None, :, :]
-                rhs = np.broadcast_to(b, (z.size, block.size))[..., None]
+                mats = z[:, None, None] * eye - delta[None, :, :]
+                rhs = np.broadcast_to(b, (z.size, b.size))[..., None]
                 response[lo : lo + step] += np.linalg.solve(mats, rhs)[..., 0] @ c
         return response.reshape(shape)
+
+    @cached_property
+    def _sections(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+        """Per coupled block (:attr:`blocks`): its ``delta``, ``b`` (complex), ``c`` and
+        identity, taken out once (the margins' root finding evaluates single frequencies)."""
+        return [(self.delta[np.ix_(block, block)], self.b[block].astype(complex),
+                 self.c[block], np.eye(block.size)) for block in self.blocks]  # fmt: skip
 
     def simulate(self, u: np.ndarray) -> np.ndarray:
         """The response to ``u`` (N,) from rest (plain reference, O(N n^2) Python-free)."""

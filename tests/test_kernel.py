@@ -228,24 +228,35 @@ import json, sys
 import numba as nb
 import numpy as np
 from numba.core import caching
+from numba.core.runtime import nrtdynmod
+from numba.core.typing import typeof
 numbas_loader = caching.Cache.load_overload
+numbas_runtime = nrtdynmod.compile_nrt_functions
+numbas_typeof = typeof.typeof_impl.dispatch(np.ndarray)
 import ffopt
-import ffopt.kernel  # replaces the loader (ffopt.kernel.environment)
-if sys.argv[1] == "numba":  # numba's own loader, as without ffopt.kernel.environment
+import ffopt.kernel  # replaces the loader and the rest (ffopt.kernel.loading)
+if sys.argv[1] == "numba":  # numba's own, as without ffopt.kernel.loading
     caching.Cache.load_overload = numbas_loader
+    nrtdynmod.compile_nrt_functions = numbas_runtime
+    typeof.typeof_impl.register(np.ndarray)(numbas_typeof)
 run = ffopt.simulate("configs/paper.yaml", {"tasks": 2, "noise.variance": 1e-13})
-set_up = "numba.np.linalg" in sys.modules  # imported by numba's target-context refresh
+sweep = ffopt.sweep_noise("configs/paper.yaml", [1e-14, 1e-13], 2, {"tasks": 2}, jobs=1)
+imported = {name: name in sys.modules for name in
+            ("numba.np.linalg", "numba.np.arrayobj", "numpy.ma")}  # fmt: skip
 inverse = nb.njit(lambda a: np.linalg.inv(a))(np.array([[2.0, 0.0], [0.0, 4.0]]))
-print(json.dumps({"set_up": set_up, "theta": run.tasks.theta.tolist(),
+print(json.dumps({"imported": imported, "theta": run.tasks.theta.tolist(),
+                  "sweep": sweep.theta.tolist(), "interval": sweep.interval.tolist(),
                   "inverse": inverse.tolist()}))
 """
 
 
 def test_cached_code_loads_without_numbas_compile_set_up_and_runs_the_same():
-    """A warm run loads ffopt's cached machine code without numba's target-context refresh
-    (``numba.np.linalg`` is not imported: half a second of every command), its results equal
-    those of numba's own loader to the bit, and a compile afterwards still finds every
-    implementation (``np.linalg.inv`` in a new function)."""
+    """A warm run and sweep load ffopt's cached machine code without numba's target-context
+    refresh (``numba.np.linalg`` is not imported: half a second of every command), without
+    importing ``numba.np.arrayobj`` for the environments or ``numpy.ma`` for typing arrays,
+    and with numba's runtime module loaded, not compiled; their results equal those of
+    numba's own loader, runtime and typing to the bit, and a compile afterwards still finds
+    every implementation (``np.linalg.inv`` in a new function)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
 
     def run(loader):
@@ -257,8 +268,10 @@ def test_cached_code_loads_without_numbas_compile_set_up_and_runs_the_same():
 
     run("ffopt")  # compiles, or loads, whatever the cache holds: warm from here on
     ours, numbas = run("ffopt"), run("numba")
-    assert not ours["set_up"] and numbas["set_up"]
-    assert ours["theta"] == numbas["theta"]
+    assert not any(ours["imported"].values()), ours["imported"]
+    assert all(numbas["imported"].values()), numbas["imported"]
+    for key in ("theta", "sweep", "interval"):
+        assert ours[key] == numbas[key]
     assert ours["inverse"] == numbas["inverse"] == [[0.5, 0.0], [0.0, 0.25]]
 
 

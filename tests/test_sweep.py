@@ -13,6 +13,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from ffopt.cli import app
@@ -438,3 +440,41 @@ def test_a_failed_commit_or_ctrl_c_stops_the_workers_at_once():
         with pytest.raises(error):
             run_local(_slow_shard, None, list(range(40)), 2, commit)
         assert time.monotonic() - start < 1.5 and len(seen) == 2
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    shape=st.tuples(st.integers(1, 3), st.integers(0, 40), st.integers(1, 3), st.integers(1, 2)),
+    missing=st.floats(0.0, 1.0),
+    ties=st.booleans(),
+    infinite=st.booleans(),
+    q=st.one_of(st.sampled_from([0.0, 0.0015, 0.5, 0.9985, 1.0]), st.floats(0.0, 1.0)),
+)
+def test_the_interval_quantiles_equal_numpys_nanquantile(seed, shape, missing, ties, infinite,
+                                                         q):  # fmt: skip
+    """``nan_quantile`` equals ``np.nanquantile(axis=1)`` to the bit, with NaN (diverged or
+    missing), repeated and infinite values and empty slices; values are kept away from zero,
+    where the sort and numpy's partition may order -0.0 and 0.0 differently (equal values
+    either way)."""
+    import warnings
+
+    from ffopt.sweep.statistics import nan_quantile
+
+    rng = np.random.default_rng(seed)
+    values = rng.standard_normal(shape) * 10.0 ** rng.integers(-15, 15)
+    if ties:
+        values = np.round(values, 1)
+    values[values == 0] = 1.0
+    values[rng.random(shape) < missing] = np.nan
+    if infinite:
+        values[rng.random(shape) < 0.1] = np.inf
+        values[rng.random(shape) < 0.1] = -np.inf
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN slices
+        expected = np.nanquantile(values, q, axis=1)
+    got = nan_quantile(values, q)
+    assert got.shape == expected.shape
+    assert np.array_equal(np.isnan(got), np.isnan(expected))
+    finite = ~np.isnan(expected)
+    assert np.array_equal(got[finite].view(np.uint64), expected[finite].view(np.uint64))

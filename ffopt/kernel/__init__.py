@@ -16,5 +16,7 @@ import.
 """
 
 from ffopt.kernel.environment import prepare_compiler
+from ffopt.kernel.loading import prepare_loading
 
 prepare_compiler()  # before any compiled function is defined (see its module)
+prepare_loading()

@@ -11,9 +11,9 @@ with numba's own message (or a traceback) before:
 
 :func:`prepare_compiler` runs when :mod:`ffopt.kernel` is first imported, before any compiled
 function is defined: the first is refused with the variable named, the second falls back to a
-cache in the temporary folder (with a note), the third is refused with what to do.  It
-then lets numba load ffopt's cached code without the half second of set-up that only
-compiling needs (:func:`load_cached_code_without_refresh`).
+cache in the temporary folder (with a note), the third is refused with what to do.  What numba
+does in every process before cached code runs is made cheaper next
+(:mod:`ffopt.kernel.loading`).
 """
 
 from __future__ import annotations
@@ -118,48 +118,8 @@ def ensure_cache_location() -> None:
     )
 
 
-def load_cached_code_without_refresh() -> bool:
-    """Let numba load ffopt's cached machine code without refreshing its target context first;
-    True when the loader was replaced (or already had been).
-
-    numba's ``Cache.load_overload`` refreshes the target context before every load.  The
-    first refresh imports all of numba's implementations (``numba.np.linalg``, ``arraymath``,
-    the typed containers, ...) with scipy's BLAS bindings: 0.5-0.9 s of every command that
-    runs compiled code, though a cached function is machine code that needs only numba's
-    runtime (NRT) initialised, which is done here.  Every compile refreshes both contexts
-    itself (numba's ``CompilerBase``), so a cache miss still sees every registry.  Only
-    functions defined in ffopt load this way; numba without the methods this relies on keeps
-    its own loader.
-    """
-    from numba.core import caching
-    from numba.core.runtime import nrt
-
-    cache = getattr(caching, "Cache", None)
-    needed = ("load_overload", "_load_overload", "_guard_against_spurious_io_errors")
-    if cache is None or not all(hasattr(cache, name) for name in needed):
-        return False
-    if getattr(cache.load_overload, "ffopt", False):
-        return True
-    if not hasattr(getattr(nrt, "rtsys", None), "initialize"):
-        return False
-    numba_load = cache.load_overload
-
-    def load_overload(self, sig, target_context):
-        if not str(getattr(self._py_func, "__module__", "")).startswith("ffopt."):
-            return numba_load(self, sig, target_context)
-        nrt.rtsys.initialize(target_context)
-        with self._guard_against_spurious_io_errors():
-            return self._load_overload(sig, target_context)
-        return None  # the guard swallowed a spurious I/O error: compile instead
-
-    load_overload.ffopt = True
-    cache.load_overload = load_overload
-    return True
-
-
 def prepare_compiler() -> None:
-    """All three checks, in the order numba would meet them, then the cache loader."""
+    """All three checks, in the order numba would meet them."""
     check_thread_count()
     check_working_folder()
     ensure_cache_location()
-    load_cached_code_without_refresh()

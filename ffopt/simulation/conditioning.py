@@ -53,7 +53,7 @@ def task_conditions(loop: PreparedLoop, y_m: np.ndarray) -> np.ndarray | None:
     starts = np.asarray(loop.reference.task_starts)
     out = np.full(starts.size - 1, np.nan)
     lengths = np.diff(starts)
-    for length in np.unique(lengths):
+    for length in sorted(set(lengths.tolist())):  # (np.unique would import numpy.ma: 40 ms)
         tasks = np.flatnonzero(lengths == length)
         rows = starts[tasks][:, None] + np.arange(length)
         phis = phi[rows]

@@ -1,0 +1,106 @@
+"""What numba does before cached code runs, made cheaper (ffopt.kernel.loading): each
+replacement gives what numba's own gives."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from numba.core.typing import typeof
+
+import ffopt.kernel  # noqa: F401  (installs the replacements)
+from ffopt.kernel import loading
+from tests.conftest import ROOT
+
+numbas_typeof = typeof.typeof_impl.dispatch(np.ndarray).numba_typeof
+
+
+def _arrays():
+    base = np.arange(24.0).reshape(4, 6)
+    readonly = base.copy()
+    readonly.flags.writeable = False
+    return {
+        "C": base,
+        "F": np.asfortranarray(base),
+        "strided": base[:, ::2],
+        "0-d": np.array(3.0),
+        "1-d int64": np.arange(5),
+        "uint64": np.zeros(3, dtype=np.uint64),
+        "bool": np.zeros((2, 2), dtype=bool),
+        "complex": np.zeros(2, dtype=complex),
+        "read-only": readonly,
+        "empty": np.empty((0, 3)),
+        "record": np.zeros(2, dtype=[("a", "f8"), ("b", "i4")]),
+        "float16": np.zeros(2, dtype=np.float16),
+        "object": np.array(["a", None], dtype=object),
+    }
+
+
+@pytest.mark.parametrize("name", sorted(_arrays()))
+def test_an_array_is_typed_as_numba_types_it(name):
+    array = _arrays()[name]
+    for purpose in (typeof.Purpose.argument, typeof.Purpose.constant):
+        context = typeof._TypeofContext(purpose)
+        assert typeof.typeof_impl(array, context) == numbas_typeof(array, context)
+        assert typeof.typeof(array, purpose) == numbas_typeof(array, context)
+
+
+def test_a_masked_array_or_an_unsupported_dtype_gets_numbas_own_error():
+
+    from numba.core import errors
+
+    with pytest.raises(errors.NumbaTypeError, match="MaskedArray"):
+        typeof.typeof(np.ma.masked_array([1.0, 2.0]), typeof.Purpose.argument)
+    with pytest.raises(errors.NumbaValueError, match="Unsupported array dtype"):
+        typeof.typeof(np.zeros(2, dtype="V3"), typeof.Purpose.argument)
+
+
+_RUNTIME = """
+import sys
+import numpy as np
+import ffopt.kernel
+from numba.core.runtime import nrtdynmod
+if sys.argv[1] == "stored only":  # compiling the runtime module would fail
+    def refuse(ctx):
+        raise AssertionError("the runtime module was compiled")
+    nrtdynmod.create_nrt_module = refuse
+import numba
+print(numba.njit(lambda n: np.ones(n).sum())(5))
+"""
+
+
+def test_numbas_runtime_module_is_compiled_once_then_loaded(tmp_path):
+    """The first process compiles numba's runtime module and stores it in the kernel's cache;
+    the next loads it (compiling it there fails) and runs code that allocates; a damaged
+    file is compiled again and replaced."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "NUMBA_CACHE_DIR": str(tmp_path)}
+
+    def child(mode):
+        return subprocess.run([sys.executable, "-c", _RUNTIME, mode], cwd=ROOT, env=env,
+                              capture_output=True, text=True)  # fmt: skip
+
+    first = child("compile")
+    assert first.returncode == 0, first.stderr
+    stored = list(tmp_path.rglob(f"{loading.RUNTIME_PREFIX}*.bin"))
+    assert len(stored) == 1
+    assert loading._read_runtime(stored[0]) is not None
+    loaded = child("stored only")
+    assert loaded.returncode == 0, loaded.stderr
+    assert loaded.stdout.split() == ["5.0"]
+    stored[0].write_bytes(stored[0].read_bytes()[:100])  # cut short
+    assert loading._read_runtime(stored[0]) is None
+    assert child("stored only").returncode != 0  # nothing usable: it compiles
+    again = child("compile")
+    assert again.returncode == 0 and again.stdout.split() == ["5.0"], again.stderr
+    assert loading._read_runtime(stored[0]) is not None
+
+
+@pytest.mark.parametrize("garbage", [b"", b"ffopt numba runtime module 1\n", b"x" * 64])
+def test_a_garbled_runtime_file_reads_as_missing(tmp_path, garbage):
+    path = tmp_path / "runtime.bin"
+    path.write_bytes(garbage)
+    assert loading._read_runtime(path) is None
+    assert loading._read_runtime(tmp_path / "missing.bin") is None
