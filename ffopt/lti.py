@@ -252,7 +252,7 @@ def loop_margins(plant, controller, points: int = 20000) -> LoopMargins:
     def loop(w):
         return plant.frequency_response(w) * controller.frequency_response(w)
 
-    response = loop(omega)
+    response = plant.scan_response(omega) * controller.scan_response(omega)  # brackets only
     if not np.all(np.isfinite(response)):
         raise OverflowError(
             "the loop's frequency response is not finite: plant and feedback gains over- or "

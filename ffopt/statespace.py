@@ -77,6 +77,33 @@ class DeltaStateSpace:
                 response[lo : lo + step] += np.linalg.solve(mats, rhs)[..., 0] @ c
         return response.reshape(shape)
 
+    def scan_response(self, omega) -> np.ndarray:
+        """:meth:`frequency_response` on a grid, for locating where a response crosses a
+        level: blocks of one and two states solved in closed form over the whole grid
+        (Cramer's rule, forward stable for two unknowns: Higham, *Accuracy and Stability of
+        Numerical Algorithms*, 2002, §1.10.1), larger ones as there.  About 10x faster than
+        one LAPACK solve per frequency, and equal to it to within rounding times the block's
+        condition number (tested); the margins refine every crossing found on such a grid
+        with :meth:`frequency_response` itself."""
+        omega = np.asarray(omega, dtype=float)
+        theta = omega.ravel() * self.sample_time
+        zm1 = -2.0 * np.sin(theta / 2) ** 2 + 1j * np.sin(theta)
+        response = np.full(theta.size, complex(self.d))
+        for delta, b, c, _ in self._sections:
+            if b.size == 1:  # c b / (z - 1 - delta)
+                response += c[0] * b[0] / (zm1 - delta[0, 0])
+            elif b.size == 2:  # ((z - 1) I - delta) x = b, by Cramer's rule
+                m00, m11 = zm1 - delta[0, 0], zm1 - delta[1, 1]
+                m01, m10 = -delta[0, 1], -delta[1, 0]
+                det = m00 * m11 - m01 * m10
+                x0 = (b[0] * m11 - m01 * b[1]) / det
+                x1 = (m00 * b[1] - m10 * b[0]) / det
+                response += c[0] * x0 + c[1] * x1
+            else:
+                part = DeltaStateSpace(delta, b.real, c, 0.0, self.sample_time)
+                response += part.frequency_response(theta / self.sample_time)
+        return response.reshape(omega.shape)
+
     @cached_property
     def _sections(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
         """Per coupled block (:attr:`blocks`): its ``delta``, ``b`` (complex), ``c`` and

@@ -736,3 +736,39 @@ def test_result_files_that_contradict_the_schema_are_input_errors(tmp_path, edit
 def _replace(f, name, value):
     del f[name]
     f[name] = value
+
+
+_YAML_CASES = [
+    "a: 1e-13\nb: [1, 2.5, .5, -3e4, .inf, -.Inf, .nan]\nc: {d: null, e: ~, f: yes, g: 'x'}\n",
+    "list:\n  - {mode: online, forgetting: 0.999}\n  - &anchor {x: 1}\n  - *anchor\n",
+    "multi: |\n  line one\n  line two\nfolded: >\n  a\n  b\nkey with spaces: 0x1F\n",
+    "when: 2024-01-01\nempty:\nnested:\n  deeper:\n    - - 1\n      - 2\n",
+]
+
+
+@pytest.mark.parametrize("case", range(len(_YAML_CASES) + 1))
+def test_libyamls_parser_gives_the_data_and_lines_of_pyyamls_own(case, monkeypatch):
+    """Where PyYAML has libyaml, configs are parsed with it; data and the line of every
+    dotted path are those of PyYAML's pure-Python parser (every shipped config, and
+    documents with anchors, block scalars, flow collections and YAML 1.1 scalars)."""
+    import yaml
+
+    from ffopt.config import yaml_source
+
+    if not hasattr(yaml, "CSafeLoader"):
+        pytest.skip("PyYAML without libyaml: only its own parser is used")
+    texts = ([p.read_text() for p in sorted((ROOT / "configs").glob("*.yaml"))]
+             if case == len(_YAML_CASES) else [_YAML_CASES[case]])  # fmt: skip
+    for text in texts:
+        fast = yaml_source.parse_document(text)
+
+        resolvers = {
+            first: list(found)
+            for first, found in yaml_source._Loader.yaml_implicit_resolvers.items()
+        }
+        pure_loader = type("Pure", (yaml.SafeLoader,), {"yaml_implicit_resolvers": resolvers})
+        monkeypatch.setattr(yaml_source, "_Loader", pure_loader)
+        pure = yaml_source.parse_document(text)
+        monkeypatch.undo()
+        assert fast == pure
+    assert isinstance(yaml_source.parse_yaml("1e-13"), float)

@@ -8,12 +8,12 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from scipy.linalg import expm
 
 from ffopt.config import build_experiment, load_config
-from ffopt.errors import ConditioningWarning
+from ffopt.errors import ConditioningWarning, RunFailure
 from ffopt.simulation import prepare, simulate
 from ffopt.systems import (
     ContinuousTransferFunction,
@@ -301,3 +301,38 @@ def test_balance_scaling_is_lapacks(exponents, signs, zero, general):
         a[:-1, 1:] = np.eye(n - 1)
     expected = matrix_balance(a, permute=False, separate=True)[1][0]
     np.testing.assert_array_equal(balance_scaling(a), expected)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(rate=st.floats(1e3, 5e4), mass=st.floats(0.5, 50.0),
+       f1=st.floats(0.01, 0.15), f2=st.floats(0.2, 0.45),
+       zeta=st.floats(0.001, 0.2), gain=st.floats(-0.1, 0.1))  # fmt: skip
+@pytest.mark.filterwarnings("ignore::ffopt.errors.ConditioningWarning")
+def test_the_margins_scan_equals_the_exact_response_and_finds_the_same_margins(
+    rate, mass, f1, f2, zeta, gain
+):
+    """The margins' grid (``scan_response``: two-state blocks by Cramer's rule) agrees with
+    the LAPACK solve per frequency to 1e-9 of the response below 0.99 Nyquist (at Nyquist
+    the ZOH's zero leaves both with only the digits of ``z + 1``), and the margins found
+    from it are those found from an exact grid, to the bit: flexible plants with lightly
+    damped modes at 1-50 kHz, under the flexible example's PID."""
+    from ffopt.lti import loop_margins
+    from ffopt.statespace import DeltaStateSpace
+
+    nyquist = rate / 2
+    parts = [f"{{frequency: {f * nyquist!r}, damping: {zeta!r}, gain: {g!r}}}"
+             for f, g in ((f1, gain), (f2, -gain / 2))]  # fmt: skip
+    plant_text = f"plant={{kind: flexible, mass: {mass!r}, modes: [{', '.join(parts)}]}}"
+    try:
+        loop = prepare(_flexible(f"sample_time={1.0 / rate!r}", plant_text))
+    except RunFailure:  # unstable under this PID: margins are asked of stable loops
+        assume(False)
+    plant, controller = loop.plant_state_space, loop.feedback_state_space
+    omega = np.geomspace(1e-5, 0.99, 4001) * np.pi * rate
+    for system in (plant, controller):
+        exact = system.frequency_response(omega)
+        assert np.all(np.abs(system.scan_response(omega) - exact) <= 1e-9 * np.abs(exact))
+    found = loop_margins(plant, controller)
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(DeltaStateSpace, "scan_response", DeltaStateSpace.frequency_response)
+        assert loop_margins(plant, controller) == found
