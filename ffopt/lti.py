@@ -236,8 +236,11 @@ def loop_margins(plant, controller, points: int = 20000) -> LoopMargins:
     roots of expanded polynomials (which put a stable 20 kHz loop's pole at 1.00047).  A
     :class:`DiscreteTF` is taken as the difference equation it describes.
 
-    The frequency grid is log-spaced from ``1e-4`` of Nyquist to just below Nyquist; each
-    crossing found on the grid is refined with Brent's method.
+    The frequency grid is log-spaced from ``1e-5`` of Nyquist to just below Nyquist and
+    scanned with :meth:`~ffopt.statespace.DeltaStateSpace.scan_response`; each crossing
+    found on it is refined by bisection to the last digit, on the response from
+    :meth:`~ffopt.statespace.DeltaStateSpace.frequency_response` (one LAPACK solve per
+    frequency), so the grid decides only where to look.
     """
     from ffopt.statespace import closed_loop, from_polynomials
 

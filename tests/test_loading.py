@@ -90,7 +90,12 @@ def test_numbas_runtime_module_is_compiled_once_then_loaded(tmp_path):
     loaded = child("stored only")
     assert loaded.returncode == 0, loaded.stderr
     assert loaded.stdout.split() == ["5.0"]
-    stored[0].write_bytes(stored[0].read_bytes()[:100])  # cut short
+    data = stored[0].read_bytes()
+    flipped = bytearray(data)
+    flipped[-100] ^= 1  # one bit of the object code or bitcode
+    stored[0].write_bytes(bytes(flipped))
+    assert loading._read_runtime(stored[0]) is None
+    stored[0].write_bytes(data[:100])  # cut short
     assert loading._read_runtime(stored[0]) is None
     assert child("stored only").returncode != 0  # nothing usable: it compiles
     again = child("compile")
@@ -98,7 +103,10 @@ def test_numbas_runtime_module_is_compiled_once_then_loaded(tmp_path):
     assert loading._read_runtime(stored[0]) is not None
 
 
-@pytest.mark.parametrize("garbage", [b"", b"ffopt numba runtime module 1\n", b"x" * 64])
+@pytest.mark.parametrize(
+    "garbage",
+    [b"", loading._RUNTIME_HEADER, b"x" * 64, loading._RUNTIME_HEADER + bytes(48) + b"x" * 10],
+)
 def test_a_garbled_runtime_file_reads_as_missing(tmp_path, garbage):
     path = tmp_path / "runtime.bin"
     path.write_bytes(garbage)

@@ -29,7 +29,7 @@ from ffopt.kernel.environment import PACKAGE, numba_cache_locator
 
 #: The file that holds numba's runtime module, compiled (in the cache folder of the kernel).
 RUNTIME_PREFIX = "ffopt-numba-runtime-"
-_RUNTIME_HEADER = b"ffopt numba runtime module 1\n"
+_RUNTIME_HEADER = b"ffopt numba runtime module 2\n"  # then two lengths, a SHA-256, the data
 
 
 def load_cached_code_without_refresh() -> bool:
@@ -188,20 +188,25 @@ def _runtime_file(codegen) -> Path | None:
 
 
 def _read_runtime(path: Path) -> tuple[bytes, bytes] | None:
-    """The module's object code and bitcode, or None (missing, short or garbled file)."""
+    """The module's object code and bitcode, or None (a missing, short or damaged file: the
+    header, both lengths and a SHA-256 of the rest are checked)."""
     try:
         data = path.read_bytes()
     except OSError:
         return None
-    if not data.startswith(_RUNTIME_HEADER):
+    start = len(_RUNTIME_HEADER) + 48
+    if len(data) < start or not data.startswith(_RUNTIME_HEADER):
         return None
-    body = data[len(_RUNTIME_HEADER) :]
-    if len(body) < 16:
+    lengths, digest, body = data[start - 48 : start - 32], data[start - 32 : start], data[start:]
+    n_object, n_bitcode = (
+        int.from_bytes(lengths[:8], "little"),
+        int.from_bytes(lengths[8:], "little"),
+    )
+    if not n_object or not n_bitcode or len(body) != n_object + n_bitcode:
         return None
-    n_object, n_bitcode = int.from_bytes(body[:8], "little"), int.from_bytes(body[8:16], "little")
-    if len(body) != 16 + n_object + n_bitcode or not n_object or not n_bitcode:
+    if hashlib.sha256(body).digest() != digest:
         return None
-    return body[16 : 16 + n_object], body[16 + n_object :]
+    return body[:n_object], body[n_object:]
 
 
 def _write_runtime(path: Path, object_code: bytes, bitcode: bytes) -> None:
@@ -216,6 +221,7 @@ def _write_runtime(path: Path, object_code: bytes, bitcode: bytes) -> None:
             out.write(_RUNTIME_HEADER)
             out.write(len(object_code).to_bytes(8, "little"))
             out.write(len(bitcode).to_bytes(8, "little"))
+            out.write(hashlib.sha256(object_code + bitcode).digest())
             out.write(object_code)
             out.write(bitcode)
         os.replace(tmp, path)
