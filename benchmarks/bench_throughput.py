@@ -1,8 +1,9 @@
 """Start-up and throughput of whole commands, per-stage costs, for one or more checkouts.
 
-What it measures, each as the best of ``--repeats`` fresh processes, the checkouts taking
-turns round by round (this VM's speed drifts by up to 2x within minutes: compare numbers of
-one run of this script, never across runs):
+What it measures, each as the best and the median of ``--repeats`` fresh processes, the
+checkouts taking turns round by round (this VM's speed drifts by up to 2x within minutes:
+compare numbers of one run of this script, never across runs; the ratios to the import floor
+are of best to best and of median to median):
 
 * start-up: the import floor (``import numpy, h5py, numba, typer, pydantic, rich, yaml``),
   numba's own initialisation (the target context's registries, loaded the first time any
@@ -25,6 +26,7 @@ import argparse
 import hashlib
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -122,7 +124,7 @@ def main() -> None:
     parser.add_argument("--skip-large", action="store_true")
     args = parser.parse_args()
     roots = [r.resolve() for r in (args.root or [ROOT])]
-    best: dict[tuple[Path, str], float] = {}
+    times: dict[tuple[Path, str], list[float]] = {}
     stages: dict[Path, dict] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for root in roots:  # warm each checkout's caches: compiling is not measured
@@ -136,8 +138,7 @@ def main() -> None:
         for _ in range(args.repeats):
             for root in roots:
                 for name, (cmd, _) in commands(root, tmp, not args.skip_large).items():
-                    t = wall(cmd, root)
-                    best[root, name] = min(best.get((root, name), t), t)
+                    times.setdefault((root, name), []).append(wall(cmd, root))
                 proc = subprocess.run(
                     [PYTHON, "-c", STAGES],
                     check=True,
@@ -154,14 +155,17 @@ def main() -> None:
                     else {k: min(v, got[k]) if k != "lanes" else v for k, v in old.items()}
                 )
     for root in roots:
-        print(f"\n{root}")
-        floor = best[root, "import floor"]
+        print(f"\n{root}                                best / median")
+        floor = times[root, "import floor"]
         for name, (_, steps) in commands(root, "", not args.skip_large).items():
-            t = best[root, name]
+            got = times[root, name]
+            t, mid = min(got), statistics.median(got)
             extra = (
-                f"{steps / t / 1e6:8.1f} M sample-steps/s" if steps else f"{t / floor:5.2f}x floor"
+                f"{steps / t / 1e6:6.1f} / {steps / mid / 1e6:6.1f} M sample-steps/s"
+                if steps
+                else f"{t / min(floor):5.2f} / {mid / statistics.median(floor):5.2f}x floor"
             )
-            print(f"  {name:36s} {t:7.2f} s  {extra}")
+            print(f"  {name:36s} {t:6.2f} / {mid:6.2f} s  {extra}")
         s = stages[root]
         print(
             f"  per sample-step, one core, {s['lanes']} lanes: noise {s['noise']:.2f} ns, "
