@@ -453,13 +453,13 @@ def test_a_failed_commit_or_ctrl_c_stops_the_workers_at_once():
 )
 def test_the_interval_quantiles_equal_numpys_nanquantile(seed, shape, missing, ties, infinite,
                                                          q):  # fmt: skip
-    """``nan_quantile`` equals ``np.nanquantile(axis=1)`` to the bit, with NaN (diverged or
+    """``nan_quantiles`` equals ``np.nanquantile(axis=1)`` to the bit, with NaN (diverged or
     missing), repeated and infinite values and empty slices; values are kept away from zero,
     where the sort and numpy's partition may order -0.0 and 0.0 differently (equal values
     either way)."""
     import warnings
 
-    from ffopt.sweep.statistics import nan_quantile
+    from ffopt.sweep.statistics import nan_quantiles
 
     rng = np.random.default_rng(seed)
     values = rng.standard_normal(shape) * 10.0 ** rng.integers(-15, 15)
@@ -473,7 +473,9 @@ def test_the_interval_quantiles_equal_numpys_nanquantile(seed, shape, missing, t
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN slices
         expected = np.nanquantile(values, q, axis=1)
-    got = nan_quantile(values, q)
+        median = np.nanquantile(values, 0.5, axis=1)
+    got, got_median = nan_quantiles(values, (q, 0.5))
+    assert np.array_equal(got_median, median, equal_nan=True)
     assert got.shape == expected.shape
     assert np.array_equal(np.isnan(got), np.isnan(expected))
     finite = ~np.isnan(expected)

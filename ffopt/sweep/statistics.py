@@ -38,17 +38,17 @@ def level_statistics(theta: np.ndarray, rms_error: np.ndarray, ok: np.ndarray) -
         std = np.nanstd(masked, axis=1, ddof=1)
         se = std / np.sqrt(count)[:, None, None]
         lo_q, hi_q = (1 - COVERAGE) / 2, 1 - (1 - COVERAGE) / 2
-        interval = np.stack([nan_quantile(masked, lo_q), nan_quantile(masked, hi_q)], axis=-1)
+        interval = np.stack(nan_quantiles(masked, (lo_q, hi_q)), axis=-1)
         rms = np.nanmean(np.where(ok[:, :, None], rms_error, np.nan), axis=1)
     mean_interval = np.stack([mean - Z_997 * se, mean + Z_997 * se], axis=-1)
     return LevelStatistics(mean, std, se, mean_interval, interval, rms, count)
 
 
-def nan_quantile(values: np.ndarray, q: float) -> np.ndarray:
-    """``np.nanquantile(values, q, axis=1)`` (its default, linear method), bit for bit (tested),
-    in whole-array operations.
+def nan_quantiles(values: np.ndarray, qs: tuple[float, ...]) -> list[np.ndarray]:
+    """``[np.nanquantile(values, q, axis=1) for q in qs]`` (numpy's default, linear method),
+    bit for bit (tested), from one sort in whole-array operations.
 
-    numpy computes it slice by slice (``apply_along_axis``) and, through ``np.unique``,
+    numpy computes each slice by slice (``apply_along_axis``) and, through ``np.unique``,
     imports ``numpy.ma`` (35-50 ms, a sweep's only use of it).  Per slice, as numpy: the
     ``m`` values that are not NaN, sorted; the virtual index ``(m - 1) q``, its floor ``j``
     and fraction ``t``; ``a + (b - a) t``, or ``b - (b - a)(1 - t)`` for ``t >= 0.5``, of
@@ -56,21 +56,24 @@ def nan_quantile(values: np.ndarray, q: float) -> np.ndarray:
     ``m - 1``, NaN where ``m = 0``.
     """
     if values.shape[1] == 0:
-        return np.full(values.shape[:1] + values.shape[2:], np.nan)
+        return [np.full(values.shape[:1] + values.shape[2:], np.nan) for _ in qs]
     ordered = np.sort(values, axis=1)  # NaN last
     m = np.count_nonzero(~np.isnan(ordered), axis=1)
-    virtual = (m - 1) * q
-    below = np.floor(virtual)
-    t = virtual - below
-    last = virtual >= m - 1
-    lo = np.where(last, m - 1, below).astype(np.intp)
-    hi = np.where(last, m - 1, below + 1).astype(np.intp)
     empty = m == 0
-    lo[empty] = hi[empty] = 0
-    a = np.take_along_axis(ordered, lo[:, None], axis=1)[:, 0]
-    b = np.take_along_axis(ordered, hi[:, None], axis=1)[:, 0]
-    with np.errstate(invalid="ignore"):  # inf - inf: NaN, as numpy gives
-        diff = b - a
-        out = np.where(t >= 0.5, b - diff * (1 - t), a + diff * t)
-    out[empty] = np.nan
+    out = []
+    for q in qs:
+        virtual = (m - 1) * q
+        below = np.floor(virtual)
+        t = virtual - below
+        last = virtual >= m - 1
+        lo = np.where(last, m - 1, below).astype(np.intp)
+        hi = np.where(last, m - 1, below + 1).astype(np.intp)
+        lo[empty] = hi[empty] = 0
+        a = np.take_along_axis(ordered, lo[:, None], axis=1)[:, 0]
+        b = np.take_along_axis(ordered, hi[:, None], axis=1)[:, 0]
+        with np.errstate(invalid="ignore"):  # inf - inf: NaN, as numpy gives
+            diff = b - a
+            found = np.where(t >= 0.5, b - diff * (1 - t), a + diff * t)
+        found[empty] = np.nan
+        out.append(found)
     return out
