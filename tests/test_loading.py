@@ -112,3 +112,23 @@ def test_a_garbled_runtime_file_reads_as_missing(tmp_path, garbage):
     path.write_bytes(garbage)
     assert loading._read_runtime(path) is None
     assert loading._read_runtime(tmp_path / "missing.bin") is None
+
+
+def test_a_special_file_or_a_link_at_the_runtime_files_names_is_never_read_or_followed(tmp_path):
+    """A FIFO at the runtime file's path reads as missing at once (it would block a plain
+    read), a large file as missing; writing replaces the FIFO with the module and never
+    writes through a link planted at the temporary name."""
+    path = tmp_path / f"{loading.RUNTIME_PREFIX}test.bin"
+    os.mkfifo(path)
+    assert loading._read_runtime(path) is None  # returns: the FIFO is opened without blocking
+    loading._write_runtime(path, b"object", b"bitcode")
+    assert loading._read_runtime(path) == (b"object", b"bitcode")
+    big = tmp_path / "big.bin"
+    big.write_bytes(loading._RUNTIME_HEADER + bytes(loading._RUNTIME_MAX_BYTES))
+    assert loading._read_runtime(big) is None
+    victim = tmp_path / "victim"
+    victim.write_bytes(b"keep")
+    link = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    link.symlink_to(victim)
+    loading._write_runtime(path, b"other", b"code")
+    assert victim.read_bytes() == b"keep" and link.is_symlink()

@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
+import stat
 import sys
 from pathlib import Path
 
@@ -187,15 +188,30 @@ def _runtime_file(codegen) -> Path | None:
     return Path(locator.get_cache_path()) / f"{RUNTIME_PREFIX}{digest}.bin"
 
 
+#: The runtime module is about 6 KB; a larger file is not one ffopt wrote.
+_RUNTIME_MAX_BYTES = 1 << 24
+
+
 def _read_runtime(path: Path) -> tuple[bytes, bytes] | None:
-    """The module's object code and bitcode, or None (a missing, short or damaged file: the
-    header, both lengths and a SHA-256 of the rest are checked)."""
+    """The module's object code and bitcode, or None (missing, not a regular file, larger than
+    :data:`_RUNTIME_MAX_BYTES`, short or damaged: the header, both lengths and a SHA-256 of
+    the rest are checked).  Opened without blocking and checked before reading, so a FIFO or
+    device planted at the path is never read."""
     try:
-        data = path.read_bytes()
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     except OSError:
         return None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            return None
+        with os.fdopen(os.dup(fd), "rb") as file:
+            data = file.read(_RUNTIME_MAX_BYTES + 1)
+    except OSError:
+        return None
+    finally:
+        os.close(fd)
     start = len(_RUNTIME_HEADER) + 48
-    if len(data) < start or not data.startswith(_RUNTIME_HEADER):
+    if not start <= len(data) <= _RUNTIME_MAX_BYTES or not data.startswith(_RUNTIME_HEADER):
         return None
     lengths, digest, body = data[start - 48 : start - 32], data[start - 32 : start], data[start:]
     n_object, n_bitcode = (
@@ -210,14 +226,17 @@ def _read_runtime(path: Path) -> tuple[bytes, bytes] | None:
 
 
 def _write_runtime(path: Path, object_code: bytes, bitcode: bytes) -> None:
-    """Store the module atomically (a temporary file, then renamed); best effort."""
+    """Store the module atomically (a new temporary file, then renamed over the path); best
+    effort.  The temporary file is created exclusively, so nothing already at its name (a
+    link included) is followed."""
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         for stale in path.parent.glob(f"{RUNTIME_PREFIX}*.bin"):  # another numba's or CPU's
             if stale != path:
                 stale.unlink(missing_ok=True)
-        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-        with open(tmp, "wb") as out:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        with os.fdopen(fd, "wb") as out:
             out.write(_RUNTIME_HEADER)
             out.write(len(object_code).to_bytes(8, "little"))
             out.write(len(bitcode).to_bytes(8, "little"))
@@ -226,8 +245,9 @@ def _write_runtime(path: Path, object_code: bytes, bitcode: bytes) -> None:
             out.write(bitcode)
         os.replace(tmp, path)
     except OSError:
-        with contextlib.suppress(OSError, UnboundLocalError):
-            tmp.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):
+            if tmp.is_file() and not tmp.is_symlink():
+                tmp.unlink()
 
 
 def cache_runtime_module() -> bool:
