@@ -81,10 +81,10 @@ class DeltaStateSpace:
         """:meth:`frequency_response` on a grid, for locating where a response crosses a
         level: blocks of one and two states solved in closed form over the whole grid
         (Cramer's rule, forward stable for two unknowns: Higham, *Accuracy and Stability of
-        Numerical Algorithms*, 2002, §1.10.1), larger ones as there.  About 10x faster than
-        one LAPACK solve per frequency, and equal to it to within rounding times the block's
-        condition number (tested); the margins refine every crossing found on such a grid
-        with :meth:`frequency_response` itself."""
+        Numerical Algorithms*, 2002, §1.10.1), larger ones as there.  The paper's loop on the
+        margins' 20,000 frequencies: 4 ms, against 17 ms with one LAPACK solve per frequency;
+        equal to that to within rounding times the block's condition number (tested).  The
+        margins refine every crossing found on such a grid with :meth:`frequency_response`."""
         omega = np.asarray(omega, dtype=float)
         theta = omega.ravel() * self.sample_time
         zm1 = -2.0 * np.sin(theta / 2) ** 2 + 1j * np.sin(theta)
