@@ -274,7 +274,9 @@ def cache_runtime_module() -> bool:
         if not all(hasattr(codegen, name) for name in needed):
             return numba_compile(ctx)
         path = _runtime_file(codegen)
-        stored = None if path is None else _read_runtime(path)
+        if path is None:  # no cache to keep it in: numba's own
+            return numba_compile(ctx)
+        stored = _read_runtime(path)
         if stored is not None:
             try:
                 return codegen.unserialize_library(("nrt", "object", stored))
@@ -284,9 +286,8 @@ def cache_runtime_module() -> bool:
         library.enable_object_caching()
         library.add_ir_module(ir_module)
         library.finalize()
-        if path is not None:
-            _, _, (object_code, bitcode) = library.serialize_using_object_code()
-            _write_runtime(path, object_code, bitcode)
+        _, _, (object_code, bitcode) = library.serialize_using_object_code()
+        _write_runtime(path, object_code, bitcode)
         return library
 
     compile_nrt_functions.ffopt = True
