@@ -3,7 +3,8 @@
 What it measures, each as the best and the median of ``--repeats`` fresh processes, the
 checkouts taking turns round by round (this VM's speed drifts by up to 2x within minutes:
 compare numbers of one run of this script, never across runs; the ratios to the import floor
-are of best to best and of median to median):
+are of best to best and of median to median; the median CPU time, user + system with the
+workers, is printed too, as it moves less with the VM's steal):
 
 * start-up: the import floor (``import numpy, h5py, numba, typer, pydantic, rich, yaml``),
   numba's own initialisation (the target context's registries, loaded the first time any
@@ -26,6 +27,7 @@ import argparse
 import hashlib
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -81,10 +83,16 @@ def env_for(root: Path) -> dict[str, str]:
     return dict(os.environ, PYTHONPATH=str(root), NUMBA_CACHE_DIR=str(cache))
 
 
-def wall(cmd: list[str], root: Path) -> float:
+def timed(cmd: list[str], root: Path) -> tuple[float, float]:
+    """Wall time and CPU time (user + system of the command and the workers it waited for):
+    the CPU time moves less with this VM's steal than the wall time does."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     subprocess.run(cmd, check=True, cwd=root, env=env_for(root), capture_output=True)
-    return time.perf_counter() - start
+    elapsed = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime
+    return elapsed, cpu
 
 
 def commands(root: Path, tmp: str, large: bool) -> dict[str, tuple[list[str], float]]:
@@ -125,6 +133,7 @@ def main() -> None:
     args = parser.parse_args()
     roots = [r.resolve() for r in (args.root or [ROOT])]
     times: dict[tuple[Path, str], list[float]] = {}
+    cpus: dict[tuple[Path, str], list[float]] = {}
     stages: dict[Path, dict] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for root in roots:  # warm each checkout's caches: compiling is not measured
@@ -134,11 +143,13 @@ def main() -> None:
             subprocess.run([PYTHON, "-m", "compileall", "-q", "ffopt"], check=True, cwd=root,
                            capture_output=True)  # fmt: skip
             for cmd, _ in list(commands(root, tmp, False).values())[3:5]:
-                wall(cmd, root)
+                timed(cmd, root)
         for _ in range(args.repeats):
             for root in roots:
                 for name, (cmd, _) in commands(root, tmp, not args.skip_large).items():
-                    times.setdefault((root, name), []).append(wall(cmd, root))
+                    elapsed, cpu = timed(cmd, root)
+                    times.setdefault((root, name), []).append(elapsed)
+                    cpus.setdefault((root, name), []).append(cpu)
                 proc = subprocess.run(
                     [PYTHON, "-c", STAGES],
                     check=True,
@@ -165,7 +176,8 @@ def main() -> None:
                 if steps
                 else f"{t / min(floor):5.2f} / {mid / statistics.median(floor):5.2f}x floor"
             )
-            print(f"  {name:36s} {t:6.2f} / {mid:6.2f} s  {extra}")
+            cpu = statistics.median(cpus[root, name])
+            print(f"  {name:36s} {t:6.2f} / {mid:6.2f} s  {extra}  (CPU median {cpu:.2f} s)")
         s = stages[root]
         print(
             f"  per sample-step, one core, {s['lanes']} lanes: noise {s['noise']:.2f} ns, "
