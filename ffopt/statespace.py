@@ -61,21 +61,13 @@ class DeltaStateSpace:
     def frequency_response(self, omega) -> np.ndarray:
         """``c ((z - 1) I - delta)^-1 b + d`` at ``z = exp(j omega Ts)`` [rad/s]."""
         omega = np.asarray(omega, dtype=float)
-        shape = omega.shape
-        theta = omega.ravel() * self.sample_time
-        # z - 1 without cancellation: cos(theta) - 1 = -2 sin^2(theta / 2)
-        zm1 = -2.0 * np.sin(theta / 2) ** 2 + 1j * np.sin(theta)
         if self.order == 0:
-            return np.full(shape, complex(self.d))
-        response = np.full(theta.size, complex(self.d))
-        for delta, b, c, eye in self._sections:  # the parts side by side (modes): each alone
-            step = max(1, FREQUENCY_BYTES // (16 * b.size * b.size))
-            for lo in range(0, theta.size, step):  # bounded memory: a few frequencies at a time
-                z = zm1[lo : lo + step]
-                mats = z[:, None, None] * eye - delta[None, :, :]
-                rhs = np.broadcast_to(b, (z.size, b.size))[..., None]
-                response[lo : lo + step] += np.linalg.solve(mats, rhs)[..., 0] @ c
-        return response.reshape(shape)
+            return np.full(omega.shape, complex(self.d))
+        zm1 = _z_minus_one(omega.ravel() * self.sample_time)
+        response = np.full(zm1.size, complex(self.d))
+        for section in self._sections:  # the parts side by side (modes): each alone
+            response += _solved_section(section, zm1)
+        return response.reshape(omega.shape)
 
     def scan_response(self, omega) -> np.ndarray:
         """:meth:`frequency_response` on a grid, for locating where a response crosses a
@@ -86,10 +78,10 @@ class DeltaStateSpace:
         equal to that to within rounding times the block's condition number (tested).  The
         margins refine every crossing found on such a grid with :meth:`frequency_response`."""
         omega = np.asarray(omega, dtype=float)
-        theta = omega.ravel() * self.sample_time
-        zm1 = -2.0 * np.sin(theta / 2) ** 2 + 1j * np.sin(theta)
-        response = np.full(theta.size, complex(self.d))
-        for delta, b, c, _ in self._sections:
+        zm1 = _z_minus_one(omega.ravel() * self.sample_time)
+        response = np.full(zm1.size, complex(self.d))
+        for section in self._sections:
+            delta, b, c, _ = section
             if b.size == 1:  # c b / (z - 1 - delta)
                 response += c[0] * b[0] / (zm1 - delta[0, 0])
             elif b.size == 2:  # ((z - 1) I - delta) x = b, by Cramer's rule
@@ -100,8 +92,7 @@ class DeltaStateSpace:
                 x1 = (m00 * b[1] - m10 * b[0]) / det
                 response += c[0] * x0 + c[1] * x1
             else:
-                part = DeltaStateSpace(delta, b.real, c, 0.0, self.sample_time)
-                response += part.frequency_response(theta / self.sample_time)
+                response += _solved_section(section, zm1)
         return response.reshape(omega.shape)
 
     @cached_property
@@ -119,6 +110,27 @@ class DeltaStateSpace:
 
 #: Memory for the batch of resolvent matrices of one frequency-response chunk.
 FREQUENCY_BYTES = 1 << 26
+
+
+def _z_minus_one(theta: np.ndarray) -> np.ndarray:
+    """``z - 1`` at ``z = exp(j theta)`` without cancellation: ``cos(theta) - 1 = -2
+    sin^2(theta / 2)``."""
+    return -2.0 * np.sin(theta / 2) ** 2 + 1j * np.sin(theta)
+
+
+def _solved_section(section, zm1: np.ndarray) -> np.ndarray:
+    """``c ((z - 1) I - delta)^-1 b`` of one section (``DeltaStateSpace._sections``) at every
+    ``z - 1`` in ``zm1``: one LAPACK solve per frequency, a few frequencies at a time (bounded
+    memory)."""
+    delta, b, c, eye = section
+    out = np.empty(zm1.size, dtype=complex)
+    step = max(1, FREQUENCY_BYTES // (16 * b.size * b.size))
+    for lo in range(0, zm1.size, step):
+        z = zm1[lo : lo + step]
+        mats = z[:, None, None] * eye - delta[None, :, :]
+        rhs = np.broadcast_to(b, (z.size, b.size))[..., None]
+        out[lo : lo + step] = np.linalg.solve(mats, rhs)[..., 0] @ c
+    return out
 
 
 def _diagonal_blocks(delta: np.ndarray) -> list[np.ndarray]:

@@ -198,18 +198,12 @@ def _read_runtime(path: Path) -> tuple[bytes, bytes] | None:
     the rest are checked).  Opened without blocking and checked before reading, so a FIFO or
     device planted at the path is never read."""
     try:
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
-    except OSError:
-        return None
-    try:
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
-            return None
-        with os.fdopen(os.dup(fd), "rb") as file:
+        with os.fdopen(os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0)), "rb") as file:
+            if not stat.S_ISREG(os.fstat(file.fileno()).st_mode):
+                return None
             data = file.read(_RUNTIME_MAX_BYTES + 1)
     except OSError:
         return None
-    finally:
-        os.close(fd)
     start = len(_RUNTIME_HEADER) + 48
     if not start <= len(data) <= _RUNTIME_MAX_BYTES or not data.startswith(_RUNTIME_HEADER):
         return None
