@@ -301,6 +301,52 @@ def test_the_rigid_body_and_two_state_forms_equal_the_fused_forms_bit_for_bit(mo
                                           getattr(other.signals, name))  # fmt: skip
 
 
+@pytest.mark.parametrize(
+    "config, sets",
+    [
+        ("paper", ("estimator={mode: none}",)),
+        ("paper", ("estimator={mode: batch}",)),
+        ("paper", ("estimator={mode: online}",)),
+        ("paper", ("estimator={mode: online, method: iv}",)),
+        ("paper", ("estimator={mode: batch, method: oe}",)),
+        ("wafer_stage", ()),
+        ("paper_mass_change", ()),
+    ],
+)
+def test_a_driver_that_does_not_store_the_feedback_error_gives_the_same_bits(
+    config, sets, monkeypatch
+):
+    """From :data:`UNKEPT_LANES` lanes on, unrecorded, the drivers compute ``e_fb = r_s -
+    y_m`` again where it is read instead of storing it: every estimator, the rigid body, the
+    row-by-row forms (the wafer stage) and the switching plant give the same task results as
+    the driver that stores it, to the bit; a recorded run keeps it (``e_fb`` is a signal)."""
+    import ffopt.kernel.driver as driver_module
+    from ffopt.config import build_experiment, load_config
+    from ffopt.kernel.plant import UNKEPT_LANES, keeps_feedback_error
+    from ffopt.simulation.run import kernel_inputs, run_lanes
+
+    assert keeps_feedback_error(UNKEPT_LANES - 1, False) and keeps_feedback_error(64, True)
+    assert not keeps_feedback_error(UNKEPT_LANES, False)
+    tasks = "tasks=6" if config == "paper_mass_change" else "tasks=3"  # its change: task 4
+    experiment = build_experiment(load_config(ROOT / f"configs/{config}.yaml",
+                                              [*sets, tasks]))  # fmt: skip
+    loop = prepare(experiment)
+    inputs = kernel_inputs(loop)
+    noise = np.random.default_rng(7).standard_normal((loop.n_samples, UNKEPT_LANES + 1))
+    scale = 3e-7 if config == "paper" else float(np.sqrt(experiment.noise_variance or 1e-16))
+    unkept = run_lanes(loop, noise, scale, inputs=inputs)
+    recorded = run_lanes(loop, noise, scale, record=True, inputs=inputs)
+    monkeypatch.setattr(driver_module, "keeps_feedback_error", lambda *args: True)
+    kept = run_lanes(loop, noise, scale, inputs=inputs)
+    for name in ("theta", "sse", "max_error", "flags", "failed_at"):
+        np.testing.assert_array_equal(getattr(unkept.tasks, name), getattr(kept.tasks, name))
+        np.testing.assert_array_equal(getattr(recorded.tasks, name), getattr(kept.tasks, name))
+    assert np.isfinite(unkept.tasks.theta).all() and np.ptp(unkept.tasks.sse[:, -1]) > 0
+    h = recorded.history
+    e_fb = loop.r_shaped[:, None] - recorded.signals.y_m[h:]
+    np.testing.assert_array_equal(recorded.signals.e_fb[h:], e_fb)
+
+
 #: A stand-in for a dispatcher whose cache has no index yet (``sys.argv[1]`` + ".nbi").
 _UNCACHED = """
 import sys

@@ -480,3 +480,23 @@ def test_the_interval_quantiles_equal_numpys_nanquantile(seed, shape, missing, t
     assert np.array_equal(np.isnan(got), np.isnan(expected))
     finite = ~np.isnan(expected)
     assert np.array_equal(got[finite].view(np.uint64), expected[finite].view(np.uint64))
+
+
+def test_the_warm_up_loads_the_driver_forms_the_shards_will_call():
+    """Before forking, the parent loads each form of the driver its shards' kernel calls take
+    (blocks of ``LANES``, the last one shorter; ``e_fb`` kept below ``UNKEPT_LANES`` lanes), so
+    that no worker compiles one on a cold cache: a 2-realization sweep only the run's form,
+    129 realizations both."""
+    from ffopt.kernel.plant import UNKEPT_LANES
+    from ffopt.sweep.plan import LANES
+    from ffopt.sweep.worker import block_lanes, warm_up
+
+    assert block_lanes(2) == [2] and block_lanes(LANES + 1) == [LANES, 1]
+    assert block_lanes(3 * LANES) == [LANES] * 3 and block_lanes(0) == []
+    experiment = build_experiment(load_config(PAPER, ["tasks=2", "noise.variance=1e-14"]))
+    driver = experiment.estimator.driver()
+    driver._compiled.clear()  # the forms this process has loaded, from here on
+    warm_up(experiment, lanes=block_lanes(2))
+    assert {key[2] for key in driver._compiled} == {True}
+    warm_up(experiment, lanes=block_lanes(UNKEPT_LANES) + block_lanes(LANES + 1))
+    assert {key[2] for key in driver._compiled} == {True, False}

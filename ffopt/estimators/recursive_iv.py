@@ -248,12 +248,13 @@ def _drive_recursive_iv(c, d, s, traces, tasks, settings, changes):
     n_failed = 0
     task = 0
     task_end = d.task_starts[1]
+    keep_error = KEEP_ERROR  # noqa: F821  (bound by Driver: whether e_fb is stored)
     for k in range(n_samples):
         m = d.history + k
         now = m & d.mask
-        move_controller(n_lanes, c, d, s, m)  # noqa: F821  (bound by Driver: its form)
-        plant_and_measure(n_lanes, c, d, s, k, m, now, changes)  # noqa: F821
-        feedback(n_lanes, c, s, m, now, d.mask)
+        move_controller(n_lanes, c, d, s, k, m, keep_error)  # noqa: F821  (bound by Driver: its form)
+        plant_and_measure(n_lanes, c, d, s, k, m, now, changes, keep_error)  # noqa: F821
+        feedback(n_lanes, c, d, s, k, now, keep_error)
         regressors(n_lanes, n_params, n_taps, d.basis, c.shaper, s, m, d.mask, phi,
                    ubar)  # fmt: skip
         instrument(n_lanes, n_taps, k, settings.z_det, settings.delay, settings.weight,

@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 import numba as nb
 import numpy as np
 
-from ffopt.kernel.plant import CONTROLLER_FORMS, PLANT_FORMS, stage_forms
+from ffopt.kernel.plant import CONTROLLER_FORMS, PLANT_FORMS, keeps_feedback_error, stage_forms
 from ffopt.kernel.stages import (
     feedback,
     feedforward_and_error,
@@ -71,12 +71,13 @@ def drive(c, d, s, traces, tasks, settings, changes):
     n_failed = 0
     task = 0
     task_end = d.task_starts[1]
+    keep_error = KEEP_ERROR  # noqa: F821  (bound by Driver: whether e_fb is stored)
     for k in range(n_samples):
         m = d.history + k
         now = m & d.mask
-        move_controller(n_lanes, c, d, s, m)  # noqa: F821  x_c moves on with e_fb(k-1)
-        plant_and_measure(n_lanes, c, d, s, k, m, now, changes)  # noqa: F821  1: y0, y_m, e_fb
-        feedback(n_lanes, c, s, m, now, d.mask)  # 2: u_fb = C_fb e_fb
+        move_controller(n_lanes, c, d, s, k, m, keep_error)  # noqa: F821  x_c moves on with e_fb(k-1)
+        plant_and_measure(n_lanes, c, d, s, k, m, now, changes, keep_error)  # noqa: F821  1: y0, y_m, e_fb
+        feedback(n_lanes, c, d, s, k, now, keep_error)  # 2: u_fb = C_fb e_fb
         if estimate(n_lanes, n_params, n_taps, k, m, c, d, s, theta, work, settings):  # noqa: F821  3
             occasional(n_lanes, k, theta, work, settings)  # noqa: F821
         if record_all:
@@ -133,18 +134,23 @@ class Driver:
     names: dict = field(repr=False)
     _compiled: dict = field(default_factory=dict, init=False, repr=False)
 
-    def compiled(self, controller: str, plant: str):
-        """The numba dispatcher for these forms of stage 1 (made on first use)."""
-        key = (controller, plant)
+    def compiled(self, controller: str, plant: str, keep_error: bool = True):
+        """The numba dispatcher for these forms of stage 1, keeping ``e_fb`` or not
+        (:func:`~ffopt.kernel.plant.keeps_feedback_error`; made on first use)."""
+        key = (controller, plant, keep_error)
         if key not in self._compiled:
-            self._compiled[key] = bind(self.template, f"{self.name}_{controller}_{plant}",
+            suffix = "" if keep_error else "_unkept"
+            self._compiled[key] = bind(self.template, f"{self.name}_{controller}_{plant}{suffix}",
                                        self.module, **self.names,
                                        move_controller=CONTROLLER_FORMS[controller],
-                                       plant_and_measure=PLANT_FORMS[plant])  # fmt: skip
+                                       plant_and_measure=PLANT_FORMS[plant],
+                                       KEEP_ERROR=keep_error)  # fmt: skip
         return self._compiled[key]
 
     def __call__(self, c, d, s, traces, tasks, settings, changes):
-        driver = self.compiled(*stage_forms(c, d.plant_delta, changes))
+        n_samples, n_lanes = d.noise.shape
+        keep = keeps_feedback_error(n_lanes, traces.theta.shape[0] == n_samples)
+        driver = self.compiled(*stage_forms(c, d.plant_delta, changes), keep)
         return driver(c, d, s, traces, tasks, settings, changes)
 
     @property

@@ -23,6 +23,17 @@ over unchanged (position and velocity of a rigid body, each mode's coordinates o
 plant): the position does not jump, and the force applied before the change acted on the old
 plant (docs/theory.md §1).  Up to the first change the arithmetic is that of the fixed plant,
 bit for bit.  :func:`switching_plant_response` is the plain reference twin.
+
+Every form either stores the feedback error ``e_fb = r_s - y_m`` for its two readers (the
+feedback at this sample, the controller's update at the next) or leaves it to them to compute
+the same difference again from ``y_m`` (:func:`store_feedback_error`,
+:func:`feedback_error`; the driver's ``KEEP_ERROR``, a compile-time constant chosen by
+:func:`keeps_feedback_error`).  At many lanes the store is what stage 1 waits for (it writes
+five vectors per four lanes where the difference equations wrote three); at one lane the
+subtraction sits on the chain from one sample's output to the next sample's feedback, where
+the stored error is a forwarded load.  So recorded runs and kernel calls of fewer than
+:data:`UNKEPT_LANES` lanes keep it, sweeps' blocks do not: the same bits either way (tested),
+and a sweep loads the second driver only (``ffopt.sweep.worker.warm_up``).
 """
 
 from __future__ import annotations
@@ -40,19 +51,24 @@ import numpy as np
 #: at 64 lanes (best of 7-8), the paper's online RLS 5.73 -> 5.01.
 FUSED_ORDER = 2
 
+#: From this many lanes on, a driver does not store ``e_fb`` unless the signals are recorded
+#: (:func:`keeps_feedback_error`).
+UNKEPT_LANES = 4
+
 
 _stage = nb.njit(cache=True, error_model="numpy", inline="always")
 
 
 @_stage
-def controller_fused(n_lanes, c, d, s, m):
+def controller_fused(n_lanes, c, d, s, k, m, keep_error):
     """The controller's state ``x_c(k) = x_c(k-1) + delta_c x_c(k-1) + b_c e_fb(k-1)`` (stage
     2's, moved on at the start of sample k) in one pass over the lanes, rows unrolled inside
     (orders up to :data:`FUSED_ORDER`)."""
     prev = (m - 1) & d.mask
+    rs = d.r_shaped[k - 1] if k > 0 else 0.0  # r_s(k-1); before the record, at rest
     gain = c.feedback_input
     for r in range(n_lanes):
-        e = s.e_fb[prev, r]
+        e = feedback_error(s, prev, r, rs, keep_error)
         for i in range(len(gain)):
             acc = gain[i] * e
             for j in range(len(gain)):
@@ -63,15 +79,16 @@ def controller_fused(n_lanes, c, d, s, m):
 
 
 @_stage
-def controller_rows(n_lanes, c, d, s, m):
+def controller_rows(n_lanes, c, d, s, k, m, keep_error):
     """:func:`controller_fused`'s arithmetic, one pass per row (vectorised over the lanes:
     faster above :data:`FUSED_ORDER`)."""
     prev = (m - 1) & d.mask
+    rs = d.r_shaped[k - 1] if k > 0 else 0.0  # r_s(k-1); before the record, at rest
     gain = c.feedback_input
     for i in range(len(gain)):
         bi = gain[i]
         for r in range(n_lanes):
-            acc = bi * s.e_fb[prev, r]
+            acc = bi * feedback_error(s, prev, r, rs, keep_error)
             for j in range(len(gain)):
                 acc += d.feedback_delta[i, j] * s.feedback_state[j, r]
             s.increment[i, r] = acc
@@ -81,13 +98,14 @@ def controller_rows(n_lanes, c, d, s, m):
 
 
 @_stage
-def controller_two(n_lanes, c, d, s, m):
+def controller_two(n_lanes, c, d, s, k, m, keep_error):
     """:func:`controller_fused` for exactly two states, the increments in registers."""
     prev = (m - 1) & d.mask
+    rs = d.r_shaped[k - 1] if k > 0 else 0.0  # r_s(k-1); before the record, at rest
     gain = c.feedback_input
     delta = d.feedback_delta
     for r in range(n_lanes):
-        e = s.e_fb[prev, r]
+        e = feedback_error(s, prev, r, rs, keep_error)
         x0 = s.feedback_state[0, r]
         x1 = s.feedback_state[1, r]
         s.feedback_state[0, r] = x0 + (gain[0] * e + delta[0, 0] * x0 + delta[0, 1] * x1)
@@ -95,7 +113,23 @@ def controller_two(n_lanes, c, d, s, m):
 
 
 @_stage
-def measure(n_lanes, c, d, s, k, now):
+def store_feedback_error(s, row, r, error, keep_error):
+    """``e_fb`` of lane ``r`` into its row, where the driver keeps it (``keep_error``, a
+    compile-time constant: :func:`keeps_feedback_error`)."""
+    if keep_error:
+        s.e_fb[row, r] = error
+
+
+@_stage
+def feedback_error(s, row, r, rs, keep_error):
+    """``e_fb = r_s - y_m`` of lane ``r`` in row ``row`` (``rs`` its sample's ``r_s``): the
+    stored value, or the same difference again where the driver does not keep it, which is
+    the same double."""
+    return s.e_fb[row, r] if keep_error else rs - s.y_m[row, r]
+
+
+@_stage
+def measure(n_lanes, c, d, s, k, now, keep_error):
     """``y0(k) = c_p x(k)`` (strictly proper), ``y_m = y0 + v`` (eq. 25), ``e_fb = r_s - y_m``."""
     rs = d.r_shaped[k]
     scale = d.noise_scale
@@ -107,7 +141,7 @@ def measure(n_lanes, c, d, s, k, now):
         s.y0[now, r] = acc
         ym = acc + scale * d.noise[k, r]
         s.y_m[now, r] = ym
-        s.e_fb[now, r] = rs - ym
+        store_feedback_error(s, now, r, rs - ym, keep_error)
 
 
 # The fixed plant: x_p += delta_p x_p + b_p u(k-1), the increment summed first and added to
@@ -118,7 +152,7 @@ def measure(n_lanes, c, d, s, k, now):
 # here are written apart with the same shape, not one update taking the state, its input and
 # delta as arrays: passing them is what made them reference-counted.
 @_stage
-def fixed_plant_fused(n_lanes, c, d, s, k, m, now, changes):
+def fixed_plant_fused(n_lanes, c, d, s, k, m, now, changes, keep_error):
     """Stage 1 for a fixed plant of order up to :data:`FUSED_ORDER`: its state moves on with
     ``u(k-1)`` in one pass over the lanes, then :func:`measure`."""
     prev = (m - 1) & d.mask
@@ -132,11 +166,11 @@ def fixed_plant_fused(n_lanes, c, d, s, k, m, now, changes):
             s.increment[i, r] = acc
         for i in range(len(gain)):
             s.plant_state[i, r] += s.increment[i, r]
-    measure(n_lanes, c, d, s, k, now)
+    measure(n_lanes, c, d, s, k, now, keep_error)
 
 
 @_stage
-def fixed_plant_two(n_lanes, c, d, s, k, m, now, changes):
+def fixed_plant_two(n_lanes, c, d, s, k, m, now, changes, keep_error):
     """:func:`fixed_plant_fused` for exactly two states, the increments in registers.
     (:func:`measure` fused into the same pass over the lanes measured the same, within this
     VM's noise: online RLS -1.7/-4.9 %, none +3.0/+0.7 % at 1/64 lanes; so it stays apart.)"""
@@ -149,11 +183,11 @@ def fixed_plant_two(n_lanes, c, d, s, k, m, now, changes):
         x1 = s.plant_state[1, r]
         s.plant_state[0, r] = x0 + (gain[0] * u + delta[0, 0] * x0 + delta[0, 1] * x1)
         s.plant_state[1, r] = x1 + (gain[1] * u + delta[1, 0] * x0 + delta[1, 1] * x1)
-    measure(n_lanes, c, d, s, k, now)
+    measure(n_lanes, c, d, s, k, now, keep_error)
 
 
 @_stage
-def fixed_plant_rigid(n_lanes, c, d, s, k, m, now, changes):
+def fixed_plant_rigid(n_lanes, c, d, s, k, m, now, changes, keep_error):
     """:func:`fixed_plant_two` for the rigid body ``1/(m s^2)`` of
     :func:`ffopt.statespace.rigid_body`: state (position, velocity), ``delta = [[0, Ts], [0,
     0]]`` and ``c_p = [1, 0]``, so ``y0 = x_0``.  The terms with a structural zero are left
@@ -176,11 +210,11 @@ def fixed_plant_rigid(n_lanes, c, d, s, k, m, now, changes):
         s.y0[now, r] = y0
         ym = y0 + scale * d.noise[k, r]
         s.y_m[now, r] = ym
-        s.e_fb[now, r] = rs - ym
+        store_feedback_error(s, now, r, rs - ym, keep_error)
 
 
 @_stage
-def fixed_plant_rows(n_lanes, c, d, s, k, m, now, changes):
+def fixed_plant_rows(n_lanes, c, d, s, k, m, now, changes, keep_error):
     """:func:`fixed_plant_fused`'s arithmetic one row at a time (higher orders)."""
     prev = (m - 1) & d.mask
     gain = c.plant_input
@@ -194,11 +228,11 @@ def fixed_plant_rows(n_lanes, c, d, s, k, m, now, changes):
     for i in range(len(gain)):
         for r in range(n_lanes):
             s.plant_state[i, r] += s.increment[i, r]
-    measure(n_lanes, c, d, s, k, now)
+    measure(n_lanes, c, d, s, k, now, keep_error)
 
 
 @_stage
-def switching_plant(n_lanes, c, d, s, k, m, now, changes):
+def switching_plant(n_lanes, c, d, s, k, m, now, changes, keep_error):
     """Stage 1 for a plant whose matrices switch at given samples (``changes``, the module
     docstring): the state moves on with the plant in force at k-1, the output is read with the
     one in force at k."""
@@ -227,7 +261,7 @@ def switching_plant(n_lanes, c, d, s, k, m, now, changes):
         s.y0[now, r] = acc
         ym = acc + scale * d.noise[k, r]
         s.y_m[now, r] = ym
-        s.e_fb[now, r] = rs - ym
+        store_feedback_error(s, now, r, rs - ym, keep_error)
 
 
 #: Stage 1's forms, by name: the controller's state update and the plant with its
@@ -261,6 +295,15 @@ def stage_forms(coefficients, plant_delta: np.ndarray, changes) -> tuple[str, st
     if is_rigid_body(coefficients, plant_delta):
         return controller, "rigid"
     return controller, _form(len(coefficients.plant_input))
+
+
+def keeps_feedback_error(n_lanes: int, recorded: bool) -> bool:
+    """Whether a driver stores ``e_fb`` (which stage 1 computes and the controller reads at
+    this sample and the next) or has each reader compute ``r_s - y_m`` again: kept where the
+    signals are recorded (a run returns ``e_fb``) and below :data:`UNKEPT_LANES` lanes, where
+    the store costs less than the subtraction; not kept from there on, where the store is
+    what stage 1 waits for (module docstring)."""
+    return recorded or n_lanes < UNKEPT_LANES
 
 
 def switching_plant_response(

@@ -179,18 +179,23 @@ EXTRA_RUNS = (("paper_iv_sweep", "estimator.method=oe"), ("paper", "estimator.me
 
 def _commands(examples: list[str], folder: Path) -> list[list[str]]:
     """What :func:`build` runs to compile: every example's run (and :data:`EXTRA_RUNS` where
-    their examples are among them), and a sweep of two realizations of the first (the keyed
-    noise of many realizations side by side)."""
+    their examples are among them), and a sweep of each of them with as many realizations as
+    make a driver leave ``e_fb`` unstored (:data:`~ffopt.kernel.plant.UNKEPT_LANES`: the form
+    of every sweep with that many or more; fewer take the run's), which also compiles the
+    keyed noise of many realizations side by side."""
+    from ffopt.kernel.plant import UNKEPT_LANES
+
     ffopt = [sys.executable, "-m", "ffopt"]
     wanted = [(name, ()) for name in examples]
     wanted += [(name, ("--set", change)) for name, change in EXTRA_RUNS if name in examples]
     runs = [[*ffopt, "run", str(PACKAGE / "examples" / f"{name}.yaml"), "-q", "--force",
              "-o", str(folder / f"run{i}.h5"), *more]
             for i, (name, more) in enumerate(wanted)]  # fmt: skip
-    sweep = [*ffopt, "sweep", "noise", str(PACKAGE / "examples" / f"{examples[0]}.yaml"),
-             "--levels", "1e-14", "--realizations", "2", "--jobs", "1", "-q", "--force",
-             "-o", str(folder / "sweep.h5")]  # fmt: skip
-    return [*runs, sweep]
+    sweeps = [[*ffopt, "sweep", "noise", str(PACKAGE / "examples" / f"{name}.yaml"),
+               "--levels", "1e-14", "--realizations", str(UNKEPT_LANES), "--jobs", "1", "-q",
+               "--force", "-o", str(folder / f"sweep{i}.h5"), *more]
+              for i, (name, more) in enumerate(wanted)]  # fmt: skip
+    return [*runs, *sweeps]
 
 
 def collect(cache: Path, out: Path, digest: str) -> int:

@@ -34,19 +34,22 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from ffopt.kernel.plant import feedback_error
+
 stage = nb.njit(cache=True, error_model="numpy", inline="always")
 
 
 @stage
-def feedback(n_lanes, c, s, m, now, mask):
+def feedback(n_lanes, c, d, s, k, now, keep_error):
     """Stage 2: ``u_fb = C_fb(q) e_fb``: ``u_fb(k) = c_c x_c(k) + d_c e_fb(k)``.  The
     controller's state ``x_c(k)`` was moved on with ``e_fb(k-1)`` at the start of the sample
     (``move_controller``, :mod:`ffopt.kernel.plant`): writing it here, after the plant's, left
     the estimators' arrays reference-counted every sample (RLS 215 against 54 ns at one lane)."""
     out = c.feedback_output
     direct = c.feedback_direct
+    rs = d.r_shaped[k]
     for r in range(n_lanes):
-        acc = direct * s.e_fb[now, r]
+        acc = direct * feedback_error(s, now, r, rs, keep_error)
         for i in range(len(out)):
             acc += out[i] * s.feedback_state[i, r]
         s.u_fb[now, r] = acc

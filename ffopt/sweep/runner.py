@@ -17,7 +17,14 @@ from ffopt.simulation.run import run_lanes
 from ffopt.sweep.executors import run_dask, run_local
 from ffopt.sweep.plan import SweepPlan
 from ffopt.sweep.statistics import LevelStatistics, level_statistics
-from ffopt.sweep.worker import ShardResult, compile_ahead, prepared, run_shard, warm_up
+from ffopt.sweep.worker import (
+    ShardResult,
+    block_lanes,
+    compile_ahead,
+    prepared,
+    run_shard,
+    warm_up,
+)
 from ffopt.theory import BiasPrediction, applies, cramer_rao_std, in_use_after, predict
 from ffopt.theory.predict import TheoryTooCostly
 
@@ -156,8 +163,9 @@ def run_sweep(
 
     if missing and executor == "local":
         ahead = compile_ahead(plan.experiments[0])  # a cold cache: in a child, meanwhile
+        lanes = {n for spec in missing for n in block_lanes(spec.stop - spec.start)}
         for experiment in dict.fromkeys(plan.experiments[:WARM_UP_POINTS]):
-            warm_up(experiment, ahead)  # forked workers inherit the loops and loaded kernels
+            warm_up(experiment, ahead, lanes)  # forked workers inherit the loops and kernels
     analysis: list[SweepAnalyses] = []
 
     def analyse() -> None:  # what needs no Monte Carlo result: done while the workers run

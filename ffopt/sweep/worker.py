@@ -4,12 +4,13 @@ only."""
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
 
 from ffopt.kernel.ahead import compile_in_child
+from ffopt.kernel.plant import keeps_feedback_error
 from ffopt.simulation.experiment import Experiment, PreparedLoop, prepare
 from ffopt.simulation.noise import keyed_lane_block, keyed_normals
 from ffopt.simulation.run import KernelInputs, kernel_inputs, run_lanes
@@ -44,11 +45,22 @@ def _load_noise(experiment: Experiment) -> None:
     keyed_normals(experiment.seed, (0,), 0, np.empty((8, 1)))
 
 
-def warm_up(experiment: Experiment, ahead: Callable[[], None] = lambda: None) -> None:
-    """Prepare the loop and load the compiled kernel in this process (before forking); the
+def block_lanes(count: int) -> list[int]:
+    """The lanes of each kernel call of a shard of ``count`` realizations (blocks of
+    :data:`LANES`, the last one shorter)."""
+    return [min(LANES, count - first) for first in range(0, count, LANES)]
+
+
+def warm_up(
+    experiment: Experiment, ahead: Callable[[], None] = lambda: None, lanes: Iterable[int] = (1,)
+) -> None:
+    """Prepare the loop and load the compiled kernel in this process (before forking), in
+    each form that kernel calls of these ``lanes`` take (:func:`keeps_feedback_error`); the
     noise's code once ``ahead()`` (:func:`compile_ahead`'s wait) has returned."""
     loop, inputs = prepared(experiment)
-    run_lanes(loop, np.zeros((loop.n_samples, 1)), 0.0, inputs=inputs)
+    forms = {keeps_feedback_error(n, False): n for n in sorted(set(lanes), reverse=True)}
+    for n in sorted(forms.values()):  # the fewest lanes of each form: a few samples' work
+        run_lanes(loop, np.zeros((loop.n_samples, n)), 0.0, inputs=inputs)
     ahead()
     _load_noise(experiment)
 
@@ -79,8 +91,7 @@ def run_shard(experiments: tuple[Experiment, ...], spec: ShardSpec) -> ShardResu
     sigma = float(np.sqrt(spec.level))
     block = np.empty((n, min(LANES, count)))  # the kernel's layout: sample-major, lanes last
     level_bits = realization_key(spec.level, 0)[0]
-    for first in range(0, count, LANES):
-        lanes = min(LANES, count - first)
+    for first, lanes in zip(range(0, count, LANES), block_lanes(count), strict=True):
         if lanes < block.shape[1]:
             block = np.empty((n, lanes))
         # column i: realization spec.start + first + i, keyed (level bits, realization)
