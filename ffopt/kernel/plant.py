@@ -52,7 +52,9 @@ import numpy as np
 FUSED_ORDER = 2
 
 #: From this many lanes on, a driver does not store ``e_fb`` unless the signals are recorded
-#: (:func:`keeps_feedback_error`).
+#: (:func:`keeps_feedback_error`): where the two forms cross (``benchmarks/bench_error_forms.py``:
+#: at one lane the store is faster by up to 8 %, at 2-8 lanes either is within about 3 % but for
+#: RLS, from 16 lanes on leaving it out is faster by 4-9 %).
 UNKEPT_LANES = 4
 
 
