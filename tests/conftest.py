@@ -56,6 +56,15 @@ def paper_config_path() -> Path:
     return PAPER
 
 
+@pytest.fixture
+def pooled(monkeypatch):
+    """Sweeps of this test run their shards on ``jobs`` worker processes however small they
+    are (``ffopt.sweep.runner.IN_PROCESS_STEPS``: small ones run in the sweep's own process)."""
+    import ffopt.sweep.runner
+
+    monkeypatch.setattr(ffopt.sweep.runner, "IN_PROCESS_STEPS", 0)
+
+
 # CI (CI=true) runs a fixed set of examples so that a landing never depends on luck; locally
 # hypothesis explores new examples every run.
 from hypothesis import settings as _settings  # noqa: E402

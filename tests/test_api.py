@@ -407,7 +407,7 @@ def test_sweep_files_from_before_the_stored_reference_and_theory_std_still_read(
     np.testing.assert_array_equal(again.mean, sweep.mean)
 
 
-def test_api_sweeps_do_not_depend_on_jobs_or_shard_size():
+def test_api_sweeps_do_not_depend_on_jobs_or_shard_size(pooled):
     # keyed noise streams: two worker processes and other shards give the same numbers
     one = ffopt.sweep_noise(PAPER, [1e-14, 1e-13], 6, {"tasks": 2}, jobs=1, shard_size=2)
     two = ffopt.sweep_noise(PAPER, [1e-14, 1e-13], 6, {"tasks": 2}, jobs=2)

@@ -98,7 +98,7 @@ def test_open_loop_theory_matches_the_errors_in_variables_closed_form():
     assert s_phi_ubar / s_phi2 == pytest.approx(2.0, rel=1e-12)  # noise free: theta0
 
 
-def test_results_do_not_depend_on_jobs_or_shard_size(tmp_path):
+def test_results_do_not_depend_on_jobs_or_shard_size(tmp_path, pooled):
     a = sweep(tmp_path, [1e-13, 2e-13], 40, name="a.h5", jobs=1, shard_size=16)
     b = sweep(tmp_path, [1e-13, 2e-13], 40, name="b.h5", jobs=2, shard_size=7)
     np.testing.assert_array_equal(a.theta, b.theta)
@@ -396,7 +396,7 @@ def _always_dies(experiment, spec):
     os._exit(9)
 
 
-def test_a_worker_that_keeps_dying_exits_1(tmp_path, monkeypatch):
+def test_a_worker_that_keeps_dying_exits_1(tmp_path, monkeypatch, pooled):
     # every worker process dies at once: after MAX_RETRIES rebuilds the sweep gives up
     import ffopt.sweep.runner
 
@@ -500,3 +500,24 @@ def test_the_warm_up_loads_the_driver_forms_the_shards_will_call():
     assert {key[2] for key in driver._compiled} == {True}
     warm_up(experiment, lanes=block_lanes(UNKEPT_LANES) + block_lanes(LANES + 1))
     assert {key[2] for key in driver._compiled} == {True, False}
+
+
+def test_a_small_sweep_runs_in_its_own_process_with_the_same_bits(tmp_path, monkeypatch):
+    """Up to ``IN_PROCESS_STEPS`` sample-steps to compute, a sweep asked for two jobs runs its
+    shards in its own process (forking costs more than the work), and gives the same bits as
+    on two workers; above it, the workers."""
+    import ffopt.sweep.runner
+
+    calls = []
+    real = ffopt.sweep.runner.run_local
+    monkeypatch.setattr(ffopt.sweep.runner, "run_local",
+                        lambda fn, shared, specs, jobs, *a, **k: calls.append(jobs)
+                        or real(fn, shared, specs, jobs, *a, **k))  # fmt: skip
+    small = sweep(tmp_path, [1e-13, 2e-13], 8, name="small.h5", jobs=2, shard_size=4)
+    steps = 2 * 8 * small.loops[0].n_samples
+    assert steps <= ffopt.sweep.runner.IN_PROCESS_STEPS and calls == [1]
+    monkeypatch.setattr(ffopt.sweep.runner, "IN_PROCESS_STEPS", steps - 1)
+    pooled = sweep(tmp_path, [1e-13, 2e-13], 8, name="pooled.h5", jobs=2, shard_size=4)
+    assert calls == [1, 2]
+    np.testing.assert_array_equal(small.theta, pooled.theta)
+    np.testing.assert_array_equal(small.rms_error, pooled.rms_error)

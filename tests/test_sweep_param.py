@@ -57,7 +57,7 @@ def test_sweeping_the_noise_variance_is_sweep_noise_bit_for_bit(tmp_path):
     np.testing.assert_allclose(param["sweep/values"][()], [1e-14, 1e-13, 1e-12], rtol=1e-15)
 
 
-def test_param_sweeps_do_not_depend_on_jobs_or_shard_size(tmp_path):
+def test_param_sweeps_do_not_depend_on_jobs_or_shard_size(tmp_path, pooled):
     args = ["param", "plant.mass", str(PAPER), "--values", "1.5:2.5:3", "--realizations", "70",
             *SMALL, "--set", "estimator={mode: batch}"]  # fmt: skip
     one = _sweep(tmp_path, "one", *args, "--jobs", "1")
