@@ -117,7 +117,8 @@ paper-varying: $(STAMP)
 	    --out $(VARYING_DIR)/dwell --force
 
 clean-cache:
-	find ffopt benchmarks -name '*.nbi' -delete -o -name '*.nbc' -delete
+	find ffopt benchmarks -name '*.nbi' -delete -o -name '*.nbc' -delete \
+	    -o -name 'ffopt-symbols-*' -delete -o -name 'ffopt-numba-runtime-*' -delete
 	rm -f ffopt/__pycache__/compiled-sources.sha256
 
 clean: clean-cache

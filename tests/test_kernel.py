@@ -230,6 +230,9 @@ import numpy as np
 from numba.core import caching
 from numba.core.runtime import nrtdynmod
 from numba.core.typing import typeof
+from numba.core import codegen
+import inspect
+numbas_unserialize = inspect.getattr_static(codegen.JITCodeLibrary, "_unserialize")
 numbas_loader = caching.Cache.load_overload
 numbas_runtime = nrtdynmod.compile_nrt_functions
 numbas_typeof = typeof.typeof_impl.dispatch(np.ndarray)
@@ -239,6 +242,7 @@ if sys.argv[1] == "numba":  # numba's own, as without ffopt.kernel.loading
     caching.Cache.load_overload = numbas_loader
     nrtdynmod.compile_nrt_functions = numbas_runtime
     typeof.typeof_impl.register(np.ndarray)(numbas_typeof)
+    codegen.JITCodeLibrary._unserialize = numbas_unserialize
 run = ffopt.simulate("configs/paper.yaml", {"tasks": 2, "noise.variance": 1e-13})
 sweep = ffopt.sweep_noise("configs/paper.yaml", [1e-14, 1e-13], 2, {"tasks": 2}, jobs=1)
 imported = {name: name in sys.modules for name in
@@ -254,8 +258,9 @@ def test_cached_code_loads_without_numbas_compile_set_up_and_runs_the_same():
     """A warm run and sweep load ffopt's cached machine code without numba's target-context
     refresh (``numba.np.linalg`` is not imported: half a second of every command), without
     importing ``numba.np.arrayobj`` for the environments or ``numpy.ma`` for typing arrays,
-    and with numba's runtime module loaded, not compiled; their results equal those of
-    numba's own loader, runtime and typing to the bit, and a compile afterwards still finds
+    with numba's runtime module loaded, not compiled, and without parsing the functions'
+    bitcode; their results equal those of numba's own loader, runtime, typing and
+    unserializing to the bit, and a compile afterwards still finds
     every implementation (``np.linalg.inv`` in a new function)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
 

@@ -132,3 +132,93 @@ def test_a_special_file_or_a_link_at_the_runtime_files_names_is_never_read_or_fo
     link.symlink_to(victim)
     loading._write_runtime(path, b"other", b"code")
     assert victim.read_bytes() == b"keep" and link.is_symlink()
+
+
+_SYMBOLS = """
+import json, sys
+import llvmlite.binding as ll
+import numpy as np
+import ffopt.kernel
+from ffopt.simulation.streams import pcg64_fill, pcg64_state
+from ffopt.simulation.noise import keyed_normals
+parsed = []
+parse = ll.parse_bitcode
+ll.parse_bitcode = lambda data: parsed.append(len(data)) or parse(data)
+state = pcg64_state(np.arange(4, dtype=np.uint32))
+words = np.empty(5, dtype=np.uint64)
+pcg64_fill(state.copy(), words)  # loaded from the cache
+z = np.empty((6, 3))
+keyed_normals(7, (1,), 0, z)
+loaded = len(parsed)
+import numba
+linked = numba.njit(lambda s, out: pcg64_fill(s, out))  # new code linking the cached function
+again = np.empty(5, dtype=np.uint64)
+linked(state.copy(), again)
+print(json.dumps({"parsed_loading": loaded, "parsed_linking": len(parsed) - loaded,
+                  "words": words.tolist(), "again": again.tolist(), "z": z.tolist()}))
+"""
+
+
+def test_cached_functions_load_without_parsing_their_bitcode_until_linked(tmp_path):
+    """After the first load of a cached function (numba's way, which writes its symbols
+    file), the next process loads it without parsing its LLVM bitcode; new code that calls it
+    still links it (its bitcode parsed then), with the same words; a damaged symbols file
+    means numba's way again, and is rewritten."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "NUMBA_CACHE_DIR": str(tmp_path)}
+
+    def child():
+        done = subprocess.run([sys.executable, "-c", _SYMBOLS], cwd=ROOT, env=env,
+                              capture_output=True, text=True, check=True)  # fmt: skip
+        import json
+
+        return json.loads(done.stdout.splitlines()[-1])
+
+    compiled = child()  # compiles (nothing to unserialize)
+    first = child()  # loads numba's way, writes the symbols files
+    files = list(tmp_path.rglob(f"{loading.SYMBOLS_PREFIX}*"))
+    assert files and all(loading._read_symbols(path) for path in files)
+    warm = child()
+    assert warm["parsed_loading"] < first["parsed_loading"]
+    assert warm["parsed_loading"] <= 1  # numba's runtime module at most
+    assert warm["parsed_linking"] >= 1  # the lazily kept bitcode, parsed to link it
+    for key in ("words", "again", "z"):
+        assert warm[key] == first[key] == compiled[key]
+    assert warm["words"] == warm["again"]
+    for path in files:  # damaged: a flipped bit in the names
+        data = bytearray(path.read_bytes())
+        data[-1] ^= 1
+        path.write_bytes(bytes(data))
+        assert loading._read_symbols(path) is None
+    damaged = child()
+    assert damaged["parsed_loading"] == first["parsed_loading"]
+    assert damaged["z"] == first["z"]
+    assert all(loading._read_symbols(path) for path in files)  # rewritten
+    assert child()["parsed_loading"] == warm["parsed_loading"]
+
+
+def test_the_symbols_are_those_numba_lists_and_a_special_file_is_not_read(tmp_path):
+    """The names written are numba's own list for the module (``_load_defined_symbols``);
+    a FIFO, a large file or garbage at a symbols file's path reads as missing."""
+    import llvmlite.binding as ll
+    from numba.core import codegen
+
+    from ffopt.simulation.streams import pcg64_fill
+
+    pcg64_fill(np.zeros(4, dtype=np.uint64), np.empty(1, dtype=np.uint64))  # loaded or compiled
+    library = next(iter(pcg64_fill.overloads.values())).library
+    module = ll.parse_bitcode(library._get_module_for_linking().as_bitcode())
+    engine = type("Engine", (), {"_defined_symbols": set()})()
+    codegen.JitEngine._load_defined_symbols(engine, module)
+    assert loading.defined_symbols(module) == engine._defined_symbols != set()
+    path = tmp_path / f"{loading.SYMBOLS_PREFIX}test"
+    loading._write_symbols(path, engine._defined_symbols)
+    assert loading._read_symbols(path) == engine._defined_symbols
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    assert loading._read_symbols(fifo) is None
+    big = tmp_path / "big"
+    big.write_bytes(loading._SYMBOLS_HEADER + bytes(loading._SYMBOLS_MAX_BYTES))
+    assert loading._read_symbols(big) is None
+    for garbage in (b"", loading._SYMBOLS_HEADER, b"x" * 80):
+        big.write_bytes(garbage)
+        assert loading._read_symbols(big) is None

@@ -5,7 +5,8 @@ files of the functions it calls (inlined stages, dense solves, noise streams).  
 ``ffopt/kernel/stages.py`` would otherwise leave the drivers in ``ffopt/estimators/`` loading
 machine code compiled from the old stages.  Here one digest covers every ffopt module that
 uses numba; when it differs from the digest stored beside the caches, all ffopt cache files
-(``*.nbi``, ``*.nbc``) are removed before anything is loaded, and the new digest is stored.
+(``*.nbi``, ``*.nbc``, with the symbols files of :mod:`ffopt.kernel.loading`) are removed
+before anything is loaded, and the new digest is stored.
 Called once per process (:func:`ensure_fresh`), before the first compiled driver runs (about
 1 ms).
 """
@@ -15,6 +16,7 @@ from __future__ import annotations
 import functools
 import os
 
+from ffopt.kernel.loading import SYMBOLS_PREFIX
 from ffopt.kernel.shipped import seed_numba_cache
 from ffopt.kernel.sources import PACKAGE, sources_digest
 
@@ -30,8 +32,9 @@ def refresh_compiled_cache(digest: str) -> bool:
     try:
         if STAMP.exists() and STAMP.read_text() == digest:
             return False
-        for cached in PACKAGE.rglob("__pycache__/*.nb[ic]"):
-            cached.unlink(missing_ok=True)
+        for pattern in ("*.nb[ic]", f"{SYMBOLS_PREFIX}*"):  # the symbols of the code removed
+            for cached in PACKAGE.rglob(f"__pycache__/{pattern}"):
+                cached.unlink(missing_ok=True)
         STAMP.parent.mkdir(exist_ok=True)
         tmp = STAMP.with_name(f"{STAMP.name}.{os.getpid()}.tmp")
         tmp.write_text(digest)

@@ -10,7 +10,10 @@ Before the first of them runs, numba itself spent, in every process (this machin
 * 30-35 ms importing ``numba.np.arrayobj`` (with ``numba.cpython.charseq``) for no other reason
   than that the cached code's environments name it as their module (:func:`_rebuild_env`);
 * 35-50 ms importing ``numpy.ma``, to check that an array passed inside a tuple is not a masked
-  array (:func:`type_arrays_without_numpy_ma`).
+  array (:func:`type_arrays_without_numpy_ma`);
+* 3-8 ms per cached function parsing its LLVM bitcode (kept for linking it into new code) and
+  listing the symbols it defines, 20-30 ms of a command
+  (:func:`load_libraries_without_parsing_bitcode`).
 
 Each replacement is installed by :func:`prepare_loading` only where numba has exactly what it
 relies on, and each keeps numba's own behaviour for everything else (other code, other
@@ -65,7 +68,11 @@ def load_cached_code_without_refresh() -> bool:
         if not str(getattr(self._py_func, "__module__", "")).startswith("ffopt."):
             return numba_load(self, sig, target_context)
         nrt.rtsys.initialize(target_context)
-        with self._guard_against_spurious_io_errors(), _rebuilding_envs(environment, lazy_envs):
+        with (
+            self._guard_against_spurious_io_errors(),
+            _rebuilding_envs(environment, lazy_envs),
+            _loading_ffopt(),
+        ):
             return self._load_overload(sig, target_context)
         return None  # the guard swallowed a spurious I/O error: compile instead
 
@@ -171,21 +178,165 @@ def type_arrays_without_numpy_ma() -> bool:
     return True
 
 
+#: How many of ffopt's cached functions are being loaded right now (under numba's compiler
+#: lock: one thread at a time).
+_FFOPT_LOADS = [0]
+
+
+@contextlib.contextmanager
+def _loading_ffopt():
+    """Inside the block, a library numba unserializes is one of ffopt's cached functions."""
+    _FFOPT_LOADS[0] += 1
+    try:
+        yield
+    finally:
+        _FFOPT_LOADS[0] -= 1
+
+
+#: The file that lists the symbols a cached library defines, named by its bitcode's SHA-256.
+SYMBOLS_PREFIX = "ffopt-symbols-"
+_SYMBOLS_HEADER = b"ffopt defined symbols 1\n"  # then a SHA-256 of the rest, then the names
+#: A driver defines a few hundred symbols; a larger file is not one ffopt wrote.
+_SYMBOLS_MAX_BYTES = 1 << 22
+
+
+def load_libraries_without_parsing_bitcode() -> bool:
+    """Load ffopt's cached machine code without parsing its LLVM bitcode; True when installed
+    (or already).
+
+    numba keeps each cached function as its object code and the bitcode of its module.  On
+    loading, it parses the bitcode (an LLVM module, needed only to link the function into code
+    compiled later) and walks it for the names it defines (``JitEngine._defined_symbols``, by
+    which numba finds a function's address): 3-8 ms a function, 20-30 ms of a warm command.
+    Here the names are kept in a small file beside the kernel's cache, named by the bitcode's
+    SHA-256 (so they are those numba lists, for exactly that bitcode), and the bitcode is
+    parsed only if something links the function into new code (:func:`_lazy_library_class`).
+    The first load of each function does what numba does and writes the file; a missing or
+    damaged file means numba's way again.  Other code than ffopt's is loaded by numba.
+    """
+    from numba.core import codegen
+
+    library_class = getattr(codegen, "JITCodeLibrary", None)
+    engine_class = getattr(codegen, "JitEngine", None)
+    unserialize = getattr(library_class, "_unserialize", None)
+    if unserialize is None or getattr(unserialize, "ffopt", False):
+        return unserialize is not None
+    numba_unserialize = getattr(unserialize, "__func__", None)
+    code = getattr(numba_unserialize, "__code__", None)
+    needed = {"create_library", "enable_object_caching", "_set_compiled_object", "parse_bitcode",
+              "_shared_module", "_finalize_final_module", "_load_defined_symbols"}  # fmt: skip
+    if code is None or not needed <= set(code.co_names):
+        return False
+    if not hasattr(engine_class, "_load_defined_symbols"):
+        return False
+
+    def _unserialize(cls, codegen_, state):
+        name, kind, data = state
+        folder = _kernel_cache_folder() if _FFOPT_LOADS[0] and kind == "object" else None
+        if folder is None:
+            return numba_unserialize(cls, codegen_, state)
+        object_code, shared_bitcode = data
+        path = folder / f"{SYMBOLS_PREFIX}{hashlib.sha256(shared_bitcode).hexdigest()[:40]}"
+        symbols = _read_symbols(path)
+        engine = codegen_._engine
+        if symbols is None or not hasattr(engine, "_defined_symbols"):
+            library = numba_unserialize(cls, codegen_, state)
+            _write_symbols(path, defined_symbols(library._shared_module))
+            return library
+        library = codegen_.create_library(name)
+        library.enable_object_caching()
+        library._set_compiled_object(object_code)
+        library.__class__ = _lazy_library_class(type(library))
+        library._ffopt_bitcode = shared_bitcode  # parsed if it is ever linked
+        library._finalize_final_module()
+        engine._defined_symbols |= symbols  # what numba's _load_defined_symbols adds
+        return library
+
+    _unserialize.ffopt = True
+    library_class._unserialize = classmethod(_unserialize)
+    return True
+
+
+def defined_symbols(module) -> set[str]:
+    """The names an LLVM module defines, as numba's ``JitEngine._load_defined_symbols`` lists
+    them (functions and global variables that are not declarations)."""
+    return {value.name for values in (module.functions, module.global_variables)
+            for value in values if not value.is_declaration}  # fmt: skip
+
+
+_LAZY_CLASSES: dict[type, type] = {}
+
+
+def _lazy_library_class(base: type) -> type:
+    """``base`` (numba's library class) with ``_shared_module`` parsed from the bitcode kept
+    as ``_ffopt_bitcode`` on first use (numba reads it only to link the library into new
+    code); set, it is stored as numba stores it."""
+    if base not in _LAZY_CLASSES:
+        import llvmlite.binding as ll
+
+        def get(self):
+            state = self.__dict__
+            bitcode = state.pop("_ffopt_bitcode", None)
+            if bitcode is not None:
+                state["_shared_module"] = ll.parse_bitcode(bitcode)
+            return state.get("_shared_module")
+
+        def set_(self, value):
+            self.__dict__.pop("_ffopt_bitcode", None)
+            self.__dict__["_shared_module"] = value
+
+        _LAZY_CLASSES[base] = type(base.__name__, (base,), {
+            "_shared_module": property(get, set_), "__module__": base.__module__,
+            "__qualname__": base.__qualname__})  # fmt: skip
+    return _LAZY_CLASSES[base]
+
+
+def _read_symbols(path: Path) -> set[str] | None:
+    """The names in a symbols file, or None (missing, not a regular file, too large, or
+    damaged: the header and a SHA-256 of the names are checked); read as the runtime file is
+    (:func:`_read_checked`)."""
+    data = _read_checked(path, _SYMBOLS_MAX_BYTES)
+    start = len(_SYMBOLS_HEADER) + 32
+    if data is None or len(data) < start or not data.startswith(_SYMBOLS_HEADER):
+        return None
+    digest, body = data[start - 32 : start], data[start:]
+    if hashlib.sha256(body).digest() != digest:
+        return None
+    try:
+        names = body.decode()
+    except UnicodeDecodeError:
+        return None
+    return set(names.split("\n")) if names else set()
+
+
+def _write_symbols(path: Path, names: set[str]) -> None:
+    """Store the names atomically (best effort), as the runtime file is stored."""
+    body = "\n".join(sorted(names)).encode()
+    _write_atomically(path, [_SYMBOLS_HEADER, hashlib.sha256(body).digest(), body])
+
+
+def _kernel_cache_folder() -> Path | None:
+    """The folder of the kernel's numba cache (where the runtime module and the symbols files
+    are kept), or None where numba has no cache for it."""
+    try:
+        locator = numba_cache_locator(PACKAGE / "kernel" / "stages.py")
+    except LookupError:
+        return None
+    return None if locator is None else Path(locator.get_cache_path())
+
+
 def _runtime_file(codegen) -> Path | None:
     """Where the compiled runtime module for this numba, llvmlite and CPU is kept: beside the
     kernel's numba cache; None where numba has no cache for it."""
     import llvmlite
     import numba
 
-    try:
-        locator = numba_cache_locator(PACKAGE / "kernel" / "stages.py")
-    except LookupError:
-        return None
-    if locator is None:
+    folder = _kernel_cache_folder()
+    if folder is None:
         return None
     key = repr((numba.__version__, llvmlite.__version__, sys.version, codegen.magic_tuple()))
     digest = hashlib.sha256(key.encode()).hexdigest()[:20]
-    return Path(locator.get_cache_path()) / f"{RUNTIME_PREFIX}{digest}.bin"
+    return folder / f"{RUNTIME_PREFIX}{digest}.bin"
 
 
 #: The runtime module is about 6 KB; a larger file is not one ffopt wrote.
@@ -195,17 +346,10 @@ _RUNTIME_MAX_BYTES = 1 << 24
 def _read_runtime(path: Path) -> tuple[bytes, bytes] | None:
     """The module's object code and bitcode, or None (missing, not a regular file, larger than
     :data:`_RUNTIME_MAX_BYTES`, short or damaged: the header, both lengths and a SHA-256 of
-    the rest are checked).  Opened without blocking and checked before reading, so a FIFO or
-    device planted at the path is never read."""
-    try:
-        with os.fdopen(os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0)), "rb") as file:
-            if not stat.S_ISREG(os.fstat(file.fileno()).st_mode):
-                return None
-            data = file.read(_RUNTIME_MAX_BYTES + 1)
-    except OSError:
-        return None
+    the rest are checked)."""
+    data = _read_checked(path, _RUNTIME_MAX_BYTES)
     start = len(_RUNTIME_HEADER) + 48
-    if not start <= len(data) <= _RUNTIME_MAX_BYTES or not data.startswith(_RUNTIME_HEADER):
+    if data is None or len(data) < start or not data.startswith(_RUNTIME_HEADER):
         return None
     lengths, digest, body = data[start - 48 : start - 32], data[start - 32 : start], data[start:]
     n_object, n_bitcode = (
@@ -219,24 +363,44 @@ def _read_runtime(path: Path) -> tuple[bytes, bytes] | None:
     return body[:n_object], body[n_object:]
 
 
-def _write_runtime(path: Path, object_code: bytes, bitcode: bytes) -> None:
-    """Store the module atomically (a new temporary file, then renamed over the path); best
-    effort.  The temporary file is created exclusively, so nothing already at its name (a
-    link included) is followed."""
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+def _read_checked(path: Path, limit: int) -> bytes | None:
+    """The bytes of ``path`` if it is a regular file of at most ``limit`` bytes, else None.
+    Opened without blocking and checked before reading, so a FIFO or device planted at the
+    path is never read."""
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
+        with os.fdopen(os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0)), "rb") as file:
+            if not stat.S_ISREG(os.fstat(file.fileno()).st_mode):
+                return None
+            data = file.read(limit + 1)
+    except OSError:
+        return None
+    return data if len(data) <= limit else None
+
+
+def _write_runtime(path: Path, object_code: bytes, bitcode: bytes) -> None:
+    """Store the module atomically (:func:`_write_atomically`), removing the files of other
+    numbas or CPUs."""
+    with contextlib.suppress(OSError):
         for stale in path.parent.glob(f"{RUNTIME_PREFIX}*.bin"):  # another numba's or CPU's
             if stale != path:
                 stale.unlink(missing_ok=True)
+    lengths = len(object_code).to_bytes(8, "little") + len(bitcode).to_bytes(8, "little")
+    _write_atomically(path, [_RUNTIME_HEADER, lengths,
+                             hashlib.sha256(object_code + bitcode).digest(), object_code,
+                             bitcode])  # fmt: skip
+
+
+def _write_atomically(path: Path, parts: list[bytes]) -> None:
+    """Write ``parts`` to ``path`` through a new temporary file renamed over it; best effort.
+    The temporary file is created exclusively, so nothing already at its name (a link
+    included) is followed."""
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         with os.fdopen(fd, "wb") as out:
-            out.write(_RUNTIME_HEADER)
-            out.write(len(object_code).to_bytes(8, "little"))
-            out.write(len(bitcode).to_bytes(8, "little"))
-            out.write(hashlib.sha256(object_code + bitcode).digest())
-            out.write(object_code)
-            out.write(bitcode)
+            for part in parts:
+                out.write(part)
         os.replace(tmp, path)
     except OSError:
         with contextlib.suppress(OSError):
@@ -290,8 +454,9 @@ def cache_runtime_module() -> bool:
 
 
 def prepare_loading() -> None:
-    """Install the loader, the runtime module's cache and the array typing (each where numba
-    has what it relies on)."""
+    """Install the loader, the runtime module's cache, the array typing and the libraries'
+    symbols (each where numba has what it relies on)."""
     load_cached_code_without_refresh()
     cache_runtime_module()
     type_arrays_without_numpy_ma()
+    load_libraries_without_parsing_bitcode()
