@@ -309,22 +309,22 @@ def test_the_rigid_body_and_two_state_forms_equal_the_fused_forms_bit_for_bit(mo
 @pytest.mark.parametrize(
     "config, sets",
     [
-        ("paper", ("estimator={mode: none}",)),
-        ("paper", ("estimator={mode: batch}",)),
-        ("paper", ("estimator={mode: online}",)),
-        ("paper", ("estimator={mode: online, method: iv}",)),
-        ("paper", ("estimator={mode: batch, method: oe}",)),
-        ("wafer_stage", ()),
-        ("paper_mass_change", ()),
+        ("paper", ("estimator={mode: online}",)),  # the template driver, the rigid body
+        ("paper", ("estimator={mode: online, method: iv}",)),  # recursive IV's own driver
+        ("wafer_stage", ()),  # the row-by-row forms, batch LS
+        ("paper_mass_change", ()),  # the switching plant
     ],
 )
 def test_a_driver_that_does_not_store_the_feedback_error_gives_the_same_bits(
     config, sets, monkeypatch
 ):
     """From :data:`UNKEPT_LANES` lanes on, unrecorded, the drivers compute ``e_fb = r_s -
-    y_m`` again where it is read instead of storing it: every estimator, the rigid body, the
-    row-by-row forms (the wafer stage) and the switching plant give the same task results as
-    the driver that stores it, to the bit; a recorded run keeps it (``e_fb`` is a signal)."""
+    y_m`` again where it is read instead of storing it: both driver templates (the
+    estimators' hooks never read ``e_fb``), the rigid body, the row-by-row forms (the wafer
+    stage) and the switching plant give the same task results as the driver that stores it,
+    to the bit; a recorded run keeps it (``e_fb`` is a signal).  (The sweeps of ``make
+    paper``, batch LS, RLS, batch IV and batch OE, which take the unkept drivers, were
+    compared with the stored form's: bit-identical.)"""
     import ffopt.kernel.driver as driver_module
     from ffopt.config import build_experiment, load_config
     from ffopt.kernel.plant import UNKEPT_LANES, keeps_feedback_error
