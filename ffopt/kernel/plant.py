@@ -52,10 +52,12 @@ import numpy as np
 FUSED_ORDER = 2
 
 #: From this many lanes on, a driver does not store ``e_fb`` unless the signals are recorded
-#: (:func:`keeps_feedback_error`): where the two forms cross (``benchmarks/bench_error_forms.py``:
-#: at one lane the store is faster by up to 8 %, at 2-8 lanes either is within about 3 % but for
-#: RLS, from 16 lanes on leaving it out is faster by 4-9 %).
-UNKEPT_LANES = 4
+#: (:func:`keeps_feedback_error`): where leaving it out is faster for every estimator measured
+#: (``benchmarks/bench_error_forms.py``: at one lane the store is faster by up to 8 %, at 2-8
+#: lanes either is within about 3 % but for RLS, from 16 lanes on leaving it out is faster by
+#: 4-9 %).  Narrower blocks (small sweeps, a sweep's last block) keep the run's driver: one
+#: compiled driver fewer where it would not pay.
+UNKEPT_LANES = 16
 
 
 _stage = nb.njit(cache=True, error_model="numpy", inline="always")

@@ -175,27 +175,32 @@ def _run(cmd: list[str], **kwargs) -> None:
 #: Runs besides the examples': the output-error estimators, which the examples reach only
 #: through an override (``make paper`` sweeps batch output error so).
 EXTRA_RUNS = (("paper_iv_sweep", "estimator.method=oe"), ("paper", "estimator.method=oe"))
+#: Sweeps besides the examples': the one ``make paper`` runs through an override.
+EXTRA_SWEEPS = (("paper_iv_sweep", "estimator.method=oe"),)
 
 
 def _commands(examples: list[str], folder: Path) -> list[list[str]]:
     """What :func:`build` runs to compile: every example's run (and :data:`EXTRA_RUNS` where
-    their examples are among them), and a sweep of each of them with as many realizations as
-    make a driver leave ``e_fb`` unstored (:data:`~ffopt.kernel.plant.UNKEPT_LANES`: the form
-    of every sweep with that many or more; fewer take the run's), which also compiles the
-    keyed noise of many realizations side by side."""
+    their examples are among them), and a sweep of every example (and :data:`EXTRA_SWEEPS`)
+    with as many realizations as make a driver leave ``e_fb`` unstored
+    (:data:`~ffopt.kernel.plant.UNKEPT_LANES`: the form of every sweep with that many or more;
+    fewer take the run's), which also compiles the keyed noise of many realizations side by
+    side."""
     from ffopt.kernel.plant import UNKEPT_LANES
 
     ffopt = [sys.executable, "-m", "ffopt"]
-    wanted = [(name, ()) for name in examples]
-    wanted += [(name, ("--set", change)) for name, change in EXTRA_RUNS if name in examples]
-    runs = [[*ffopt, "run", str(PACKAGE / "examples" / f"{name}.yaml"), "-q", "--force",
-             "-o", str(folder / f"run{i}.h5"), *more]
-            for i, (name, more) in enumerate(wanted)]  # fmt: skip
-    sweeps = [[*ffopt, "sweep", "noise", str(PACKAGE / "examples" / f"{name}.yaml"),
-               "--levels", "1e-14", "--realizations", str(UNKEPT_LANES), "--jobs", "1", "-q",
-               "--force", "-o", str(folder / f"sweep{i}.h5"), *more]
-              for i, (name, more) in enumerate(wanted)]  # fmt: skip
-    return [*runs, *sweeps]
+    plain = [(name, ()) for name in examples]
+    runs = plain + [(name, ("--set", change)) for name, change in EXTRA_RUNS if name in examples]
+    sweeps = plain + [(name, ("--set", change)) for name, change in EXTRA_SWEEPS
+                      if name in examples]  # fmt: skip
+    return [
+        *([*ffopt, "run", str(PACKAGE / "examples" / f"{name}.yaml"), "-q", "--force",
+           "-o", str(folder / f"run{i}.h5"), *more] for i, (name, more) in enumerate(runs)),
+        *([*ffopt, "sweep", "noise", str(PACKAGE / "examples" / f"{name}.yaml"),
+           "--levels", "1e-14", "--realizations", str(UNKEPT_LANES), "--jobs", "1", "-q",
+           "--force", "-o", str(folder / f"sweep{i}.h5"), *more]
+          for i, (name, more) in enumerate(sweeps)),
+    ]  # fmt: skip
 
 
 def collect(cache: Path, out: Path, digest: str) -> int:
