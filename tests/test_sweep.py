@@ -521,3 +521,18 @@ def test_a_small_sweep_runs_in_its_own_process_with_the_same_bits(tmp_path, monk
     assert calls == [1, 2]
     np.testing.assert_array_equal(small.theta, pooled.theta)
     np.testing.assert_array_equal(small.rms_error, pooled.rms_error)
+
+
+@pytest.mark.parametrize("mode", ["batch", "online"])
+def test_output_errors_drivers_store_the_feedback_error_at_every_lane_count(mode):
+    """Output error's own step hides the store (``Driver.unkept_error``): its sweeps' wide
+    blocks run the run's driver, no second one is compiled."""
+    from ffopt.sweep.plan import LANES
+    from ffopt.sweep.worker import block_lanes, warm_up
+
+    overrides = ["tasks=2", "noise.variance=1e-14", f"estimator={{mode: {mode}, method: oe}}"]
+    experiment = build_experiment(load_config(PAPER, overrides))
+    driver = experiment.estimator.driver()
+    assert not driver.unkept_error
+    warm_up(experiment, lanes=block_lanes(LANES))
+    assert {key[2] for key in driver._compiled} == {True}

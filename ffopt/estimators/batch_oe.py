@@ -179,5 +179,7 @@ def close(theta, work, flags, task, settings):
 
 #: Procedure 1 with output error: the loop of Fig. 1, the task kept per sample, a fit after
 #: each task.
+# e_fb stored at every lane count: its own step hides the store (ffopt.kernel.driver.Driver)
 drive_batch_oe = instantiate("drive_batch_oe", globals(), start=start, estimate=estimate,
-                             occasional=no_occasional, record=record, close=close)  # fmt: skip
+                             occasional=no_occasional, record=record, close=close,
+                             unkept_error=False)  # fmt: skip

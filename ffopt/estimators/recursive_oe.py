@@ -359,5 +359,7 @@ def close(theta, work, flags, task, settings):
 
 #: Procedure 2 with output error: the loop of Fig. 1, an initial window fitted in batch, then a
 #: prediction-error step per sample.
+# e_fb stored at every lane count: its own step hides the store (ffopt.kernel.driver.Driver)
 drive_online_oe = instantiate("drive_online_oe", globals(), start=start, estimate=estimate,
-                              occasional=occasional, record=record, close=close)  # fmt: skip
+                              occasional=occasional, record=record, close=close,
+                              unkept_error=False)  # fmt: skip

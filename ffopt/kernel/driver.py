@@ -96,13 +96,14 @@ def drive(c, d, s, traces, tasks, settings, changes):
     return n_failed
 
 
-def instantiate(name: str, module: dict, **hooks) -> Driver:
+def instantiate(name: str, module: dict, *, unkept_error: bool = True, **hooks) -> Driver:
     """The driver ``name`` of the estimator module whose ``globals()`` is ``module``:
-    :func:`drive` with ``hooks`` (all of :data:`HOOKS`) bound, cached beside that module."""
+    :func:`drive` with ``hooks`` (all of :data:`HOOKS`) bound, cached beside that module;
+    ``unkept_error=False`` keeps ``e_fb`` stored at every lane count (:class:`Driver`)."""
     missing = set(HOOKS) - set(hooks)
     if missing:
         raise TypeError(f"{name}: hooks {sorted(missing)} missing")
-    return Driver(drive, name, module, hooks)
+    return Driver(drive, name, module, hooks, unkept_error)
 
 
 def bind(template, name: str, module: dict, **names):
@@ -126,12 +127,17 @@ class Driver:
     Called as the compiled function is, ``driver(c, d, s, traces, tasks, settings,
     changes)``.  One template gives several drivers, each compiling only what it calls: RLS
     without an initial window never compiles the window's solves (4 s of a first run), a
-    fixed plant never the switching one."""
+    fixed plant never the switching one.  ``unkept_error`` False: the driver stores ``e_fb``
+    at every lane count, one compiled form fewer, for estimators whose own step is so much
+    of a sample-step that leaving the store out does not show (output error: batch +1.1 %,
+    online -2.4 % at 64 lanes, ``benchmarks/bench_kernel.py --vs``) while its second driver
+    would cost a first sweep 10-20 s of compiling."""
 
     template: types.FunctionType
     name: str
     module: dict = field(repr=False)
     names: dict = field(repr=False)
+    unkept_error: bool = True
     _compiled: dict = field(default_factory=dict, init=False, repr=False)
 
     def compiled(self, controller: str, plant: str, keep_error: bool = True):
@@ -149,7 +155,9 @@ class Driver:
 
     def __call__(self, c, d, s, traces, tasks, settings, changes):
         n_samples, n_lanes = d.noise.shape
-        keep = keeps_feedback_error(n_lanes, traces.theta.shape[0] == n_samples)
+        keep = not self.unkept_error or keeps_feedback_error(
+            n_lanes, traces.theta.shape[0] == n_samples
+        )
         driver = self.compiled(*stage_forms(c, d.plant_delta, changes), keep)
         return driver(c, d, s, traces, tasks, settings, changes)
 
