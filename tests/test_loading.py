@@ -222,3 +222,42 @@ def test_the_symbols_are_those_numba_lists_and_a_special_file_is_not_read(tmp_pa
     for garbage in (b"", loading._SYMBOLS_HEADER, b"x" * 80):
         big.write_bytes(garbage)
         assert loading._read_symbols(big) is None
+
+
+_FIRST_USE = """
+import json
+import ffopt, ffopt.estimators
+from ffopt.estimators import batch_iv, rls
+from ffopt.kernel.loading import _CacheOnFirstUse
+declared = isinstance(batch_iv.iv_solve._cache, _CacheOnFirstUse)
+unmade = batch_iv.iv_solve._cache._made is None
+run = ffopt.simulate("configs/paper.yaml", {"tasks": 2})
+(driver,) = rls.drive_rls._compiled.values()
+print(json.dumps({"declared": declared, "unmade": unmade,
+                  "still_unmade": batch_iv.iv_solve._cache._made is None,
+                  "made": type(driver._cache._made).__name__,
+                  "hits": sum(driver.stats.cache_hits.values()),
+                  "misses": sum(driver.stats.cache_misses.values()),
+                  "theta": run.tasks.theta.tolist()}))
+"""
+
+
+def test_a_compiled_functions_cache_is_set_up_when_first_used_and_then_numbas(tmp_path):
+    """ffopt's compiled functions are declared with a stand-in for numba's cache, which an
+    unused one keeps (no cache folder looked up, no temporary file written); the driver a run
+    calls gets numba's own ``FunctionCache`` and loads from it in a second process, with the
+    same numbers."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "NUMBA_CACHE_DIR": str(tmp_path)}
+
+    def child():
+        done = subprocess.run([sys.executable, "-c", _FIRST_USE], cwd=ROOT, env=env,
+                              capture_output=True, text=True, check=True)  # fmt: skip
+        import json
+
+        return json.loads(done.stdout.splitlines()[-1])
+
+    first, second = child(), child()
+    assert first["declared"] and first["unmade"] and first["still_unmade"]
+    assert first["made"] == second["made"] == "FunctionCache"
+    assert first["misses"] >= 1 and second["hits"] >= 1 and second["misses"] == 0
+    assert first["theta"] == second["theta"]

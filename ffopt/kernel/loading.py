@@ -13,7 +13,10 @@ Before the first of them runs, numba itself spent, in every process (this machin
   array (:func:`type_arrays_without_numpy_ma`);
 * 3-8 ms per cached function parsing its LLVM bitcode (kept for linking it into new code) and
   listing the symbols it defines, 20-30 ms of a command
-  (:func:`load_libraries_without_parsing_bitcode`).
+  (:func:`load_libraries_without_parsing_bitcode`);
+* about 0.2 ms per compiled function setting up its cache (finding the cache folder, checking
+  that it is writable with a temporary file) when it is declared, though a command calls a
+  few of the ~90 (:func:`set_up_caches_on_first_use`).
 
 Each replacement is installed by :func:`prepare_loading` only where numba has exactly what it
 relies on, and each keeps numba's own behaviour for everything else (other code, other
@@ -315,6 +318,59 @@ def _write_symbols(path: Path, names: set[str]) -> None:
     _write_atomically(path, [_SYMBOLS_HEADER, hashlib.sha256(body).digest(), body])
 
 
+def set_up_caches_on_first_use() -> bool:
+    """Set up the on-disk cache of each of ffopt's compiled functions when it is first used,
+    not when it is declared; True when installed (or already).
+
+    numba's ``Dispatcher.enable_caching`` (``cache=True``) makes the function's
+    ``FunctionCache`` at once: it finds the cache folder, creates it and checks that it is
+    writable by creating a temporary file in it.  ffopt declares about 90 compiled functions
+    (every estimator's) and a command calls a few, so that was 13-15 ms of every command.
+    Here an ffopt function gets a stand-in (:class:`_CacheOnFirstUse`) that makes numba's
+    ``FunctionCache`` the first time anything asks it for something (a load, a save, its
+    index), so the cache is numba's own from then on; other functions are numba's as before.
+    """
+    from numba.core import caching, dispatcher
+
+    cls = getattr(dispatcher, "Dispatcher", None)
+    enable = getattr(cls, "enable_caching", None)
+    function_cache = getattr(caching, "FunctionCache", None)
+    code = getattr(enable, "__code__", None)
+    if function_cache is None or code is None:
+        return False
+    if getattr(enable, "ffopt", False):
+        return True
+    if not {"FunctionCache", "py_func", "_cache"} <= set(code.co_names):
+        return False
+
+    def enable_caching(self):
+        if not str(getattr(self.py_func, "__module__", "")).startswith("ffopt."):
+            return enable(self)
+        self._cache = _CacheOnFirstUse(function_cache, self.py_func)
+        return None
+
+    enable_caching.ffopt = True
+    cls.enable_caching = enable_caching
+    return True
+
+
+class _CacheOnFirstUse:
+    """numba's ``FunctionCache`` of ``py_func``, made by ``make(py_func)`` when one of its
+    attributes is first asked for (:func:`set_up_caches_on_first_use`)."""
+
+    __slots__ = ("_made", "_make", "_py_func")
+
+    def __init__(self, make, py_func):
+        self._make = make
+        self._py_func = py_func
+        self._made = None
+
+    def __getattr__(self, name):
+        if self._made is None:
+            self._made = self._make(self._py_func)
+        return getattr(self._made, name)
+
+
 def _kernel_cache_folder() -> Path | None:
     """The folder of the kernel's numba cache (where the runtime module and the symbols files
     are kept), or None where numba has no cache for it."""
@@ -454,9 +510,10 @@ def cache_runtime_module() -> bool:
 
 
 def prepare_loading() -> None:
-    """Install the loader, the runtime module's cache, the array typing and the libraries'
-    symbols (each where numba has what it relies on)."""
+    """Install the loader, the runtime module's cache, the array typing, the libraries'
+    symbols and the caches' set-up on first use (each where numba has what it relies on)."""
     load_cached_code_without_refresh()
     cache_runtime_module()
     type_arrays_without_numpy_ma()
     load_libraries_without_parsing_bitcode()
+    set_up_caches_on_first_use()
