@@ -153,11 +153,15 @@ class Driver:
                                        KEEP_ERROR=keep_error)  # fmt: skip
         return self._compiled[key]
 
+    def keeps_error(self, n_lanes: int, recorded: bool) -> bool:
+        """Whether a call of ``n_lanes`` lanes (its signals ``recorded`` or not) runs the
+        form that stores ``e_fb`` (:func:`~ffopt.kernel.plant.keeps_feedback_error`, unless
+        this driver always stores it)."""
+        return not self.unkept_error or keeps_feedback_error(n_lanes, recorded)
+
     def __call__(self, c, d, s, traces, tasks, settings, changes):
         n_samples, n_lanes = d.noise.shape
-        keep = not self.unkept_error or keeps_feedback_error(
-            n_lanes, traces.theta.shape[0] == n_samples
-        )
+        keep = self.keeps_error(n_lanes, traces.theta.shape[0] == n_samples)
         driver = self.compiled(*stage_forms(c, d.plant_delta, changes), keep)
         return driver(c, d, s, traces, tasks, settings, changes)
 

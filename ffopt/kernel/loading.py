@@ -36,7 +36,7 @@ from ffopt.kernel.environment import PACKAGE, numba_cache_locator
 
 #: The file that holds numba's runtime module, compiled (in the cache folder of the kernel).
 RUNTIME_PREFIX = "ffopt-numba-runtime-"
-_RUNTIME_HEADER = b"ffopt numba runtime module 2\n"  # then two lengths, a SHA-256, the data
+_RUNTIME_HEADER = b"ffopt numba runtime module 3\n"  # sealed: two lengths, the code (_sealed)
 
 
 def load_cached_code_without_refresh() -> bool:
@@ -198,7 +198,7 @@ def _loading_ffopt():
 
 #: The file that lists the symbols a cached library defines, named by its bitcode's SHA-256.
 SYMBOLS_PREFIX = "ffopt-symbols-"
-_SYMBOLS_HEADER = b"ffopt defined symbols 1\n"  # then a SHA-256 of the rest, then the names
+_SYMBOLS_HEADER = b"ffopt defined symbols 1\n"  # sealed: the names (_sealed)
 #: A driver defines a few hundred symbols; a larger file is not one ffopt wrote.
 _SYMBOLS_MAX_BYTES = 1 << 22
 
@@ -296,14 +296,9 @@ def _lazy_library_class(base: type) -> type:
 
 def _read_symbols(path: Path) -> set[str] | None:
     """The names in a symbols file, or None (missing, not a regular file, too large, or
-    damaged: the header and a SHA-256 of the names are checked); read as the runtime file is
-    (:func:`_read_checked`)."""
-    data = _read_checked(path, _SYMBOLS_MAX_BYTES)
-    start = len(_SYMBOLS_HEADER) + 32
-    if data is None or len(data) < start or not data.startswith(_SYMBOLS_HEADER):
-        return None
-    digest, body = data[start - 32 : start], data[start:]
-    if hashlib.sha256(body).digest() != digest:
+    damaged: :func:`_unsealed`)."""
+    body = _unsealed(path, _SYMBOLS_HEADER, _SYMBOLS_MAX_BYTES)
+    if body is None:
         return None
     try:
         names = body.decode()
@@ -314,8 +309,7 @@ def _read_symbols(path: Path) -> set[str] | None:
 
 def _write_symbols(path: Path, names: set[str]) -> None:
     """Store the names atomically (best effort), as the runtime file is stored."""
-    body = "\n".join(sorted(names)).encode()
-    _write_atomically(path, [_SYMBOLS_HEADER, hashlib.sha256(body).digest(), body])
+    _write_atomically(path, _sealed(_SYMBOLS_HEADER, "\n".join(sorted(names)).encode()))
 
 
 def set_up_caches_on_first_use() -> bool:
@@ -401,22 +395,33 @@ _RUNTIME_MAX_BYTES = 1 << 24
 
 def _read_runtime(path: Path) -> tuple[bytes, bytes] | None:
     """The module's object code and bitcode, or None (missing, not a regular file, larger than
-    :data:`_RUNTIME_MAX_BYTES`, short or damaged: the header, both lengths and a SHA-256 of
-    the rest are checked)."""
-    data = _read_checked(path, _RUNTIME_MAX_BYTES)
-    start = len(_RUNTIME_HEADER) + 48
-    if data is None or len(data) < start or not data.startswith(_RUNTIME_HEADER):
+    :data:`_RUNTIME_MAX_BYTES`, short or damaged: the header, a SHA-256 of the rest and both
+    lengths are checked)."""
+    body = _unsealed(path, _RUNTIME_HEADER, _RUNTIME_MAX_BYTES)
+    if body is None or len(body) < 16:
         return None
-    lengths, digest, body = data[start - 48 : start - 32], data[start - 32 : start], data[start:]
-    n_object, n_bitcode = (
-        int.from_bytes(lengths[:8], "little"),
-        int.from_bytes(lengths[8:], "little"),
-    )
-    if not n_object or not n_bitcode or len(body) != n_object + n_bitcode:
+    n_object, n_bitcode = int.from_bytes(body[:8], "little"), int.from_bytes(body[8:16], "little")
+    if not n_object or not n_bitcode or len(body) != 16 + n_object + n_bitcode:
         return None
-    if hashlib.sha256(body).digest() != digest:
+    return body[16 : 16 + n_object], body[16 + n_object :]
+
+
+def _sealed(header: bytes, body: bytes) -> list[bytes]:
+    """The parts of a file ffopt keeps beside numba's cache: ``header``, the SHA-256 of
+    ``body``, ``body`` (read back by :func:`_unsealed`)."""
+    return [header, hashlib.sha256(body).digest(), body]
+
+
+def _unsealed(path: Path, header: bytes, limit: int) -> bytes | None:
+    """The body of a file :func:`_sealed` made, or None: missing, not a regular file, larger
+    than ``limit`` (:func:`_read_checked`), another header, short, or a SHA-256 that does not
+    match."""
+    data = _read_checked(path, limit)
+    start = len(header) + 32
+    if data is None or len(data) < start or not data.startswith(header):
         return None
-    return body[:n_object], body[n_object:]
+    body = data[start:]
+    return body if hashlib.sha256(body).digest() == data[start - 32 : start] else None
 
 
 def _read_checked(path: Path, limit: int) -> bytes | None:
@@ -441,9 +446,7 @@ def _write_runtime(path: Path, object_code: bytes, bitcode: bytes) -> None:
             if stale != path:
                 stale.unlink(missing_ok=True)
     lengths = len(object_code).to_bytes(8, "little") + len(bitcode).to_bytes(8, "little")
-    _write_atomically(path, [_RUNTIME_HEADER, lengths,
-                             hashlib.sha256(object_code + bitcode).digest(), object_code,
-                             bitcode])  # fmt: skip
+    _write_atomically(path, _sealed(_RUNTIME_HEADER, lengths + object_code + bitcode))
 
 
 def _write_atomically(path: Path, parts: list[bytes]) -> None:

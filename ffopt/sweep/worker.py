@@ -10,7 +10,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from ffopt.kernel.ahead import compile_in_child
-from ffopt.kernel.plant import keeps_feedback_error
 from ffopt.simulation.experiment import Experiment, PreparedLoop, prepare
 from ffopt.simulation.noise import keyed_lane_block, keyed_normals
 from ffopt.simulation.run import KernelInputs, kernel_inputs, run_lanes
@@ -55,10 +54,11 @@ def warm_up(
     experiment: Experiment, ahead: Callable[[], None] = lambda: None, lanes: Iterable[int] = (1,)
 ) -> None:
     """Prepare the loop and load the compiled kernel in this process (before forking), in
-    each form that kernel calls of these ``lanes`` take (:func:`keeps_feedback_error`); the
-    noise's code once ``ahead()`` (:func:`compile_ahead`'s wait) has returned."""
+    each form that kernel calls of these ``lanes`` take (``Driver.keeps_error``); the noise's
+    code once ``ahead()`` (:func:`compile_ahead`'s wait) has returned."""
     loop, inputs = prepared(experiment)
-    forms = {keeps_feedback_error(n, False): n for n in sorted(set(lanes), reverse=True)}
+    keeps = getattr(experiment.estimator.driver(), "keeps_error", None)  # a Driver's, or one form
+    forms = {keeps and keeps(n, False): n for n in sorted(set(lanes), reverse=True)}
     for n in sorted(forms.values()):  # the fewest lanes of each form: a few samples' work
         run_lanes(loop, np.zeros((loop.n_samples, n)), 0.0, inputs=inputs)
     ahead()
