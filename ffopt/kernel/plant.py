@@ -63,13 +63,16 @@ UNKEPT_LANES = 16
 _stage = nb.njit(cache=True, error_model="numpy", inline="always")
 
 
+# Each form reads r_s(k-1) in its own line: the same line as an inlined helper taking ``d``
+# made every driver 2.6-5x slower at one lane (online RLS 58 -> 212 ns per sample, batch LS
+# 31 -> 161; 1.5-1.7x at 64 lanes): ``d``'s arrays were then reference-counted every sample.
 @_stage
 def controller_fused(n_lanes, c, d, s, k, m, keep_error):
     """The controller's state ``x_c(k) = x_c(k-1) + delta_c x_c(k-1) + b_c e_fb(k-1)`` (stage
     2's, moved on at the start of sample k) in one pass over the lanes, rows unrolled inside
     (orders up to :data:`FUSED_ORDER`)."""
     prev = (m - 1) & d.mask
-    rs = previous_shaped_reference(d, k)
+    rs = d.r_shaped[k - 1] if k > 0 else 0.0  # r_s(k-1); before the record, at rest
     gain = c.feedback_input
     for r in range(n_lanes):
         e = feedback_error(s, prev, r, rs, keep_error)
@@ -87,7 +90,7 @@ def controller_rows(n_lanes, c, d, s, k, m, keep_error):
     """:func:`controller_fused`'s arithmetic, one pass per row (vectorised over the lanes:
     faster above :data:`FUSED_ORDER`)."""
     prev = (m - 1) & d.mask
-    rs = previous_shaped_reference(d, k)
+    rs = d.r_shaped[k - 1] if k > 0 else 0.0  # r_s(k-1); before the record, at rest
     gain = c.feedback_input
     for i in range(len(gain)):
         bi = gain[i]
@@ -105,7 +108,7 @@ def controller_rows(n_lanes, c, d, s, k, m, keep_error):
 def controller_two(n_lanes, c, d, s, k, m, keep_error):
     """:func:`controller_fused` for exactly two states, the increments in registers."""
     prev = (m - 1) & d.mask
-    rs = previous_shaped_reference(d, k)
+    rs = d.r_shaped[k - 1] if k > 0 else 0.0  # r_s(k-1); before the record, at rest
     gain = c.feedback_input
     delta = d.feedback_delta
     for r in range(n_lanes):
@@ -114,13 +117,6 @@ def controller_two(n_lanes, c, d, s, k, m, keep_error):
         x1 = s.feedback_state[1, r]
         s.feedback_state[0, r] = x0 + (gain[0] * e + delta[0, 0] * x0 + delta[0, 1] * x1)
         s.feedback_state[1, r] = x1 + (gain[1] * e + delta[1, 0] * x0 + delta[1, 1] * x1)
-
-
-@_stage
-def previous_shaped_reference(d, k):
-    """``r_s(k-1)``, the reference of the error the controller's update reads; 0.0 before the
-    record (the loop starts at rest)."""
-    return d.r_shaped[k - 1] if k > 0 else 0.0
 
 
 @_stage
