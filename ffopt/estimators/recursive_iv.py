@@ -26,6 +26,7 @@ from ffopt.estimators.rls import _lane_sums, excitation_gate, flag_open_windows,
 from ffopt.instruments import Instrument, ReferenceRegressor
 from ffopt.kernel.driver import Driver, bind
 from ffopt.kernel.linalg import solve_general
+from ffopt.kernel.prefetch import prefetch_noise
 from ffopt.kernel.stages import (
     feedback,
     feedforward_and_error,
@@ -249,9 +250,11 @@ def _drive_recursive_iv(c, d, s, traces, tasks, settings, changes):
     task = 0
     task_end = d.task_starts[1]
     keep_error = KEEP_ERROR  # noqa: F821  (bound by Driver: whether e_fb is stored)
+    noise_start, noise_row = d.noise.ctypes.data, d.noise.strides[0]
     for k in range(n_samples):
         m = d.history + k
         now = m & d.mask
+        prefetch_noise(noise_start, k, n_samples, noise_row)  # v(k + AHEAD) on its way
         move_controller(n_lanes, c, d, s, k, m, keep_error)  # noqa: F821  (bound by Driver: its form)
         plant_and_measure(n_lanes, c, d, s, k, m, now, changes, keep_error)  # noqa: F821
         feedback(n_lanes, c, d, s, k, now, keep_error)

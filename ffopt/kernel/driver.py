@@ -42,6 +42,7 @@ import numba as nb
 import numpy as np
 
 from ffopt.kernel.plant import CONTROLLER_FORMS, PLANT_FORMS, keeps_feedback_error, stage_forms
+from ffopt.kernel.prefetch import prefetch_noise
 from ffopt.kernel.stages import (
     feedback,
     feedforward_and_error,
@@ -72,9 +73,11 @@ def drive(c, d, s, traces, tasks, settings, changes):
     task = 0
     task_end = d.task_starts[1]
     keep_error = KEEP_ERROR  # noqa: F821  (bound by Driver: whether e_fb is stored)
+    noise_start, noise_row = d.noise.ctypes.data, d.noise.strides[0]
     for k in range(n_samples):
         m = d.history + k
         now = m & d.mask
+        prefetch_noise(noise_start, k, n_samples, noise_row)  # 0: v(k + AHEAD) on its way
         move_controller(n_lanes, c, d, s, k, m, keep_error)  # noqa: F821  x_c moves on with e_fb(k-1)
         plant_and_measure(n_lanes, c, d, s, k, m, now, changes, keep_error)  # noqa: F821  1: y0, y_m, e_fb
         feedback(n_lanes, c, d, s, k, now, keep_error)  # 2: u_fb = C_fb e_fb
