@@ -1,4 +1,10 @@
 """The single source of the version (pyproject reads it); a literal, because looking it up with
 importlib.metadata costs 40 ms on every command."""
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
+
+#: How the noise's normals are made from its PCG64 words (ffopt.simulation.noise): stored with
+#: every result and part of a sweep's key, so that shards made by another generator are never
+#: taken into a sweep.  "ziggurat-53" (ffopt 0.1: one word per normal, 53-bit uniforms) became
+#: "ziggurat-32x2" (0.2: two normals per word); every noisy result changed with it.
+NORMALS = "ziggurat-32x2"

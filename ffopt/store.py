@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING
 import h5py
 import numpy as np
 
-from ffopt._version import __version__
+from ffopt._version import NORMALS, __version__
 from ffopt.errors import InputError, OutputBusy
 from ffopt.lti import padded_rows
 from ffopt.result_tables import relative_bias
@@ -356,6 +356,7 @@ def run_groups(result: RunResult, config_yaml: str, label: str | None = None) ->
         "config": config_yaml,
         "ffopt_version": __version__,
         "numpy_version": np.__version__,
+        "normals": NORMALS,
         "name": experiment.name,
         "label": label or experiment.name,
         "estimator": experiment.estimator.label,
@@ -429,6 +430,7 @@ def sweep_groups(outcome) -> dict:
         "label": plan.label or experiment.name,
         "estimator": experiment.estimator.label,
         "bit_generator": plan.bit_generator,
+        "normals": NORMALS,
         "root_seed": experiment.seed,
         "realizations": plan.realizations,
         "shard_size": plan.shard_size,

@@ -424,5 +424,11 @@ def test_a_tight_covariance_bound_keeps_forgetting_from_collapsing_in_dwells():
     bounded = simulate(prepare(paper_experiment(*sets, "estimator.covariance_limit=1e-4")))
     assert np.all(loose.tasks.theta[:, 0] < 0.3)
     np.testing.assert_allclose(bounded.tasks.theta[:, 0], 2.0, rtol=0.12)
-    later = bounded.task_index >= 1  # P starts at P0 = 1e3 I and only shrinks to the bound
-    assert np.all(bounded.covariance_diagonal[later] <= 1e-4 * (1 + 1e-12))
+    # P starts at P0 = 1e3 I and only shrinks to the bound (in this stream early in the
+    # second task); once there, the skipped division keeps it there: n_a = 1, so the diagonal
+    # is the trace
+    trace = bounded.covariance_diagonal[:, 0]
+    reached = np.flatnonzero(trace <= 1e-4)
+    assert reached.size and bounded.task_index[reached[0]] <= 1
+    assert np.all(trace[reached[0] :] <= 1e-4 * (1 + 1e-12))
+    assert np.all(np.diff(trace[: reached[0]]) <= 0)

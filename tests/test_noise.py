@@ -1,6 +1,14 @@
-"""The compiled ziggurat noise generator against scipy.stats (independent reference)."""
+"""The compiled ziggurat noise generator against scipy.stats and a plain-Python reference.
+
+References: scipy.stats (the normal's moments, KS, Anderson-Darling, chi-square on its
+quantiles, its tail beyond R), numpy's own SeedSequence and PCG64 (the words), and
+:func:`_python_normals` below, the generator written again from its definition in plain
+Python integers and floats (ffopt.simulation.noise's docstring), word by word.
+"""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import pytest
@@ -20,6 +28,90 @@ from ffopt.simulation.noise import (
 )
 
 
+def _python_normals(words: list[int], n: int) -> list[float]:
+    """``n`` normals from the 64-bit ``words`` by the definition: two 32-bit draws per word
+    (low half first), each the layer ``h % 256`` and ``u = (2 (h >> 8) + 1 - 2^24) / 2^24``;
+    off the fast path the tail (pairs of words), the wedge (one word), else a fresh draw of
+    one whole word (layer from its low 8 bits, ``u = 2 (w >> 11) / 2^53 - 1``)."""
+    x, ratio, fx = X_TABLE.tolist(), RATIO_TABLE.tolist(), F_TABLE.tolist()
+    it = iter(words)
+    out: list[float] = []
+
+    def finish(i: int, u: float) -> float:
+        while True:
+            if abs(u) < ratio[i]:
+                return u * x[i]
+            if i == 0:
+                while True:
+                    a = ((next(it) >> 11) + 1) / 2.0**53
+                    b = ((next(it) >> 11) + 1) / 2.0**53
+                    xt, yt = -math.log(a) / R, -math.log(b)
+                    if yt + yt > xt * xt:
+                        return R + xt if u > 0 else -(R + xt)
+            xu = u * x[i]
+            c = (next(it) >> 11) / 2.0**53
+            if fx[i + 1] + c * (fx[i] - fx[i + 1]) < math.exp(-0.5 * xu * xu):
+                return xu
+            w = next(it)
+            i, u = w & 255, 2.0 * ((w >> 11) / 2.0**53) - 1.0
+
+    while len(out) < n:
+        w = next(it)
+        for half in (w & 0xFFFFFFFF, w >> 32)[: n - len(out)]:
+            out.append(finish(half & 255, (2 * (half >> 8) + 1 - 2**24) / 2.0**24))
+    return out
+
+
+@pytest.mark.parametrize("seed", [1, 2024, 77])
+def test_normals_follow_their_definition_word_for_word(seed):
+    # 60,001 normals (odd: the last word's high half unused): ~900 draws off the fast path,
+    # wedges, ~15 tail draws and fresh whole-word draws among them
+    n = 60_001
+    words = [int(w) for w in keyed_bit_generator(seed).random_raw(n)]
+    expected = _python_normals(words, n)
+    got = standard_normal(keyed_bit_generator(seed), np.empty(n))
+    np.testing.assert_array_equal(got, expected)
+    assert np.sum(np.abs(got) > R) > 3  # the tail was drawn
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**64 - 1), n=st.integers(1, 400), lanes=st.integers(1, 9))
+def test_fewer_samples_are_a_prefix_of_more(seed, n, lanes):
+    # an odd count leaves its last word's high half unused and takes no word for it
+    longer = np.empty((n + 1, lanes))
+    shorter = np.empty((n, lanes))
+    from ffopt.simulation.noise import keyed_normals
+
+    keyed_normals(seed, (3,), 5, longer)
+    keyed_normals(seed, (3,), 5, shorter)
+    np.testing.assert_array_equal(shorter, longer[:n])
+
+
+def test_the_two_draws_of_a_word_are_independent():
+    # pairs (z[2p], z[2p+1]) come from one word's two halves: their joint distribution over
+    # a 10 x 10 grid of the normal's deciles is the product's (chi-square, 99 degrees of
+    # freedom), and neighbours are uncorrelated within 4 standard errors
+    z = standard_normal(keyed_bit_generator(99), np.empty(2_000_000))
+    n = z.size
+    edges = stats.norm.ppf(np.linspace(0, 1, 11))
+    cells = np.histogram2d(z[0::2], z[1::2], bins=[edges, edges])[0]
+    assert stats.chisquare(cells.ravel()).pvalue > 1e-4
+    for lag in (1, 2, 3):
+        assert abs(np.mean(z[:-lag] * z[lag:])) < 4 / np.sqrt(n - lag)
+
+
+def test_fast_path_uniforms_are_cell_centres():
+    from ffopt.simulation.noise import _half_draw
+
+    rng = np.random.default_rng(4)
+    for h in [0, 255, 256, 2**32 - 1, 2**31, *rng.integers(0, 2**32, 1000).tolist()]:
+        i, u = _half_draw(np.uint64(h))
+        assert i == h % 256
+        assert u == (2 * (h >> 8) + 1 - 2**24) / 2**24 and -1 < u < 1
+        # the 24 bits' complement gives -u: symmetric about 0
+        assert _half_draw(np.uint64(h ^ 0xFFFFFF00))[1] == -u
+
+
 def test_ziggurat_samples_are_standard_normal():
     z = standard_normal(keyed_bit_generator(2024), np.empty(2_000_000))
     n = z.size
@@ -30,6 +122,13 @@ def test_ziggurat_samples_are_standard_normal():
     assert abs(stats.skew(z)) < 4 * np.sqrt(6 / n)
     assert abs(stats.kurtosis(z)) < 4 * np.sqrt(24 / n)
     assert stats.kstest(z, "norm").pvalue > 1e-3
+    # Anderson-Darling weighs the tails more than KS does: below its 1 % critical value
+    ad = stats.anderson(z, "norm")
+    assert ad.statistic < ad.critical_values[list(ad.significance_level).index(1.0)]
+    # chi-square on 1,000 equiprobable bins of the normal's quantiles
+    counts = np.bincount(np.searchsorted(stats.norm.ppf(np.linspace(0, 1, 1001)[1:-1]), z),
+                         minlength=1000)  # fmt: skip
+    assert stats.chisquare(counts).pvalue > 1e-4
     # the tail beyond R comes from a separate branch: its frequency matches 2 (1 - Phi(R))
     p_tail = 2 * stats.norm.sf(R)
     assert abs(np.mean(np.abs(z) > R) - p_tail) < 4 * np.sqrt(p_tail / n)

@@ -329,9 +329,10 @@ def test_sweep_figures_draw_every_parameter_with_theory_in_its_monte_carlo_colou
 def test_the_error_is_also_drawn_on_a_log_scale_and_a_start_up_swing_does_not_set_the_range():
     """Batch LS, online LS and recursive IV of the paper case (noise 1e-13): the error
     figure's log panel holds each run's largest |e| per bucket (their peaks 1e-2, 1e-3, 8e-2 m
-    and the IV floor near 1e-7 m are all visible); recursive IV's start-up swing (to about
-    -1900 kg in its first 20 ms) is left outside the parameter axis, which then shows LS's bias
-    (1.85 against 2 kg), and is named in an annotation."""
+    and the IV floor near 1e-7 m are all visible); recursive IV's start-up swing (-0.3 to 9.5
+    kg in its first 20 ms with this seed's noise; to -1900 kg with ffopt 0.1's generator) is
+    left outside the parameter axis, which then shows LS's bias (1.85 against 2 kg), and is
+    named in an annotation."""
     import ffopt
     from ffopt.reporting.data import from_result
     from ffopt.reporting.figures import error_figure, parameter_figure
@@ -345,8 +346,9 @@ def test_the_error_is_also_drawn_on_a_log_scale_and_a_start_up_swing_does_not_se
     for run, line in zip(runs, log_axis.lines, strict=True):
         assert np.nanmax(line.get_ydata()) == pytest.approx(np.max(np.abs(run.error)))
     ax = parameter_figure(runs).axes[0]
-    assert min(np.min(r.theta) for r in runs) < -100  # the data: IV's swing
     lo, hi = ax.get_ylim()
+    swing = runs[2].theta[runs[2].t < 0.02]
+    assert np.max(swing) > hi + 5 * (hi - lo)  # the data: IV's swing, far outside the axis
     assert lo > 1.0 and hi < 2.2  # the rest's range: LS's bias and theta0 are visible
     assert any(t.get_text().startswith("start-up outside the range") for t in ax.texts)
 

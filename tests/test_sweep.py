@@ -24,7 +24,7 @@ from ffopt.simulation import prepare
 from ffopt.sweep import make_plan, parse_levels, run_sweep
 from ffopt.sweep.executors import run_local
 from ffopt.theory import predict_batch_ls
-from tests.conftest import PAPER, kill_mid_sweep_then_resume
+from tests.conftest import PAPER, kill_mid_sweep_then_resume, paper_experiment
 
 runner = CliRunner()
 ROOT = Path(__file__).resolve().parents[1]
@@ -246,6 +246,7 @@ def test_output_layout(tmp_path):
         for attr in ("config", "ffopt_version", "numpy_version", "bit_generator", "root_seed"):
             assert attr in f.attrs
         assert f.attrs["bit_generator"] == "PCG64"
+        assert f.attrs["normals"] == "ziggurat-32x2"
         s = f["sweep"]
         assert s["noise_variance"].shape == (2,)
         assert s["theta"].shape == (2, 5, 2, 1)
@@ -304,6 +305,18 @@ def test_the_configs_noise_variance_does_not_decide_resumption(tmp_path):
     with h5py.File(out) as f:
         assert f.attrs["sweep_key"] == key
         np.testing.assert_array_equal(f["sweep/theta"][()], theta)
+
+
+def test_shards_of_another_noise_generator_are_never_resumed(monkeypatch):
+    # the sweep's key (which shards a rerun takes) holds how normals are made from the words:
+    # ffopt 0.1's shards (one normal per word) do not enter a sweep of two normals per word
+    from ffopt.sweep import plan as plan_module
+
+    experiment = paper_experiment("tasks=2")
+    now = plan_module.make_plan(experiment, "c: 1", [1e-13], 4, 1960).key
+    assert plan_module.make_plan(experiment, "c: 1", [1e-13], 4, 1960).key == now
+    monkeypatch.setattr(plan_module, "NORMALS", "ziggurat-53")
+    assert plan_module.make_plan(experiment, "c: 1", [1e-13], 4, 1960).key != now
 
 
 def yaml_variance(text: str) -> float:

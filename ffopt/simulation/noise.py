@@ -3,12 +3,20 @@
 Streams are keyed, not counted (docs/theory.md §6): realization ``key`` of root ``seed`` draws
 from ``PCG64(SeedSequence(seed, spawn_key=key))``, whatever else runs, in whatever order.
 
-The raw 64-bit words (``PCG64.random_raw``, ~5 ns each here) become normals with the 256-layer
-ziggurat of Marsaglia & Tsang (2000) in Doornik's (2005) form (ZIGNOR): one word gives the layer
-(low 8 bits) and a uniform in (-1, 1) (top 53 bits); about 99 % of draws take that fast path,
-the rest test a wedge or sample the tail beyond ``R`` with Marsaglia's exponential method.  It
-runs at about half the cost of ``Generator.standard_normal`` on this machine, which matters
-because noise generation is a third of a sweep's work.
+The raw 64-bit words (``PCG64.random_raw``) become normals with the 256-layer ziggurat of
+Marsaglia & Tsang (2000) in Doornik's (2005) form (ZIGNOR), two draws per word (the
+generator ``ffopt._version.NORMALS``): the low 32 bits give the first draw, the high 32 bits
+the second, each its layer (8 bits) and a uniform in (-1, 1) (24 bits, the centres of 2^24
+equal cells).
+About 98.5 % of draws take the fast path, ``u x[i]`` inside the layer's rectangle; the rest
+test a wedge or sample the tail beyond ``R`` (Marsaglia's exponential method) with 53-bit
+uniforms from the words that follow, and a rejected draw starts again from one whole word
+(the layer from its low 8 bits, a 53-bit uniform from its top bits).  On the fast path a
+normal thus lies on a grid of spacing ``2^-23 x[i]`` (at most 4.4e-7): its variance is off
+by about 4e-15 relative, far below what a Monte Carlo study resolves (tests/test_noise.py
+tests the stream against scipy.stats).  The generator steps once per two normals, where it
+stepped once per normal up to ffopt 0.1 (``ziggurat-53``): the noise costs about 15 % less,
+and every noisy result changed with it (docs/theory.md §6).
 """
 
 from __future__ import annotations
@@ -31,7 +39,13 @@ from ffopt.simulation.streams import (
 R = 3.6541528853610088
 V = 0.00492867323399
 _TO_UNIT = 2.0**-53
+_TO_HALF_UNIT = 2.0**-24
+_ODD_SHIFT = 1 - 2**24
+_B8 = np.uint64(8)
 _B11 = np.uint64(11)
+_S32 = np.uint64(32)
+_M24 = np.uint64(0xFFFFFF)
+_M32 = np.uint64(0xFFFFFFFF)
 _LAYER = np.uint64(255)
 
 
@@ -53,62 +67,103 @@ def _tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 X_TABLE, RATIO_TABLE, F_TABLE = _tables()
 
 
-@nb.njit(cache=True, error_model="numpy")
-def fill_standard_normal(raw, used, out, filled, x, ratio, fx):
-    """Fill ``out[filled:]`` from ``raw[used:]``; returns ``(filled, used)`` reached.
-
-    Stops early (returning ``filled < out.size``) only when ``raw`` runs out mid-draw; the
-    caller then supplies more words and calls again with the returned positions, which keeps
-    the stream-to-sample map independent of buffer sizes.
-    """
-    n_raw = raw.size
-    n = out.size
-    while filled < n:
-        start = used
-        while True:
-            if used >= n_raw:
-                return filled, start  # not enough words: redo this draw with more
-            w = raw[used]
-            used += 1
-            i = w & np.uint64(255)
-            u = 2.0 * ((w >> np.uint64(11)) * _TO_UNIT) - 1.0
-            if abs(u) < ratio[i]:
-                out[filled] = u * x[i]
-                break
-            if i == 0:  # the tail beyond R, Marsaglia's method
-                tail = 0.0
-                ok = False
-                while used + 1 < n_raw:
-                    a = ((raw[used] >> np.uint64(11)) + 1) * _TO_UNIT  # (0, 1]
-                    b = ((raw[used + 1] >> np.uint64(11)) + 1) * _TO_UNIT
-                    used += 2
-                    xt = -math.log(a) / R
-                    yt = -math.log(b)
-                    if yt + yt > xt * xt:
-                        tail = R + xt
-                        ok = True
-                        break
-                if not ok:
-                    return filled, start
-                out[filled] = tail if u > 0 else -tail
-                break
-            xu = u * x[i]
-            if used >= n_raw:
-                return filled, start
-            c = (raw[used] >> np.uint64(11)) * _TO_UNIT
-            used += 1
-            if fx[i + 1] + c * (fx[i] - fx[i + 1]) < math.exp(-0.5 * xu * xu):
-                out[filled] = xu
-                break
-        filled += 1
-    return filled, used
-
-
 @nb.njit(cache=True, inline="always")
 def _unit(word):
     """The top 53 bits of ``word`` as a double in [0, 1) (through int64: exact, and one
     scalar conversion where uint64 takes several)."""
     return np.int64(word >> _B11) * _TO_UNIT
+
+
+@nb.njit(cache=True, inline="always")
+def _half_draw(half):
+    """Layer and uniform of a 32-bit draw (``half`` < 2^32): the low 8 bits give the layer,
+    the 24 above an odd multiple of 2^-24 in (-1, 1), ``(2 m + 1 - 2^24) 2^-24`` (exact):
+    the centres of 2^24 equal cells, so the uniform is symmetric with mean exactly 0 and
+    variance ``(1 - 2^-48) / 3`` (the cells' left edges would bias its mean by 2^-24)."""
+    i = np.intp(half & _LAYER)
+    m = np.int64((half >> _B8) & _M24)
+    return i, (m + m + _ODD_SHIFT) * _TO_HALF_UNIT
+
+
+@nb.njit(cache=True, inline="always")
+def _wedge_accepts(i, xu, c, fx):
+    """Marsaglia & Tsang's wedge test of ``xu`` in layer ``i`` with the uniform ``c``."""
+    return fx[i + 1] + c * (fx[i] - fx[i + 1]) < math.exp(-0.5 * xu * xu)
+
+
+@nb.njit(cache=True, inline="always")
+def _tail(a, b):
+    """Marsaglia's tail beyond R from two uniforms in (0, 1]: ``R + x`` or, if rejected, 0."""
+    xt = -math.log(a) / R
+    yt = -math.log(b)
+    return R + xt if yt + yt > xt * xt else 0.0
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _finish_from_buffer(i, u, raw, used, x, ratio, fx):
+    """Finish a draw (layer ``i``, uniform ``u``) that missed the fast path, with words from
+    ``raw[used:]``: the tail (pairs of words), a wedge test (one word), else fresh draws of
+    one whole word each (53-bit uniforms).  Returns ``(value, used, ok)``; ``ok`` is False
+    when ``raw`` ran out."""
+    n_raw = raw.size
+    while True:
+        if i == 0:  # the tail beyond R, Marsaglia's method
+            while used + 1 < n_raw:
+                tail = _tail((np.int64(raw[used] >> _B11) + 1) * _TO_UNIT,
+                             (np.int64(raw[used + 1] >> _B11) + 1) * _TO_UNIT)  # fmt: skip
+                used += 2
+                if tail > 0.0:
+                    return (tail if u > 0 else -tail), used, True
+            return 0.0, used, False
+        xu = u * x[i]
+        if used >= n_raw:
+            return 0.0, used, False
+        c = _unit(raw[used])
+        used += 1
+        if _wedge_accepts(i, xu, c, fx):
+            return xu, used, True
+        if used >= n_raw:  # rejected: a fresh draw from one whole word
+            return 0.0, used, False
+        w = raw[used]
+        used += 1
+        i = np.intp(w & _LAYER)
+        u = 2.0 * _unit(w) - 1.0
+        if abs(u) < ratio[i]:
+            return u * x[i], used, True
+
+
+@nb.njit(cache=True, error_model="numpy")
+def fill_standard_normal(raw, used, out, filled, x, ratio, fx):
+    """Fill ``out[filled:]`` from the words ``raw[used:]``; returns ``(filled, used)`` reached.
+
+    The plain reference twin of :func:`lane_normals`, one draw after another: word ``w``
+    gives the next two normals, from its low 32 bits and then its high 32 bits
+    (:func:`_half_draw`); a draw that misses the fast path takes the words after ``w``
+    (:func:`_finish_from_buffer`) before the next draw starts.  An odd ``out`` leaves its
+    last word's high half unused.  Stops early (``filled < out.size``) only when ``raw``
+    runs out within a word's two draws; the caller then supplies more words and calls again
+    with the returned positions (those of that word), which keeps the stream-to-sample map
+    independent of buffer sizes.
+    """
+    n = out.size
+    while filled < n:
+        start = used
+        if used >= raw.size:
+            return filled, start
+        w = raw[used]
+        used += 1
+        pair = min(2, n - filled)
+        for j in range(pair):
+            i, u = _half_draw(w & _M32 if j == 0 else w >> _S32)
+            if abs(u) < ratio[i]:
+                out[filled + j] = u * x[i]
+                continue
+            value, used, ok = _finish_from_buffer(i, u, raw, used, x, ratio, fx)
+            if not ok:
+                return filled, start  # not enough words: redo this word's draws with more
+            out[filled + j] = value
+        filled += pair
+    return filled, used
 
 
 @nb.njit(cache=True, inline="always")
@@ -122,28 +177,27 @@ def _next_word(streams, lane):
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _slow_draw(word, streams, lane, x, ratio, fx):
-    """Finish a draw whose first word ``word`` missed the fast path, taking further words
-    from lane ``lane``'s stream exactly as :func:`fill_standard_normal` takes them from its
-    buffer: a wedge test (one word), the tail (pairs of words), or a fresh draw."""
+def _slow_draw(half, streams, lane, x, ratio, fx):
+    """Finish a 32-bit draw ``half`` that missed the fast path, taking further words from
+    lane ``lane``'s stream exactly as :func:`_finish_from_buffer` takes them from its
+    buffer: the tail (pairs of words), a wedge test (one word), else fresh whole-word draws."""
+    i, u = _half_draw(half)
     while True:
-        i = np.intp(word & _LAYER)
-        u = 2.0 * _unit(word) - 1.0
-        if abs(u) < ratio[i]:
-            return u * x[i]
         if i == 0:  # the tail beyond R, Marsaglia's method
             while True:
                 a = (np.int64(_next_word(streams, lane) >> _B11) + 1) * _TO_UNIT  # (0, 1]
                 b = (np.int64(_next_word(streams, lane) >> _B11) + 1) * _TO_UNIT
-                xt = -math.log(a) / R
-                yt = -math.log(b)
-                if yt + yt > xt * xt:
-                    return R + xt if u > 0 else -(R + xt)
+                tail = _tail(a, b)
+                if tail > 0.0:
+                    return tail if u > 0 else -tail
         xu = u * x[i]
-        c = _unit(_next_word(streams, lane))
-        if fx[i + 1] + c * (fx[i] - fx[i + 1]) < math.exp(-0.5 * xu * xu):
+        if _wedge_accepts(i, xu, _unit(_next_word(streams, lane)), fx):
             return xu
-        word = _next_word(streams, lane)
+        w = _next_word(streams, lane)  # rejected: a fresh draw from one whole word
+        i = np.intp(w & _LAYER)
+        u = 2.0 * _unit(w) - 1.0
+        if abs(u) < ratio[i]:
+            return u * x[i]
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -151,11 +205,12 @@ def lane_normals(streams, out, x, ratio, fx):
     """Fill ``out`` (N, R), column r from the PCG64 stream of lane r (``streams`` (4, R):
     state hi, lo, increment hi, lo; advanced in place).
 
-    Each column equals :func:`standard_normal` on that stream, word for word.  Per sample, the
-    R generators step side by side (a loop the compiler vectorises: 1.3-1.7 ns a word here
-    against ~5 ns for one stream, whose 128-bit multiply is a chain), then each word takes the
-    ziggurat's fast path; the ~1 % that miss it finish in :func:`_slow_draw` from their own
-    stream, so every lane consumes its words in the order of a single stream.
+    Each column equals :func:`standard_normal` on that stream, word for word.  Per pair of
+    samples, the R generators step side by side (a loop the compiler vectorises), then each
+    word's two 32-bit halves take the ziggurat's fast path, the low half for the first sample
+    and the high half for the second; the ~1 % that miss finish in :func:`_slow_draw` from
+    their own stream, a lane's first sample before its second, so every lane consumes its
+    words in the order of a single stream.
     """
     n, lanes = out.shape
     s_hi = np.empty(lanes, dtype=np.uint64)
@@ -163,7 +218,8 @@ def lane_normals(streams, out, x, ratio, fx):
     i_hi = np.empty(lanes, dtype=np.uint64)
     i_lo = np.empty(lanes, dtype=np.uint64)
     words = np.empty(lanes, dtype=np.uint64)
-    missed = np.empty(lanes, dtype=np.intp)
+    missed_first = np.empty(lanes, dtype=np.intp)
+    missed_second = np.empty(lanes, dtype=np.intp)
     for r in range(lanes):
         s_hi[r], s_lo[r], i_hi[r], i_lo[r] = (
             streams[0, r],
@@ -171,24 +227,40 @@ def lane_normals(streams, out, x, ratio, fx):
             streams[2, r],
             streams[3, r],
         )
-    for k in range(n):
+    for k in range(0, n, 2):
         for r in range(lanes):  # every lane's generator one step (vectorised over lanes)
             h, lo = pcg64_step(s_hi[r], s_lo[r], i_hi[r], i_lo[r])
             s_hi[r] = h
             s_lo[r] = lo
             words[r] = pcg64_output(h, lo)
-        n_missed = 0
-        for r in range(lanes):  # the fast path: inside the layer's rectangle (~99 %)
-            w = words[r]
-            i = np.intp(w & _LAYER)
-            u = 2.0 * _unit(w) - 1.0
-            out[k, r] = u * x[i]
-            missed[n_missed] = r
-            n_missed += abs(u) >= ratio[i]
-        for j in range(n_missed):
-            r = missed[j]
+        n_first = 0
+        n_second = 0
+        if k + 1 < n:
+            for r in range(lanes):  # the fast path of both halves (~99 % each)
+                w = words[r]
+                i, u = _half_draw(w & _M32)
+                out[k, r] = u * x[i]
+                missed_first[n_first] = r
+                n_first += abs(u) >= ratio[i]
+                i, u = _half_draw(w >> _S32)
+                out[k + 1, r] = u * x[i]
+                missed_second[n_second] = r
+                n_second += abs(u) >= ratio[i]
+        else:  # the last of an odd count: the low halves only
+            for r in range(lanes):
+                i, u = _half_draw(words[r] & _M32)
+                out[k, r] = u * x[i]
+                missed_first[n_first] = r
+                n_first += abs(u) >= ratio[i]
+        for j in range(n_first):
+            r = missed_first[j]
             streams[0, r], streams[1, r] = s_hi[r], s_lo[r]
-            out[k, r] = _slow_draw(words[r], streams, r, x, ratio, fx)
+            out[k, r] = _slow_draw(words[r] & _M32, streams, r, x, ratio, fx)
+            s_hi[r], s_lo[r] = streams[0, r], streams[1, r]
+        for j in range(n_second):
+            r = missed_second[j]
+            streams[0, r], streams[1, r] = s_hi[r], s_lo[r]
+            out[k + 1, r] = _slow_draw(words[r] >> _S32, streams, r, x, ratio, fx)
             s_hi[r], s_lo[r] = streams[0, r], streams[1, r]
     for r in range(lanes):
         streams[0, r], streams[1, r] = s_hi[r], s_lo[r]
@@ -223,10 +295,10 @@ def standard_normal(bit_generator: np.random.PCG64, out: np.ndarray) -> np.ndarr
     plain reference twin of :func:`lane_normals`, which every simulation uses."""
     ensure_fresh()
     n = out.size
-    raw = bit_generator.random_raw(n + n // 16 + 64)
+    raw = bit_generator.random_raw(n // 2 + n // 32 + 64)
     filled, used = fill_standard_normal(raw, 0, out, 0, X_TABLE, RATIO_TABLE, F_TABLE)
-    while filled < n:  # rare: the buffer ran out; append words and redo the unfinished draw
-        raw = np.concatenate([raw[used:], bit_generator.random_raw(n // 8 + 64)])
+    while filled < n:  # rare: the buffer ran out; append words and redo the unfinished word
+        raw = np.concatenate([raw[used:], bit_generator.random_raw(n // 16 + 64)])
         filled, used = fill_standard_normal(raw, 0, out, filled, X_TABLE, RATIO_TABLE, F_TABLE)
     return out
 

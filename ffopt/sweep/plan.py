@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ffopt._version import __version__
+from ffopt._version import NORMALS, __version__
 from ffopt.simulation.experiment import Experiment
 
 #: Bit generator of every noise stream (stored with the results).
@@ -86,6 +86,7 @@ class SweepPlan:
             "ffopt": __version__,
             "numpy": np.__version__,
             "bit_generator": BIT_GENERATOR,
+            "normals": NORMALS,
         }
         if self.parameter != "noise.variance" or self.values:
             payload["parameter"] = self.parameter
