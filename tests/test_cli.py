@@ -48,7 +48,7 @@ def test_run_writes_the_contract_layout(tmp_path):
         assert f.attrs["kind"] == "run"
         assert yaml.safe_load(f.attrs["config"])["name"] == "paper"
         assert "ffopt_version" in f.attrs
-        assert f.attrs["normals"] == "ziggurat-32x2"  # how the noise was made
+        assert f.attrs["normals"] == "ziggurat-512-2x32"  # how the noise was made
         sig = f["signals"]
         n = sig["t"].shape[0]
         for name in ("t", "r", "r_shaped", "u", "u_ff", "u_fb", "y0", "y_m", "v", "error",

@@ -21,6 +21,7 @@ from ffopt.simulation.noise import (
     RATIO_TABLE,
     X_TABLE,
     R,
+    V,
     fill_standard_normal,
     keyed_bit_generator,
     noise_signal,
@@ -30,9 +31,9 @@ from ffopt.simulation.noise import (
 
 def _python_normals(words: list[int], n: int) -> list[float]:
     """``n`` normals from the 64-bit ``words`` by the definition: two 32-bit draws per word
-    (low half first), each the layer ``h % 256`` and ``u = (2 (h >> 8) + 1 - 2^24) / 2^24``;
+    (low half first), each the layer ``h % 512`` and ``u = (2 (h >> 9) + 1 - 2^23) / 2^23``;
     off the fast path the tail (pairs of words), the wedge (one word), else a fresh draw of
-    one whole word (layer from its low 8 bits, ``u = 2 (w >> 11) / 2^53 - 1``)."""
+    one whole word (layer from its low 9 bits, ``u = 2 (w >> 11) / 2^53 - 1``)."""
     x, ratio, fx = X_TABLE.tolist(), RATIO_TABLE.tolist(), F_TABLE.tolist()
     it = iter(words)
     out: list[float] = []
@@ -53,19 +54,19 @@ def _python_normals(words: list[int], n: int) -> list[float]:
             if fx[i + 1] + c * (fx[i] - fx[i + 1]) < math.exp(-0.5 * xu * xu):
                 return xu
             w = next(it)
-            i, u = w & 255, 2.0 * ((w >> 11) / 2.0**53) - 1.0
+            i, u = w & 511, 2.0 * ((w >> 11) / 2.0**53) - 1.0
 
     while len(out) < n:
         w = next(it)
         for half in (w & 0xFFFFFFFF, w >> 32)[: n - len(out)]:
-            out.append(finish(half & 255, (2 * (half >> 8) + 1 - 2**24) / 2.0**24))
+            out.append(finish(half & 511, (2 * (half >> 9) + 1 - 2**23) / 2.0**23))
     return out
 
 
 @pytest.mark.parametrize("seed", [1, 2024, 77])
 def test_normals_follow_their_definition_word_for_word(seed):
-    # 60,001 normals (odd: the last word's high half unused): ~900 draws off the fast path,
-    # wedges, ~15 tail draws and fresh whole-word draws among them
+    # 60,001 normals (odd: the last word's high half unused): ~480 draws off the fast path,
+    # wedges, ~8 tail draws and fresh whole-word draws among them
     n = 60_001
     words = [int(w) for w in keyed_bit_generator(seed).random_raw(n)]
     expected = _python_normals(words, n)
@@ -104,12 +105,12 @@ def test_fast_path_uniforms_are_cell_centres():
     from ffopt.simulation.noise import _half_draw
 
     rng = np.random.default_rng(4)
-    for h in [0, 255, 256, 2**32 - 1, 2**31, *rng.integers(0, 2**32, 1000).tolist()]:
+    for h in [0, 511, 512, 2**32 - 1, 2**31, *rng.integers(0, 2**32, 1000).tolist()]:
         i, u = _half_draw(np.uint64(h))
-        assert i == h % 256
-        assert u == (2 * (h >> 8) + 1 - 2**24) / 2**24 and -1 < u < 1
-        # the 24 bits' complement gives -u: symmetric about 0
-        assert _half_draw(np.uint64(h ^ 0xFFFFFF00))[1] == -u
+        assert i == h % 512
+        assert u == (2 * (h >> 9) + 1 - 2**23) / 2**23 and -1 < u < 1
+        # the 23 bits' complement gives -u: symmetric about 0
+        assert _half_draw(np.uint64(h ^ 0xFFFFFE00))[1] == -u
 
 
 def test_ziggurat_samples_are_standard_normal():
@@ -122,9 +123,13 @@ def test_ziggurat_samples_are_standard_normal():
     assert abs(stats.skew(z)) < 4 * np.sqrt(6 / n)
     assert abs(stats.kurtosis(z)) < 4 * np.sqrt(24 / n)
     assert stats.kstest(z, "norm").pvalue > 1e-3
-    # Anderson-Darling weighs the tails more than KS does: below its 1 % critical value
-    ad = stats.anderson(z, "norm")
-    assert ad.statistic < ad.critical_values[list(ad.significance_level).index(1.0)]
+    # Anderson-Darling weighs the tails more than KS does (its p-value interpolated from
+    # scipy's tables, which span 1-15 %: above 1 % means not rejected at 1 %)
+    try:
+        assert stats.anderson(z, "norm", method="interpolate").pvalue > 0.01
+    except TypeError:  # scipy before 1.17: the statistic against its 1 % critical value
+        ad = stats.anderson(z, "norm")
+        assert ad.statistic < ad.critical_values[list(ad.significance_level).index(1.0)]
     # chi-square on 1,000 equiprobable bins of the normal's quantiles
     counts = np.bincount(np.searchsorted(stats.norm.ppf(np.linspace(0, 1, 1001)[1:-1]), z),
                          minlength=1000)  # fmt: skip
@@ -139,11 +144,37 @@ def test_ziggurat_samples_are_standard_normal():
 
 
 def test_layer_tables_cover_equal_areas():
-    # each layer i >= 1 has area x[i] (f(x[i+1]) - f(x[i])) = V (Marsaglia & Tsang)
+    # each layer i >= 1 has area x[i] (f(x[i+1]) - f(x[i])) = V (Marsaglia & Tsang), the top
+    # one (up to f(0) = 1) included, and the base strip R f(R) + the tail's area too
     x, f = X_TABLE, F_TABLE
-    areas = x[1:256] * (f[2:257] - f[1:256])
-    np.testing.assert_allclose(areas[:-1], areas[0], rtol=1e-9)
-    assert RATIO_TABLE.shape == (256,) and np.all(RATIO_TABLE < 1)
+    areas = x[1:512] * (f[2:513] - f[1:512])
+    np.testing.assert_allclose(areas, V, rtol=1e-9)
+    base = R * math.exp(-R * R / 2) + math.sqrt(math.pi / 2) * math.erfc(R / math.sqrt(2))
+    assert base == pytest.approx(V, rel=1e-15)
+    assert RATIO_TABLE.shape == (512,) and np.all(RATIO_TABLE < 1)
+
+
+@pytest.mark.parametrize(("layers", "expected_r"), [(256, 3.6541528853610088), (512, R)])
+def test_tail_start_is_the_root_that_tiles_the_curve(layers, expected_r):
+    # high-precision reference (mpmath, 40 digits): R is where the layers' recurrence
+    # x[i+1] = f^-1(V / x[i] + f(x[i])) ends with the top layer at f(0) = 1; for 256 layers
+    # it is Marsaglia & Tsang's published R (the check of the method)
+    import mpmath as mp
+
+    with mp.workdps(40):
+
+        def f(t):
+            return mp.exp(-t * t / 2)
+
+        def top(r):
+            v = r * f(r) + mp.sqrt(mp.pi / 2) * mp.erfc(r / mp.sqrt(2))
+            t = r
+            for _ in range(layers - 2):
+                t = mp.sqrt(-2 * mp.log(v / t + f(t)))
+            return v / t + f(t) - 1
+
+        root = mp.findroot(top, (expected_r - 1e-6, expected_r + 1e-6), solver="anderson")
+        assert float(root) == expected_r
 
 
 @settings(max_examples=30, deadline=None)

@@ -246,7 +246,7 @@ def test_output_layout(tmp_path):
         for attr in ("config", "ffopt_version", "numpy_version", "bit_generator", "root_seed"):
             assert attr in f.attrs
         assert f.attrs["bit_generator"] == "PCG64"
-        assert f.attrs["normals"] == "ziggurat-32x2"
+        assert f.attrs["normals"] == "ziggurat-512-2x32"
         s = f["sweep"]
         assert s["noise_variance"].shape == (2,)
         assert s["theta"].shape == (2, 5, 2, 1)
@@ -315,7 +315,7 @@ def test_shards_of_another_noise_generator_are_never_resumed(monkeypatch):
     experiment = paper_experiment("tasks=2")
     now = plan_module.make_plan(experiment, "c: 1", [1e-13], 4, 1960).key
     assert plan_module.make_plan(experiment, "c: 1", [1e-13], 4, 1960).key == now
-    monkeypatch.setattr(plan_module, "NORMALS", "ziggurat-53")
+    monkeypatch.setattr(plan_module, "NORMALS", "ziggurat-256-1x64")
     assert plan_module.make_plan(experiment, "c: 1", [1e-13], 4, 1960).key != now
 
 

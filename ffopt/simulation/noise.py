@@ -3,20 +3,20 @@
 Streams are keyed, not counted (docs/theory.md §6): realization ``key`` of root ``seed`` draws
 from ``PCG64(SeedSequence(seed, spawn_key=key))``, whatever else runs, in whatever order.
 
-The raw 64-bit words (``PCG64.random_raw``) become normals with the 256-layer ziggurat of
-Marsaglia & Tsang (2000) in Doornik's (2005) form (ZIGNOR), two draws per word (the
+The raw 64-bit words (``PCG64.random_raw``) become normals with a 512-layer ziggurat in the
+form of Marsaglia & Tsang (2000) and Doornik (2005) (ZIGNOR), two draws per word (the
 generator ``ffopt._version.NORMALS``): the low 32 bits give the first draw, the high 32 bits
-the second, each its layer (8 bits) and a uniform in (-1, 1) (24 bits, the centres of 2^24
-equal cells).
-About 98.5 % of draws take the fast path, ``u x[i]`` inside the layer's rectangle; the rest
-test a wedge or sample the tail beyond ``R`` (Marsaglia's exponential method) with 53-bit
-uniforms from the words that follow, and a rejected draw starts again from one whole word
-(the layer from its low 8 bits, a 53-bit uniform from its top bits).  On the fast path a
-normal thus lies on a grid of spacing ``2^-23 x[i]`` (at most 4.4e-7): its variance is off
-by about 4e-15 relative, far below what a Monte Carlo study resolves (tests/test_noise.py
-tests the stream against scipy.stats).  The generator steps once per two normals, where it
-stepped once per normal up to ffopt 0.1 (``ziggurat-53``): the noise costs about 15 % less,
-and every noisy result changed with it (docs/theory.md §6).
+the second, each its layer (low 9 bits) and a uniform in (-1, 1) (the 23 above: the centres
+of 2^23 equal cells).  About 99.2 % of draws take the fast path, ``u x[i]`` inside the
+layer's rectangle; the rest test a wedge or sample the tail beyond ``R`` (Marsaglia's
+exponential method) with 53-bit uniforms from the words that follow, and a rejected draw
+starts again from one whole word (the layer from its low 9 bits, a 53-bit uniform from its
+top bits).  On the fast path a normal thus lies on a grid of spacing ``2^-22 x[i]`` (at
+most 9.8e-7): its variance is off by about 1e-14 relative, far below what a Monte Carlo
+study resolves (tests/test_noise.py tests the stream against scipy.stats).  The generator
+steps once per two normals and misses the fast path half as often as with 256 layers; up to
+ffopt 0.1 one word made one normal with 256 layers (``ziggurat-256-1x64``).  The noise now
+costs about a third less, and every noisy result changed with it (docs/theory.md §6).
 """
 
 from __future__ import annotations
@@ -35,30 +35,42 @@ from ffopt.simulation.streams import (
     pcg64_step,
 )
 
-#: Ziggurat constants for 256 layers (Marsaglia & Tsang 2000): tail start and layer area.
-R = 3.6541528853610088
-V = 0.00492867323399
+#: Layers of the ziggurat, and the bits of a 32-bit draw that choose one; the other 23 bits
+#: are its uniform.  512 layers, not Marsaglia & Tsang's 256: a draw misses the fast path
+#: half as often (0.80 % against 1.49 %), and a miss (a call, an exp, a scalar PCG64 step,
+#: branches the processor cannot predict) cost about 50 ns, 0.75 ns of every normal at 256
+#: (1024 layers were only 4 % faster again, with 22-bit uniforms and 24 KB of tables).
+LAYERS = 512
+LAYER_BITS = 9
+UNIFORM_BITS = 32 - LAYER_BITS
+#: Tail start and layer area of the 512-layer ziggurat of exp(-x^2 / 2): the R for which the
+#: layers of area V = R f(R) + int_R^inf f tile the curve exactly (the top layer's top at
+#: f(0) = 1), solved with mpmath at 40 digits (tests/test_noise.py does it again; the same
+#: solve for 256 layers gives Marsaglia & Tsang's R = 3.6541528853610088, V = 0.00492867323399).
+R = 3.8520461503683912
+V = 0.0024567663515413557
 _TO_UNIT = 2.0**-53
-_TO_HALF_UNIT = 2.0**-24
-_ODD_SHIFT = 1 - 2**24
-_B8 = np.uint64(8)
+_TO_HALF_UNIT = 2.0**-UNIFORM_BITS
+_ODD_SHIFT = 1 - 2**UNIFORM_BITS
+_B_LAYER = np.uint64(LAYER_BITS)
 _B11 = np.uint64(11)
 _S32 = np.uint64(32)
-_M24 = np.uint64(0xFFFFFF)
+_M_UNIFORM = np.uint64(2**UNIFORM_BITS - 1)
 _M32 = np.uint64(0xFFFFFFFF)
-_LAYER = np.uint64(255)
+_LAYER = np.uint64(LAYERS - 1)
 
 
 def _tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Layer edges x[0..256] (x[0] the base strip's virtual width, x[256] = 0), ratios, f(x)."""
-    x = np.empty(257)
+    """Layer edges ``x[0..LAYERS]`` (x[0] the base strip's virtual width ``V / f(R)``, x[1] =
+    R, ``x[LAYERS] = 0``), the ratios ``x[i+1] / x[i]`` and ``f(x) = exp(-x^2 / 2)``."""
+    x = np.empty(LAYERS + 1)
     f = math.exp(-0.5 * R * R)
     x[0] = V / f
     x[1] = R
-    for i in range(2, 256):
+    for i in range(2, LAYERS):
         x[i] = math.sqrt(-2.0 * math.log(V / x[i - 1] + f))
         f = math.exp(-0.5 * x[i] * x[i])
-    x[256] = 0.0
+    x[LAYERS] = 0.0
     ratio = x[1:] / x[:-1]  # |u| below this: inside the layer's rectangle, accept at once
     fx = np.exp(-0.5 * x * x)
     return x, ratio, fx
@@ -76,12 +88,12 @@ def _unit(word):
 
 @nb.njit(cache=True, inline="always")
 def _half_draw(half):
-    """Layer and uniform of a 32-bit draw (``half`` < 2^32): the low 8 bits give the layer,
-    the 24 above an odd multiple of 2^-24 in (-1, 1), ``(2 m + 1 - 2^24) 2^-24`` (exact):
-    the centres of 2^24 equal cells, so the uniform is symmetric with mean exactly 0 and
-    variance ``(1 - 2^-48) / 3`` (the cells' left edges would bias its mean by 2^-24)."""
+    """Layer and uniform of a 32-bit draw (``half`` < 2^32): the low 9 bits give the layer,
+    the 23 above an odd multiple of 2^-23 in (-1, 1), ``(2 m + 1 - 2^23) 2^-23`` (exact):
+    the centres of 2^23 equal cells, so the uniform is symmetric with mean exactly 0 and
+    variance ``(1 - 2^-46) / 3`` (the cells' left edges would bias its mean by 2^-23)."""
     i = np.intp(half & _LAYER)
-    m = np.int64((half >> _B8) & _M24)
+    m = np.int64((half >> _B_LAYER) & _M_UNIFORM)
     return i, (m + m + _ODD_SHIFT) * _TO_HALF_UNIT
 
 
@@ -176,11 +188,12 @@ def _next_word(streams, lane):
     return pcg64_output(s_hi, s_lo)
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", inline="always")
 def _slow_draw(half, streams, lane, x, ratio, fx):
     """Finish a 32-bit draw ``half`` that missed the fast path, taking further words from
     lane ``lane``'s stream exactly as :func:`_finish_from_buffer` takes them from its
-    buffer: the tail (pairs of words), a wedge test (one word), else fresh whole-word draws."""
+    buffer: the tail (pairs of words), a wedge test (one word), else fresh whole-word draws.
+    Inlined where it is called (4 % of the noise's time against a call)."""
     i, u = _half_draw(half)
     while True:
         if i == 0:  # the tail beyond R, Marsaglia's method
@@ -234,24 +247,18 @@ def lane_normals(streams, out, x, ratio, fx):
             s_lo[r] = lo
             words[r] = pcg64_output(h, lo)
         n_first = 0
+        for r in range(lanes):  # the fast path of the low halves (~99.2 %)
+            i, u = _half_draw(words[r] & _M32)
+            out[k, r] = u * x[i]
+            missed_first[n_first] = r
+            n_first += abs(u) >= ratio[i]
         n_second = 0
-        if k + 1 < n:
-            for r in range(lanes):  # the fast path of both halves (~99 % each)
-                w = words[r]
-                i, u = _half_draw(w & _M32)
-                out[k, r] = u * x[i]
-                missed_first[n_first] = r
-                n_first += abs(u) >= ratio[i]
-                i, u = _half_draw(w >> _S32)
+        if k + 1 < n:  # (the last of an odd count takes the low halves only)
+            for r in range(lanes):  # the high halves, in a pass of their own (7-13 % faster)
+                i, u = _half_draw(words[r] >> _S32)
                 out[k + 1, r] = u * x[i]
                 missed_second[n_second] = r
                 n_second += abs(u) >= ratio[i]
-        else:  # the last of an odd count: the low halves only
-            for r in range(lanes):
-                i, u = _half_draw(words[r] & _M32)
-                out[k, r] = u * x[i]
-                missed_first[n_first] = r
-                n_first += abs(u) >= ratio[i]
         for j in range(n_first):
             r = missed_first[j]
             streams[0, r], streams[1, r] = s_hi[r], s_lo[r]
