@@ -329,10 +329,11 @@ def test_sweep_figures_draw_every_parameter_with_theory_in_its_monte_carlo_colou
 def test_the_error_is_also_drawn_on_a_log_scale_and_a_start_up_swing_does_not_set_the_range():
     """Batch LS, online LS and recursive IV of the paper case (noise 1e-13): the error
     figure's log panel holds each run's largest |e| per bucket (their peaks 1e-2, 1e-3, 8e-2 m
-    and the IV floor near 1e-7 m are all visible); recursive IV's start-up swing (-0.3 to 9.5
-    kg in its first 20 ms with this seed's noise; to -1900 kg with ffopt 0.1's generator) is
-    left outside the parameter axis, which then shows LS's bias (1.85 against 2 kg), and is
-    named in an annotation."""
+    and the IV floor near 1e-7 m are all visible); recursive IV's start-up swing is left
+    outside the parameter axis, which then shows LS's bias (1.85 against 2 kg), and is named in
+    an annotation.  The swing is made by starting IV at theta = -1900 kg (it swings to -2100
+    and 68 kg and is within 1 kg of 2 after 10 samples): such a swing from the noise alone
+    is a rare realization (ffopt 0.1's stream of this seed had one, to -1900 kg)."""
     import ffopt
     from ffopt.reporting.data import from_result
     from ffopt.reporting.figures import error_figure, parameter_figure
@@ -340,7 +341,8 @@ def test_the_error_is_also_drawn_on_a_log_scale_and_a_start_up_swing_does_not_se
     noisy = {"noise.variance": 1e-13, "tasks": 4}
     runs = [from_result(ffopt.simulate(PAPER, {**noisy, "estimator.mode": mode, **extra}))
             for mode, extra in (("batch", {}), ("online", {}),
-                                ("online", {"estimator.method": "iv"}))]  # fmt: skip
+                                ("online", {"estimator.method": "iv",
+                                            "feedforward.theta_init": [-1900.0]}))]  # fmt: skip
     linear, log_axis = error_figure(runs).axes
     assert log_axis.get_yscale() == "log" and linear.get_yscale() == "linear"
     for run, line in zip(runs, log_axis.lines, strict=True):

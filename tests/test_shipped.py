@@ -17,8 +17,9 @@ from tests.conftest import ROOT
 V3 = {"triple": "x86_64-unknown-linux-gnu", "cpu": shipped.TARGET_CPU, "features": ""}
 ALL = ",".join(f"+{f}" for f in shipped.TARGET_FEATURES)
 
-#: A child that makes 64 normals with the one-lane noise path (lane_normals, _slow_draw and
-#: the stream state: small functions, about a second to compile) and prints their bytes' hash.
+#: A child that makes 64 normals with the one-lane noise path (lane_normals with its inlined
+#: slow draw, and the stream state: small functions, about a second to compile) and prints
+#: their bytes' hash.
 NOISE = """
 import hashlib, sys
 from ffopt.simulation.noise import noise_signal
@@ -87,7 +88,7 @@ def test_shipped_code_is_loaded_not_compiled_and_gives_the_same_numbers(tmp_path
 
     damaged = tmp_path / "damaged"  # one index garbled: only that function is not copied
     shutil.copytree(folder, damaged)
-    (garbled,) = (damaged / "simulation").glob("noise._slow_draw-*.nbi")
+    (garbled,) = (damaged / "simulation").glob("streams.pcg64_state-*.nbi")
     garbled.write_bytes(b"not a pickle")
     assert int(_child(SEED, tmp_path / "partly", str(damaged))) == seeded - 1
     assert _child(NOISE, tmp_path / "partly").strip() == generic.strip()
