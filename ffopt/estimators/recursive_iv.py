@@ -254,7 +254,8 @@ def _drive_recursive_iv(c, d, s, traces, tasks, settings, changes):
     for k in range(n_samples):
         m = d.history + k
         now = m & d.mask
-        prefetch_noise(noise_start, k, n_samples, noise_row)  # v(k + AHEAD) on its way
+        if not keep_error:  # wide blocks (ffopt.kernel.prefetch)
+            prefetch_noise(noise_start, k, n_samples, noise_row)  # v(k + AHEAD) on its way
         move_controller(n_lanes, c, d, s, k, m, keep_error)  # noqa: F821  (bound by Driver: its form)
         plant_and_measure(n_lanes, c, d, s, k, m, now, changes, keep_error)  # noqa: F821
         feedback(n_lanes, c, d, s, k, now, keep_error)

@@ -77,7 +77,8 @@ def drive(c, d, s, traces, tasks, settings, changes):
     for k in range(n_samples):
         m = d.history + k
         now = m & d.mask
-        prefetch_noise(noise_start, k, n_samples, noise_row)  # 0: v(k + AHEAD) on its way
+        if not keep_error:  # wide blocks (ffopt.kernel.prefetch says why only those)
+            prefetch_noise(noise_start, k, n_samples, noise_row)  # 0: v(k + AHEAD) on its way
         move_controller(n_lanes, c, d, s, k, m, keep_error)  # noqa: F821  x_c moves on with e_fb(k-1)
         plant_and_measure(n_lanes, c, d, s, k, m, now, changes, keep_error)  # noqa: F821  1: y0, y_m, e_fb
         feedback(n_lanes, c, d, s, k, now, keep_error)  # 2: u_fb = C_fb e_fb

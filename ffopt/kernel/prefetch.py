@@ -4,12 +4,20 @@ A sweep's kernel call reads its noise block ``(N, R)`` one row per sample, about
 apart at 128 lanes.  The block (8 MB there) was written before the call, so its rows come
 from the last-level cache or from memory, and the processor's own prefetchers did not see
 the stream among the driver's other arrays: under ``perf`` (``benchmarks/hot_spots.py``) the
-load of ``v(k)`` in stage 1 was a fifth of the paper's online RLS driver.  ``prefetcht0``
-(LLVM's ``llvm.prefetch``, a hint that never faults) asks for the row ``AHEAD`` samples on.
+load of ``v(k)`` in stage 1 was a fifth of the paper's online RLS driver.  ``prefetcht1``
+(LLVM's ``llvm.prefetch`` with locality 2, a hint that never faults) asks for the row
+``AHEAD`` samples on, into the second-level cache: into the first (``prefetcht0``) it made
+the cheapest driver, none at 64 lanes, 5.6 % slower (its rows evicted the lanes' state),
+where into the second it is within noise (+0.5 / +2.8 %) and RLS still gains.
 
 The row is named by its address, an integer: an array passed to a helper inside the sample
 loop is reference-counted there (measured: the RLS driver at 128 lanes 4.7 -> 6.3 ns per
 sample-step when the stage passed ``d.noise`` to the hint).
+
+Only the wide drivers ask (those that leave ``e_fb`` unstored, from
+``ffopt.kernel.plant.UNKEPT_LANES`` lanes on, a compile-time choice): at one lane a row is 8
+bytes of a column the processor streams by itself, and the hint's arithmetic cost about 2 ns
+a sample there (+7 to +11 % for none and batch LS, ``benchmarks/bench_kernel.py --vs``).
 """
 
 from __future__ import annotations
@@ -28,7 +36,7 @@ LINE_BYTES = 64
 
 @intrinsic
 def prefetch_address(typingctx, address):
-    """``prefetcht0`` of the cache line holding byte ``address`` (an integer)."""
+    """``prefetcht1`` of the cache line holding byte ``address`` (an integer)."""
     sig = types.void(address)
 
     def codegen(context, builder, signature, args):
@@ -37,7 +45,7 @@ def prefetch_address(typingctx, address):
         hint = ir.FunctionType(ir.VoidType(), [byte_pointer, i32, i32, i32])
         function = cgutils.get_or_insert_function(builder.module, hint, "llvm.prefetch.p0")
         pointer = builder.inttoptr(args[0], byte_pointer)
-        builder.call(function, [pointer, i32(0), i32(3), i32(1)])  # read, every level, data
+        builder.call(function, [pointer, i32(0), i32(2), i32(1)])  # read, level 2 on, data
         return context.get_dummy_value()
 
     return sig, codegen
