@@ -16,7 +16,7 @@ most 9.8e-7): its variance is off by about 1e-14 relative, far below what a Mont
 study resolves (tests/test_noise.py tests the stream against scipy.stats).  The generator
 steps once per two normals and misses the fast path half as often as with 256 layers; up to
 ffopt 0.1 one word made one normal with 256 layers (``ziggurat-256-1x64``).  The noise now
-costs about a third less, and every noisy result changed with it (docs/theory.md §6).
+costs about 28 % less, and every noisy result changed with it (docs/theory.md §6).
 """
 
 from __future__ import annotations
