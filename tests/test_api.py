@@ -22,6 +22,7 @@ from typer.testing import CliRunner
 
 import ffopt
 import ffopt.api
+from ffopt._version import NORMALS
 from ffopt.api.results import Run, Sweep
 from ffopt.cli import app
 from ffopt.errors import InputError
@@ -153,6 +154,7 @@ def test_read_round_trips_every_run_kind(tmp_path, kind):
     again = ffopt.read(path)
     assert isinstance(again, Run) and again == run and again.path == path
     assert again.loop is None and run.loop is not None  # the loop lives in memory only
+    assert again.normals == run.normals == NORMALS  # the noise generator, as stored
     if kind == "diverged":
         assert run.status == "diverged" and run.failed_at is not None
     # save() of a run read back writes the same datasets
@@ -190,6 +192,7 @@ def _small_noise_sweep(tmp_path, **kwargs):
 def test_read_round_trips_noise_and_param_sweeps(tmp_path):
     noise = _small_noise_sweep(tmp_path)
     assert isinstance(noise, Sweep) and ffopt.read(noise.path) == noise
+    assert ffopt.read(noise.path).normals == NORMALS
     assert noise.n_samples == ffopt.simulate(PAPER, {"tasks": 2}).signals.t.size
     numbers = ffopt.sweep_param(PAPER, "estimator.forgetting", [0.99, 1.0], 3, {"tasks": 2},
                                 jobs=1, out=tmp_path / "numbers.h5")  # fmt: skip

@@ -306,6 +306,9 @@ class Run(_Described, _Record):
     model: Model
     path: Path | None = None
     ffopt_version: str = ""
+    #: how the noise's normals were made from its PCG64 words (``ffopt._version.NORMALS``;
+    #: empty for files written before ffopt 0.2, which made them by ``ziggurat-256-1x64``)
+    normals: str = ""
     description: dict = field(default_factory=dict, repr=False)
     #: what the run is called in reports and findings (``label=``; the config's name if none)
     label: str = ""
@@ -334,6 +337,7 @@ class Run(_Described, _Record):
             model=Model.from_group(groups["model"], model),
             path=None if path is None else Path(path),
             ffopt_version=str(attrs.get("ffopt_version", "")),
+            normals=str(attrs.get("normals", "")),
             label=str(attrs.get("label") or attrs["name"]),
             description=estimator,
             groups=groups,
@@ -526,6 +530,9 @@ class Sweep(_Described, _Record):
     experiment_key: str = ""
     path: Path | None = None
     ffopt_version: str = ""
+    #: how the noise's normals were made from its PCG64 words (``ffopt._version.NORMALS``;
+    #: empty for files written before ffopt 0.2, which made them by ``ziggurat-256-1x64``)
+    normals: str = ""
     description: dict = field(default_factory=dict, repr=False)
     groups: dict = field(default=None, repr=False, compare=False)
     #: what the sweep is called in reports and findings (``label=``; the config's name if none)
@@ -572,6 +579,7 @@ class Sweep(_Described, _Record):
             or _experiment_key(config, parameter, values),
             path=None if path is None else Path(path),
             ffopt_version=str(attrs.get("ffopt_version", "")),
+            normals=str(attrs.get("normals", "")),
             label=str(attrs.get("label") or attrs["name"]),
             description=estimator,
             groups=groups,
