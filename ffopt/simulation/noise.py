@@ -87,6 +87,19 @@ def _unit(word):
 
 
 @nb.njit(cache=True, inline="always")
+def _positive_unit(word):
+    """The top 53 bits of ``word`` plus one, as a double in (0, 1]: the tail's logarithms."""
+    return (np.int64(word >> _B11) + 1) * _TO_UNIT
+
+
+@nb.njit(cache=True, inline="always")
+def _word_draw(word):
+    """Layer and uniform of a draw from one whole word (a rejected draw's fresh start): the
+    low 9 bits give the layer, the top 53 bits a uniform in [-1, 1)."""
+    return np.intp(word & _LAYER), 2.0 * _unit(word) - 1.0
+
+
+@nb.njit(cache=True, inline="always")
 def _half_draw(half):
     """Layer and uniform of a 32-bit draw (``half`` < 2^32): the low 9 bits give the layer,
     the 23 above an odd multiple of 2^-23 in (-1, 1), ``(2 m + 1 - 2^23) 2^-23`` (exact):
@@ -121,8 +134,7 @@ def _finish_from_buffer(i, u, raw, used, x, ratio, fx):
     while True:
         if i == 0:  # the tail beyond R, Marsaglia's method
             while used + 1 < n_raw:
-                tail = _tail((np.int64(raw[used] >> _B11) + 1) * _TO_UNIT,
-                             (np.int64(raw[used + 1] >> _B11) + 1) * _TO_UNIT)  # fmt: skip
+                tail = _tail(_positive_unit(raw[used]), _positive_unit(raw[used + 1]))
                 used += 2
                 if tail > 0.0:
                     return (tail if u > 0 else -tail), used, True
@@ -136,10 +148,8 @@ def _finish_from_buffer(i, u, raw, used, x, ratio, fx):
             return xu, used, True
         if used >= n_raw:  # rejected: a fresh draw from one whole word
             return 0.0, used, False
-        w = raw[used]
+        i, u = _word_draw(raw[used])
         used += 1
-        i = np.intp(w & _LAYER)
-        u = 2.0 * _unit(w) - 1.0
         if abs(u) < ratio[i]:
             return u * x[i], used, True
 
@@ -198,17 +208,14 @@ def _slow_draw(half, streams, lane, x, ratio, fx):
     while True:
         if i == 0:  # the tail beyond R, Marsaglia's method
             while True:
-                a = (np.int64(_next_word(streams, lane) >> _B11) + 1) * _TO_UNIT  # (0, 1]
-                b = (np.int64(_next_word(streams, lane) >> _B11) + 1) * _TO_UNIT
-                tail = _tail(a, b)
+                a = _positive_unit(_next_word(streams, lane))
+                tail = _tail(a, _positive_unit(_next_word(streams, lane)))
                 if tail > 0.0:
                     return tail if u > 0 else -tail
         xu = u * x[i]
         if _wedge_accepts(i, xu, _unit(_next_word(streams, lane)), fx):
             return xu
-        w = _next_word(streams, lane)  # rejected: a fresh draw from one whole word
-        i = np.intp(w & _LAYER)
-        u = 2.0 * _unit(w) - 1.0
+        i, u = _word_draw(_next_word(streams, lane))  # rejected: a fresh whole-word draw
         if abs(u) < ratio[i]:
             return u * x[i]
 
@@ -221,7 +228,7 @@ def lane_normals(streams, out, x, ratio, fx):
     Each column equals :func:`standard_normal` on that stream, word for word.  Per pair of
     samples, the R generators step side by side (a loop the compiler vectorises), then each
     word's two 32-bit halves take the ziggurat's fast path, the low half for the first sample
-    and the high half for the second; the ~1 % that miss finish in :func:`_slow_draw` from
+    and the high half for the second; the ~0.8 % that miss finish in :func:`_slow_draw` from
     their own stream, a lane's first sample before its second, so every lane consumes its
     words in the order of a single stream.
     """
@@ -259,12 +266,12 @@ def lane_normals(streams, out, x, ratio, fx):
                 out[k + 1, r] = u * x[i]
                 missed_second[n_second] = r
                 n_second += abs(u) >= ratio[i]
-        for j in range(n_first):
+        for j in range(n_first):  # the misses, a lane's first sample before its second
             r = missed_first[j]
             streams[0, r], streams[1, r] = s_hi[r], s_lo[r]
             out[k, r] = _slow_draw(words[r] & _M32, streams, r, x, ratio, fx)
             s_hi[r], s_lo[r] = streams[0, r], streams[1, r]
-        for j in range(n_second):
+        for j in range(n_second):  # (one loop for both was 3 % slower: its branches)
             r = missed_second[j]
             streams[0, r], streams[1, r] = s_hi[r], s_lo[r]
             out[k + 1, r] = _slow_draw(words[r] >> _S32, streams, r, x, ratio, fx)
