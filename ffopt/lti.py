@@ -228,6 +228,12 @@ def decibels(gain: float) -> float:
     return 20.0 * math.log10(gain) if gain > 0 else -math.inf
 
 
+#: Radians by which a refined phase crossover may miss -180 deg (mod 360): a true crossing is
+#: refined to the last digit (about 1e-12 rad off), a step of the phase through a zero of the
+#: loop on the unit circle stays about 90 deg off.
+PHASE_RESIDUAL = 1e-6
+
+
 def loop_margins(plant, controller, points: int = 20000) -> LoopMargins:
     """Crossover frequency, phase and gain margin, and closed-loop stability.
 
@@ -291,8 +297,14 @@ def loop_margins(plant, controller, points: int = 20000) -> LoopMargins:
         level = math.floor(shifted[i + 1]) if up else math.floor(shifted[i])
         target = 2 * math.pi * level - math.pi
         w = bisect(lambda w, t=target: phase_at(w) - t, omega[i], omega[i + 1])
+        value = loop(w)
+        if abs(math.remainder(np.angle(value) - target, 2 * math.pi)) > PHASE_RESIDUAL:
+            # no crossing: the grid's phase stepped by about 180 deg through a zero of L on
+            # the unit circle (a ZOH'd rigid body's or a Tustin controller's zero at z = -1,
+            # where |L| is at its rounding level), and the bisection closed in on that step
+            continue
         phase_crossovers.append(float(w / (2 * math.pi)))
-        gain_margins.append(float(1.0 / abs(loop(w))))
+        gain_margins.append(float(1.0 / abs(value)))
     # the worst of each, as python-control's stability_margins: the phase margin smallest in
     # magnitude, the gain margin closest to 0 dB
     pm_i = int(np.argmin(np.abs(phase_margins))) if phase_margins else None

@@ -187,10 +187,11 @@ def _assert_phase_crossing(loop, hz, gain_margin, wpc, gm):
     """``hz`` is one of python-control's phase crossovers with its gain margin, or, where its
     frd fallback misses one (a lightly damped resonance), a crossing checked here: arg L on
     either side straddles -180 deg and 1/|L| there is ``gain_margin``."""
-    j = int(np.argmin(np.abs(np.asarray(wpc) / (2 * np.pi) - hz)))
-    if abs(wpc[j] / (2 * np.pi) / hz - 1) < 1e-5:
-        assert gain_margin == pytest.approx(gm[j], rel=1e-4)
-        return
+    if np.size(wpc):  # (its frd fallback can find none at all)
+        j = int(np.argmin(np.abs(np.asarray(wpc) / (2 * np.pi) - hz)))
+        if abs(wpc[j] / (2 * np.pi) / hz - 1) < 1e-5:
+            assert gain_margin == pytest.approx(gm[j], rel=1e-4)
+            return
     below, above = (np.angle(_loop_at(loop, hz * f)) for f in (1 - 1e-4, 1 + 1e-4))
     assert np.cos(below) < 0 and np.cos(above) < 0 and np.sign(np.sin(below)) != np.sign(
         np.sin(above))  # fmt: skip

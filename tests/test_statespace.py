@@ -336,3 +336,30 @@ def test_the_margins_scan_equals_the_exact_response_and_finds_the_same_margins(
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(DeltaStateSpace, "scan_response", DeltaStateSpace.frequency_response)
         assert loop_margins(plant, controller) == found
+
+
+@pytest.mark.parametrize(("mu", "stable"), [(-1e-10, True), (-1e-13, True), (-1e-17, False),
+                                            (0.0, False), (1e-17, False), (1e-10, False)])
+def test_a_pole_closer_to_the_unit_circle_than_the_eigenvalues_rounding_is_not_called_stable(
+    mu, stable
+):
+    # known truth: delta = diag(mu, -0.5) has the poles 1 + mu and 0.5; 2 mu + mu^2 against
+    # the rounding 4 n eps ||delta||_F = 8 eps 0.5 ~ 8.9e-16: -1e-13 is resolved, -1e-17 not
+    from ffopt.statespace import ClosedLoop
+
+    loop = ClosedLoop(np.diag([mu, -0.5]), np.zeros((2, 3)), np.array([1.0, 0.0]))
+    assert loop.stable() is stable
+    assert loop.max_pole_magnitude() == pytest.approx(1.0 + mu, abs=1e-15)
+
+
+def test_a_rigid_body_under_a_vanishing_feedback_is_marginal_on_every_lapack():
+    # a mass of 1e20 kg under the paper's controller moves its double pole at z = 1 by about
+    # 3e-12 with a damping of 3e-22: below double precision's resolution of the eigenvalues,
+    # whichever side of the circle LAPACK's rounding puts them (it differs between builds)
+    from ffopt.statespace import closed_loop
+
+    for mass, stable in (("1e12", True), ("1e20", False), ("1e300", False)):
+        exp = build_experiment(load_config("configs/paper.yaml", [f"plant.mass={mass}"]))
+        ts = exp.sample_time
+        loop = closed_loop(exp.plant.state_space(ts), exp.feedback.state_space(ts))
+        assert loop.stable() is stable, mass
