@@ -338,8 +338,10 @@ def test_the_margins_scan_equals_the_exact_response_and_finds_the_same_margins(
         assert loop_margins(plant, controller) == found
 
 
-@pytest.mark.parametrize(("mu", "stable"), [(-1e-10, True), (-1e-13, True), (-1e-17, False),
-                                            (0.0, False), (1e-17, False), (1e-10, False)])
+@pytest.mark.parametrize(
+    ("mu", "stable"),
+    [(-1e-10, True), (-1e-13, True), (-1e-17, False), (0.0, False), (1e-17, False), (1e-10, False)],
+)
 def test_a_pole_closer_to_the_unit_circle_than_the_eigenvalues_rounding_is_not_called_stable(
     mu, stable
 ):
