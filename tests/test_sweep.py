@@ -495,6 +495,53 @@ def test_the_interval_quantiles_equal_numpys_nanquantile(seed, shape, missing, t
     assert np.array_equal(got[finite].view(np.uint64), expected[finite].view(np.uint64))
 
 
+@settings(max_examples=150, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    shape=st.tuples(st.integers(1, 3), st.integers(0, 600), st.integers(1, 3), st.integers(1, 2)),
+    diverged=st.sampled_from([0.0, 0.0, 0.1, 1.0]),
+    nan_kept=st.booleans(),
+    scale=st.integers(-12, 12),
+)
+def test_level_statistics_equal_the_nan_functions_bit_for_bit(seed, shape, diverged, nan_kept,
+                                                             scale):  # fmt: skip
+    """Independent: the statistics written out with numpy's nan-functions on the masked
+    estimates, as defined (mean, std with ddof 1, its standard error, the quantiles, the mean
+    RMS), equal ``level_statistics`` to the bit (NaN where they give NaN), whether every realization is finite (the plain
+    path) or some diverged or kept a NaN (the masked one)."""
+    import warnings
+
+    from ffopt.schema import COVERAGE
+    from ffopt.sweep.statistics import level_statistics, nan_quantiles
+
+    rng = np.random.default_rng(seed)
+    theta = rng.standard_normal(shape) * 10.0**scale
+    rms = np.abs(rng.standard_normal(shape[:3])) * 10.0**scale
+    ok = rng.random(shape[:2]) >= diverged
+    if nan_kept and theta.size:
+        theta.flat[rng.integers(theta.size)] = np.nan
+    stats = level_statistics(theta, rms, ok)
+    masked = np.where(ok[:, :, None, None], theta, np.nan)
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mean = np.nanmean(masked, axis=1) if masked.size else masked.sum(axis=1)
+        std = np.nanstd(masked, axis=1, ddof=1)
+        expected = {
+            "mean": mean,
+            "std": std,
+            "standard_error": std / np.sqrt(ok.sum(axis=1))[:, None, None],
+            "interval": np.stack(nan_quantiles(masked, ((1 - COVERAGE) / 2, 1 - (1 - COVERAGE) / 2)),
+                                axis=-1),
+            "rms_error_mean": np.nanmean(np.where(ok[:, :, None], rms, np.nan), axis=1),
+        }
+    for name, value in expected.items():
+        got = getattr(stats, name)
+        assert got.shape == value.shape, name
+        assert np.array_equal(np.isnan(got), np.isnan(value)), name  # (a NaN's sign may differ)
+        number = ~np.isnan(value)
+        assert np.array_equal(got[number].view(np.uint64), value[number].view(np.uint64)), name
+
+
 def test_the_warm_up_loads_the_driver_forms_the_shards_will_call():
     """Before forking, the parent loads each form of the driver its shards' kernel calls take
     (blocks of ``LANES``, the last one shorter; ``e_fb`` kept below ``UNKEPT_LANES`` lanes), so

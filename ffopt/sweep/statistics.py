@@ -30,16 +30,26 @@ class LevelStatistics:
 
 def level_statistics(theta: np.ndarray, rms_error: np.ndarray, ok: np.ndarray) -> LevelStatistics:
     """``theta`` (L, R, tasks, n_a), ``rms_error`` (L, R, tasks), ``ok`` (L, R) bool."""
-    masked = np.where(ok[:, :, None, None], theta, np.nan)
+    # with no NaN to leave out (every realization finite, the usual case) the plain mean and
+    # std are the nan-functions' results bit for bit (tests/test_sweep.py) without their
+    # masked copies: 40-50 ms less of a 1e9-step sweep's serial end
+    plain = bool(ok.all()) and not np.isnan(theta).any() and not np.isnan(rms_error).any()
+    masked = theta if plain else np.where(ok[:, :, None, None], theta, np.nan)
     count = ok.sum(axis=1)
     with np.errstate(invalid="ignore", divide="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-diverged levels give NaN
-        mean = np.nanmean(masked, axis=1) if masked.size else masked.sum(axis=1)
-        std = np.nanstd(masked, axis=1, ddof=1)
+        if not masked.size:
+            mean = masked.sum(axis=1)
+        else:
+            mean = masked.mean(axis=1) if plain else np.nanmean(masked, axis=1)
+        std = masked.std(axis=1, ddof=1) if plain else np.nanstd(masked, axis=1, ddof=1)
         se = std / np.sqrt(count)[:, None, None]
         lo_q, hi_q = (1 - COVERAGE) / 2, 1 - (1 - COVERAGE) / 2
         interval = np.stack(nan_quantiles(masked, (lo_q, hi_q)), axis=-1)
-        rms = np.nanmean(np.where(ok[:, :, None], rms_error, np.nan), axis=1)
+        if plain:
+            rms = rms_error.mean(axis=1)
+        else:
+            rms = np.nanmean(np.where(ok[:, :, None], rms_error, np.nan), axis=1)
     mean_interval = np.stack([mean - Z_997 * se, mean + Z_997 * se], axis=-1)
     return LevelStatistics(mean, std, se, mean_interval, interval, rms, count)
 
