@@ -507,8 +507,8 @@ def test_level_statistics_equal_the_nan_functions_bit_for_bit(seed, shape, diver
                                                              scale):  # fmt: skip
     """Independent: the statistics written out with numpy's nan-functions on the masked
     estimates, as defined (mean, std with ddof 1, its standard error, the quantiles, the mean
-    RMS), equal ``level_statistics`` to the bit (NaN where they give NaN), whether every realization is finite (the plain
-    path) or some diverged or kept a NaN (the masked one)."""
+    RMS), equal ``level_statistics`` to the bit (NaN where they give NaN), whether every
+    realization is finite (the plain path) or some diverged or kept a NaN (the masked one)."""
     import warnings
 
     from ffopt.schema import COVERAGE
