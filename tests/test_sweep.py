@@ -522,6 +522,7 @@ def test_level_statistics_equal_the_nan_functions_bit_for_bit(seed, shape, diver
         theta.flat[rng.integers(theta.size)] = np.nan
     stats = level_statistics(theta, rms, ok)
     masked = np.where(ok[:, :, None, None], theta, np.nan)
+    tail = (1 - COVERAGE) / 2
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         mean = np.nanmean(masked, axis=1) if masked.size else masked.sum(axis=1)
@@ -530,8 +531,7 @@ def test_level_statistics_equal_the_nan_functions_bit_for_bit(seed, shape, diver
             "mean": mean,
             "std": std,
             "standard_error": std / np.sqrt(ok.sum(axis=1))[:, None, None],
-            "interval": np.stack(nan_quantiles(masked, ((1 - COVERAGE) / 2, 1 - (1 - COVERAGE) / 2)),
-                                axis=-1),
+            "interval": np.stack(nan_quantiles(masked, (tail, 1 - tail)), axis=-1),
             "rms_error_mean": np.nanmean(np.where(ok[:, :, None], rms, np.nan), axis=1),
         }
     for name, value in expected.items():
