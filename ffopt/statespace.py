@@ -341,18 +341,21 @@ class ClosedLoop:
 
     def stable(self) -> bool:
         """Every pole inside the unit circle by more than the eigenvalues' rounding:
-        ``|1 + mu|^2 - 1 = 2 Re mu + |mu|^2`` below ``-4 n eps ||delta||_F``.  LAPACK's
-        eigenvalues are exact for a matrix within ``n eps ||delta||`` of ``delta``, so a pole
-        closer to the circle than that is inside or on it as the rounding falls (a rigid body
-        under a feedback 1e-300 times too weak: its double pole at z = 1 moved by 1e-150,
-        computed on either side of the circle by different builds of LAPACK): such a loop is
-        called marginal, not stable.  The margin is about 1e-14 for the paper's loop, far
-        below any slow pole a loop is built with (1 - 1e-9 is a time constant of 1e9
-        samples)."""
+        ``|1 + mu|^2 - 1 = 2 Re mu + |mu|^2`` below ``-8 n eps max(1, max |mu|)``.
+
+        LAPACK balances ``delta`` (its entries mix the loop's units: gains of 1e8 beside
+        steps of 1e-6) and returns eigenvalues exact for a matrix within about ``n eps`` of
+        the balanced one, whose size is that of its eigenvalues (``|mu| < 2`` for every pole
+        inside the circle).  A pole closer to the circle than that is inside or on it as the
+        rounding falls: a rigid body under a feedback 1e-300 times too weak has its double
+        pole at z = 1 moved by 1e-150, and builds of LAPACK put it on either side of the
+        circle.  Such a loop is called marginal, not stable.  The margin is about 4e-15 for
+        the paper's loop, far below any slow pole a loop is built with (1 - 1e-9 is a time
+        constant of 1e9 samples)."""
         mu = self._mu
         if not mu.size:
             return True
-        rounding = 4 * mu.size * np.finfo(float).eps * float(np.linalg.norm(self.delta))
+        rounding = 8 * mu.size * np.finfo(float).eps * max(1.0, float(np.max(np.abs(mu))))
         return bool(np.all(2 * mu.real + np.abs(mu) ** 2 < -rounding))
 
     def response(self, r_shaped, u_ff, v) -> np.ndarray:

@@ -346,7 +346,7 @@ def test_a_pole_closer_to_the_unit_circle_than_the_eigenvalues_rounding_is_not_c
     mu, stable
 ):
     # known truth: delta = diag(mu, -0.5) has the poles 1 + mu and 0.5; 2 mu + mu^2 against
-    # the rounding 4 n eps ||delta||_F = 8 eps 0.5 ~ 8.9e-16: -1e-13 is resolved, -1e-17 not
+    # the rounding 8 n eps max(1, max |mu|) = 16 eps ~ 3.6e-15: -1e-13 is resolved, -1e-17 not
     from ffopt.statespace import ClosedLoop
 
     loop = ClosedLoop(np.diag([mu, -0.5]), np.zeros((2, 3)), np.array([1.0, 0.0]))
