@@ -23,6 +23,7 @@ puts the compiling into the warm-up).
 from __future__ import annotations
 
 import collections
+import itertools
 import json
 import os
 import resource
@@ -104,7 +105,7 @@ def report(out: Path) -> None:
     for pid, items in sorted(shards.items()):
         items.sort(key=lambda e: e["start"])
         busy = sum(e["end"] - e["start"] for e in items)
-        gaps = [b["start"] - a["end"] for a, b in zip(items, items[1:])]
+        gaps = [b["start"] - a["end"] for a, b in itertools.pairwise(items)]
         print(f"worker {pid}: {len(items)} shards from {items[0]['start']:.3f} to "
               f"{items[-1]['end']:.3f} s, busy {busy:.3f} s, gaps {sum(gaps):.3f} s "
               f"(largest {max(gaps, default=0.0):.4f})")  # fmt: skip
