@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import control as ct
 import numpy as np
 import pytest
@@ -196,6 +198,24 @@ def _assert_phase_crossing(loop, hz, gain_margin, wpc, gm):
     assert np.cos(below) < 0 and np.cos(above) < 0 and np.sign(np.sin(below)) != np.sign(
         np.sin(above))  # fmt: skip
     assert gain_margin == pytest.approx(1 / abs(_loop_at(loop, hz)), rel=1e-4)
+
+
+@pytest.mark.parametrize("case", LOOPS)
+def test_every_listed_phase_crossover_lies_on_minus_180_degrees(case):
+    # independent: python-control's own evaluation of the same discrete loop at each phase
+    # crossover listed: arg L is -180 deg (mod 360) there to 1e-6 rad, never a step of the
+    # phase through a zero of L on the unit circle (a ZOH'd double integrator and a Tustin
+    # controller both have one at z = -1, where |L| is at its rounding level near Nyquist)
+    pn, pd, cn, cd = LOOPS[case]
+    p = ContinuousTransferFunction(pn, pd, "zoh").discretize(TS)
+    c = ContinuousTransferFunction(cn, cd, "tustin").discretize(TS)
+    m = loop_margins(p, c)
+    loop = ct.tf(p.num, p.den, TS) * ct.tf(c.num, c.den, TS)
+    for hz, margin in zip(m.phase_crossovers_hz, m.gain_margins, strict=True):
+        value = _loop_at(loop, hz)
+        assert abs(math.remainder(np.angle(value) + np.pi, 2 * np.pi)) < 1e-6, hz
+        assert margin == pytest.approx(1 / abs(value), rel=1e-6)
+        assert hz < 0.5 / TS * (1 - 1e-9)
 
 
 @pytest.mark.parametrize("case", LOOPS)
