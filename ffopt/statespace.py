@@ -349,7 +349,7 @@ class ClosedLoop:
         inside the circle).  A pole closer to the circle than that is inside or on it as the
         rounding falls: a rigid body under a feedback 1e-300 times too weak has its double
         pole at z = 1 moved by 1e-150, and builds of LAPACK put it on either side of the
-        circle.  Such a loop is called marginal, not stable.  The margin is about 4e-15 for
+        circle.  Such a loop is called marginal, not stable.  The margin is about 1e-14 for
         the paper's loop, far below any slow pole a loop is built with (1 - 1e-9 is a time
         constant of 1e9 samples)."""
         mu = self._mu
