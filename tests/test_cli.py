@@ -392,11 +392,15 @@ def test_the_command_ends_at_once_with_its_output_flushed_and_its_exit_status(tm
 
 
 #: A child running one command, then saying on stderr (at exit) which rich modules it imported.
+#: (Older typer, 0.15 among them, imports rich's console itself: those do not count.)
 _RICH_AT_EXIT = """
 import atexit, sys
+import typer
+RICH = ("rich.console", "rich.progress", "rich.table")
+BY_TYPER = {m for m in RICH if m in sys.modules}
 atexit.register(lambda: print("rich:", sorted(m for m in sys.modules
-                                              if m in ("rich.console", "rich.progress",
-                                                       "rich.table")), file=sys.stderr))
+                                              if m in RICH and m not in BY_TYPER),
+                              file=sys.stderr))
 sys.argv = ["ffopt", *sys.argv[1:]]
 from ffopt.cli import main
 main()

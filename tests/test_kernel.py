@@ -245,8 +245,10 @@ if sys.argv[1] == "numba":  # numba's own, as without ffopt.kernel.loading
     codegen.JITCodeLibrary._unserialize = numbas_unserialize
 run = ffopt.simulate("configs/paper.yaml", {"tasks": 2, "noise.variance": 1e-13})
 sweep = ffopt.sweep_noise("configs/paper.yaml", [1e-14, 1e-13], 2, {"tasks": 2}, jobs=1)
+# (numpy before 2.0 imports numpy.ma itself, with numpy)
 imported = {name: name in sys.modules for name in
-            ("numba.np.linalg", "numba.np.arrayobj", "numpy.ma")}  # fmt: skip
+            ("numba.np.linalg", "numba.np.arrayobj", "numpy.ma")
+            if not (name == "numpy.ma" and int(np.__version__.split(".")[0]) < 2)}  # fmt: skip
 inverse = nb.njit(lambda a: np.linalg.inv(a))(np.array([[2.0, 0.0], [0.0, 4.0]]))
 print(json.dumps({"imported": imported, "theta": run.tasks.theta.tolist(),
                   "sweep": sweep.theta.tolist(), "interval": sweep.interval.tolist(),

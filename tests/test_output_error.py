@@ -31,8 +31,9 @@ def _plain_model_output(theta, past, x, basis):
     """``A(q) y = x`` by scipy's lfilter in q^-1 (A = basis^T theta), from the outputs before
     the task ``past`` = y(-n) .. y(-1): an implementation independent of ffopt's."""
     a = basis.T @ theta
-    zi = lfiltic([1.0], a, y=past[::-1])
-    return lfilter([1.0], a, x, zi=zi)[0]
+    b, a = [1.0 / a[0]], a / a[0]  # as lfilter normalises (scipy 1.11's lfiltic did not)
+    zi = lfiltic(b, a, y=past[::-1])
+    return lfilter(b, a, x, zi=zi)[0]
 
 
 RICH_BASIS = (

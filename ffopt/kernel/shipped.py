@@ -208,14 +208,18 @@ def collect(cache: Path, out: Path, digest: str) -> int:
     modules into ``out/<module folder>/``, with the manifest; returns the number of indexes."""
     import shutil
 
-    from numba.core.caching import UserProvidedCacheLocator
+    from numba.core import caching
 
+    # (numba 0.59 names it with a leading underscore)
+    locator = (
+        getattr(caching, "UserProvidedCacheLocator", None) or caching._UserProvidedCacheLocator
+    )
     if out.exists():
         shutil.rmtree(out)
     count = 0
     host = None
     for folder in sorted({p.parent for p in PACKAGE.rglob("*.py")}):
-        sub = UserProvidedCacheLocator.get_suitable_cache_subpath(str(folder / "x.py"))
+        sub = locator.get_suitable_cache_subpath(str(folder / "x.py"))
         for index in sorted((cache / sub).glob("*.nbi")):
             _, _, overloads = _read_index(index)
             target = out / folder.relative_to(PACKAGE)

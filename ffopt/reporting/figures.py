@@ -442,8 +442,10 @@ def sweep_mean_figure(sweeps: list[SweepData], task: int = -1, p: int | None = N
             label = f"{sw.name}: Monte Carlo mean, 99.7 %"
             face = _marker_face(sw, colour)
             x = dodged(sw, i, len(sweeps))
-            bars = ax.errorbar(x, mean, yerr=[mean - lo, hi - mean], fmt="o", capsize=3,
-                               color=colour, mfc=face, label=label)  # fmt: skip
+            # yerr as one (2, N) array: a list of arrays made matplotlib 3.8 convert a
+            # 1-element array to a scalar (numpy's DeprecationWarning) for a one-level sweep
+            bars = ax.errorbar(x, mean, yerr=np.array([mean - lo, hi - mean]), fmt="o",
+                               capsize=3, color=colour, mfc=face, label=label)  # fmt: skip
             _theory_lines(ax, sw, task, q, relative=False, color=bars.lines[0].get_color(),
                           x=x)  # fmt: skip
         _reference_line(ax, sweeps[0], task, q)
