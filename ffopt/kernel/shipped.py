@@ -89,9 +89,15 @@ def _seed_index(index: Path, locator, host: tuple) -> int:
     from numba.core.caching import IndexDataCacheFile
 
     version, stamp, overloads = _read_index(index)
-    if stamp != locator.get_source_stamp():
-        return 0
-    target = IndexDataCacheFile(locator.get_cache_path(), index.name[: -len(".nbi")], stamp)
+    local = locator.get_source_stamp()
+    if stamp != local:
+        # an older numba (0.59 here) stamps a source by (mtime, size), which installing
+        # changes; its content is the shipped one (the manifest's digest of every compiled
+        # source matched), so the entry is relabelled with this file's stamp.  A stamp that
+        # hashes the content (numba since) must match as it is.
+        if not (isinstance(stamp, tuple) and isinstance(local, tuple) and stamp[1:] == local[1:]):
+            return 0
+    target = IndexDataCacheFile(locator.get_cache_path(), index.name[: -len(".nbi")], local)
     if version != target._version:
         return 0
     present = target._load_index()  # {} where absent, stale or of another numba
