@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install run test lint bench paper paper-varying browser clean clean-cache wheel
+.PHONY: install run test test-oldest lint bench paper paper-varying browser clean clean-cache wheel
 
 install: $(STAMP)
 
@@ -39,6 +39,16 @@ browser:
 # instead of compiling.  90-120 s.
 wheel: $(STAMP)
 	$(BIN)/python -m ffopt.kernel.shipped wheel --dist dist
+
+# The suite on the oldest releases pyproject.toml admits (.ci/oldest.txt), in a venv of its own
+# (.venv-oldest); about 3 min to install, then the suite.  Not part of CI (it doubles its time):
+# run it when a lower bound or a use of a dependency's newer API changes.
+OLDEST := .venv-oldest
+test-oldest:
+	$(PYTHON) -m venv $(OLDEST)
+	$(OLDEST)/bin/python -m pip install --quiet --upgrade pip
+	$(OLDEST)/bin/python -m pip install --quiet -c .ci/oldest.txt -e ".[dev]"
+	$(OLDEST)/bin/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 lint: $(STAMP)
 	$(BIN)/ruff check ffopt tests benchmarks examples conftest.py
@@ -122,4 +132,4 @@ clean-cache:
 	rm -f ffopt/__pycache__/compiled-sources.sha256
 
 clean: clean-cache
-	rm -rf $(VENV) .pytest_cache
+	rm -rf $(VENV) $(OLDEST) .pytest_cache
