@@ -412,7 +412,9 @@ def _sweep_with_progress(path: Path, quiet: bool, compute, verbose: bool = False
 
 
 Realizations = Annotated[int, typer.Option(help="noise realizations per point (>= 2)")]
-Jobs = Annotated[int | None, typer.Option(help="worker processes (default: all cores)")]
+Jobs = Annotated[
+    int | None, typer.Option(help="worker processes (default: every core this process may use)")
+]
 Force = Annotated[bool, typer.Option(help="overwrite the output, discard old shards")]
 Executor = Annotated[str, typer.Option(help="local or dask")]
 Scheduler = Annotated[

@@ -1,4 +1,5 @@
-"""Child processes that must not outlive the process that made them."""
+"""Child processes: how many to start, and that they must not outlive the process that made
+them."""
 
 from __future__ import annotations
 
@@ -20,3 +21,17 @@ def kill_when_parent_dies(parent: int) -> None:
             pass
     if os.getppid() != parent:
         os._exit(1)
+
+
+def usable_cores() -> int:
+    """The cores this process may run on: its CPU affinity (``taskset``, a container's
+    cpuset) where the platform reports it, else every core of the machine; at least 1.
+    ``os.cpu_count()`` alone counts the machine's: two workers on the one core ``taskset -c
+    0`` leaves would share it."""
+    count = getattr(os, "process_cpu_count", None)  # Python 3.13: the affinity's count
+    if count is not None:
+        return max(1, count() or 1)
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # no affinity on this platform
+        return os.cpu_count() or 1

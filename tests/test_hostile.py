@@ -772,3 +772,38 @@ def test_libyamls_parser_gives_the_data_and_lines_of_pyyamls_own(case, monkeypat
         monkeypatch.undo()
         assert fast == pure
     assert isinstance(yaml_source.parse_yaml("1e-13"), float)
+
+
+def test_the_default_worker_count_is_the_cores_this_process_may_run_on(monkeypatch):
+    """``--jobs`` left out: as many workers as the process's CPU affinity allows (``taskset
+    -c 0`` leaves one core, where two workers would share it), not the machine's count."""
+    import os
+
+    from ffopt import processes
+
+    monkeypatch.delattr(os, "process_cpu_count", raising=False)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0}, raising=False)
+    monkeypatch.setattr(os, "cpu_count", lambda: 64)
+    assert processes.usable_cores() == 1
+    monkeypatch.delattr(os, "sched_getaffinity")  # a platform without affinity: the machine's
+    assert processes.usable_cores() == 64
+    monkeypatch.setattr(os, "cpu_count", lambda: None)
+    assert processes.usable_cores() == 1
+
+
+def test_a_sweep_without_jobs_starts_as_many_workers_as_usable_cores(monkeypatch):
+    import ffopt
+    import ffopt.processes
+    import ffopt.sweep
+
+    real = ffopt.sweep.run_sweep
+    asked = []
+
+    def spy(plan, output, **kwargs):
+        asked.append(kwargs["jobs"])
+        return real(plan, output, **{**kwargs, "jobs": 1})
+
+    monkeypatch.setattr(ffopt.processes, "usable_cores", lambda: 3)
+    monkeypatch.setattr(ffopt.sweep, "run_sweep", spy)
+    ffopt.sweep_noise(ffopt.example("paper"), [1e-14], 2, {"tasks": 1})
+    assert asked == [3]

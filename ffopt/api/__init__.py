@@ -357,12 +357,13 @@ def _check_sweep_budget(loop, plan, jobs: int) -> None:
 def _run_plan(plan, out, jobs, executor, scheduler, force, on_loop, on_start,
               on_progress) -> Sweep:  # fmt: skip
     """Budget, the sweep into ``out`` (a temporary file if None), read back."""
+    from ffopt.processes import usable_cores
     from ffopt.store import check_writable, reserved
     from ffopt.sweep import run_sweep
     from ffopt.sweep.worker import prepared
 
     loop, _ = prepared(plan.experiment)  # cached: the runner and forked workers reuse it
-    n_jobs = jobs or os.cpu_count() or 1
+    n_jobs = jobs or usable_cores()
     _check_sweep_budget(loop, plan, n_jobs)
     if out is not None:
         check_writable(out, True)  # a folder, device or link is refused even before force
