@@ -807,3 +807,27 @@ def test_a_sweep_without_jobs_starts_as_many_workers_as_usable_cores(monkeypatch
     monkeypatch.setattr(ffopt.sweep, "run_sweep", spy)
     ffopt.sweep_noise(ffopt.example("paper"), [1e-14], 2, {"tasks": 1})
     assert asked == [3]
+
+
+def test_more_jobs_than_shards_fork_one_worker_per_shard_and_too_many_are_named(
+    tmp_path, monkeypatch
+):
+    """``--jobs 100000``: a fork pool starts every worker at once, so a sweep forks no more
+    than one per shard (and none for a sweep small enough for this process); where the
+    workers' noise blocks alone overflow the memory limit, ``--jobs`` is named, not
+    ``--realizations``."""
+    from ffopt.sweep.runner import IN_PROCESS_STEPS, worker_count
+
+    assert worker_count(100000, 63, 1e9) == 63
+    assert worker_count(2, 63, 1e9) == 2
+    assert worker_count(100000, 1, 1e9) == 2  # one shard: still in a worker (crash-tolerant)
+    assert worker_count(1, 63, 1e9) == 1
+    assert worker_count(100000, 1, IN_PROCESS_STEPS) == 1
+    big = ("--levels", "1e-14,1e-13,1e-12", "--realizations", "43000", "--jobs", "63")
+    monkeypatch.setenv("FFOPT_MEMORY_LIMIT", "200M")
+    res = run_cli("sweep", "noise", PAPER, *big, "-q", "-o", tmp_path / "never.h5")
+    assert res.exit_code == 2 and not (tmp_path / "never.h5").exists()
+    assert res.output.startswith("--jobs: 63 workers need about 0.489 GiB"), res.output
+    res = run_cli("sweep", "noise", PAPER, "--levels", "1e-14", "--realizations", "2", "--jobs",
+                  "100000", "-q", "--set", "tasks=1", "-o", tmp_path / "small.h5")  # fmt: skip
+    assert res.exit_code == 0, res.output  # one shard, in this process: no 100000 workers

@@ -340,12 +340,24 @@ def _check_sweep_budget(loop, plan, jobs: int) -> None:
     """Refuse, before any work, a sweep whose results or workers would not fit in memory."""
     from ffopt.budget import gib, memory_limit, sweep_bytes
     from ffopt.sweep.plan import LANES
+    from ffopt.sweep.runner import worker_count
 
+    steps = float(plan.levels.size) * plan.realizations * plan.n_samples
+    shards = plan.levels.size * -(-plan.realizations // plan.shard_size)  # (not listed: 1e12)
+    workers = worker_count(jobs, shards, steps)
     need = sweep_bytes(plan.n_samples, loop.n_params, plan.levels.size, plan.realizations,
-                       loop.reference.n_tasks, jobs, LANES)  # fmt: skip
+                       loop.reference.n_tasks, workers, LANES)  # fmt: skip
+    results = sweep_bytes(plan.n_samples, loop.n_params, plan.levels.size, plan.realizations,
+                          loop.reference.n_tasks, 0, LANES)  # fmt: skip
     limit, source = memory_limit()
+    if need > limit and results <= limit:  # the workers' blocks do not fit: fewer workers do
+        raise InputError(
+            f"--jobs: {workers} workers need about {gib(need - results)} of memory for their "
+            f"noise blocks ({plan.n_samples} samples each), above the limit of {gib(limit)} "
+            f"with the results ({source}; set FFOPT_MEMORY_LIMIT to change it, or ask for "
+            "fewer workers)"
+        )
     if need > limit:
-        steps = float(plan.levels.size) * plan.realizations * plan.n_samples
         raise InputError(
             f"--realizations: {plan.levels.size} points x {plan.realizations} realizations x "
             f"{plan.n_samples} samples ({steps:.3g} sample-steps) need about {gib(need)} of "

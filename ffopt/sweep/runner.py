@@ -126,6 +126,17 @@ def _check_shards(plan: SweepPlan, folder: Path, force: bool) -> None:
 IN_PROCESS_STEPS = 1 << 20
 
 
+def worker_count(jobs: int, shards: int, steps: float) -> int:
+    """The workers a sweep forks for ``shards`` shards of ``steps`` sample-steps in all when
+    ``jobs`` are asked for: none beyond one per shard (a fork pool starts every worker at once:
+    ``--jobs 100000`` would fork that many for a few shards), but two at least where two or
+    more are asked for, so that a single shard still runs in a worker whose crash is retried;
+    1 (this process) for a sweep of at most :data:`IN_PROCESS_STEPS`."""
+    if steps <= IN_PROCESS_STEPS or jobs <= 1:
+        return 1
+    return min(jobs, max(shards, 2))
+
+
 def run_sweep(
     plan: SweepPlan,
     output: Path,
@@ -170,7 +181,7 @@ def run_sweep(
             on_progress(len(results))
 
     steps = sum(spec.stop - spec.start for spec in missing) * plan.n_samples
-    workers = jobs if steps > IN_PROCESS_STEPS else 1  # a small sweep: no workers to fork
+    workers = worker_count(jobs, len(missing), steps)
     if missing and executor == "local":
         ahead = compile_ahead(plan.experiments[0])  # a cold cache: in a child, meanwhile
         lanes = {n for spec in missing for n in block_lanes(spec.stop - spec.start)}
