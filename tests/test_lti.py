@@ -200,17 +200,22 @@ def _assert_phase_crossing(loop, hz, gain_margin, wpc, gm):
     assert gain_margin == pytest.approx(1 / abs(_loop_at(loop, hz)), rel=1e-4)
 
 
+def _margins_and_loop(case):
+    """Our margins of case ``case`` of :data:`LOOPS` (the plant by ZOH, the controller by
+    Tustin), and python-control's transfer function of the same discrete loop."""
+    pn, pd, cn, cd = LOOPS[case]
+    p = ContinuousTransferFunction(pn, pd, "zoh").discretize(TS)
+    c = ContinuousTransferFunction(cn, cd, "tustin").discretize(TS)
+    return loop_margins(p, c), ct.tf(p.num, p.den, TS) * ct.tf(c.num, c.den, TS)
+
+
 @pytest.mark.parametrize("case", LOOPS)
 def test_every_listed_phase_crossover_lies_on_minus_180_degrees(case):
     # independent: python-control's own evaluation of the same discrete loop at each phase
     # crossover listed: arg L is -180 deg (mod 360) there to 1e-6 rad, never a step of the
     # phase through a zero of L on the unit circle (a ZOH'd double integrator and a Tustin
     # controller both have one at z = -1, where |L| is at its rounding level near Nyquist)
-    pn, pd, cn, cd = LOOPS[case]
-    p = ContinuousTransferFunction(pn, pd, "zoh").discretize(TS)
-    c = ContinuousTransferFunction(cn, cd, "tustin").discretize(TS)
-    m = loop_margins(p, c)
-    loop = ct.tf(p.num, p.den, TS) * ct.tf(c.num, c.den, TS)
+    m, loop = _margins_and_loop(case)
     for hz, margin in zip(m.phase_crossovers_hz, m.gain_margins, strict=True):
         value = _loop_at(loop, hz)
         assert abs(math.remainder(np.angle(value) + np.pi, 2 * np.pi)) < 1e-6, hz
@@ -225,11 +230,7 @@ def test_every_crossover_and_the_worst_margins_are_python_controls(case):
     # python-control lists a crossing at an undamped zero of L (|L| ~ 0, where the phase
     # jumps by 180 deg), and its frd fallback misses the crossing at a lightly damped
     # resonance, which is checked directly instead
-    pn, pd, cn, cd = LOOPS[case]
-    p = ContinuousTransferFunction(pn, pd, "zoh").discretize(TS)
-    c = ContinuousTransferFunction(cn, cd, "tustin").discretize(TS)
-    m = loop_margins(p, c)
-    loop = ct.tf(p.num, p.den, TS) * ct.tf(c.num, c.den, TS)
+    m, loop = _margins_and_loop(case)
     gm, pm, _, wpc, wgc, _ = ct.stability_margins(loop, returnall=True)
     band = (1e-5 * np.pi / TS, np.pi / TS * (1 - 1e-9))  # our grid: python-control may add 0
     inside = (np.asarray(wgc) > band[0]) & (np.asarray(wgc) < band[1])
