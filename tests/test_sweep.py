@@ -596,3 +596,14 @@ def test_output_errors_drivers_store_the_feedback_error_at_every_lane_count(mode
     assert not driver.unkept_error
     warm_up(experiment, lanes=block_lanes(LANES))
     assert {key[2] for key in driver._compiled} == {True}
+
+
+@pytest.mark.parametrize(
+    ("realizations", "shard_size"), [(1, 128), (128, 128), (129, 128), (43000, 2048), (5, 2)]
+)
+def test_a_plans_shard_count_is_its_shards_listed(realizations, shard_size):
+    from ffopt.sweep.plan import make_plan
+
+    plan = make_plan(paper_experiment("tasks=1"), "c: 1", np.array([1e-14, 1e-13, 1e-12]),
+                     realizations, 980, shard_size=shard_size)  # fmt: skip
+    assert plan.n_shards == len(plan.shards())

@@ -343,8 +343,7 @@ def _check_sweep_budget(loop, plan, jobs: int) -> None:
     from ffopt.sweep.runner import worker_count
 
     steps = float(plan.levels.size) * plan.realizations * plan.n_samples
-    shards = plan.levels.size * -(-plan.realizations // plan.shard_size)  # (not listed: 1e12)
-    workers = worker_count(jobs, shards, steps)
+    workers = worker_count(jobs, plan.n_shards, steps)
     need = sweep_bytes(plan.n_samples, loop.n_params, plan.levels.size, plan.realizations,
                        loop.reference.n_tasks, workers, LANES)  # fmt: skip
     results = sweep_bytes(plan.n_samples, loop.n_params, plan.levels.size, plan.realizations,

@@ -116,6 +116,11 @@ class SweepPlan:
     def bit_generator(self) -> str:
         return BIT_GENERATOR
 
+    @property
+    def n_shards(self) -> int:
+        """``len(self.shards())``, without listing them (a refused sweep may ask for 1e12)."""
+        return self.levels.size * -(-self.realizations // self.shard_size)
+
     def shards(self) -> list[ShardSpec]:
         return [
             ShardSpec(i, float(level), start, min(start + self.shard_size, self.realizations))
