@@ -777,8 +777,6 @@ def test_libyamls_parser_gives_the_data_and_lines_of_pyyamls_own(case, monkeypat
 def test_the_default_worker_count_is_the_cores_this_process_may_run_on(monkeypatch):
     """``--jobs`` left out: as many workers as the process's CPU affinity allows (``taskset
     -c 0`` leaves one core, where two workers would share it), not the machine's count."""
-    import os
-
     from ffopt import processes
 
     monkeypatch.delattr(os, "process_cpu_count", raising=False)
