@@ -204,18 +204,35 @@ def _temporary_name(path: Path) -> str:
 def remove_stale_temporaries(path: Path) -> list[Path]:
     """Remove the temporaries of ``path`` left by writers that no longer run (SIGKILL, power
     loss); those of live processes are kept.  Returns what was removed."""
+    path = Path(path)
+    return _remove_dead_writers(path.parent.glob(f".{path.name}.*.tmp"), path.name)
+
+
+def remove_stale_temporaries_in(folder: Path) -> list[Path]:
+    """:func:`remove_stale_temporaries` for every file of ``folder`` at once, in one listing:
+    what a sweep does for its shard folder before committing shards, which then skip their
+    own listing each (a folder of N shards would otherwise be listed N times)."""
+    return _remove_dead_writers(Path(folder).glob(".*.tmp"), None)
+
+
+def _remove_dead_writers(temporaries, name: str | None) -> list[Path]:
+    """Remove those of ``temporaries`` (``.NAME.PID.RANDOM.tmp``, of ``name`` or of any name
+    if None) whose writer's pid no longer runs."""
     removed = []
-    for tmp in Path(path).parent.glob(f".{Path(path).name}.*.tmp"):
-        parts = tmp.name[len(Path(path).name) + 2 :].split(".")
-        if not parts or not parts[0].isdigit():
+    for tmp in temporaries:
+        if name is not None:
+            pid = tmp.name[len(name) + 2 :].split(".")[0]
+        else:  # NAME may hold dots, mkstemp's RANDOM holds none
+            parts = tmp.name[1 : -len(".tmp")].rsplit(".", 2)
+            pid = parts[1] if len(parts) == 3 else ""
+        if not pid.isdigit():
             continue
-        pid = int(parts[0])
         try:
-            os.kill(pid, 0)
+            os.kill(int(pid), 0)
             continue  # alive (or not ours to judge): keep
         except ProcessLookupError:
             pass
-        except PermissionError:
+        except (PermissionError, OverflowError):
             continue
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
@@ -616,13 +633,16 @@ def _text(value):
 
 
 # ---------------------------------------------------------------- sweeps
-def atomic_write_bytes(path: Path, write, force: bool = True, data=None) -> None:
+def atomic_write_bytes(path: Path, write, force: bool = True, data=None,
+                       clean: bool = True) -> None:  # fmt: skip
     """Write through ``write(file)`` (or the bytes ``data``) into a temporary file, fsync, rename
     over ``path``.
 
     ``write`` gets a binary buffer; its bytes reach the disk in one loop that turns a full disk
     into :class:`InputError` ("no space left on device").  The temporary is removed on any
-    failure, Ctrl-C included; temporaries of killed writers are removed first.
+    failure, Ctrl-C included; temporaries of killed writers are removed first (``clean``;
+    False where the caller has done so for the whole folder,
+    :func:`remove_stale_temporaries_in`).
     """
     path = Path(path)
     check_writable(path, force)
@@ -631,7 +651,7 @@ def atomic_write_bytes(path: Path, write, force: bool = True, data=None) -> None
         buffer = io.BytesIO()
         write(buffer)
         data = buffer.getbuffer()
-    tmp = _written_temporary(path, data)
+    tmp = _written_temporary(path, data, clean)
     try:
         _place(tmp, path, force)
         _sync_folder(path.parent)
@@ -665,10 +685,11 @@ def write_files_together(folder: Path, contents: dict[str, bytes], force: bool) 
     return targets
 
 
-def _written_temporary(path: Path, data) -> str:
+def _written_temporary(path: Path, data, clean: bool = True) -> str:
     """``data`` in a new temporary beside ``path``, written fully and synced (removed again on
-    any failure); temporaries of killed writers are removed first."""
-    remove_stale_temporaries(path)
+    any failure); temporaries of killed writers are removed first (``clean``)."""
+    if clean:
+        remove_stale_temporaries(path)
     tmp = _temporary_name(path)
     try:
         fd = os.open(tmp, os.O_WRONLY | os.O_TRUNC)
@@ -778,10 +799,12 @@ def _digest(arrays: dict[str, np.ndarray]) -> str:
 
 def write_shard(folder: Path, name: str, key: str, arrays: dict[str, np.ndarray]) -> None:
     """Commit one shard atomically (``.npz``): its key guards against mixing sweeps, its
-    digest (SHA-256 of the arrays) against damage."""
+    digest (SHA-256 of the arrays) against damage.  Killed writers' temporaries are not
+    looked for here: the sweep removes them from the whole folder before its first commit
+    (:func:`remove_stale_temporaries_in`)."""
     digest = np.array(_digest(arrays))
     atomic_write_bytes(folder / f"{name}.npz", lambda fh: np.savez(
-        fh, key=np.array(key), digest=digest, **arrays))  # fmt: skip
+        fh, key=np.array(key), digest=digest, **arrays), clean=False)  # fmt: skip
 
 
 def read_shard(

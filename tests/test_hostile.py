@@ -126,6 +126,41 @@ def test_temporaries_of_killed_writers_are_removed_and_live_ones_kept(tmp_path):
         alive.kill()
 
 
+def test_a_sweep_clears_killed_writers_temporaries_from_its_shard_folder_once(
+    tmp_path, monkeypatch
+):
+    # a sweep killed while committing leaves a shard's temporary: the resumed sweep removes
+    # it before its first commit (one listing of the folder; the commits do not list it each)
+    # and keeps one of a writer that still runs
+    import ffopt
+
+    out = tmp_path / "s.h5"
+    folder = store.shard_dir(out)
+    store.own_shard_dir(folder, "a key")
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    alive = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    stale = folder / f".L0000-R00000000.npz.{dead.pid}.abc.tmp"
+    live = folder / f".L0000-R00000002.npz.{alive.pid}.def.tmp"
+    other = folder / ".L0000-R00000004.npz.notapid.ghi.tmp"  # not of the form: kept
+    for path in (stale, live, other):
+        path.write_bytes(b"partial")
+    seen, listed = [], []
+    glob = Path.glob
+    monkeypatch.setattr(
+        Path, "glob", lambda self, pattern: listed.append(pattern) or glob(self, pattern)
+    )
+    try:
+        ffopt.sweep_noise(PAPER, [1e-13], 6, {"tasks": 1}, out=out, shard_size=2, jobs=1,
+                          on_progress=lambda done: seen.append(
+                              (stale.exists(), live.exists(), other.exists())))  # fmt: skip
+    finally:
+        alive.kill()
+    assert seen == [(False, True, True)] * 3
+    assert listed.count(".*.tmp") == 1 and not any(".npz." in p for p in listed)
+    assert out.exists() and not folder.exists()  # the sweep's folder, temporaries and all
+
+
 def test_sigkill_of_a_run_leaves_at_most_a_temporary_that_the_next_write_removes(tmp_path):
     # results are built in memory and reach the disk only in the final write: a run killed
     # then leaves a temporary named with its pid, which the next writer of that target removes

@@ -160,6 +160,7 @@ def run_sweep(
     folder = store.shard_dir(output)
     store.own_shard_dir(folder, plan.key)  # a folder or link not made by ffopt is refused
     _check_shards(plan, folder, force)
+    store.remove_stale_temporaries_in(folder)  # once: the commits below skip their own look
     specs = plan.shards()
     results: dict[str, ShardResult | dict] = {}
     damaged: list[Path] = []  # shards found broken: removed, recomputed, noted
