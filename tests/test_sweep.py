@@ -140,6 +140,46 @@ def test_a_dying_worker_is_retried_and_never_hangs(tmp_path, monkeypatch):
     assert retries  # the unfinished shards were resubmitted after the pool broke
 
 
+def test_the_pool_holds_a_few_shards_per_worker_and_a_crash_charges_only_those(
+    tmp_path, monkeypatch
+):
+    # concurrent.futures.wait visits every future it is given: with all of a sweep's shards
+    # submitted at once, waiting was quadratic in the shards (1.9 ms a call at 4000)
+    import ffopt.sweep.executors as executors
+    from ffopt.sweep.plan import ShardSpec
+
+    sizes = []
+    wait = executors.wait
+    monkeypatch.setattr(executors, "wait", lambda fs, **kw: sizes.append(len(fs)) or wait(fs, **kw))
+    monkeypatch.setenv("FFOPT_TEST_MARKER", str(tmp_path))
+    specs = [ShardSpec(0, 1e-13, s, s + 1) for s in range(200)]
+    done, retries = [], []
+    run_local(_dies_once, None, specs, 2, done.append, lambda s, n: retries.append(s))
+    window = executors.IN_FLIGHT_PER_WORKER * 2
+    assert sorted(done) == sorted(s.name for s in specs)
+    assert max(sizes) == window
+    # the first pool broke with at most a window of shards in it, the one that killed its
+    # worker among them: only those were charged, not the ones still to be submitted
+    assert 0 in {s.start for s in retries} and len(retries) <= window
+
+
+def test_a_pool_that_broke_after_a_shard_finished_takes_no_more_and_charges_none():
+    # a worker can die after the shard just collected finished: the next submit then raises;
+    # the spec it took stays unsubmitted (run by the next pool, not charged as lost)
+    from concurrent.futures.process import BrokenProcessPool
+
+    import ffopt.sweep.executors as executors
+
+    class Broken:
+        def submit(self, *args):
+            raise BrokenProcessPool("a child process terminated abruptly")
+
+    futures, submitted = {}, set()
+    queued = iter(["a", "b"])
+    assert not executors._submit(Broken(), None, None, queued, futures, submitted, 2)
+    assert futures == {} and submitted == set() and list(queued) == ["b"]
+
+
 def _timed_shard(experiment, spec):
     time.sleep(0.2)
     return time.monotonic()

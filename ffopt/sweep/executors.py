@@ -7,6 +7,7 @@ caller commits each result atomically, so a killed sweep loses only the work in 
 from __future__ import annotations
 
 import contextlib
+import itertools
 import multiprocessing
 import os
 import signal
@@ -42,6 +43,13 @@ def _die_with_parent(parent: int) -> None:
 
     threading.Thread(target=watch, daemon=True).start()
 
+
+#: Shards submitted to the pool per worker at any time, one more as each finishes: enough
+#: that no worker waits for its next shard (the pool queues one per worker and one more
+#: ahead), few enough that waiting for the next finished shard stays cheap
+#: (``concurrent.futures.wait`` visits every future it is given: with all of a 4000-shard
+#: sweep submitted at once, 1.9 ms a call, quadratic in the shards).
+IN_FLIGHT_PER_WORKER = 4
 
 #: Seconds a terminated worker is given to exit before it is killed.
 STOP_GRACE = 1.0
@@ -97,7 +105,9 @@ def run_local(
     of this process that does not need the shards, e.g. the theory) while they run.
 
     A worker that dies (segfault, OOM kill, SIGKILL) breaks a ProcessPoolExecutor; the pool is
-    then rebuilt and every unfinished shard resubmitted, up to :data:`MAX_RETRIES` times each.
+    then rebuilt and every unfinished shard resubmitted, up to :data:`MAX_RETRIES` times each
+    that it was in the pool when it broke.  At most :data:`IN_FLIGHT_PER_WORKER` shards per
+    worker are in the pool at a time.
     ``multiprocessing.Pool`` would hang instead (docs/theory.md §6).  ``jobs == 1`` runs in this
     process, ``alongside`` after the shards.
     """
@@ -107,16 +117,19 @@ def run_local(
             on_result(fn(shared, spec))
         side.finish()
         return
-    pending = list(specs)
+    pending = dict.fromkeys(specs)  # the shards not yet finished, in order
     attempts = {spec: 0 for spec in specs}
     context = multiprocessing.get_context("fork")
     while pending:
         with ProcessPoolExecutor(max_workers=jobs, mp_context=context,
                                  initializer=_die_with_parent,
                                  initargs=(os.getpid(),)) as pool:  # fmt: skip
-            futures = {pool.submit(fn, shared, spec): spec for spec in pending}
+            queued = iter(list(pending))
+            futures: dict = {}  # future -> spec, of the shards in the pool
+            submitted: set = set()  # of this pool: what a broken pool may have lost
+            broken = not _submit(pool, fn, shared, queued, futures, submitted,
+                                 IN_FLIGHT_PER_WORKER * jobs)  # fmt: skip
             side.start()  # the workers are forked (all at the first submit): no fork after it
-            broken = False
             try:
                 while futures:
                     done, _ = wait(futures, return_when=FIRST_COMPLETED)
@@ -127,8 +140,10 @@ def run_local(
                         except BrokenProcessPool:
                             broken = True
                             continue
-                        pending.remove(spec)
+                        del pending[spec]
                         on_result(result)
+                        if not broken:
+                            broken = not _submit(pool, fn, shared, queued, futures, submitted)
                     if broken:
                         break
             except BaseException:  # Ctrl-C, or a commit that failed: stop at once
@@ -136,7 +151,7 @@ def run_local(
                 raise
         if broken:
             side.finish()  # the pool is forked again: no thread of ours may run then
-            for spec in pending:
+            for spec in [spec for spec in pending if spec in submitted]:  # the lost ones
                 attempts[spec] += 1
                 if attempts[spec] > MAX_RETRIES:
                     raise RunFailure(
@@ -146,6 +161,19 @@ def run_local(
                 if on_retry is not None:
                     on_retry(spec, attempts[spec])
     side.finish()
+
+
+def _submit(pool, fn, shared, queued, futures: dict, submitted: set, count: int = 1) -> bool:
+    """Submit the next ``count`` specs of the iterator ``queued`` (fewer where it ends);
+    False where the pool has broken meanwhile (a worker died after the shard just finished:
+    the spec taken stays unfinished and unsubmitted, for the next pool)."""
+    for spec in itertools.islice(queued, count):
+        try:
+            futures[pool.submit(fn, shared, spec)] = spec
+        except BrokenProcessPool:
+            return False
+        submitted.add(spec)
+    return True
 
 
 class _Alongside:
