@@ -530,7 +530,10 @@ def read_groups(path: Path, limit: float | None = None, check=None) -> dict:
     Only what the schema declares is read; before any dataset is loaded:
 
     * soft and external links are refused (an ffopt result holds its own data; an external
-      link would read another file, a dangling one reads as nothing);
+      link would read another file, a dangling one reads as nothing), and so are datasets
+      whose data lie in other files (HDF5's external storage and virtual datasets: a FIFO
+      there would block the reader forever, ``/dev/zero`` or a private file be read as
+      results);
     * a group where a dataset belongs is refused; datasets ffopt does not know are left
       unread (compressed, one could be any size);
     * the declared datasets' total size, from their shapes, must stay below ``limit`` bytes,
@@ -556,6 +559,11 @@ def read_groups(path: Path, limit: float | None = None, check=None) -> dict:
                     raise InputError(f"{path}: {name} is a group where a dataset belongs")
                 out[key] = walk(item, name + "/")
             elif isinstance(item, h5py.Dataset) and name in DECLARED:
+                if item.is_virtual or item.external:  # reading would open other files
+                    where = ("a virtual dataset (its data in other files)" if item.is_virtual
+                             else "stored in external files")  # fmt: skip
+                    raise InputError(f"{path}: {name} is {where}; an ffopt result holds its "
+                                     "own data")  # fmt: skip
                 out[key] = item
         return out
 
@@ -773,12 +781,36 @@ def write_manifest(folder: Path, key: str, description: dict) -> None:
     atomic_write_bytes(folder / "manifest.json", lambda fh: fh.write(body))
 
 
+def _not_regular(path: Path, what: str) -> InputError:
+    return InputError(f"{path}: is not a regular file (a link, FIFO, device or folder) where "
+                      f"the sweep keeps {what}; remove it, or choose another --out")  # fmt: skip
+
+
+def _regular(path: Path) -> bool | None:
+    """None where nothing is at ``path``, else whether it is a regular file (not a link to
+    one): what a shard folder may hold under ffopt's names.  A FIFO would block its reader
+    forever, a link to /dev/zero feed it for ever."""
+    try:
+        return stat.S_ISREG(os.lstat(path).st_mode)
+    except FileNotFoundError:
+        return None
+
+
+#: Largest manifest read: the sweep's config (at most 1 MiB of YAML) and a few numbers.
+MAX_MANIFEST_BYTES = 1 << 22
+
+
 def read_manifest(folder: Path) -> dict | None:
     path = folder / "manifest.json"
-    if not path.exists():
+    regular = _regular(path)
+    if regular is None:
         return None
+    if not regular:
+        raise _not_regular(path, "its manifest")
     try:
-        manifest = json.loads(path.read_text())
+        with open(path, "rb") as fh:
+            raw = fh.read(MAX_MANIFEST_BYTES + 1)
+        manifest = json.loads(raw) if len(raw) <= MAX_MANIFEST_BYTES else None
     except (json.JSONDecodeError, UnicodeDecodeError, OSError):
         manifest = None
     if not isinstance(manifest, dict) or not isinstance(manifest.get("key"), str):
@@ -816,10 +848,15 @@ def read_shard(
     dtype kinds, or not finite where the realization stayed finite) is removed, appended to
     ``damaged`` and reads as absent (recomputed)."""
     path = folder / f"{name}.npz"
-    if not path.exists():
+    regular = _regular(path)
+    if regular is None:
         return None
+    if not regular:
+        raise _not_regular(path, "a shard")
     try:
         with np.load(path, allow_pickle=False) as data:
+            if not _headers_ok(data, expected):  # refused before a byte of data is read
+                raise ValueError("not the arrays of this shard")
             stored = str(data["key"])
             digest = str(data["digest"]) if "digest" in data.files else None
             arrays = {k: data[k] for k in data.files if k not in ("key", "digest")}
@@ -833,6 +870,40 @@ def read_shard(
         path.unlink(missing_ok=True)
         return None
     return arrays
+
+
+#: Longest text a shard holds (its sweep's key and its digest: 64 hexadecimal digits each).
+MAX_SHARD_TEXT = 256
+
+
+def _headers_ok(data, expected: dict | None) -> bool:
+    """Whether the arrays of the ``.npz`` ``data`` are, by their headers alone, what a shard
+    holds: its key and digest short texts, and (``expected``) arrays of exactly these shapes
+    and dtype kinds.  A compressed member may declare any size (a few KB of zeros can
+    inflate to more memory than the machine has); the headers are read before any data."""
+    headers = {}
+    for member in data.zip.namelist():
+        if not member.endswith(".npy"):
+            return False
+        with data.zip.open(member) as fp:
+            version = np.lib.format.read_magic(fp)
+            if version == (1, 0):
+                shape, _, dtype = np.lib.format.read_array_header_1_0(fp)
+            elif version == (2, 0):
+                shape, _, dtype = np.lib.format.read_array_header_2_0(fp)
+            else:
+                return False
+        headers[member[: -len(".npy")]] = (shape, dtype)
+    for text in ("key", "digest"):
+        shape, dtype = headers.pop(text, ((), np.dtype("U1")))
+        if shape != () or dtype.kind != "U" or dtype.itemsize > 4 * MAX_SHARD_TEXT:
+            return False
+    if expected is None:
+        return True
+    return set(headers) == set(expected) and all(
+        headers[name][0] == shape and headers[name][1].kind in kinds
+        for name, (shape, kinds) in expected.items()
+    )
 
 
 def _shard_ok(arrays: dict, digest: str | None, expected: dict | None) -> bool:

@@ -435,6 +435,102 @@ def test_a_manifest_that_is_not_an_object_is_refused(tmp_path):
     assert res.exit_code == 2 and "not an ffopt sweep manifest" in res.output
 
 
+def test_a_shard_that_declares_other_arrays_is_discarded_before_its_data_are_read(
+    tmp_path, monkeypatch
+):
+    # a compressed member may declare any size: a few KB of zeros that inflate to 80 MB here
+    # (to more memory than the machine has, with a larger shape); refused by its header
+    import zipfile
+
+    folder = tmp_path / "parts"
+    folder.mkdir()
+    expected = {"theta": ((4, 1, 1), "f"), "rms_error": ((4, 1), "f"), "failed_at": ((4,), "iu")}
+    path = folder / "L0000-R00000000.npz"
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z:
+        for name, value in (("key", np.array("k" * 64)), ("digest", np.array("d" * 64)),
+                            ("theta", np.zeros((10**7, 1, 1))), ("rms_error", np.zeros((4, 1))),
+                            ("failed_at", np.zeros(4, dtype=np.int64))):  # fmt: skip
+            with z.open(name + ".npy", "w", force_zip64=True) as fp:
+                np.lib.format.write_array(fp, value)
+    assert path.stat().st_size < 200_000
+    read = []
+    real = np.lib.format.read_array
+    monkeypatch.setattr(np.lib.format, "read_array",
+                        lambda fp, *a, **k: read.append(1) or real(fp, *a, **k))  # fmt: skip
+    damaged = []
+    assert store.read_shard(folder, "L0000-R00000000", "k" * 64, damaged, expected) is None
+    assert damaged == [path] and not path.exists() and read == []
+    # a key or digest that is not a short text is refused the same way
+    np.savez(path, key=np.array(["k" * 64] * 3), digest=np.array("d" * 64),
+             theta=np.zeros((4, 1, 1)), rms_error=np.zeros((4, 1)),
+             failed_at=np.zeros(4, int))  # fmt: skip
+    assert store.read_shard(folder, "L0000-R00000000", "k" * 64, None, expected) is None
+    assert read == []
+
+
+@pytest.mark.parametrize("name", ["L0000-R00000000.npz", "manifest.json"])
+@pytest.mark.parametrize("kind", ["fifo", "link to /dev/zero"])
+def test_a_fifo_or_link_under_a_shard_folders_names_is_refused_unread(tmp_path, name, kind):
+    # a FIFO would block the sweep forever, /dev/zero feed it for ever; neither is removed
+    out = tmp_path / "f.h5"
+    args = [sys.executable, "-m", "ffopt", "sweep", "noise", PAPER, "--set", "tasks=1",
+            "--levels", "1e-13", "--realizations", "4", "--shard-size", "2", "-q", "--jobs",
+            "1", "-o", str(out)]  # fmt: skip
+    folder = store.shard_dir(out)
+    store.own_shard_dir(folder, "key")
+    if name != "manifest.json":  # a manifest of this very sweep, so that its shards are read
+        from ffopt.config import build_experiment, dump_config, load_config
+        from ffopt.simulation import prepare
+        from ffopt.sweep.plan import make_plan
+        from ffopt.sweep.runner import _check_shards
+
+        cfg = load_config(PAPER, ["tasks=1"])
+        exp = build_experiment(cfg)
+        plan = make_plan(exp, dump_config(cfg), np.array([1e-13]), 4, prepare(exp).n_samples,
+                         shard_size=2)  # fmt: skip
+        _check_shards(plan, folder, False)
+    target = folder / name
+    if kind == "fifo":
+        os.mkfifo(target)
+    else:
+        target.symlink_to("/dev/zero")
+    res = subprocess.run(args, capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert res.returncode == 2, res.stderr
+    assert f"{target}: is not a regular file" in res.stderr
+    assert os.path.lexists(target) and not out.exists()
+
+
+@pytest.mark.parametrize("storage", ["external FIFO", "external /dev/zero", "virtual"])
+def test_a_result_whose_data_lie_in_other_files_is_refused_unread(tmp_path, storage):
+    # HDF5 can keep a dataset's bytes in other files (external storage, virtual datasets):
+    # a FIFO there blocked the report forever, /dev/zero was read as the results
+    import h5py
+
+    out = tmp_path / "r.h5"
+    assert run_cli("run", PAPER, "-q", *SMALL, "-o", out).exit_code == 0
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    name = "signals/y_m"
+    with h5py.File(out, "a") as f:
+        shape, dtype = f[name].shape, f[name].dtype
+        del f[name]
+        if storage == "virtual":
+            layout = h5py.VirtualLayout(shape=shape, dtype=dtype)
+            layout[...] = h5py.VirtualSource(str(fifo), "x", shape=shape)
+            f.create_virtual_dataset(name, layout)
+        else:
+            source = str(fifo) if "FIFO" in storage else "/dev/zero"
+            f.create_dataset(name, shape=shape, dtype=dtype,
+                             external=[(source, 0, h5py.h5f.UNLIMITED)])  # fmt: skip
+    res = subprocess.run([sys.executable, "-m", "ffopt", "report", str(out), "-o",
+                          str(tmp_path / "rep")], capture_output=True, text=True, timeout=120,
+                         cwd=ROOT)  # fmt: skip
+    assert res.returncode == 2, res.stderr
+    what = "a virtual dataset (its data in other files)" if storage == "virtual" else (
+        "stored in external files")  # fmt: skip
+    assert f"{out}: {name} is {what}; an ffopt result holds its own data" in res.stderr
+
+
 def test_report_on_damaged_results_names_the_file_and_what_is_missing(tmp_path):
     import h5py
 
