@@ -43,6 +43,41 @@ def test_reading_a_fifo_device_or_folder_as_a_result_is_refused_at_once(tmp_path
 
 
 # ---------------------------------------------------------------- never destroy a target
+@pytest.mark.parametrize("writer", ["none", "stalls", "writes late", "writes at once"])
+def test_a_config_that_is_a_pipe_is_read_or_refused_in_bounded_time(tmp_path, monkeypatch, writer):
+    # `ffopt run <(make-config)` reads a pipe; a named FIFO nobody writes to blocked for ever
+    import threading
+
+    import ffopt.config
+
+    monkeypatch.setattr(ffopt.config, "PIPE_WAIT", 1.5)
+    fifo = tmp_path / "config.yaml"
+    os.mkfifo(fifo)
+    text = Path(PAPER).read_bytes()
+
+    def write() -> None:
+        with open(fifo, "wb") as fh:  # blocks until the reader has opened it
+            if writer == "writes late":
+                time.sleep(0.5)
+            fh.write(text if writer != "stalls" else text[:100])
+            fh.flush()
+            if writer == "stalls":
+                time.sleep(3.0)  # holds the pipe open, never finishes the config
+
+    thread = threading.Thread(target=write, daemon=True)
+    if writer != "none":
+        thread.start()
+    start = time.monotonic()
+    res = run_cli("validate", fifo)
+    assert time.monotonic() - start < 3.0
+    if writer in ("none", "stalls"):
+        assert res.exit_code == 2
+        assert f"{fifo}: a pipe that delivered no complete config within 1.5 s" in res.output
+    else:
+        assert res.exit_code == 0, res.output
+        assert "valid" in res.output
+
+
 def test_a_fifo_or_device_at_the_target_is_refused_even_with_force(tmp_path):
     fifo = tmp_path / "pipe"
     os.mkfifo(fifo)

@@ -15,6 +15,8 @@ models load on the first validation.
 
 from __future__ import annotations
 
+import os
+import stat
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -151,12 +153,51 @@ def _message(data: Any, path: tuple, err: dict) -> str:
     return err["msg"].removeprefix("Value error, ")
 
 
+#: Seconds a config that is a pipe gets to deliver all of itself: ``ffopt run <(make-config)``
+#: delivers at once, a named FIFO nobody writes to (or a writer that stalls) would block the
+#: command for ever.
+PIPE_WAIT = 10.0
+
+
+def _read_pipe(path: Path) -> bytes:
+    """At most ``MAX_BYTES + 1`` bytes of the FIFO ``path``, all within :data:`PIPE_WAIT`."""
+    import select
+    import time
+
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)  # opens at once, writer or not
+    try:
+        deadline = time.monotonic() + PIPE_WAIT
+        chunks, size = [], 0
+        while size <= MAX_BYTES:
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([fd], [], [], left)[0]:
+                raise InputError(f"{path}: a pipe that delivered no complete config within "
+                                 f"{PIPE_WAIT:g} s (nothing writes to it, or the writer "
+                                 "stalled)")  # fmt: skip
+            try:
+                chunk = os.read(fd, MAX_BYTES + 1 - size)
+            except BlockingIOError:  # woken without data: wait again
+                continue
+            if not chunk:  # the writer closed it
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+        return b"".join(chunks)
+    finally:
+        os.close(fd)
+
+
 def load_config(path: str | Path, overrides: list[str] | None = None) -> Config:
-    """Read, override and validate a config file; all problems in one :class:`InputError`."""
+    """Read, override and validate a config file; all problems in one :class:`InputError`.
+
+    A pipe is read too (``ffopt run <(make-config)``), within :data:`PIPE_WAIT` seconds."""
     path = Path(path)
     try:
-        with open(path, "rb") as fh:  # at most one byte past the bound: /dev/zero ends here
-            raw = fh.read(MAX_BYTES + 1)
+        if stat.S_ISFIFO(os.stat(path).st_mode):
+            raw = _read_pipe(path)
+        else:
+            with open(path, "rb") as fh:  # at most one byte past the bound: /dev/zero ends here
+                raw = fh.read(MAX_BYTES + 1)
     except FileNotFoundError:
         raise InputError(f"{path}: file not found") from None
     except (IsADirectoryError, PermissionError, OSError) as exc:
