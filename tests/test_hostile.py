@@ -644,6 +644,7 @@ def test_random_mutations_of_the_shipped_configs_never_crash(tmp_path_factory, c
             res = runner.invoke(app, [str(a) for a in args])
             assert res.exit_code in (0, 1, 2), (override, res.output)
             assert "Traceback" not in res.output, (override, res.output)
+            assert "internal error" not in res.output, (override, res.output)  # a bug of ours
             assert res.exception is None or isinstance(res.exception, SystemExit), override
             assert time.monotonic() - start < 30, override
             if res.exit_code != 0:

@@ -146,6 +146,13 @@ def test_a_plant_that_overflows_double_precision_is_blamed_on_the_plant(tmp_path
     )
 
 
+def test_a_sample_time_whose_sampling_overflows_is_bad_input_not_an_internal_error():
+    # Python's float power raises OverflowError where numpy's gives inf: Ts^2 at Ts = 1e300
+    res = run_cli("validate", PAPER, "--set", "sample_time=1e300")
+    assert res.exit_code == 2 and "internal error" not in res.output
+    assert "sample_time: 1e+300 s: sampling the loop overflows double precision" in res.output
+
+
 def test_a_pole_on_the_unit_circle_is_called_marginal_not_1_ge_1(tmp_path):
     res = run_cli("run", PAPER, "-q", *SMALL, "--set", "plant.mass=1e300", "-o", tmp_path / "u.h5")
     assert res.exit_code == 1

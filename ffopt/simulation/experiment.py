@@ -266,12 +266,27 @@ def _change_problems(experiment: Experiment) -> list[tuple[tuple, str]]:
     return problems
 
 
+def _sampling_overflows(sample_time: float) -> tuple[tuple, str]:
+    return (("sample_time",), f"{sample_time:g} s: sampling the loop overflows double "
+            "precision (powers of the sample time beyond 1e308: a sample time far beyond the "
+            "loop's time constants)")  # fmt: skip
+
+
 def input_problems(experiment: Experiment) -> list[tuple[tuple, str]]:
     """Everything that makes an experiment inconsistent, as (config path, message) pairs.
 
     The one place these checks live: :func:`prepare` raises them, and the config loader
-    reports them at their lines in the file.
+    reports them at their lines in the file.  Python's float power raises OverflowError where
+    numpy's gives inf (``Ts**2`` of a mass at ``Ts = 1e300``, ``Ts**4`` of a snap basis at
+    1e80): that is the sample time's problem.
     """
+    try:
+        return _problems(experiment)
+    except OverflowError:
+        return [_sampling_overflows(experiment.sample_time)]
+
+
+def _problems(experiment: Experiment) -> list[tuple[tuple, str]]:
     problems: list[tuple[tuple, str]] = []
     budget = _budget_problem(experiment)
     if budget:
@@ -333,6 +348,14 @@ def prepare(experiment: Experiment) -> PreparedLoop:
     if problems:
         lines = [f"{'.'.join(map(str, path))}: {message}" for path, message in problems]
         raise InputError(lines[0], lines=lines)
+    try:
+        return _prepare(experiment)
+    except OverflowError:  # what input_problems did not sample (input_problems)
+        path, message = _sampling_overflows(experiment.sample_time)
+        raise InputError(f"{path[0]}: {message}") from None
+
+
+def _prepare(experiment: Experiment) -> PreparedLoop:
     ts = experiment.sample_time
     plant = experiment.plant.discretize(ts)
     feedback = experiment.feedback.discretize(ts)
