@@ -25,6 +25,7 @@ from ffopt._version import __version__
 from ffopt.errors import FfoptError, InputError, OutputBusy, RunFailure
 
 app = typer.Typer(
+    rich_markup_mode="markdown",
     add_completion=True,
     no_args_is_help=True,
     help="ffopt: automatic feedforward tuning experiments (batch-to-batch and online, least "
@@ -71,14 +72,20 @@ def output_width() -> int | None:
     return None if sys.stdout.isatty() else 120
 
 
-ConfigArg = Annotated[Path, typer.Argument(help="YAML config file", show_default=False)]
+ConfigArg = Annotated[
+    Path, typer.Argument(help="YAML config file", show_default=False, metavar="CONFIG")
+]
 SetOpt = Annotated[
     list[str] | None,
-    typer.Option("--set", help="override a config key: dotted.key=value (value is YAML)"),
+    typer.Option(
+        "--set", help="override a config key: dotted.key=value (value is YAML)", metavar="KEY=VALUE"
+    ),
 ]
 LabelOpt = Annotated[
     str | None,
-    typer.Option("--label", help="what reports call the result (default: the config's name)"),
+    typer.Option(
+        "--label", help="what reports call the result (default: the config's name)", metavar="TEXT"
+    ),
 ]
 
 
@@ -252,7 +259,8 @@ def run(
     config: ConfigArg,
     set_: SetOpt = None,
     out: Annotated[
-        str | None, typer.Option("--out", "-o", help="output HDF5 (default runs/NAME-TIME.h5)")
+        str | None,
+        typer.Option("--out", "-o", help="output HDF5 (default runs/NAME-TIME.h5)", metavar="PATH"),
     ] = None,
     force: Annotated[bool, typer.Option(help="overwrite an existing output")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no tables")] = False,
@@ -314,7 +322,9 @@ def validate(config: ConfigArg, set_: SetOpt = None) -> None:
             typer.echo(f"# note: the loop is {text}", err=True)
 
 
-sweep_app = typer.Typer(no_args_is_help=True, help="Monte Carlo sweeps.")
+sweep_app = typer.Typer(
+    rich_markup_mode="markdown", no_args_is_help=True, help="Monte Carlo sweeps."
+)
 app.add_typer(sweep_app, name="sweep")
 
 
@@ -411,17 +421,20 @@ def _sweep_with_progress(path: Path, quiet: bool, compute, verbose: bool = False
         raise RunFailure(lines[0], lines=lines)
 
 
-Realizations = Annotated[int, typer.Option(help="noise realizations per point (>= 2)")]
+Realizations = Annotated[int, typer.Option(help="noise realizations per point (>= 2)", metavar="N")]
 Jobs = Annotated[
-    int | None, typer.Option(help="worker processes (default: every core this process may use)")
+    int | None,
+    typer.Option(help="worker processes (default: every core this process may use)", metavar="N"),
 ]
 Force = Annotated[bool, typer.Option(help="overwrite the output, discard old shards")]
-Executor = Annotated[str, typer.Option(help="local or dask")]
+Executor = Annotated[str, typer.Option(help="local or dask", metavar="local|dask")]
 Scheduler = Annotated[
-    str | None, typer.Option(help="dask scheduler address (with --executor dask)")
+    str | None,
+    typer.Option(help="dask scheduler address (with --executor dask)", metavar="ADDRESS"),
 ]
 ShardSize = Annotated[
-    int | None, typer.Option(help="realizations per committed shard (default: automatic)")
+    int | None,
+    typer.Option(help="realizations per committed shard (default: automatic)", metavar="N"),
 ]
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar or tables")]
 Verbose = Annotated[bool, typer.Option("--verbose", "-v", help="a per-task table per point")]
@@ -433,13 +446,19 @@ def sweep_noise(
     config: ConfigArg,
     levels: Annotated[
         str,
-        typer.Option(help="noise variances: 1e-15,1e-14,1e-13 or start:stop:count (log-spaced)"),
+        typer.Option(
+            help="noise variances: 1e-15,1e-14,1e-13 or start:stop:count (log-spaced)",
+            metavar="LEVELS",
+        ),
     ],
     realizations: Realizations,
     jobs: Jobs = None,
     set_: SetOpt = None,
     out: Annotated[
-        str | None, typer.Option("--out", "-o", help="output HDF5 (default runs/NAME-sweep.h5)")
+        str | None,
+        typer.Option(
+            "--out", "-o", help="output HDF5 (default runs/NAME-sweep.h5)", metavar="PATH"
+        ),
     ] = None,
     force: Force = False,
     executor: Executor = "local",
@@ -471,7 +490,9 @@ def sweep_param(
     key: Annotated[
         str,
         typer.Argument(
-            help="config key, dotted as in --set (e.g. estimator.forgetting)", show_default=False
+            help="config key, dotted as in --set (e.g. estimator.forgetting)",
+            show_default=False,
+            metavar="KEY",
         ),
     ],
     config: ConfigArg,
@@ -479,7 +500,8 @@ def sweep_param(
         str,
         typer.Option(
             help="the values: a,b,c (YAML scalars), a YAML flow sequence '[{a: 1}, {a: "
-            "2}]', or lo:hi:n (with --log log-spaced)"
+            "2}]', or lo:hi:n (with --log log-spaced)",
+            metavar="VALUES",
         ),
     ],
     realizations: Realizations,
@@ -488,7 +510,9 @@ def sweep_param(
     set_: SetOpt = None,
     out: Annotated[
         str | None,
-        typer.Option("--out", "-o", help="output HDF5 (default runs/NAME-sweep-KEY.h5)"),
+        typer.Option(
+            "--out", "-o", help="output HDF5 (default runs/NAME-sweep-KEY.h5)", metavar="PATH"
+        ),
     ] = None,
     force: Force = False,
     executor: Executor = "local",
@@ -523,17 +547,25 @@ def sweep_param(
 @handles_errors
 def report(
     files: Annotated[
-        list[Path], typer.Argument(help="run or sweep HDF5 files", show_default=False)
+        list[Path],
+        typer.Argument(help="run or sweep HDF5 files", show_default=False, metavar="FILES..."),
     ],
     out: Annotated[
-        Path | None, typer.Option("--out", "-o", help="output folder (default runs/report-TIME)")
+        Path | None,
+        typer.Option(
+            "--out", "-o", help="output folder (default runs/report-TIME)", metavar="FOLDER"
+        ),
     ] = None,
-    fmt: Annotated[str, typer.Option("--format", help="figure format: png, svg or pdf")] = "png",
+    fmt: Annotated[
+        str, typer.Option("--format", help="figure format: png, svg or pdf", metavar="png|svg|pdf")
+    ] = "png",
     force: Annotated[bool, typer.Option(help="overwrite an existing report.html")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="only the page's path")] = False,
     label: Annotated[
         list[str] | None,
-        typer.Option("--label", help="what to call each file, in order (repeat the option)"),
+        typer.Option(
+            "--label", help="what to call each file, in order (repeat the option)", metavar="TEXT"
+        ),
     ] = None,
 ) -> None:
     """Draw the figures of runs and sweeps and write report.html, opening with the findings."""
@@ -563,10 +595,14 @@ def report(
 @handles_errors
 def example(
     name: Annotated[
-        str | None, typer.Argument(help="an example's name (none: list them)", show_default=False)
+        str | None,
+        typer.Argument(
+            help="an example's name (none: list them)", show_default=False, metavar="NAME"
+        ),
     ] = None,
     out: Annotated[
-        Path | None, typer.Option("--out", "-o", help="write it to this file (else print it)")
+        Path | None,
+        typer.Option("--out", "-o", help="write it to this file (else print it)", metavar="PATH"),
     ] = None,
     force: Annotated[bool, typer.Option(help="overwrite an existing --out")] = False,
 ) -> None:

@@ -422,3 +422,25 @@ def test_a_quiet_command_never_imports_richs_console(tmp_path, command):
     assert "rich: []" in done.stderr, done.stderr
     assert done.stdout.strip() == (str(out) if command == "run" else "")
     assert out.exists()
+
+
+@pytest.mark.parametrize("command", [[], ["run"], ["sweep", "noise"], ["sweep", "param"],
+                                     ["report"], ["example"]])  # fmt: skip
+def test_help_paragraphs_are_wrapped_by_the_terminal_not_by_the_docstring(command):
+    # typer 0.2x keeps a docstring's single line breaks in its "rich" mode: every help
+    # paragraph came out cut at the source's line ends ("... keyed by" / "the noise ...")
+    res = subprocess.run([sys.executable, "-m", "ffopt", *command, "--help"], text=True,
+                         capture_output=True, env={**os.environ, "COLUMNS": "200"})  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    text = res.stdout.split("╭")[0]  # the description, before the first box
+    paragraphs, lines = [], []
+    for line in [*text.splitlines(), ""]:
+        if line.strip():
+            lines.append(line.rstrip())
+        elif lines:
+            paragraphs, lines = [*paragraphs, lines], []
+    for body in paragraphs[1:]:  # after the usage line; a docstring's lines are < 100 long
+        assert all(len(line) > 150 for line in body[:-1]), body
+    usage = res.stdout.split("╭")[-1]
+    if command in (["run"], ["sweep", "noise"]):  # what each option takes, by name
+        assert "KEY=VALUE" in usage and "PATH" in usage
