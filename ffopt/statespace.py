@@ -226,7 +226,7 @@ def balance_scaling(a: np.ndarray) -> np.ndarray:
             if c == 0.0 or r == 0.0:
                 continue
             if not np.isfinite(c + ca + r + ra):
-                raise ValueError("balancing: the matrix is not finite")
+                raise FloatingPointError("balancing: the matrix is not finite")
             g, f, total = r / _RADIX, 1.0, c + r
             while c < g and max(f, c, ca) < _SAFE_MAX2 and min(r, g, ra) > _SAFE_MIN2:
                 f, c, ca, r, g, ra = (f * _RADIX, c * _RADIX, ca * _RADIX, r / _RADIX,

@@ -257,7 +257,10 @@ def _change_problems(experiment: Experiment) -> list[tuple[tuple, str]]:
             problems.append(((*path, key), f"{name} is not after {previous_name}: list the "
                              "changes in the order they happen"))  # fmt: skip
         previous, previous_name = first, name
-        plant = change.plant.discretize(ts)
+        plant = _sampled(change.plant, ts)
+        if plant is None:
+            problems.append(((*path, "plant"), _not_finite("plant")))
+            continue
         if not plant.strictly_proper:
             problems.append((path, "the discrete plant must be strictly proper (num[0] == 0)"))
         elif float(experiment.reference.start) != 0.0 and not _rests_without_input(plant):
@@ -270,6 +273,33 @@ def _sampling_overflows(sample_time: float) -> tuple[tuple, str]:
     return (("sample_time",), f"{sample_time:g} s: sampling the loop overflows double "
             "precision (powers of the sample time beyond 1e308: a sample time far beyond the "
             "loop's time constants)")  # fmt: skip
+
+
+#: What sampling a model raises where its numbers leave double precision: inf or NaN reaching
+#: LAPACK (np.roots, eigenvalues) or the balancing (FloatingPointError).  A float power's
+#: OverflowError is left to :func:`input_problems`: it is the sample time's.
+NOT_REPRESENTABLE = (FloatingPointError, ZeroDivisionError, np.linalg.LinAlgError)
+
+
+def _sampled(system, sample_time: float):
+    """``system``'s discrete transfer function at this sample time, or None where it or the
+    delta state space is not finite, or cannot be computed for numbers that leave double
+    precision."""
+    try:
+        tf = system.discretize(sample_time)
+        ss = system.state_space(sample_time)
+    except NOT_REPRESENTABLE:
+        return None
+    parts = (tf.num, tf.den, ss.delta, ss.b, ss.c, [ss.d])
+    finite = all(np.all(np.isfinite(np.asarray(p, dtype=float))) for p in parts)
+    return tf if finite else None
+
+
+def _not_finite(what: str) -> str:
+    return (
+        f"the sampled {what} is numerically zero or not finite (its coefficients under- or "
+        "overflow double precision): use physical values (mass, gains, frequencies)"
+    )
 
 
 def input_problems(experiment: Experiment) -> list[tuple[tuple, str]]:
@@ -295,14 +325,12 @@ def _problems(experiment: Experiment) -> list[tuple[tuple, str]]:
     if n_theta != n_basis:
         message = f"has {n_theta} values but feedforward.basis has {n_basis} functions"
         problems.append((("feedforward", "theta_init"), message))
-    plant = experiment.plant.discretize(experiment.sample_time)
-    coefficients = np.concatenate([plant.num, plant.den])
-    if not np.all(np.isfinite(coefficients)) or not np.any(plant.num):
-        message = (
-            "the sampled plant is numerically zero or not finite (its coefficients under- or "
-            "overflow double precision): use physical values (mass, gains, frequencies)"
-        )
-        return [*problems, (("plant",), message)]
+    ts = experiment.sample_time
+    plant = _sampled(experiment.plant, ts)
+    if plant is None or not np.any(plant.num):
+        return [*problems, (("plant",), _not_finite("plant"))]
+    if _sampled(experiment.feedback, ts) is None:
+        return [*problems, (("feedback",), _not_finite("feedback controller"))]
     if not plant.strictly_proper:
         message = "the discrete plant must be strictly proper (num[0] == 0): the loop computes "
         problems.append((("plant", "num"), message + "y(k) before u(k)"))
