@@ -623,23 +623,29 @@ def _leaves(data, path=()):
     deadline=None,
     suppress_health_check=list(HealthCheck),
 )
-@given(config=st.sampled_from(CONFIGS), choice=st.integers(0, 10**6), value=NASTY)
+@given(config=st.sampled_from(CONFIGS), choice=st.integers(0, 10**6), value=NASTY,
+       second=st.none() | st.tuples(st.integers(0, 10**6), NASTY))  # fmt: skip
 def test_random_mutations_of_the_shipped_configs_never_crash(tmp_path_factory, config, choice,
-                                                            value):  # fmt: skip
+                                                            value, second):  # fmt: skip
+    # one key, or two (interactions: a sample time and a basis order, say), set to a nasty value
     import json
 
     from ffopt.config.yaml_source import parse_yaml
 
     data = parse_yaml(config.read_text())
     paths = [p for p in _leaves(data) if p]
-    path = paths[choice % len(paths)]
-    override = ".".join(map(str, path)) + "=" + json.dumps(value)
+    mutations = [(choice, value)] + ([second] if second is not None else [])
+    sets = []
+    for index, nasty in mutations:
+        path = paths[index % len(paths)]
+        sets += ["--set", ".".join(map(str, path)) + "=" + json.dumps(nasty)]
+    override = " ".join(sets)
     out = tmp_path_factory.mktemp("m") / "m.h5"
     old = os.environ.get("FFOPT_MEMORY_LIMIT")
     os.environ["FFOPT_MEMORY_LIMIT"] = "300M"  # keeps every accepted run small
     try:
-        run = ["run", config, "-q", "--set", override, "--set", "tasks=1", "-o", out]
-        for args in (["validate", config, "--set", override], run):
+        run = ["run", config, "-q", *sets, "--set", "tasks=1", "-o", out]
+        for args in (["validate", config, *sets], run):
             start = time.monotonic()
             res = runner.invoke(app, [str(a) for a in args])
             assert res.exit_code in (0, 1, 2), (override, res.output)

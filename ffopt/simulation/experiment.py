@@ -378,12 +378,13 @@ def prepare(experiment: Experiment) -> PreparedLoop:
         raise InputError(lines[0], lines=lines)
     try:
         return _prepare(experiment)
-    except OverflowError:  # what input_problems did not sample (input_problems)
+    except OverflowError:  # a power of the sample time input_problems did not take
         path, message = _sampling_overflows(experiment.sample_time)
         raise InputError(f"{path[0]}: {message}") from None
 
 
 def _prepare(experiment: Experiment) -> PreparedLoop:
+    """:func:`prepare` of an experiment :func:`input_problems` found consistent."""
     ts = experiment.sample_time
     plant = experiment.plant.discretize(ts)
     feedback = experiment.feedback.discretize(ts)
