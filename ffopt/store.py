@@ -942,6 +942,9 @@ def remove_shards(folder: Path) -> list[Path]:
     return left
 
 
-def write_sweep(path: Path, outcome, force: bool = False) -> None:
-    """Write a sweep result (:func:`sweep_groups`) atomically."""
-    write_groups(path, sweep_groups(outcome), force)
+def write_sweep(path: Path, outcome, force: bool = False) -> dict:
+    """Write a sweep result (:func:`sweep_groups`) atomically; returns what it wrote (the
+    content :func:`read_groups` reads back, for ``Sweep.from_groups``)."""
+    groups = sweep_groups(outcome)
+    write_groups(path, groups, force)
+    return groups

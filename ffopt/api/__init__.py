@@ -382,14 +382,16 @@ def _run_plan(plan, out, jobs, executor, scheduler, force, on_loop, on_start,
         on_loop(loop)
     kwargs = {"jobs": n_jobs, "executor": executor, "scheduler": scheduler,
               "on_start": on_start, "on_progress": on_progress}  # fmt: skip
+    # the Sweep is made from what was written, as a run's is (not read back: the file's
+    # checks guard against other writers; tests/test_api.py holds the two equal)
     if out is not None:
         with reserved(out, force):  # of two sweeps into one file, the second stops here
-            run_sweep(plan, Path(out), force=force, **kwargs)
-        sweep = read(out)
+            outcome = run_sweep(plan, Path(out), force=force, **kwargs)
+        sweep = Sweep.from_groups(outcome.groups, path=Path(out))
     else:
         with tempfile.TemporaryDirectory(prefix="ffopt-sweep-") as folder:
-            run_sweep(plan, Path(folder) / "sweep.h5", **kwargs)
-            sweep = dataclasses.replace(read(Path(folder) / "sweep.h5"), path=None)
+            outcome = run_sweep(plan, Path(folder) / "sweep.h5", **kwargs)
+        sweep = Sweep.from_groups(outcome.groups, path=None)
     for note in sweep.notes:  # the CLI prints each as "note: ..."
         warnings.warn(note, SweepNote, stacklevel=3)
     return sweep

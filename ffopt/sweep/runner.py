@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -59,6 +60,8 @@ class SweepOutcome:
     #: measure (:func:`applicability`), 0 where not; None where no theory computes a share
     theory_mean_applies: np.ndarray | None = None
     theory_std_applies: np.ndarray | None = None
+    #: what was written to ``output`` (:func:`ffopt.store.sweep_groups`), once it is
+    groups: dict | None = None
 
     @property
     def loop(self) -> PreparedLoop:
@@ -219,7 +222,8 @@ def run_sweep(
                            found.theory_std, found.theta_noise_free, tuple(notes), resumed,
                            len(missing), output, found.curve, found.crb_std, found.shares,
                            *found.applies)  # fmt: skip
-    store.write_sweep(outcome.output, outcome, force=force)
+    outcome = dataclasses.replace(outcome, groups=store.write_sweep(outcome.output, outcome,
+                                                                    force=force))  # fmt: skip
     left = store.remove_shards(folder)  # the result is written: cleaning up cannot fail it
     if left:
         import warnings
