@@ -173,12 +173,16 @@ def default_output(name: str, taken: frozenset = frozenset()) -> Path:
     return unique_path(p for p in names if p not in taken)
 
 
-def print_loop_summary(loop) -> None:
+def print_loop_summary(loop, noise: str | None = None) -> None:
+    """The experiment and its loop in two lines; ``noise`` says what the noise is where it is
+    not the config's variance (a noise sweep's levels)."""
     exp = loop.experiment
+    n_tasks = loop.reference.n_tasks
+    noise = noise or f"noise variance {exp.noise_variance:g}"
     console.print(
-        f"[bold]{exp.name}[/bold]: {exp.estimator.label}; {loop.reference.n_tasks} tasks, "
-        f"{loop.n_samples} samples at Ts = {exp.sample_time:g} s; "
-        f"noise variance {exp.noise_variance:g}"
+        f"[bold]{exp.name}[/bold]: {exp.estimator.label}; {n_tasks} "
+        f"task{'s' if n_tasks != 1 else ''}, {loop.n_samples} samples at Ts = "
+        f"{exp.sample_time:g} s; {noise}"
     )
     if loop.margins is None:
         console.print("loop: open loop (no feedback), the feedforward alone drives the plant")
@@ -368,7 +372,11 @@ def print_sweep_summary(sweep) -> None:
                                     "realizations per point; --verbose: every task)"))  # fmt: skip
 
 
-def _sweep_callbacks(path: Path, quiet: bool):
+#: How often a sweep's progress bar is redrawn at most (rich's own default rate).
+REDRAWS_PER_SECOND = 10
+
+
+def _sweep_callbacks(path: Path, quiet: bool, noise: str | None = None):
     """The progress bar, the loop summary and the resume note of every sweep command (with
     ``quiet`` none: rich's progress and console are not even imported)."""
     if quiet:
@@ -384,7 +392,7 @@ def _sweep_callbacks(path: Path, quiet: bool):
     state = {}
 
     def on_loop(loop) -> None:
-        print_loop_summary(loop)
+        print_loop_summary(loop, noise)
 
     def on_start(done: int, total: int) -> None:
         if done:
@@ -394,15 +402,25 @@ def _sweep_callbacks(path: Path, quiet: bool):
         progress.refresh()
 
     def on_progress(done: int) -> None:
-        progress.update(state["task"], completed=done, refresh=True)
+        # at most REDRAWS_PER_SECOND redraws (each about 0.5 ms of the sweep's process, which
+        # also commits every shard: a sweep of many small shards would redraw more than it
+        # commits), and the last one always
+        now = time.monotonic()
+        last = done >= progress.tasks[0].total
+        if last or now - state.get("drawn", -1.0) >= 1.0 / REDRAWS_PER_SECOND:
+            state["drawn"] = now
+            progress.update(state["task"], completed=done, refresh=True)
+        else:
+            progress.update(state["task"], completed=done)
 
     return progress, {"on_loop": on_loop, "on_start": on_start, "on_progress": on_progress}
 
 
-def _sweep_with_progress(path: Path, quiet: bool, compute, verbose: bool = False) -> None:
+def _sweep_with_progress(path: Path, quiet: bool, compute, verbose: bool = False,
+                         noise: str | None = None) -> None:  # fmt: skip
     """Every sweep command: ``compute(**callbacks)`` (the API call) under the progress bar,
     then the summary (with ``verbose`` every point's per-task table) and the divergences."""
-    progress, callbacks = _sweep_callbacks(path, quiet)
+    progress, callbacks = _sweep_callbacks(path, quiet, noise)
     start = time.perf_counter()
     with progress:
         sweep = compute(**callbacks)
@@ -479,6 +497,7 @@ def sweep_noise(
     cfg = ffopt.load_config(config, set_ or [])
     target = out if out is not None else Path("runs") / f"{cfg.name}-sweep.h5"
     _sweep_with_progress(Path(target), quiet, verbose=verbose,
+                         noise=f"noise variances {levels} (swept)",
                          compute=lambda **callbacks: ffopt.sweep_noise(
         cfg, levels, realizations, out=target, jobs=jobs, force=force, executor=executor,
         scheduler=scheduler, shard_size=shard_size, label=label, **callbacks))  # fmt: skip

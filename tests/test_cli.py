@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import h5py
@@ -444,3 +445,30 @@ def test_help_paragraphs_are_wrapped_by_the_terminal_not_by_the_docstring(comman
     usage = res.stdout.split("╭")[-1]
     if command in (["run"], ["sweep", "noise"]):  # what each option takes, by name
         assert "KEY=VALUE" in usage and "PATH" in usage
+
+
+def test_the_progress_bar_is_redrawn_at_most_ten_times_a_second_and_at_the_end(tmp_path):
+    # each redraw is about 0.5 ms of the sweep's process, which also commits every shard
+    from ffopt import cli
+
+    progress, callbacks = cli._sweep_callbacks(tmp_path / "s.h5", quiet=False)
+    redraws = []
+    progress.refresh = lambda: redraws.append(progress.tasks[0].completed)
+    with progress:
+        callbacks["on_start"](0, 2000)
+        start = time.monotonic()
+        for done in range(1, 2001):
+            callbacks["on_progress"](done)
+        elapsed = time.monotonic() - start
+    assert redraws[-1] == 2000  # the last state is drawn
+    assert len(redraws) <= 3 + elapsed * cli.REDRAWS_PER_SECOND + 1
+    assert progress.tasks[0].completed == 2000
+
+
+def test_a_noise_sweeps_header_names_the_swept_variances_not_the_configs(tmp_path):
+    res = invoke("sweep", "noise", PAPER, "--levels", "1e-14,1e-13", "--realizations", "2",
+                 "--set", "tasks=1", "-o", tmp_path / "s.h5")  # fmt: skip
+    assert res.exit_code == 0, res.output
+    first = res.output.splitlines()[0]
+    assert "1 task, " in first and "noise variances 1e-14,1e-13 (swept)" in first
+    assert "noise variance 0" not in res.output  # the config's, which the sweep replaces
