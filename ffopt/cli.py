@@ -497,7 +497,7 @@ def sweep_noise(
     cfg = ffopt.load_config(config, set_ or [])
     target = out if out is not None else Path("runs") / f"{cfg.name}-sweep.h5"
     _sweep_with_progress(Path(target), quiet, verbose=verbose,
-                         noise=f"noise variances {levels} (swept)",
+                         noise=f"swept noise variances {levels}",
                          compute=lambda **callbacks: ffopt.sweep_noise(
         cfg, levels, realizations, out=target, jobs=jobs, force=force, executor=executor,
         scheduler=scheduler, shard_size=shard_size, label=label, **callbacks))  # fmt: skip
