@@ -470,6 +470,7 @@ def test_a_noise_sweeps_header_names_the_swept_variances_not_the_configs(tmp_pat
                  "--set", "tasks=1", "-o", tmp_path / "s.h5")  # fmt: skip
     assert res.exit_code == 0, res.output
     lines = res.output.splitlines()
-    header = " ".join(lines[: next(i for i, line in enumerate(lines) if line.startswith("loop:"))])
+    end = next(i for i, line in enumerate(lines) if line.startswith("loop:"))
+    header = " ".join(" ".join(lines[:end]).split())  # the terminal wraps it
     assert "1 task, " in header and "swept noise variances 1e-14,1e-13" in header
     assert "noise variance 0" not in res.output  # the config's, which the sweep replaces
