@@ -567,7 +567,7 @@ def sweep_param(
 def report(
     files: Annotated[
         list[Path],
-        typer.Argument(help="run or sweep HDF5 files", show_default=False, metavar="FILES..."),
+        typer.Argument(help="run or sweep HDF5 files", show_default=False, metavar="FILES"),
     ],
     out: Annotated[
         Path | None,
