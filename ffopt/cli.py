@@ -648,6 +648,7 @@ def example(
 
 
 @app.command()
+@handles_errors
 def schema() -> None:
     """Print the JSON Schema of the config (for editors)."""
     from ffopt.config import json_schema
@@ -656,6 +657,7 @@ def schema() -> None:
 
 
 @app.command()
+@handles_errors
 def version() -> None:
     """Print the ffopt version."""
     typer.echo(__version__)
@@ -704,13 +706,32 @@ def _end_process(status: int) -> NoReturn:
     os._exit(status)
 
 
+def _plug_closed_streams() -> None:
+    """Give a standard stream that was closed when ffopt started (``ffopt run cfg >&-``)
+    /dev/null: Python leaves ``sys.stdout`` None there (every print failed), and the next
+    file opened would take its descriptor, so that anything written to the stream (HDF5's or
+    LLVM's own messages) would land in that file."""
+    for fd, name, mode in ((0, "stdin", "r"), (1, "stdout", "w"), (2, "stderr", "w")):
+        try:
+            os.fstat(fd)
+        except OSError:
+            os.open(os.devnull, os.O_RDWR)  # the lowest free descriptor: this one
+        if getattr(sys, name) is None:
+            setattr(sys, name, open(fd, mode, closefd=False))
+
+
 def main() -> None:
     """The ``ffopt`` command; ends the process as soon as the command is done
     (:func:`_end_process`)."""
+    _plug_closed_streams()
     if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
         signal.signal(signal.SIGINT, _interrupt_once)  # not where the shell ignores it (`&`)
     try:
         app()
     except SystemExit as exc:
         _end_process(_exit_status(exc.code))
+    except OSError as exc:  # typer's own output (--help, a usage error) into a full disk
+        with contextlib.suppress(OSError, ValueError):
+            print(exc.strerror or exc, file=sys.stderr)
+        _end_process(2)
     _end_process(0)

@@ -78,6 +78,31 @@ def test_a_config_that_is_a_pipe_is_read_or_refused_in_bounded_time(tmp_path, mo
         assert "valid" in res.output
 
 
+@pytest.mark.parametrize("args", [["--help"], ["schema"], ["version"], ["example", "paper"],
+                                  ["validate", str(PAPER)]])  # fmt: skip
+def test_output_into_a_full_disk_is_one_line_and_exit_2(args):
+    # `ffopt --help` (typer's own output) and `schema` printed a traceback into a full disk
+    with open("/dev/full", "w") as full:
+        res = subprocess.run([sys.executable, "-m", "ffopt", *args], stdout=full,
+                             stderr=subprocess.PIPE, text=True, timeout=120, cwd=ROOT)  # fmt: skip
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.strip().endswith("No space left on device"), res.stderr
+    assert "Traceback" not in res.stderr
+
+
+def test_closed_standard_streams_are_plugged_not_fatal(tmp_path):
+    # with stdout closed, Python's sys.stdout is None (every print failed: a traceback), and
+    # the next file opened takes descriptor 1, so that stray writes would land in it
+    out = tmp_path / "closed.h5"
+    command = (f"exec {sys.executable} -m ffopt run {PAPER} --set tasks=1 -o {out} "
+               ">&- 2>&-")  # fmt: skip
+    res = subprocess.run(["sh", "-c", command], timeout=300, cwd=ROOT)
+    assert res.returncode == 0 and store.file_kind(out) == "run"
+    res = subprocess.run(["sh", "-c", f"exec {sys.executable} -m ffopt version >&-"],
+                         stderr=subprocess.PIPE, text=True, timeout=120, cwd=ROOT)  # fmt: skip
+    assert res.returncode == 0 and res.stderr == ""
+
+
 def test_a_fifo_or_device_at_the_target_is_refused_even_with_force(tmp_path):
     fifo = tmp_path / "pipe"
     os.mkfifo(fifo)
