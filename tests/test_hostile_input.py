@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from ffopt.cli import app
@@ -530,3 +532,46 @@ def test_root_attributes_of_the_wrong_kind_are_exit_2(result_files, tmp_path, ke
     res = run_cli("report", path, "--out", tmp_path / "r")
     assert res.exit_code == 2 and res.output.startswith(f"{path}: ") and message in res.output
     assert not (tmp_path / "r").exists()
+
+
+NASTY_VALUES = [np.nan, np.inf, -np.inf, 0.0, -1.0, 1e308, 5e-324, "x", "", 2**62, True,
+                np.zeros(0), np.zeros((0, 3)), np.full(3, np.nan), np.ones((2, 2, 2, 2)),
+                np.array([b"a", b"b"]), np.int8(1), np.complex128(1j), "1e-13",
+                "é" * 1000]  # fmt: skip
+
+
+@settings(max_examples=int(os.environ.get("FFOPT_FUZZ_EXAMPLES", "12")), deadline=None,
+          suppress_health_check=list(HealthCheck))  # fmt: skip
+@given(kind=st.sampled_from(["run", "sweep"]), choice=st.integers(0, 10**6),
+       value=st.sampled_from(NASTY_VALUES), in_place=st.booleans())  # fmt: skip
+def test_random_damage_to_a_result_file_is_read_or_refused_never_an_internal_error(
+    result_files, tmp_path_factory, kind, choice, value, in_place
+):
+    # one dataset or attribute of a valid run or sweep file replaced by a nasty value, or one
+    # element of a real dataset (in_place); `report` draws it or refuses it, exit 0 or 2
+    import shutil
+
+    import h5py
+
+    folder = tmp_path_factory.mktemp("damaged")
+    path = folder / f"{kind}.h5"
+    shutil.copy(result_files[kind], path)
+    with h5py.File(path, "a") as f:
+        items = []
+        f.visititems(lambda n, o: items.append(("dataset", n)) if isinstance(o, h5py.Dataset)
+                     else items.extend(("attribute", n, k) for k in o.attrs))  # fmt: skip
+        items += [("attribute", "", k) for k in f.attrs]
+        item = items[choice % len(items)]
+        if item[0] == "attribute":
+            (f[item[1]] if item[1] else f).attrs[item[2]] = value
+        elif in_place and np.ndim(value) == 0 and f[item[1]].dtype.kind == "f" \
+                and f[item[1]].size and not isinstance(value, str):  # fmt: skip
+            data = f[item[1]][()]
+            data.reshape(-1)[choice % data.size] = value
+            f[item[1]][...] = data
+        else:
+            del f[item[1]]
+            f[item[1]] = value
+    res = run_cli("report", path, "--out", folder / "r", "-q")
+    assert res.exit_code in (0, 2), (item, value, res.output)
+    assert "internal error" not in res.output and "Traceback" not in res.output, (item, value)

@@ -291,7 +291,7 @@ def read(path: str | os.PathLike) -> Run | Sweep:
     except KeyError as exc:
         raise InputError(f"{path}: not a complete ffopt result: {exc.args[0]!r} is "
                          "missing") from None  # fmt: skip
-    except (TypeError, AttributeError, ValueError, IndexError) as exc:
+    except (TypeError, AttributeError, ValueError, IndexError, ArithmeticError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else ""
         raise InputError(f"{path}: damaged ffopt result ({exc.__class__.__name__}: "
                          f"{first})") from None  # fmt: skip

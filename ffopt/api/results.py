@@ -54,6 +54,9 @@ class _Record:
 _KINDS = {"integer": "iu", "real": "f", "text": "OSU", "text or number": "OSUfiu"}
 
 
+#: What a run's ``status`` attribute says (``failed_at`` >= 0 exactly where it diverged).
+RUN_STATUSES = ("ok", "diverged")
+
 #: Root attributes that hold text wherever they are stored.
 TEXT_ATTRIBUTES = ("kind", "name", "status", "estimator", "config", "estimator_description",
                    "procedure", "method_label", "bias_reference", "parameter", "experiment_key",
@@ -69,6 +72,14 @@ def check_attributes(groups: dict) -> None:
             raise ValueError(
                 f"attribute {key} holds {type(attrs[key]).__name__} where text belongs"
             )
+    if attrs.get("kind") == "run" and "status" in attrs:  # what the findings read it as
+        status, failed = attrs["status"], attrs.get("failed_at", -1)
+        if status not in RUN_STATUSES:
+            raise ValueError(
+                f"attribute status is {status!r}, not one of {', '.join(RUN_STATUSES)}"
+            )
+        if (status == "diverged") != (np.ndim(failed) == 0 and int(failed) >= 0):
+            raise ValueError(f"attribute status is {status!r} but failed_at is {failed!r}")
 
 
 def check_shapes(groups: dict) -> None:
@@ -324,6 +335,10 @@ class Run(_Described, _Record):
 
         attrs = groups["attrs"]
         failed = int(attrs["failed_at"])
+        signals = Signals.from_group(groups["signals"])
+        if failed >= signals.t.size:  # the first non-finite sample is one of the run's
+            raise ValueError(f"attribute failed_at is {failed}, beyond the run's "
+                             f"{signals.t.size} samples")  # fmt: skip
         estimator, model = _description(attrs, str(attrs["config"]))
         return cls(
             name=str(attrs["name"]),
@@ -332,7 +347,7 @@ class Run(_Described, _Record):
             failed_at=None if failed < 0 else failed,
             config=parse_resolved(str(attrs["config"])),
             config_yaml=str(attrs["config"]),
-            signals=Signals.from_group(groups["signals"]),
+            signals=signals,
             tasks=Tasks.from_group(groups["tasks"]),
             model=Model.from_group(groups["model"], model),
             path=None if path is None else Path(path),

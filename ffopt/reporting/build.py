@@ -47,28 +47,55 @@ def _safe(key: str) -> str:
 
 
 def build_figures(runs: list[RunData], sweeps: list[SweepData]) -> dict[str, Figure]:
+    """Every figure of the report, by name; one that cannot be drawn (:func:`_drawn`) is left
+    out with a warning."""
     out: dict[str, Figure] = {}
+
+    def add(name: str, draw, *args, **kwargs) -> None:
+        fig = _drawn(name, draw, *args, **kwargs)
+        if fig is not None:
+            out[name] = fig
+
     if runs:
-        out["parameter"] = figures.parameter_figure(runs)
-        out["error"] = figures.error_figure(runs)
-        out["control"] = figures.control_figure(runs)
+        add("parameter", figures.parameter_figure, runs)
+        add("error", figures.error_figure, runs)
+        add("control", figures.control_figure, runs)
     by_parameter: dict[str, list[SweepData]] = {}
     for sw in sweeps:  # one set of figures per swept key, noise first
         by_parameter.setdefault(sw.parameter, []).append(sw)
     for parameter, group in sorted(by_parameter.items(), key=lambda kv: kv[0] != "noise.variance"):
         prefix = "sweep" if parameter == "noise.variance" else f"sweep_{_safe(parameter)}"
-        out[f"{prefix}_mean"] = figures.sweep_mean_figure(group)
-        out[f"{prefix}_bias"] = figures.sweep_bias_figure(group)
-        out[f"{prefix}_spread"] = figures.sweep_spread_figure(group)
+        add(f"{prefix}_mean", figures.sweep_mean_figure, group)
+        add(f"{prefix}_bias", figures.sweep_bias_figure, group)
+        add(f"{prefix}_spread", figures.sweep_spread_figure, group)
         if parameter != "noise.variance":
-            out[f"{prefix}_std"] = figures.sweep_std_figure(group)
-        out[f"{prefix}_rms"] = figures.sweep_rms_figure(group)
+            add(f"{prefix}_std", figures.sweep_std_figure, group)
+        add(f"{prefix}_rms", figures.sweep_rms_figure, group)
     if sweeps:
         for i, group in enumerate(comparison_groups(sweeps)):
-            out[f"methods_{i + 1}"] = figures.method_comparison_figure(group)
+            add(f"methods_{i + 1}", figures.method_comparison_figure, group)
             for p, name in enumerate(group[0].basis_names[1:], start=1):  # each parameter
-                out[f"methods_{i + 1}_{_safe(name)}"] = figures.method_comparison_figure(group, p=p)
+                add(f"methods_{i + 1}_{_safe(name)}", figures.method_comparison_figure, group, p=p)
     return out
+
+
+#: What matplotlib raises for values it cannot place (an overflowing axis, error bars that
+#: come out negative where a damaged file's interval does not hold its mean).
+UNDRAWABLE = (OverflowError, ValueError)
+
+
+def _drawn(name: str, draw, *args, **kwargs) -> Figure | None:
+    """``draw(*args, **kwargs)``, or None with a warning where the values cannot be drawn."""
+    try:
+        return draw(*args, **kwargs)
+    except UNDRAWABLE as exc:
+        _not_drawn(name, exc)
+        return None
+
+
+def _not_drawn(name: str, exc: BaseException) -> None:
+    warnings.warn(f"figure {name} not drawn: {exc.__class__.__name__} (values too large to "
+                  "plot, or not consistent with each other)", stacklevel=3)  # fmt: skip
 
 
 def _figure_bytes(fig: Figure, fmt: str) -> bytes:
@@ -180,9 +207,8 @@ def build_report(results: list, out_dir: Path, fmt: str = "png", force: bool = F
         try:
             content = _figure_bytes(fig, fmt)
             png = content if fmt in ("png", "svg") else _figure_bytes(fig, "png")
-        except (OverflowError, ValueError) as exc:  # values beyond what a plot can place
-            warnings.warn(f"figure {name} not drawn: {exc.__class__.__name__} (values too "
-                          "large to plot)", stacklevel=2)  # fmt: skip
+        except UNDRAWABLE as exc:  # values beyond what a plot can place
+            _not_drawn(name, exc)
             continue
         rendered[name] = (content, png)
     tables = [run_table(r) for r in runs] + [sweep_summary(s) for s in sweeps]
