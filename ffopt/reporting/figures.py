@@ -108,7 +108,8 @@ def method_colours(views) -> list[str | None]:
 def _method_word(view) -> str:
     if not getattr(view.result, "estimates", True):
         return "none"
-    return str(view.method).split()[0]
+    words = str(view.method).split()
+    return words[0] if words else ""  # a file's method label may be empty (another writer)
 
 
 def _procedure_style(view) -> str:
