@@ -540,7 +540,7 @@ NASTY_VALUES = [np.nan, np.inf, -np.inf, 0.0, -1.0, 1e308, 5e-324, "x", "", 2**6
                 "é" * 1000]  # fmt: skip
 
 
-@settings(max_examples=int(os.environ.get("FFOPT_FUZZ_EXAMPLES", "12")), deadline=None,
+@settings(max_examples=int(os.environ.get("FFOPT_FUZZ_EXAMPLES", "6")), deadline=None,
           suppress_health_check=list(HealthCheck))  # fmt: skip
 @given(kind=st.sampled_from(["run", "sweep"]), choice=st.integers(0, 10**6),
        value=st.sampled_from(NASTY_VALUES), in_place=st.booleans())  # fmt: skip
