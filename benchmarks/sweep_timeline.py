@@ -27,6 +27,7 @@ import itertools
 import json
 import os
 import resource
+import shutil
 import sys
 import tempfile
 import time
@@ -119,7 +120,8 @@ def report(out: Path) -> None:
 
 def main() -> None:
     args = sys.argv[1:] or DEFAULT
-    out = Path(tempfile.mkdtemp(prefix="ffopt-timeline-")) / "sweep.h5"
+    scratch = Path(tempfile.mkdtemp(prefix="ffopt-timeline-"))  # removed at the end
+    out = scratch / "sweep.h5"
     if "-o" not in args and "--out" not in args:
         args = [*args, "-o", str(out)]
     else:
@@ -145,7 +147,11 @@ def main() -> None:
             raise
     finally:
         log("command", began, cpu_began)
-    report(out)
+    try:
+        report(out)
+    finally:  # the events and a default output (17 MB for the 1e9 sweep) are not left behind
+        shutil.rmtree(LOG.parent, ignore_errors=True)
+        shutil.rmtree(scratch, ignore_errors=True)
 
 
 if __name__ == "__main__":
