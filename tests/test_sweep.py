@@ -586,20 +586,32 @@ def test_the_warm_up_loads_the_driver_forms_the_shards_will_call():
     """Before forking, the parent loads each form of the driver its shards' kernel calls take
     (blocks of ``LANES``, the last one shorter; ``e_fb`` kept below ``UNKEPT_LANES`` lanes), so
     that no worker compiles one on a cold cache: a 2-realization sweep only the run's form,
-    129 realizations both."""
+    129 realizations both (the wide blocks of the paper's loop: the fused pass)."""
     from ffopt.kernel.plant import UNKEPT_LANES
     from ffopt.sweep.plan import LANES
     from ffopt.sweep.worker import block_lanes, warm_up
 
     assert block_lanes(2) == [2] and block_lanes(LANES + 1) == [LANES, 1]
     assert block_lanes(3 * LANES) == [LANES] * 3 and block_lanes(0) == []
+    from ffopt.simulation.run import run_lanes
+    from ffopt.sweep.worker import prepared
+
     experiment = build_experiment(load_config(PAPER, ["tasks=2", "noise.variance=1e-14"]))
     driver = experiment.estimator.driver()
+    loop, inputs = prepared(experiment)
     driver._compiled.clear()  # the forms this process has loaded, from here on
+
+    def forms_after(*lanes):  # the forms loaded once blocks of these widths have run
+        for n in lanes:
+            run_lanes(loop, np.zeros((loop.n_samples, n)), 0.0, inputs=inputs)
+        return set(driver._compiled)
+
     warm_up(experiment, lanes=block_lanes(2))
-    assert {key[2] for key in driver._compiled} == {True}
+    assert len(driver._compiled) == 1 and forms_after(2, 1) == set(driver._compiled)
     warm_up(experiment, lanes=block_lanes(UNKEPT_LANES) + block_lanes(LANES + 1))
-    assert {key[2] for key in driver._compiled} == {True, False}
+    loaded = set(driver._compiled)  # the run's form and the wide blocks' (the fused pass)
+    assert len(loaded) == 2 and ("fused", "rigid") in {key[:2] for key in loaded}
+    assert forms_after(UNKEPT_LANES, LANES, 1, 2) == loaded
 
 
 def test_a_small_sweep_runs_in_its_own_process_with_the_same_bits(tmp_path, monkeypatch):

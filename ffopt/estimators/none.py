@@ -14,6 +14,7 @@ from ffopt.kernel.driver import (
     no_record,
     no_work,
 )
+from ffopt.kernel.fused import LaneStep, no_lines
 
 
 @dataclass(frozen=True)
@@ -38,4 +39,5 @@ class NoEstimator(EstimatorDefaults):
 
 #: The loop with a fixed feedforward: stages 1, 2, 4, 5 of Fig. 1, no estimator.
 drive_fixed = instantiate("drive_fixed", globals(), start=no_work, estimate=no_estimate,
-                          occasional=no_occasional, record=no_record, close=no_close)  # fmt: skip
+                          occasional=no_occasional, record=no_record, close=no_close,
+                          lane_step=LaneStep(no_lines, no_lines, no_lines, no_lines))  # fmt: skip

@@ -26,6 +26,7 @@ import numpy as np
 
 from ffopt.estimators.base import RecursiveDefaults, setting
 from ffopt.kernel.driver import bind, instantiate, no_occasional
+from ffopt.kernel.fused import LaneStep, regressor_lines
 from ffopt.kernel.layout import FLAG_WINDOW_OPEN
 from ffopt.kernel.linalg import inverse_normal_matrix, solve_normal_equations
 from ffopt.kernel.stages import record_covariance, record_regressors, regressors, stage
@@ -207,6 +208,54 @@ def rls_step(n_lanes, theta, P, phi, ubar, active, gate, forgetting, inv_forgett
                 P[j, i, r] = value
 
 
+def fused_state(orders) -> list[tuple[str, str]]:
+    """:func:`start` as lane arrays of the fused pass (:mod:`ffopt.kernel.fused`): ``P = P0``
+    in every lane, an array per entry."""
+    n = orders.params
+    return [(f"P{i}_{j}", f"settings.P0[{i}, {j}]") for i in range(n) for j in range(n)]
+
+
+def fused_start(orders) -> list[str]:
+    """The step's constants (``inv_forgetting`` is the same double as the one :func:`estimate`
+    computes every sample)."""
+    return ["forgetting = settings.forgetting", "inv_forgetting = 1.0 / forgetting",
+            "limit = settings.covariance_limit"]  # fmt: skip
+
+
+def fused_sample(orders) -> list[str]:
+    """This sample's gate (:func:`excitation_gate`), once for all lanes."""
+    return ["gate = settings.gate[k]"]
+
+
+def fused_lane(orders) -> list[str]:
+    """:func:`estimate` for lane ``r`` as lines of the fused pass: the regressors, then
+    :func:`rls_step`'s arithmetic in its order, its loops unrolled (``active`` is 1.0: no
+    initial window), ``phi``, ``P phi`` and the gain in registers, each entry of ``P`` a
+    lane array of its own (``P{i}_{j}``)."""
+    n = orders.params
+    lines = regressor_lines(orders)
+    for i in range(n):
+        lines.append(f"p_phi{i} = 0.0")
+        lines += [f"p_phi{i} += P{i}_{j}[r] * phi{j}" for j in range(n)]  # P phi
+    lines += ["q = 0.0", "pred = 0.0"]
+    for i in range(n):
+        lines += [f"q += phi{i} * p_phi{i}", f"pred += phi{i} * theta{i}[r]"]
+    lines += ["gain = 1.0 / (forgetting + q) * 1.0 * gate",  # K = P phi gain, eqs. (22), (24)
+              "error = ubar - pred"]  # fmt: skip
+    lines += [f"theta{i}[r] += p_phi{i} * gain * error" for i in range(n)]  # eq. (21)
+    lines.append("trace = 0.0")
+    for i in range(n):
+        lines += [f"P{i}_{j}[r] -= p_phi{i} * p_phi{j} * gain" for j in range(n)]
+        lines.append(f"trace += P{i}_{i}[r]")
+    lines += ["inflate = 1.0 * gate > 0.0 and trace * inv_forgetting <= limit",
+              "inflation = inv_forgetting if inflate else 1.0"]  # fmt: skip
+    for i in range(n):
+        for j in range(i, n):  # eq. (23), symmetric
+            lines += [f"v = 0.5 * (P{i}_{j}[r] + P{j}_{i}[r]) * inflation",
+                      f"P{i}_{j}[r] = v", f"P{j}_{i}[r] = v"]  # fmt: skip
+    return lines
+
+
 @stage
 def _lane_sums(normal, rhs, r, matrix, vector):
     """Lane r of the window's sums into ``matrix`` (n_a, n_a) and ``vector`` (n_a,)."""
@@ -350,7 +399,9 @@ def close(theta, work, flags, task, settings):
 
 #: Procedure 2: the loop of Fig. 1 with an RLS step at every sample, from ``P0``.
 drive_rls = instantiate("drive_rls", globals(), start=start, estimate=estimate,
-                        occasional=no_occasional, record=record, close=close)  # fmt: skip
+                        occasional=no_occasional, record=record, close=close,
+                        lane_step=LaneStep(fused_state, fused_start, fused_sample,
+                                           fused_lane))  # fmt: skip
 #: The same with the paper's initial window (a driver of its own, so that the window's solves
 #: are compiled only where a config asks for the window).
 drive_rls_windowed = instantiate("drive_rls_windowed", globals(), start=start,

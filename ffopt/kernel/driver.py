@@ -41,6 +41,7 @@ from dataclasses import dataclass, field
 import numba as nb
 import numpy as np
 
+from ffopt.kernel.fused import LaneStep, Orders, fusable, fused_driver
 from ffopt.kernel.plant import CONTROLLER_FORMS, PLANT_FORMS, keeps_feedback_error, stage_forms
 from ffopt.kernel.prefetch import prefetch_noise
 from ffopt.kernel.stages import (
@@ -100,14 +101,17 @@ def drive(c, d, s, traces, tasks, settings, changes):
     return n_failed
 
 
-def instantiate(name: str, module: dict, *, unkept_error: bool = True, **hooks) -> Driver:
+def instantiate(name: str, module: dict, *, unkept_error: bool = True,
+                lane_step: LaneStep | None = None, **hooks) -> Driver:  # fmt: skip
     """The driver ``name`` of the estimator module whose ``globals()`` is ``module``:
     :func:`drive` with ``hooks`` (all of :data:`HOOKS`) bound, cached beside that module;
-    ``unkept_error=False`` keeps ``e_fb`` stored at every lane count (:class:`Driver`)."""
+    ``unkept_error=False`` keeps ``e_fb`` stored at every lane count (:class:`Driver`);
+    ``lane_step``, the estimator's stage 3 as lines, gives it the fused pass where a loop
+    allows (:mod:`ffopt.kernel.fused`)."""
     missing = set(HOOKS) - set(hooks)
     if missing:
         raise TypeError(f"{name}: hooks {sorted(missing)} missing")
-    return Driver(drive, name, module, hooks, unkept_error)
+    return Driver(drive, name, module, hooks, unkept_error, lane_step)
 
 
 def bind(template, name: str, module: dict, **names):
@@ -142,6 +146,7 @@ class Driver:
     module: dict = field(repr=False)
     names: dict = field(repr=False)
     unkept_error: bool = True
+    lane_step: LaneStep | None = field(default=None, repr=False)
     _compiled: dict = field(default_factory=dict, init=False, repr=False)
 
     def compiled(self, controller: str, plant: str, keep_error: bool = True):
@@ -163,10 +168,27 @@ class Driver:
         this driver always stores it)."""
         return not self.unkept_error or keeps_feedback_error(n_lanes, recorded)
 
+    def fused(self, plant: str, orders: Orders):
+        """The fused pass for this plant form and these orders (:mod:`ffopt.kernel.fused`;
+        made on first use)."""
+        key = ("fused", plant, orders)
+        if key not in self._compiled:
+            name = f"{self.name}_lanes_{plant}_{orders.tag}"
+            self._compiled[key] = fused_driver(name, self.module, plant, orders, self.lane_step)
+        return self._compiled[key]
+
+    def form(self, c, d, changes, recorded: bool):
+        """The compiled driver a call with these arguments runs: the fused pass where the
+        estimator has one and the loop allows it, else the staged driver's form."""
+        keep = self.keeps_error(d.noise.shape[1], recorded)
+        forms = stage_forms(c, d.plant_delta, changes)
+        if self.lane_step is not None and fusable(forms, changes, keep, d.noise.shape[1]):
+            return self.fused(forms[1], Orders.of(c))
+        return self.compiled(*forms, keep)
+
     def __call__(self, c, d, s, traces, tasks, settings, changes):
-        n_samples, n_lanes = d.noise.shape
-        keep = self.keeps_error(n_lanes, traces.theta.shape[0] == n_samples)
-        driver = self.compiled(*stage_forms(c, d.plant_delta, changes), keep)
+        recorded = traces.theta.shape[0] == d.noise.shape[0]
+        driver = self.form(c, d, changes, recorded)
         return driver(c, d, s, traces, tasks, settings, changes)
 
     @property
