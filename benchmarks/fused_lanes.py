@@ -1,24 +1,22 @@
-"""The paper's online RLS loop with every stage in one pass over the lanes: what fusing would gain.
+"""The paper's online RLS loop in one pass over the lanes: hand-written, generated, and staged.
 
-The kernel runs each stage of Fig. 1 as its own pass over the lanes (``ffopt/kernel/``), every
-intermediate (``e_fb``, ``u_fb``, ``phi``, ``ubar``, the gain, ...) stored to a lane array and
-loaded again by the next pass.  :func:`fused_paper_online` is the same sample for the
-paper's case only (rigid-body plant, second-order controller, one acceleration parameter,
-online RLS, ``e_fb`` unstored as in a sweep's blocks): one loop over the lanes per sample,
-with the kernel's arithmetic operation for operation, its ring buffers and its noise block.
-The script checks that its per-task estimates, errors and peaks equal the driver's bit for
-bit, then times the two in turns on one core, with and without the driver's noise prefetch
-(:mod:`ffopt.kernel.prefetch`).
+The staged driver runs each stage of Fig. 1 as its own pass over the lanes
+(``ffopt/kernel/driver.py``), every intermediate (``u_fb``, ``phi``, ``ubar``, the gain, ...)
+stored to a lane array and loaded again by the next pass.  :func:`fused_paper_online` is the
+same sample for the paper's case only (rigid-body plant, second-order controller, one
+acceleration parameter, online RLS, ``e_fb`` unstored as in a sweep's blocks), written by
+hand: one loop over the lanes per sample, with the kernel's arithmetic operation for
+operation, its ring buffers and its noise block.  It was the yardstick for the fused pass
+that sweeps now run (``ffopt/kernel/fused.py``, generated per order), which the script times
+beside it and the staged driver, after checking that the per-task estimates, errors and peaks
+of all of them agree bit for bit.  (Hand-written with and without the driver's noise
+prefetch, :mod:`ffopt.kernel.prefetch`.)
 
-An earlier attempt at fusing (docs/performance.md) was slower, and the third candidate here
-shows why: the same pass written as a fused driver for any estimator would be, its state and
-intermediates in the driver's own lane arrays (``Signals``, the estimator's work arrays), is
-bit-identical too but not vectorised ("too many memory checks needed": LLVM checks at run
-time that the arrays a loop writes do not overlap the others, and gives up on a loop with
-that many), about 3x slower than the driver.  :func:`fused_paper_online` keeps the state in
-few enough arrays and the intermediates in registers, so LLVM vectorises it (``vdivpd`` in
-its machine code, which the script counts): it is the yardstick for a fused driver, not a
-product path (it covers one config).
+The last candidate shows why an earlier attempt at fusing (docs/performance.md) was slower:
+the same pass with its state and intermediates in the staged driver's own lane arrays
+(``Signals``, the estimator's work arrays) is bit-identical too but not vectorised ("too many
+memory checks needed"; ``vdivpd`` in the machine code, which the script counts, says whether
+a pass is), about 3x slower than the staged driver.
 
 Usage: ``.venv/bin/python benchmarks/fused_lanes.py [--lanes N] [--rounds N]``.
 """
@@ -263,16 +261,26 @@ def main() -> None:
         return TaskRecord(np.full((*shape, 1), nan), np.full(shape, nan), np.full(shape, nan),
                           np.zeros(shape, np.int64), np.full(n_lanes, -1, np.int64))  # fmt: skip
 
-    def driver() -> TaskRecord:
-        sizes = {"plant_state": 2, "feedback_state": 2, "increment": 2}
-        signals = Signals(*(np.zeros((sizes.get(f, rows), n_lanes)) for f in Signals._fields))
-        traces = Traces(*(np.zeros(trace_shape(f, 1, n_lanes, 1)) for f in Traces._fields))
-        tasks = new_tasks()
-        loop.experiment.estimator.driver()(coefficients, drive, signals, traces, tasks,
-                                           inputs.settings, None)  # fmt: skip
-        return tasks
+    staged_driver = loop.experiment.estimator.driver()
+    staged = staged_driver.compiled("two", "rigid", False)  # the staged form of these blocks
+    generated = staged_driver.form(coefficients, drive, None, False)  # what a sweep runs
 
-    candidates = {"the driver (stages in passes)": driver}
+    def calling(compiled):
+        def call() -> TaskRecord:
+            sizes = {"plant_state": 2, "feedback_state": 2, "increment": 2}
+            signals = Signals(*(np.zeros((sizes.get(f, rows), n_lanes)) for f in Signals._fields))
+            traces = Traces(*(np.zeros(trace_shape(f, 1, n_lanes, 1)) for f in Traces._fields))
+            tasks = new_tasks()
+            compiled(coefficients, drive, signals, traces, tasks, inputs.settings, None)
+            return tasks
+
+        return call
+
+    candidates = {"the staged driver (a pass per stage)": calling(staged)}
+    compiled = {}  # name -> the compiled function whose machine code is inspected
+    if generated is not staged:  # (loaded from numba's cache: its code is not inspected)
+        candidates["the fused pass (ffopt/kernel/fused.py)"] = calling(generated)
+        compiled["the fused pass (ffopt/kernel/fused.py)"] = None
     for prefetch in (False, True):
         fused = _make_fused(prefetch)
 
@@ -281,15 +289,8 @@ def main() -> None:
             fused(coefficients, drive, tasks, inputs.settings, rows)
             return tasks
 
-        name = f"fused, {'with' if prefetch else 'without'} the noise prefetch"
-        candidates[name] = run
-        reference, result = driver(), run()
-        for field in ("theta", "sse", "max_error"):
-            a, b = getattr(reference, field), getattr(result, field)
-            if not np.array_equal(a.view(np.uint64), b.view(np.uint64)):
-                raise SystemExit(f"{name}: {field} differs from the driver's")
-        code = next(iter(fused.inspect_asm().values()))
-        print(f"{name}: bit-identical to the driver; vdivpd {code.count('vdivpd')} in its code")
+        name = f"by hand, {'with' if prefetch else 'without'} the noise prefetch"
+        candidates[name], compiled[name] = run, fused
 
     def arrays() -> TaskRecord:
         sizes = {"plant_state": 2, "feedback_state": 2, "increment": 2}
@@ -298,15 +299,18 @@ def main() -> None:
         through_lane_arrays(coefficients, drive, signals, tasks, inputs.settings)
         return tasks
 
-    name = "fused, through the driver's lane arrays"
-    candidates[name] = arrays
-    reference, result = driver(), arrays()
-    for field in ("theta", "sse", "max_error"):
-        a, b = getattr(reference, field), getattr(result, field)
-        if not np.array_equal(a.view(np.uint64), b.view(np.uint64)):
-            raise SystemExit(f"{name}: {field} differs from the driver's")
-    code = next(iter(through_lane_arrays.inspect_asm().values()))
-    print(f"{name}: bit-identical to the driver; vdivpd {code.count('vdivpd')} in its code")
+    name = "by hand, through the staged lane arrays"
+    candidates[name], compiled[name] = arrays, through_lane_arrays
+    reference = candidates["the staged driver (a pass per stage)"]()
+    for name, function in compiled.items():
+        result = candidates[name]()
+        for field in ("theta", "sse", "max_error"):
+            a, b = getattr(reference, field), getattr(result, field)
+            if not np.array_equal(a.view(np.uint64), b.view(np.uint64)):
+                raise SystemExit(f"{name}: {field} differs from the staged driver's")
+        code = "".join(function.inspect_asm().values()) if function is not None else None
+        vector = f"; vdivpd {code.count('vdivpd')} in its code" if code is not None else ""
+        print(f"{name}: bit-identical to the staged driver{vector}")
     times = {name: [] for name in candidates}
     for _ in range(args.rounds):  # in turns: this VM's speed drifts
         for name, f in candidates.items():
@@ -316,7 +320,7 @@ def main() -> None:
     per_step = 1e9 / (n * n_lanes)
     print(f"ns per sample-step, {n_lanes} lanes, best / median of {args.rounds} in turns:")
     for name, t in times.items():
-        print(f"  {name:38s} {min(t) * per_step:5.2f} / {np.median(t) * per_step:5.2f}")
+        print(f"  {name:40s} {min(t) * per_step:5.2f} / {np.median(t) * per_step:5.2f}")
 
 
 if __name__ == "__main__":

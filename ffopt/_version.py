@@ -1,7 +1,7 @@
 """The single source of the version (pyproject reads it); a literal, because looking it up with
 importlib.metadata costs 40 ms on every command."""
 
-__version__ = "0.2.2"
+__version__ = "0.2.3"
 
 #: How the noise's normals are made from its PCG64 words (ffopt.simulation.noise): stored with
 #: every result and part of a sweep's key, so that shards made by another generator are never

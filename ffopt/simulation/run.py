@@ -103,9 +103,10 @@ def run_lanes(
 ) -> LaneOutput:
     """Simulate R realizations side by side; ``noise`` is (N, R), scaled by ``noise_scale``.
 
-    With ``record`` every signal and trace is kept in full; otherwise signals live in ring
-    buffers of a few samples and traces are not kept, so memory does not grow with the record
-    length.
+    With ``record`` every signal and trace is kept in full; otherwise only the task records
+    are the call's result (signals live in ring buffers of a few samples, or not at all where
+    the fused pass runs: :mod:`ffopt.kernel.fused`, and traces are not kept), so memory does
+    not grow with the record length.
     """
     inputs = inputs or kernel_inputs(loop)
     loop = inputs.loop
