@@ -30,6 +30,9 @@ arguments would defeat numba's cache, and a closure over them is not cached at a
 a cache miss in every process); branches per estimator would grow one long function.  Stage
 1's forms (``move_controller``, ``plant_and_measure``: :mod:`ffopt.kernel.plant`) are bound the
 same way, per loop, by :class:`Driver`: each compiled function holds only the forms it runs.
+For the sweeps' blocks of two-state loops an estimator may also give its stage 3 as source
+lines (``lane_step``): :class:`Driver` then runs the loop in one pass over the lanes instead
+(:mod:`ffopt.kernel.fused`).
 
 """
 
@@ -139,7 +142,9 @@ class Driver:
     at every lane count, one compiled form fewer, for estimators whose own step is so much
     of a sample-step that leaving the store out does not show (output error: batch +1.1 %,
     online -2.4 % at 64 lanes, ``benchmarks/bench_kernel.py --vs``) while its second driver
-    would cost a first sweep 10-20 s of compiling."""
+    would cost a first sweep 10-20 s of compiling.  ``lane_step`` given, the wide unrecorded
+    blocks of two-state loops run the fused pass instead (:meth:`form`,
+    :mod:`ffopt.kernel.fused`), compiled once per order."""
 
     template: types.FunctionType
     name: str
