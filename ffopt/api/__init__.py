@@ -267,9 +267,10 @@ def read(path: str | os.PathLike) -> Run | Sweep:
     Examples
     --------
     >>> import ffopt, tempfile, pathlib
-    >>> folder = pathlib.Path(tempfile.mkdtemp())
-    >>> run = ffopt.simulate(ffopt.example("paper"), {"tasks": 2}, out=folder / "paper.h5")
-    >>> again = ffopt.read(folder / "paper.h5")
+    >>> with tempfile.TemporaryDirectory() as folder:
+    ...     out = pathlib.Path(folder) / "paper.h5"
+    ...     run = ffopt.simulate(ffopt.example("paper"), {"tasks": 2}, out=out)
+    ...     again = ffopt.read(out)
     >>> again == run   # every field, array by array
     True
     """
@@ -647,7 +648,8 @@ def report(results: Run | Sweep | str | os.PathLike | Iterable, out: str | os.Pa
     --------
     >>> import ffopt, tempfile
     >>> run = ffopt.simulate(ffopt.example("paper"), {"tasks": 2})
-    >>> result = ffopt.report(run, tempfile.mkdtemp())
+    >>> with tempfile.TemporaryDirectory() as folder:
+    ...     result = ffopt.report(run, folder)
     >>> result.html.name, sorted(result.figures)
     ('report.html', ['control', 'error', 'parameter'])
     """
