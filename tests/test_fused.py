@@ -16,15 +16,16 @@ from ffopt.simulation import prepare
 from ffopt.simulation.run import _deltas, kernel_inputs, run_lanes
 from tests.conftest import ROOT
 
-#: Loops of each fused form and estimator: (config, overrides); the parameter counts 1-4.
+#: Loops of each fused form and estimator: (config, overrides, recursive); 1-4 parameters.
 CASES = {
-    "rigid, RLS, 1 parameter": ("paper", []),
+    "rigid, RLS, 1 parameter": ("paper", [], True),
     "rigid, RLS, 4 parameters": ("paper", ["feedforward.basis=[velocity, acceleration, jerk, snap]",
-                                           "feedforward.theta_init=[0, 0, 0, 0]"]),
-    "two states, RLS, 2 parameters": ("mass_damper", ["estimator.mode=online"]),
+                                           "feedforward.theta_init=[0, 0, 0, 0]"], True),
+    "two states, RLS, 2 parameters": ("mass_damper", ["estimator.mode=online"], True),
+    "two states, batch LS, 2 parameters": ("mass_damper", [], False),
     "rigid, none, 3 parameters": ("paper", ["estimator.mode=none",
                                             "feedforward.basis=[acceleration, jerk, snap]",
-                                            "feedforward.theta_init=[1.5, 0, 1e-4]"]),
+                                            "feedforward.theta_init=[1.5, 0, 1e-4]"], False),
 }  # fmt: skip
 
 
@@ -46,12 +47,14 @@ def test_the_fused_pass_gives_the_staged_drivers_bits(
     case, sample_time, forgetting, update, scale, lanes, seed
 ):
     """Every task result (estimate, errors, flags, the sample of a divergence) equals the
-    staged driver's to the bit, at 1, 10 and 50 kHz, with forgetting, the excitation gate and
-    noise that makes lanes diverge (1e300)."""
-    config, sets = CASES[case]
-    online = "estimator.mode=none" not in sets
-    more = [f"sample_time={sample_time}", "tasks=1"]
-    more += [f"estimator.forgetting={forgetting}", f"estimator.update={update}"] if online else []
+    staged driver's to the bit, at 1, 10 and 50 kHz, over two tasks (a batch estimate is used
+    in the second), with forgetting, the excitation gate and noise that makes lanes diverge or
+    a batch task singular (1e300)."""
+    config, sets, recursive = CASES[case]
+    more = [f"sample_time={sample_time}", "tasks=2"]
+    more += (
+        [f"estimator.forgetting={forgetting}", f"estimator.update={update}"] if recursive else []
+    )
     loop = prepare(build_experiment(load_config(ROOT / f"configs/{config}.yaml", [*sets, *more])))
     inputs = kernel_inputs(loop)
     noise = np.random.default_rng(seed).standard_normal((loop.n_samples, lanes))
@@ -64,7 +67,7 @@ def test_the_fused_pass_gives_the_staged_drivers_bits(
     for name in ("theta", "sse", "max_error", "flags", "failed_at"):
         a, b = getattr(fused.tasks, name), getattr(staged.tasks, name)
         assert np.array_equal(_bits(a), _bits(b)), name
-    if scale == 1e300 and online:  # RLS on such noise overflows: every lane's divergence marked
+    if scale == 1e300 and recursive:  # RLS on such noise overflows: every divergence marked
         assert (fused.tasks.failed_at >= 0).all()
 
 

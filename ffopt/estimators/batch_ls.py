@@ -17,6 +17,7 @@ import numpy as np
 
 from ffopt.estimators.base import EstimatorDefaults
 from ffopt.kernel.driver import instantiate, no_occasional
+from ffopt.kernel.fused import LaneStep, no_lines, regressor_lines
 from ffopt.kernel.layout import FLAG_SINGULAR
 from ffopt.kernel.linalg import SINGULAR_RCOND, solve_normal_equations
 from ffopt.kernel.stages import record_regressors, regressors, stage
@@ -114,6 +115,52 @@ def close(theta, work, flags, task, settings):
     batch_solve(theta, work[2], work[3], flags, task)
 
 
+def fused_state(orders) -> list[tuple[str, str]]:
+    """:func:`start` as lane arrays of the fused pass (:mod:`ffopt.kernel.fused`): the task's
+    sums, an array per entry of ``Phi^T Phi`` and of ``Phi^T Ubar``."""
+    n = orders.params
+    return ([(f"normal{i}_{j}", "0.0") for i in range(n) for j in range(n)]
+            + [(f"rhs{i}", "0.0") for i in range(n)])  # fmt: skip
+
+
+def fused_start(orders) -> list[str]:
+    """One lane's sums and estimate for :func:`batch_solve`'s solve, made once."""
+    n = orders.params
+    return [f"lane_normal = np.empty(({n}, {n}))", f"lane_rhs = np.empty({n})",
+            f"lane_estimate = np.empty({n})"]  # fmt: skip
+
+
+def fused_lane(orders) -> list[str]:
+    """:func:`estimate` for lane ``r`` as lines of the fused pass: the regressors, then
+    :func:`batch_accumulate`'s sums in its order."""
+    n = orders.params
+    lines = regressor_lines(orders)
+    for i in range(n):
+        lines.append(f"rhs{i}[r] += phi{i} * ubar")
+        lines += [f"normal{i}_{j}[r] += phi{i} * phi{j}" for j in range(n)]
+    return lines
+
+
+def fused_close(orders) -> list[str]:
+    """:func:`close` (:func:`batch_solve`, eq. 20) as lines: each lane's sums copied out, solved
+    by the same compiled solve, then reset."""
+    n = orders.params
+    lines = ["for r in range(n_lanes):"]
+    for i in range(n):
+        lines += [f"    lane_normal[{i}, {j}] = normal{i}_{j}[r]" for j in range(n)]
+        lines += [f"    lane_rhs[{i}] = rhs{i}[r]", f"    lane_estimate[{i}] = theta{i}[r]"]
+    lines.append("    if solve_normal_equations(lane_normal, lane_rhs, lane_estimate):")
+    lines += [f"        theta{i}[r] = lane_estimate[{i}]" for i in range(n)]
+    lines += ["    else:", "        tasks.flags[r, task] |= FLAG_SINGULAR"]
+    lines += [f"    normal{i}_{j}[r] = 0.0" for i in range(n) for j in range(n)]
+    return lines + [f"    rhs{i}[r] = 0.0" for i in range(n)]
+
+
+#: Stage 3 and the task's solve as lines of the fused pass, with what the solve's lines call.
+FUSED = LaneStep(fused_state, fused_start, no_lines, fused_lane, fused_close,
+                 {"solve_normal_equations": solve_normal_equations,
+                  "FLAG_SINGULAR": FLAG_SINGULAR})  # fmt: skip
 #: Procedure 1: the loop of Fig. 1 with LS sums per sample and eq. (20) after each task.
 drive_batch_ls = instantiate("drive_batch_ls", globals(), start=start, estimate=estimate,
-                             occasional=no_occasional, record=record, close=close)  # fmt: skip
+                             occasional=no_occasional, record=record, close=close,
+                             lane_step=FUSED)  # fmt: skip

@@ -30,15 +30,15 @@ memory operations": the distance between two rows is not known).
 Which loops take this form (:func:`fusable`): the sweeps' wide blocks (``e_fb`` unstored:
 :func:`ffopt.kernel.plant.keeps_feedback_error`) of a fixed plant of two states (forms
 ``rigid``, ``two``) and a controller of two states (``two``), for the estimators whose module
-writes its stage 3 as lines (:class:`LaneStep`: online RLS without an initial window, and no
-estimator).  Everything else runs the staged driver.
+writes its stage 3 as lines (:class:`LaneStep`: online RLS without an initial window, batch
+least squares, and no estimator).  Everything else runs the staged driver.
 """
 
 from __future__ import annotations
 
 import re
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numba as nb
 import numpy as np
@@ -72,23 +72,28 @@ class Orders:
         return f"a{self.params}_t{self.taps}_s{self.shaper}"
 
 
+def no_lines(orders: Orders) -> list:
+    """A hook of :class:`LaneStep` with nothing to do (no estimator)."""
+    return []
+
+
 @dataclass(frozen=True)
 class LaneStep:
     """An estimator's stage 3 as lines: ``state(orders)``, its lane arrays as (name, initial
     value) pairs, read and written as ``name[r]``; ``start(orders)``, lines before the sample
     loop; ``sample(orders)``, once per sample before the lanes; ``lane(orders)``, lane ``r``,
     which may read ``ym`` (this sample's measurement), ``ym{i}[r]`` and ``u{i}[r]`` (``y_m``
-    and ``u`` i samples back) and update the lanes' parameters ``theta{j}[r]``."""
+    and ``u`` i samples back) and update the lanes' parameters ``theta{j}[r]``;
+    ``close(orders)``, after a task's last sample and before its summaries (the estimator's
+    ``close`` hook: a batch solve), with ``task`` the task's index; ``names``, the compiled
+    functions and constants those lines call."""
 
     state: Callable[[Orders], list[tuple[str, str]]]
     start: Callable[[Orders], list[str]]
     sample: Callable[[Orders], list[str]]
     lane: Callable[[Orders], list[str]]
-
-
-def no_lines(orders: Orders) -> list:
-    """A hook of :class:`LaneStep` with nothing to do (no estimator)."""
-    return []
+    close: Callable[[Orders], list[str]] = no_lines
+    names: dict = field(default_factory=dict)
 
 
 def _lane_rows(lines: list[str], names: list[str]) -> list[str]:
@@ -274,7 +279,8 @@ def driver_source(name: str, plant: str, orders: Orders, step: LaneStep) -> str:
         "            n_failed += 1",
         "    if n_failed == n_lanes:",
         "        return n_failed",
-        "if k + 1 == task_end:  # next_task: the task's summaries (close_task)",
+        "if k + 1 == task_end:  # the estimator's close, then next_task (close_task)",
+        *_indent(step.close(orders), 1),
         "    for r in range(n_lanes):",
         "        tasks.sse[r, task] = sse[r]",
         "        tasks.max_error[r, task] = emax[r]",
@@ -296,7 +302,7 @@ def fused_driver(name: str, module: dict, plant: str, orders: Orders, step: Lane
     estimator module whose ``globals()`` is ``module`` (as :func:`ffopt.kernel.driver.bind`
     files the staged ones)."""
     source = driver_source(name, plant, orders, step)
-    namespace = {"np": np, "prefetch_noise": prefetch_noise}
+    namespace = {"np": np, "prefetch_noise": prefetch_noise, **step.names}
     exec(compile(source, module["__file__"], "exec"), namespace)
     function = namespace[name]
     function.__module__ = module["__name__"]
