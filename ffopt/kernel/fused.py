@@ -3,7 +3,7 @@
 The staged driver (:mod:`ffopt.kernel.driver`) runs each stage as its own pass over the
 lanes and stores every intermediate (``u_fb``, ``phi``, ``ubar``, the gain, ...) in a lane
 array that the next pass loads again.  One pass per sample that keeps them in registers is
-20-25 % cheaper for the paper's online RLS at 128 lanes (``benchmarks/fused_lanes.py``), but
+20-30 % cheaper for the paper's online RLS at 128 lanes (``benchmarks/fused_lanes.py``), but
 LLVM vectorises such a pass over the lanes only when it holds no loop of its own: a loop over
 the taps, the states or the parameters inside it, even ``range(3)``, leaves it scalar, and so
 does a stage written as an inlined function that takes its arrays (their reference counts
@@ -21,11 +21,11 @@ Every value a lane carries from one sample to the next (the states, the delayed 
 ``u`` that the staged driver keeps in ring buffers, ``theta``, the estimator's state, the
 task's sums) is a row of one flat array allocated in the pass, at an offset written into the
 code as a number (:func:`_lane_rows`).  LLVM then sees that no two rows overlap and checks
-nothing at run time.  Measured on the way (``benchmarks/fused_lanes.py``, the paper's case
-and three parameters): separate arrays were vectorised only while few enough ("too many
-memory checks needed": LLVM checks the overlap of each pair at run time, up to 8), and rows
-of a two-dimensional array of run-time width only for one parameter ("unsafe dependent
-memory operations": the distance between two rows is not known).
+nothing at run time.  Measured on the way (docs/performance.md, thirteenth run: the paper's
+loop with one to three parameters): separate arrays were vectorised only while few enough
+("too many memory checks needed": LLVM checks the overlap of each pair at run time, up to
+8), and rows of a two-dimensional array of run-time width only for one parameter ("unsafe
+dependent memory operations": the distance between two rows is not known).
 
 Which loops take this form (:func:`fusable`): the sweeps' wide blocks (``e_fb`` unstored:
 :func:`ffopt.kernel.plant.keeps_feedback_error`) of a fixed plant of two states (forms
