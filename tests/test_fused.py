@@ -58,8 +58,9 @@ def test_the_fused_pass_gives_the_staged_drivers_bits(
     loop = prepare(build_experiment(load_config(ROOT / f"configs/{config}.yaml", [*sets, *more])))
     inputs = kernel_inputs(loop)
     noise = np.random.default_rng(seed).standard_normal((loop.n_samples, lanes))
-    forms = stage_forms(inputs.coefficients, _deltas(loop, inputs.coefficients)[0], None)
+    forms = stage_forms(inputs.coefficients, _deltas(inputs.loop, inputs.coefficients)[0], None)
     assert fusable(forms, inputs.changes, False, lanes)  # this call takes the pass
+    assert loop.experiment.estimator.driver().lane_step is not None
     fused = run_lanes(loop, noise, scale, inputs=inputs)
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(driver_module, "fusable", lambda *args: False)
